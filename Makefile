@@ -1,0 +1,41 @@
+# Everything installs itself: `make test` and `make apor-mini` work on a fresh clone.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+# llama-cpp-python is built from source; the native build crashed every request on these
+# machines (general-protection fault in libggml-cpu), so build a portable AVX2 binary.
+export CMAKE_ARGS ?= -DGGML_NATIVE=OFF -DGGML_AVX2=ON -DGGML_FMA=ON -DGGML_F16C=ON
+
+.PHONY: install apor apor-mini test test-fast bench llm-serve eval clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev,local,report]'
+	touch $@
+
+install: $(VENV)/.installed
+
+apor: install
+	$(BIN)/apor run --config configs/apor.yaml
+
+apor-mini: install
+	$(BIN)/apor run --config configs/mini.yaml
+
+test: install
+	$(BIN)/python -m pytest
+
+test-fast: install
+	$(BIN)/python -m pytest -m "not slow"
+
+bench: install
+	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+llm-serve: install
+	$(BIN)/apor llm serve
+
+eval: install
+	$(BIN)/apor eval --dataset datasets/apor --models pem,cslm,apollo
+
+clean:
+	rm -rf $(VENV) .pytest_cache

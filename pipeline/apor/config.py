@@ -1,0 +1,142 @@
+"""The run configuration: one validated YAML file describes a whole run (configs/*.yaml).
+
+Relative paths in a config are resolved against the project root, the parent of the folder
+holding the config file (configs/apor.yaml -> ./catalogs, ./profiles, ...).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from apor.errors import InputError, format_validation_error
+from apor.models import ROOMS, Room
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class LLMSettings(Settings):
+    """How to reach the model. Environment variables win over the file (see `with_environment`)."""
+
+    base_urls: list[str] = Field(
+        default_factory=list, description="OpenAI-compatible base URLs; empty = start the embedded server."
+    )
+    model: str | None = Field(None, description="Model name sent to the server; None = the server's first model.")
+    embedded_model: Literal["gemma3-270m", "smollm2-135m"] = "gemma3-270m"
+    dialect: Literal["auto", "json_schema", "json_object", "prompt"] = "auto"
+    temperature: float = Field(0.7, ge=0.0, le=2.0)
+    top_p: float = Field(0.95, gt=0.0, le=1.0)
+    max_tokens: int = Field(1024, ge=16)
+    rationale: bool = Field(False, description="Add a short leading `rationale` property to the answer schema.")
+    rationale_max_chars: int = Field(300, ge=20)
+    request_timeout_s: float = Field(300.0, gt=0)
+    concurrency: int = Field(4, ge=1, description="Environments generated at once.")
+    max_attempts_per_request: int = Field(6, ge=1, description="Transport attempts of one request (errors, 5xx).")
+    backoff_base_s: float = Field(0.5, ge=0)
+    backoff_max_s: float = Field(30.0, ge=0)
+    early_stop_failures: int = Field(
+        8, ge=1, description="Stop the run when this many requests in a row fail at the transport level."
+    )
+
+    @property
+    def api_key(self) -> str | None:
+        """Read from the environment only, never from a file, never stored."""
+        return os.environ.get("APOR_LLM_API_KEY") or None
+
+    def with_environment(self) -> LLMSettings:
+        updates: dict[str, object] = {}
+        if urls := os.environ.get("APOR_LLM_URL"):
+            updates["base_urls"] = [u.strip().rstrip("/") for u in urls.split(",") if u.strip()]
+        if model := os.environ.get("APOR_LLM_MODEL"):
+            updates["model"] = model
+        return self.model_copy(update=updates)
+
+
+class GenerationSettings(Settings):
+    arrangements_per_env: int = Field(6, ge=2, le=50)
+    max_objects: int = Field(20, ge=1, le=60)
+    room_relevant_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    max_instances_per_object: int = Field(2, ge=1, le=2)
+    duplicate_probability: float = Field(
+        0.1, ge=0.0, le=1.0, description="Chance that a drawn object gets a second instance."
+    )
+    history_in_prompt: int = Field(3, ge=0)
+    max_repairs: int = Field(2, ge=0, description="Re-prompts with the errors before a restart.")
+    max_restarts: int = Field(2, ge=0, description="Restarts with a new seed after the repairs ran out.")
+
+
+class PathSettings(Settings):
+    catalogs: Path = Path("catalogs")
+    profiles: Path = Path("profiles")
+    prompts: Path = Path("prompts")
+    datasets: Path = Path("datasets")
+    cache: Path = Path("datasets/.cache/responses.sqlite")
+
+
+class RunConfig(Settings):
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="Dataset folder name under datasets/.")
+    seed: int = 20260101
+    profiles: list[str] | None = Field(None, description="Profile ids to use; None = every file in profiles/.")
+    users_per_profile: int = Field(3, ge=1)
+    rooms: list[Room] = Field(default_factory=lambda: list(ROOMS))
+    abstention_ratio: float = Field(0.4, ge=0.0, le=1.0, description="Share of UNPLACED objects kept (reduced40).")
+    generation: GenerationSettings = Field(default_factory=GenerationSettings)
+    llm: LLMSettings = Field(default_factory=LLMSettings)
+    paths: PathSettings = Field(default_factory=PathSettings)
+    root: Path = Field(Path("."), exclude=True, description="Project root; set by load_config.")
+
+    @field_validator("rooms")
+    @classmethod
+    def _unique_rooms(cls, rooms: list[str]) -> list[str]:
+        if len(rooms) != len(set(rooms)):
+            raise ValueError("a room is listed twice")
+        return rooms
+
+    def path(self, name: str) -> Path:
+        p = getattr(self.paths, name)
+        return p if p.is_absolute() else self.root / p
+
+    @property
+    def dataset_dir(self) -> Path:
+        return self.path("datasets") / self.name
+
+    @property
+    def reduced_variant(self) -> str:
+        return f"reduced{round(self.abstention_ratio * 100)}"
+
+    def canonical_json(self) -> str:
+        """What determines the data: the config without the machine-specific root and endpoint."""
+        data = self.model_dump(mode="json", exclude={"root"})
+        data["llm"].pop("base_urls", None)
+        data["llm"].pop("concurrency", None)
+        return json.dumps(data, sort_keys=True, separators=(",", ":"))
+
+    def config_hash(self) -> str:
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+
+
+def load_config(path: Path) -> RunConfig:
+    """Read and validate a preset; an error names the file and the field."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise InputError(path, None, "config file not found") from None
+    except yaml.YAMLError as exc:
+        raise InputError(path, None, f"malformed YAML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise InputError(path, None, "a config is a YAML mapping")
+    try:
+        config = RunConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise InputError(path, *format_validation_error(exc)) from None
+    root = path.resolve().parent.parent
+    return config.model_copy(update={"root": root, "llm": config.llm.with_environment()})

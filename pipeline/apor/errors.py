@@ -1,0 +1,28 @@
+"""Errors the CLI turns into one clear line and a non-zero exit."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import ValidationError
+
+
+class AporError(Exception):
+    """Any expected failure: bad input, an unreachable server, an invalid dataset."""
+
+
+class InputError(AporError):
+    """A bad input file: names the file and the field."""
+
+    def __init__(self, path: Path | str, field: str | None, message: str):
+        self.path, self.field, self.message = Path(path), field, message
+        where = f"{self.path}" + (f": field '{field}'" if field else "")
+        super().__init__(f"{where}: {message}")
+
+
+def format_validation_error(exc: ValidationError, prefix: str = "") -> tuple[str, str]:
+    """The first error of a pydantic ValidationError as (dotted field path, message)."""
+    first = exc.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    field = ".".join(p for p in (prefix, loc) if p) or None
+    return field or "(root)", first["msg"]

@@ -1,0 +1,297 @@
+"""Every record of the pipeline, in one place.
+
+Inputs (YAML in catalogs/ and profiles/) are validated by these models and their JSON Schemas
+are generated from them (`apor schemas`). Outputs (Parquet) are rows of these models.
+
+Identifiers (DESIGN.md, "Identifiers and determinism"):
+    object_id       coffee_mug            instance_id  coffee_mug, coffee_mug#2
+    furniture_id    bookshelf_b           surface_id   bookshelf_b.shelf_3  (or UNPLACED)
+    user_id         lowreach-2            env_id       lowreach-2-kitchen
+    arrangement_id  lowreach-2-kitchen-a0 scenario_id  lowreach-2-kitchen-a0-missing1
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+UNPLACED = "UNPLACED"
+
+Room = Literal["kitchen", "bathroom", "living_room", "bedroom", "office"]
+ROOMS: tuple[str, ...] = ("kitchen", "bathroom", "living_room", "bedroom", "office")
+Level = Literal["low", "mid", "high"]
+SurfaceKind = Literal[
+    "top", "open_shelf", "closed_shelf", "drawer", "door_shelf", "rack", "inside", "hook", "ledge", "seat", "floor"
+]
+ObjectSource = Literal["ithor", "curated", "llm"]
+Tercile = Literal["low", "mid", "high"]
+
+SLUG = r"^[a-z0-9]+(?:_[a-z0-9]+)*$"
+PROFILE_ID = r"^[a-z0-9]+(?:_[a-z0-9]+)*$"
+
+
+def slugify(name: str) -> str:
+    """`Coffee Mug` -> `coffee_mug`; the object_id of an object's unique name."""
+    return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+
+
+def canonical_object_id(instance_id: str) -> str:
+    """`coffee_mug#2` -> `coffee_mug`."""
+    return instance_id.split("#", 1)[0]
+
+
+class Record(BaseModel):
+    """Strict and immutable: unknown fields in an input file are errors, not silently dropped."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ---------------------------------------------------------------- catalogs (stage 1)
+
+
+class Surface(Record):
+    name: str = Field(pattern=SLUG, description="Neutral name, unique within the piece (shelf_3, top).")
+    kind: SurfaceKind
+    level: Level = Field(description="Height band: low (below knee), mid (waist to shoulder), high (above shoulder).")
+    enclosed: bool = Field(description="Behind a door or inside a drawer (not visible from the room).")
+
+
+class FurniturePiece(Record):
+    type: str = Field(pattern=SLUG, description="Furniture type (bookshelf).")
+    variant: str = Field(pattern=r"^[a-c]$", description="Variant letter of this type (a, b or c).")
+    description: str = Field(min_length=10, description="Neutral description, no functional bias.")
+    surfaces: list[Surface] = Field(min_length=1)
+
+    @property
+    def furniture_id(self) -> str:
+        return f"{self.type}_{self.variant}"
+
+    def surface_ids(self) -> list[str]:
+        return [f"{self.furniture_id}.{s.name}" for s in self.surfaces]
+
+    @model_validator(mode="after")
+    def _unique_surface_names(self) -> FurniturePiece:
+        names = [s.name for s in self.surfaces]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"duplicate surface name(s) {dupes} in {self.furniture_id}")
+        return self
+
+
+class FurnitureFile(Record):
+    furniture: list[FurniturePiece] = Field(min_length=1)
+
+
+class RoomRule(Record):
+    room: Room
+    allowed: list[str] = Field(min_length=1, description="Furniture types that may appear in this room.")
+    required: list[list[str]] = Field(
+        default_factory=list,
+        description="Groups of furniture types; every environment holds at least one type of each group.",
+    )
+    min_pieces: int = Field(3, ge=1)
+    max_pieces: int = Field(6, ge=1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RoomRule:
+        if self.min_pieces > self.max_pieces:
+            raise ValueError(f"min_pieces {self.min_pieces} > max_pieces {self.max_pieces}")
+        for group in self.required:
+            outside = sorted(set(group) - set(self.allowed))
+            if outside:
+                raise ValueError(f"required types {outside} are not in allowed")
+        if len(self.required) > self.max_pieces:
+            raise ValueError("more required groups than max_pieces")
+        return self
+
+
+class RoomsFile(Record):
+    rooms: list[RoomRule] = Field(min_length=1)
+
+
+class CatalogObject(Record):
+    name: str = Field(min_length=2, description="Unique human-readable name; its slug is the object_id.")
+    category: str = Field(pattern=SLUG, description="Taxonomic category (kitchenware, produce, stationery, ...).")
+    color: str = Field(min_length=2)
+    rooms: list[Room] = Field(description="Room hints: rooms where this object is commonly found.")
+    profiles: list[str] = Field(default_factory=list, description="Profiles this object was added to serve.")
+    source: ObjectSource
+    ithor_type: str | None = Field(None, description="AI2-THOR object type, for source ithor.")
+    provenance: str | None = Field(None, description="How an llm-sourced object was obtained (model, prompt hash).")
+
+    @property
+    def object_id(self) -> str:
+        return slugify(self.name)
+
+    @model_validator(mode="after")
+    def _source_fields(self) -> CatalogObject:
+        if self.source == "ithor" and not self.ithor_type:
+            raise ValueError("an ithor object needs ithor_type")
+        if not slugify(self.name):
+            raise ValueError(f"name {self.name!r} has no letters or digits")
+        return self
+
+
+class ObjectsFile(Record):
+    objects: list[CatalogObject] = Field(min_length=1)
+
+
+# ---------------------------------------------------------------- profiles and users (stage 2)
+
+
+class RatioRange(Record):
+    min: float = Field(0.0, ge=0.0, le=1.0)
+    max: float = Field(1.0, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> RatioRange:
+        if self.min > self.max:
+            raise ValueError(f"min {self.min} > max {self.max}")
+        return self
+
+
+class ProfileConstraints(Record):
+    """Machine-checkable soft constraints, checked on every generated arrangement."""
+
+    forbidden_levels: list[Level] = Field(default_factory=list, description="Surface levels this user never uses.")
+    forbidden_enclosed: bool = Field(False, description="Never puts things behind doors or in drawers.")
+    unplaced_ratio: RatioRange | None = Field(None, description="Allowed fraction of objects left UNPLACED.")
+
+
+class Persona(Record):
+    name: str = Field(min_length=2)
+    description: str = Field(min_length=10)
+
+
+class Profile(Record):
+    id: str = Field(pattern=PROFILE_ID, description="Short id used in user ids (lowreach).")
+    name: str = Field(min_length=2)
+    summary: str = Field(min_length=10)
+    description: str = Field(min_length=20)
+    traits: list[str] = Field(min_length=1)
+    principles: list[str] = Field(min_length=1, description="Organising principles.")
+    abstention: str = Field(min_length=10, description="When this user leaves an object unplaced.")
+    constraints: ProfileConstraints = Field(default_factory=ProfileConstraints)
+    users: list[Persona] = Field(default_factory=list, description="Optional personas, one per synthetic user.")
+
+
+class User(Record):
+    user_id: str
+    profile_id: str
+    index: int = Field(ge=1)
+    persona_name: str | None = None
+    persona_description: str | None = None
+
+
+class Environment(Record):
+    env_id: str
+    user_id: str
+    profile_id: str
+    room: Room
+    furniture_ids: list[str]
+    surface_ids: list[str] = Field(description="Real surfaces of the environment, without UNPLACED.")
+    complexity: float = Field(ge=0.0, le=1.0)
+    complexity_tercile: Tercile
+
+
+# ---------------------------------------------------------------- arrangements (stage 3)
+
+
+class ObjectInstance(Record):
+    instance_id: str
+    object_id: str
+
+
+class Placement(Record):
+    instance_id: str
+    object_id: str
+    surface_id: str
+
+
+class Provenance(Record):
+    model: str
+    dialect: str
+    request_hash: str = Field(description="sha256 of the canonical request that produced the kept answer.")
+    attempts: int = Field(ge=1)
+    flags: list[str] = Field(default_factory=list, description="Soft-constraint misses kept after retries.")
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    latency_s: float = 0.0
+    cached: bool = False
+
+
+class Arrangement(Record):
+    arrangement_id: str
+    env_id: str
+    user_id: str
+    profile_id: str
+    room: Room
+    index: int = Field(ge=0)
+    placements: list[Placement]
+    provenance: Provenance
+
+    @property
+    def n_objects(self) -> int:
+        return len(self.placements)
+
+    @property
+    def n_unplaced(self) -> int:
+        return sum(p.surface_id == UNPLACED for p in self.placements)
+
+    @field_validator("placements")
+    @classmethod
+    def _unique_instances(cls, placements: list[Placement]) -> list[Placement]:
+        ids = [p.instance_id for p in placements]
+        if len(ids) != len(set(ids)):
+            raise ValueError("an instance is placed twice")
+        return placements
+
+
+class GenerationFailure(Record):
+    arrangement_id: str
+    env_id: str
+    user_id: str
+    profile_id: str
+    room: Room
+    index: int
+    attempts: int
+    reasons: list[str] = Field(description="One reason per failed attempt, in order.")
+
+
+# ---------------------------------------------------------------- scenarios (stage 5)
+
+
+class ActionableObject(Record):
+    instance_id: str
+    object_id: str
+
+
+class InjectedError(Record):
+    instance_id: str
+    object_id: str
+    true_surface_id: str
+    shown_surface_id: str
+
+
+class Scenario(Record):
+    scenario_id: str
+    variant: str
+    mode: str
+    k: int | None
+    n_errors: int
+    user_id: str
+    profile_id: str
+    env_id: str
+    room: Room
+    complexity: float
+    complexity_tercile: Tercile
+    target_arrangement_id: str
+    surfaces: list[str] = Field(description="S+: the environment's surfaces and UNPLACED.")
+    history_ids: list[str]
+    history: list[list[Placement]]
+    partial: list[Placement] = Field(description="What lies on real surfaces, injected errors included.")
+    actionable: list[ActionableObject]
+    goal: list[Placement]
+    injected_errors: list[InjectedError]
