@@ -15,7 +15,7 @@ from __future__ import annotations
 import re
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, computed_field, field_validator, model_validator
 
 UNPLACED = "UNPLACED"
 
@@ -218,8 +218,8 @@ class Provenance(Record):
     flags: list[str] = Field(default_factory=list, description="Soft-constraint misses kept after retries.")
     prompt_tokens: int = 0
     completion_tokens: int = 0
-    latency_s: float = 0.0
-    cached: bool = False
+    # Wall-clock latency is not here on purpose: it differs between runs, and a rerun or a resumed
+    # run must reproduce every data file byte for byte. Timing goes to logs/ (see stages/generate.py).
 
 
 class Arrangement(Record):
@@ -232,10 +232,12 @@ class Arrangement(Record):
     placements: list[Placement]
     provenance: Provenance
 
+    @computed_field
     @property
     def n_objects(self) -> int:
         return len(self.placements)
 
+    @computed_field
     @property
     def n_unplaced(self) -> int:
         return sum(p.surface_id == UNPLACED for p in self.placements)

@@ -1,0 +1,104 @@
+"""I/O at the edges: Arrow schemas derived from the records, atomic Parquet/JSON/text writes.
+
+Every file is written under a temporary name in the same folder and renamed into place, so a
+reader never sees half a file and a failed run leaves the previous file intact.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import types
+import typing
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+from pydantic import BaseModel
+
+_SCALARS: dict[type, pa.DataType] = {str: pa.string(), int: pa.int64(), float: pa.float64(), bool: pa.bool_()}
+
+
+def arrow_type(annotation: object) -> tuple[pa.DataType, bool]:
+    """The Arrow type of a field annotation, and whether it is nullable."""
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        inner, _ = arrow_type(args[0])
+        return inner, True
+    if origin is typing.Literal:
+        return pa.string(), False
+    if origin is list:
+        inner, _ = arrow_type(typing.get_args(annotation)[0])
+        return pa.list_(inner), False
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return pa.struct(arrow_fields(annotation)), False
+    if annotation in _SCALARS:
+        return _SCALARS[annotation], False
+    if isinstance(annotation, type) and issubclass(annotation, os.PathLike):
+        return pa.string(), False
+    raise TypeError(f"no Arrow type for {annotation!r}")
+
+
+def arrow_fields(model: type[BaseModel]) -> list[pa.Field]:
+    hints = typing.get_type_hints(model)
+    fields = []
+    for name in model.model_fields:
+        dtype, nullable = arrow_type(hints[name])
+        fields.append(pa.field(name, dtype, nullable=nullable))
+    for name, info in model.model_computed_fields.items():
+        dtype, nullable = arrow_type(info.return_type)
+        fields.append(pa.field(name, dtype, nullable=nullable))
+    return fields
+
+
+def arrow_schema(model: type[BaseModel]) -> pa.Schema:
+    """One Arrow schema per record type, so the Parquet layout follows models.py."""
+    return pa.schema(arrow_fields(model))
+
+
+def records_table(records: Iterable[BaseModel], model: type[BaseModel]) -> pa.Table:
+    rows = [r.model_dump(mode="python") for r in records]
+    return pa.Table.from_pylist(rows, schema=arrow_schema(model))
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside `path`; rename it into place only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_parquet(table: pa.Table, path: Path) -> None:
+    """Deterministic Parquet: same table => same bytes (no timestamps, fixed compression)."""
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd", write_statistics=True, store_schema=True)
+
+
+def write_text(text: str, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_json(data: object, path: Path) -> None:
+    write_text(json.dumps(data, indent=2, sort_keys=True, ensure_ascii=False) + "\n", path)
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
