@@ -54,7 +54,7 @@ class Record(BaseModel):
 class Surface(Record):
     name: str = Field(pattern=SLUG, description="Neutral name, unique within the piece (shelf_3, top).")
     kind: SurfaceKind
-    level: Level = Field(description="Height band: low (below knee), mid (waist to shoulder), high (above shoulder).")
+    level: Level = Field(description="Height band: low (below about 0.6 m), mid (0.6 to 1.5 m), high (above 1.5 m, needs reaching up).")
     enclosed: bool = Field(description="Behind a door or inside a drawer (not visible from the room).")
 
 

@@ -1,0 +1,3 @@
+from apor.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""Checks: arrangement answers (arrangement.py) and dataset invariants (dataset.py)."""
