@@ -1,0 +1,50 @@
+"""The live progress bar of long LLM jobs: done/total, cache hits, retries, failures, tokens/s, ETA."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from typing import Iterator
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+
+@contextmanager
+def progress_bar(description: str, total: int, stats: Callable[[], dict], enabled: bool = True) -> Iterator[Callable[[bool], None]]:
+    """Yields `advance(failed)`; `stats()` returns the client's counters (cache_hits, retries,
+    completion_tokens, busy_s) shown beside the bar. Disabled (no output) when not enabled."""
+    console = Console(stderr=True)
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+        disable=not enabled,
+        refresh_per_second=4,
+    )
+    start = time.monotonic()
+    failures = 0
+
+    def info() -> str:
+        s = stats()
+        elapsed = max(time.monotonic() - start, 1e-9)
+        return (
+            f"cache {s.get('cache_hits', 0)} · retries {s.get('retries', 0)} · failed {failures} · "
+            f"{s.get('completion_tokens', 0) / elapsed:.1f} tok/s"
+        )
+
+    with progress:
+        task = progress.add_task(description, total=total, info=info())
+
+        def advance(failed: bool = False) -> None:
+            nonlocal failures
+            failures += failed
+            progress.update(task, advance=1, info=info())
+
+        yield advance
