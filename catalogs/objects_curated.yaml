@@ -1,0 +1,554 @@
+# Curated objects (519): added beside the 62 iTHOR types to cover the ten profiles' needs.
+# One object per line, grouped by category; profiles = the profiles each object was added to serve.
+objects:
+  # kitchenware: preparation, coffee and tea ritual, baking tools
+  - {name: french press, category: kitchenware, color: silver, rooms: [kitchen], profiles: [taxonomic, thematic, frequency], source: curated}
+  - {name: coffee grinder, category: kitchenware, color: matte black, rooms: [kitchen], profiles: [thematic, frequency, lowreach], source: curated}
+  - {name: moka pot, category: kitchenware, color: silver, rooms: [kitchen], profiles: [thematic, taxonomic], source: curated}
+  - {name: pour over dripper, category: kitchenware, color: white, rooms: [kitchen], profiles: [thematic, efficient], source: curated}
+  - {name: milk frother, category: kitchenware, color: chrome, rooms: [kitchen], profiles: [thematic, efficient], source: curated}
+  - {name: cutting board, category: kitchenware, color: natural wood, rooms: [kitchen], profiles: [taxonomic, frequency, lowreach, room], source: curated}
+  - {name: rolling pin, category: kitchenware, color: beech wood, rooms: [kitchen], profiles: [thematic, taxonomic], source: curated}
+  - {name: whisk, category: kitchenware, color: stainless steel, rooms: [kitchen], profiles: [thematic, frequency], source: curated}
+  - {name: measuring cups, category: kitchenware, color: pastel rainbow, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: nested mixing bowls, category: kitchenware, color: multicolor, rooms: [kitchen], profiles: [thematic, ladybug, lowreach], source: curated}
+  - {name: kitchen scale, category: kitchenware, color: white, rooms: [kitchen], profiles: [efficient, thematic, room], source: curated}
+  - {name: colander, category: kitchenware, color: red, rooms: [kitchen], profiles: [taxonomic, lowreach], source: curated}
+  - {name: ice cream scoop, category: kitchenware, color: pink, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: cookie cutters, category: kitchenware, color: rainbow, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: oven mitt, category: kitchenware, color: red gingham, rooms: [kitchen], profiles: [ladybug, frequency, room], source: curated}
+  - {name: apron, category: kitchenware, color: blue and white striped, rooms: [kitchen], profiles: [ladybug, room], source: curated}
+  - {name: food storage containers, category: kitchenware, color: clear, rooms: [kitchen], profiles: [lowreach, efficient], source: curated}
+  - {name: bread bin, category: kitchenware, color: cream, rooms: [kitchen], profiles: [room, lowreach], source: curated}
+  - {name: spice rack, category: kitchenware, color: bamboo, rooms: [kitchen], profiles: [efficient, taxonomic, room], source: curated}
+  - {name: egg timer, category: kitchenware, color: yellow, rooms: [kitchen], profiles: [thematic], source: curated}
+  - {name: mortar and pestle, category: kitchenware, color: grey granite, rooms: [kitchen], profiles: [lowreach, taxonomic], source: curated}
+  - {name: kids lunch box, category: kitchenware, color: dinosaur print, rooms: [kitchen], profiles: [efficient, ladybug, frequency, exclusionist], source: curated}
+  - {name: cocktail shaker, category: kitchenware, color: copper, rooms: [kitchen, living_room], profiles: [thematic, highreach], source: curated}
+  - {name: corkscrew, category: kitchenware, color: silver, rooms: [kitchen, living_room], profiles: [taxonomic, frequency], source: curated}
+  - {name: popsicle molds, category: kitchenware, color: rainbow, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: dish rack, category: kitchenware, color: white, rooms: [kitchen], profiles: [room, lowreach], source: curated}
+  # cutlery: serving and specialty utensils
+  - {name: chopsticks, category: cutlery, color: lacquered red, rooms: [kitchen], profiles: [taxonomic, ladybug], source: curated}
+  - {name: cake server, category: cutlery, color: silver, rooms: [kitchen], profiles: [thematic, highreach], source: curated}
+  - {name: sugar tongs, category: cutlery, color: silver, rooms: [kitchen], profiles: [thematic, cluttercore], source: curated}
+  - {name: lobster cracker, category: cutlery, color: silver, rooms: [kitchen], profiles: [frequency, highreach], source: curated}
+  - {name: silver cutlery canteen, category: cutlery, color: mahogany, rooms: [kitchen, living_room], profiles: [highreach, frequency], source: curated}
+  - {name: camping spork, category: cutlery, color: orange titanium, rooms: [kitchen], profiles: [thematic, efficient], source: curated}
+  # cookware: pots, bakeware and oven dishes
+  - {name: wok, category: cookware, color: black carbon steel, rooms: [kitchen], profiles: [taxonomic, lowreach], source: curated}
+  - {name: dutch oven, category: cookware, color: orange enamel, rooms: [kitchen], profiles: [lowreach, taxonomic], source: curated}
+  - {name: pressure cooker, category: cookware, color: stainless steel, rooms: [kitchen], profiles: [lowreach, highreach], source: curated}
+  - {name: roasting tray, category: cookware, color: dark grey, rooms: [kitchen], profiles: [frequency, lowreach], source: curated}
+  - {name: casserole dish, category: cookware, color: turquoise, rooms: [kitchen], profiles: [lowreach, ladybug], source: curated}
+  - {name: baking sheet, category: cookware, color: aluminum grey, rooms: [kitchen], profiles: [thematic, lowreach], source: curated}
+  - {name: muffin tin, category: cookware, color: silver, rooms: [kitchen], profiles: [thematic], source: curated}
+  - {name: fondue set, category: cookware, color: red, rooms: [kitchen], profiles: [frequency, highreach, thematic], source: curated}
+  - {name: tagine, category: cookware, color: terracotta, rooms: [kitchen], profiles: [highreach, ladybug], source: curated}
+  # appliances: small electric appliances
+  - {name: toaster, category: appliances, color: retro mint, rooms: [kitchen], profiles: [frequency, room, thematic], source: curated}
+  - {name: blender, category: appliances, color: red, rooms: [kitchen], profiles: [lowreach], source: curated}
+  - {name: stand mixer, category: appliances, color: pastel blue, rooms: [kitchen], profiles: [lowreach, thematic], source: curated}
+  - {name: waffle maker, category: appliances, color: black, rooms: [kitchen], profiles: [frequency, highreach], source: curated}
+  - {name: slow cooker, category: appliances, color: cream, rooms: [kitchen], profiles: [lowreach, frequency], source: curated}
+  - {name: espresso machine, category: appliances, color: stainless steel, rooms: [kitchen], profiles: [thematic, lowreach, frequency], source: curated}
+  - {name: popcorn machine, category: appliances, color: red and white striped, rooms: [kitchen, living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: pasta maker, category: appliances, color: chrome, rooms: [kitchen], profiles: [thematic, highreach], source: curated}
+  - {name: hair dryer, category: appliances, color: pink, rooms: [bathroom, bedroom], profiles: [frequency, room, efficient], source: curated}
+  - {name: beard trimmer, category: appliances, color: grey, rooms: [bathroom], profiles: [frequency, efficient], source: curated}
+  - {name: handheld vacuum, category: appliances, color: grey and purple, rooms: [living_room, kitchen], profiles: [efficient, lowreach], source: curated}
+  # drinkware: glasses, flasks and bar glassware
+  - {name: wine glass, category: drinkware, color: clear, rooms: [kitchen, living_room], profiles: [highreach, taxonomic], source: curated}
+  - {name: champagne flute, category: drinkware, color: clear crystal, rooms: [kitchen, living_room], profiles: [highreach, frequency], source: curated}
+  - {name: shot glass, category: drinkware, color: clear souvenir print, rooms: [kitchen, living_room], profiles: [cluttercore, exclusionist], source: curated}
+  - {name: thermos flask, category: drinkware, color: army green, rooms: [kitchen, office], profiles: [efficient, thematic], source: curated}
+  - {name: insulated water bottle, category: drinkware, color: teal, rooms: [kitchen, office], profiles: [efficient, frequency], source: curated}
+  - {name: toddler sippy cup, category: drinkware, color: pink, rooms: [kitchen], profiles: [lowreach, exclusionist], source: curated}
+  - {name: tiki glass, category: drinkware, color: tropical multicolor, rooms: [kitchen, living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: espresso cup set, category: drinkware, color: black and white, rooms: [kitchen], profiles: [thematic, frequency], source: curated}
+  - {name: hip flask, category: drinkware, color: pewter, rooms: [living_room, bedroom], profiles: [highreach, exclusionist], source: curated}
+  - {name: crystal decanter, category: drinkware, color: cut crystal, rooms: [living_room], profiles: [highreach, cluttercore], source: curated}
+  # tableware: serving and table pieces
+  - {name: teapot, category: tableware, color: floral, rooms: [kitchen, living_room], profiles: [thematic, ladybug, taxonomic], source: curated}
+  - {name: cake stand, category: tableware, color: mint green, rooms: [kitchen, living_room], profiles: [thematic, cluttercore, highreach], source: curated}
+  - {name: serving platter, category: tableware, color: blue willow pattern, rooms: [kitchen, living_room], profiles: [highreach, ladybug], source: curated}
+  - {name: gravy boat, category: tableware, color: white porcelain, rooms: [kitchen], profiles: [highreach, frequency], source: curated}
+  - {name: cheese board, category: tableware, color: slate grey, rooms: [kitchen, living_room], profiles: [thematic], source: curated}
+  - {name: egg cups, category: tableware, color: yellow polka-dot, rooms: [kitchen], profiles: [ladybug, cluttercore], source: curated}
+  - {name: china tea set, category: tableware, color: rose floral, rooms: [living_room, kitchen], profiles: [highreach, cluttercore, ladybug], source: curated}
+  # beverages: drinks, tea and coffee
+  - {name: box of tea bags, category: beverages, color: green, rooms: [kitchen], profiles: [thematic, frequency], source: curated}
+  - {name: bag of coffee beans, category: beverages, color: brown, rooms: [kitchen], profiles: [thematic, frequency], source: curated}
+  - {name: pack of bottled water, category: beverages, color: clear, rooms: [kitchen], profiles: [lowreach], source: curated}
+  - {name: soda can, category: beverages, color: red, rooms: [kitchen, living_room], profiles: [exclusionist], source: curated}
+  - {name: energy drink can, category: beverages, color: neon green, rooms: [office, bedroom], profiles: [exclusionist], source: curated}
+  # food: pantry staples, treats and snacks
+  - {name: breakfast cereal box, category: food, color: yellow, rooms: [kitchen], profiles: [frequency, room], source: curated}
+  - {name: bag of rice, category: food, color: white, rooms: [kitchen], profiles: [lowreach, taxonomic], source: curated}
+  - {name: bag of flour, category: food, color: white, rooms: [kitchen], profiles: [thematic, lowreach], source: curated}
+  - {name: can of beans, category: food, color: red label, rooms: [kitchen], profiles: [taxonomic, lowreach], source: curated}
+  - {name: jar of honey, category: food, color: golden, rooms: [kitchen], profiles: [thematic, frequency], source: curated}
+  - {name: tartan shortbread tin, category: food, color: red tartan, rooms: [kitchen, living_room], profiles: [ladybug, cluttercore], source: curated}
+  - {name: instant noodles, category: food, color: orange, rooms: [kitchen, office], profiles: [frequency, exclusionist], source: curated}
+  - {name: rainbow sprinkles, category: food, color: rainbow, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: protein powder tub, category: food, color: black, rooms: [kitchen], profiles: [lowreach, efficient], source: curated}
+  - {name: marshmallows, category: food, color: pink and white, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: candy canes, category: food, color: red and white striped, rooms: [living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: chewing gum, category: food, color: mint green, rooms: [office, bedroom], profiles: [exclusionist], source: curated}
+  - {name: baby formula tin, category: food, color: white, rooms: [kitchen], profiles: [highreach], source: curated}
+  - {name: christmas pudding, category: food, color: dark brown, rooms: [kitchen], profiles: [thematic, highreach], source: curated}
+  # produce: fresh fruit and vegetables
+  - {name: banana, category: produce, color: yellow, rooms: [kitchen], profiles: [taxonomic, frequency], source: curated}
+  - {name: orange, category: produce, color: orange, rooms: [kitchen], profiles: [taxonomic, ladybug], source: curated}
+  - {name: lemon, category: produce, color: yellow, rooms: [kitchen], profiles: [taxonomic, ladybug], source: curated}
+  - {name: onion, category: produce, color: golden brown, rooms: [kitchen], profiles: [taxonomic, lowreach], source: curated}
+  - {name: carrot bunch, category: produce, color: orange, rooms: [kitchen], profiles: [taxonomic], source: curated}
+  - {name: red bell pepper, category: produce, color: red, rooms: [kitchen], profiles: [ladybug, taxonomic], source: curated}
+  - {name: pineapple, category: produce, color: yellow and green, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: watermelon, category: produce, color: green striped, rooms: [kitchen], profiles: [lowreach, thematic, ladybug], source: curated}
+  - {name: strawberry punnet, category: produce, color: red, rooms: [kitchen], profiles: [ladybug], source: curated}
+  - {name: coconut, category: produce, color: brown, rooms: [kitchen], profiles: [thematic, exclusionist], source: curated}
+  - {name: pumpkin, category: produce, color: orange, rooms: [kitchen, living_room], profiles: [thematic, lowreach], source: curated}
+  - {name: pomegranate, category: produce, color: deep red, rooms: [kitchen], profiles: [ladybug], source: curated}
+  # spices_and_condiments: sauces, oils, spices and flavourings
+  - {name: ketchup, category: spices_and_condiments, color: red, rooms: [kitchen], profiles: [taxonomic, frequency], source: curated}
+  - {name: mustard, category: spices_and_condiments, color: yellow, rooms: [kitchen], profiles: [taxonomic, ladybug], source: curated}
+  - {name: hot sauce, category: spices_and_condiments, color: red, rooms: [kitchen], profiles: [ladybug], source: curated}
+  - {name: olive oil, category: spices_and_condiments, color: green, rooms: [kitchen], profiles: [taxonomic, frequency, lowreach], source: curated}
+  - {name: maple syrup, category: spices_and_condiments, color: amber, rooms: [kitchen], profiles: [thematic], source: curated}
+  - {name: cinnamon sticks, category: spices_and_condiments, color: brown, rooms: [kitchen], profiles: [thematic], source: curated}
+  - {name: vanilla extract, category: spices_and_condiments, color: brown, rooms: [kitchen], profiles: [thematic], source: curated}
+  - {name: saffron, category: spices_and_condiments, color: red, rooms: [kitchen], profiles: [highreach], source: curated}
+  - {name: food coloring set, category: spices_and_condiments, color: rainbow, rooms: [kitchen], profiles: [thematic, ladybug, highreach], source: curated}
+  - {name: sauce sachets, category: spices_and_condiments, color: mixed colors, rooms: [kitchen], profiles: [exclusionist], source: curated}
+  # stationery: paper, writing, correspondence and household paperwork
+  - {name: spiral notebook, category: stationery, color: blue, rooms: [office, bedroom], profiles: [taxonomic, efficient, frequency], source: curated}
+  - {name: sticky notes, category: stationery, color: neon yellow, rooms: [office], profiles: [efficient, frequency, ladybug], source: curated}
+  - {name: highlighters, category: stationery, color: neon multicolor, rooms: [office], profiles: [efficient, ladybug], source: curated}
+  - {name: pencil sharpener, category: stationery, color: silver, rooms: [office], profiles: [taxonomic], source: curated}
+  - {name: ruler, category: stationery, color: clear, rooms: [office], profiles: [taxonomic], source: curated}
+  - {name: envelopes, category: stationery, color: white, rooms: [office], profiles: [taxonomic], source: curated}
+  - {name: postage stamps, category: stationery, color: multicolor, rooms: [office], profiles: [efficient, highreach], source: curated}
+  - {name: greeting cards, category: stationery, color: floral, rooms: [office, living_room], profiles: [cluttercore], source: curated}
+  - {name: leather journal, category: stationery, color: tan leather, rooms: [bedroom, office], profiles: [cluttercore, frequency], source: curated}
+  - {name: weekly planner, category: stationery, color: coral, rooms: [office, bedroom], profiles: [efficient, frequency], source: curated}
+  - {name: address book, category: stationery, color: burgundy, rooms: [office], profiles: [frequency, highreach], source: curated}
+  - {name: wax seal kit, category: stationery, color: red wax, rooms: [office], profiles: [thematic, highreach], source: curated}
+  - {name: vintage postcards, category: stationery, color: sepia, rooms: [office, living_room], profiles: [cluttercore, thematic], source: curated}
+  - {name: pencil case, category: stationery, color: red tartan, rooms: [office], profiles: [ladybug], source: curated}
+  - {name: graph paper pad, category: stationery, color: green grid, rooms: [office], profiles: [thematic], source: curated}
+  - {name: desk calendar, category: stationery, color: black and white, rooms: [office], profiles: [efficient, room], source: curated}
+  - {name: takeaway menu, category: stationery, color: red, rooms: [kitchen], profiles: [exclusionist], source: curated}
+  - {name: junk mail, category: stationery, color: mixed, rooms: [living_room, kitchen], profiles: [exclusionist], source: curated}
+  - {name: old receipts, category: stationery, color: white, rooms: [bedroom, office], profiles: [exclusionist], source: curated}
+  - {name: tax documents folder, category: stationery, color: green, rooms: [office], profiles: [highreach], source: curated}
+  - {name: birth certificates folder, category: stationery, color: blue, rooms: [office], profiles: [highreach], source: curated}
+  - {name: lottery ticket, category: stationery, color: multicolor, rooms: [living_room], profiles: [exclusionist], source: curated}
+  - {name: concert ticket stub, category: stationery, color: black and gold, rooms: [bedroom], profiles: [cluttercore], source: curated}
+  - {name: child drawing, category: stationery, color: crayon colors, rooms: [kitchen], profiles: [cluttercore], source: curated}
+  - {name: bundle of love letters, category: stationery, color: faded pink, rooms: [bedroom], profiles: [cluttercore, highreach], source: curated}
+  - {name: shopping list, category: stationery, color: yellow, rooms: [kitchen], profiles: [efficient, frequency], source: curated}
+  # office_supplies: desk tools and filing
+  - {name: stapler, category: office_supplies, color: black, rooms: [office], profiles: [taxonomic, efficient, room], source: curated}
+  - {name: hole punch, category: office_supplies, color: grey, rooms: [office], profiles: [lowreach, taxonomic], source: curated}
+  - {name: tape dispenser, category: office_supplies, color: red, rooms: [office], profiles: [efficient], source: curated}
+  - {name: office scissors, category: office_supplies, color: orange, rooms: [office, kitchen], profiles: [taxonomic, efficient], source: curated}
+  - {name: letter tray, category: office_supplies, color: mesh black, rooms: [office], profiles: [efficient, room], source: curated}
+  - {name: file folders, category: office_supplies, color: manila, rooms: [office], profiles: [taxonomic, room], source: curated}
+  - {name: ring binder, category: office_supplies, color: blue, rooms: [office], profiles: [taxonomic, lowreach], source: curated}
+  - {name: desk organizer, category: office_supplies, color: white, rooms: [office], profiles: [efficient, room], source: curated}
+  - {name: label maker, category: office_supplies, color: grey, rooms: [office], profiles: [efficient], source: curated}
+  - {name: whiteboard markers, category: office_supplies, color: multicolor, rooms: [office], profiles: [efficient, room], source: curated}
+  - {name: ream of printer paper, category: office_supplies, color: white, rooms: [office], profiles: [lowreach, efficient, room], source: curated}
+  - {name: printer ink cartridges, category: office_supplies, color: black and cyan, rooms: [office], profiles: [highreach], source: curated}
+  - {name: magnifying glass, category: office_supplies, color: brass, rooms: [office, living_room], profiles: [thematic, highreach], source: curated}
+  - {name: letter opener, category: office_supplies, color: silver, rooms: [office], profiles: [highreach], source: curated}
+  - {name: lanyard badge, category: office_supplies, color: navy blue, rooms: [office], profiles: [efficient], source: curated}
+  - {name: laptop stand, category: office_supplies, color: aluminum, rooms: [office], profiles: [efficient, room], source: curated}
+  - {name: document wallet, category: office_supplies, color: leopard print, rooms: [office], profiles: [ladybug], source: curated}
+  - {name: rubber band ball, category: office_supplies, color: multicolor, rooms: [office], profiles: [exclusionist, cluttercore], source: curated}
+  # electronics: devices, chargers and cables
+  - {name: phone charger, category: electronics, color: white, rooms: [bedroom, office], profiles: [efficient, frequency, lowreach], source: curated}
+  - {name: power bank, category: electronics, color: black, rooms: [office, bedroom], profiles: [efficient], source: curated}
+  - {name: wireless earbuds, category: electronics, color: white, rooms: [bedroom, office], profiles: [efficient, frequency], source: curated}
+  - {name: over-ear headphones, category: electronics, color: black, rooms: [office, bedroom], profiles: [thematic, taxonomic], source: curated}
+  - {name: bluetooth speaker, category: electronics, color: teal, rooms: [living_room, bathroom], profiles: [thematic], source: curated}
+  - {name: instant camera, category: electronics, color: sky blue, rooms: [living_room, bedroom], profiles: [thematic, ladybug], source: curated}
+  - {name: film camera, category: electronics, color: black and silver, rooms: [living_room, office], profiles: [thematic, highreach], source: curated}
+  - {name: game controller, category: electronics, color: black, rooms: [living_room], profiles: [room, lowreach], source: curated}
+  - {name: handheld game console, category: electronics, color: red, rooms: [living_room, bedroom], profiles: [exclusionist], source: curated}
+  - {name: extension cord, category: electronics, color: white, rooms: [living_room, office], profiles: [lowreach, taxonomic, exclusionist], source: curated}
+  - {name: usb c cable, category: electronics, color: white, rooms: [office, bedroom], profiles: [efficient], source: curated}
+  - {name: wireless mouse, category: electronics, color: grey, rooms: [office], profiles: [efficient, room], source: curated}
+  - {name: usb flash drive, category: electronics, color: blue, rooms: [office], profiles: [efficient], source: curated}
+  - {name: transistor radio, category: electronics, color: retro red, rooms: [kitchen, living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: record player, category: electronics, color: walnut, rooms: [living_room], profiles: [thematic, lowreach, room], source: curated}
+  - {name: walkie-talkies, category: electronics, color: yellow, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: used batteries, category: electronics, color: mixed, rooms: [kitchen, living_room], profiles: [exclusionist], source: curated}
+  - {name: graphing calculator, category: electronics, color: black, rooms: [office], profiles: [thematic, taxonomic], source: curated}
+  - {name: desk lamp, category: electronics, color: brass, rooms: [office], profiles: [efficient, room], source: curated}
+  - {name: night light, category: electronics, color: star print, rooms: [bedroom], profiles: [ladybug, room], source: curated}
+  - {name: wireless charging pad, category: electronics, color: black, rooms: [bedroom, office], profiles: [efficient], source: curated}
+  - {name: tangled cables, category: electronics, color: black, rooms: [living_room, office], profiles: [exclusionist], source: curated}
+  - {name: old flip phone, category: electronics, color: silver, rooms: [bedroom], profiles: [exclusionist, cluttercore], source: curated}
+  - {name: rotary telephone, category: electronics, color: retro green, rooms: [living_room], profiles: [thematic, cluttercore], source: curated}
+  # linen: bedding, table and bath textiles
+  - {name: tartan throw blanket, category: linen, color: red tartan, rooms: [living_room, bedroom], profiles: [ladybug, cluttercore, room], source: curated}
+  - {name: patchwork quilt, category: linen, color: patchwork, rooms: [bedroom], profiles: [cluttercore, ladybug, highreach], source: curated}
+  - {name: pillowcases, category: linen, color: floral, rooms: [bedroom], profiles: [ladybug, room], source: curated}
+  - {name: spare duvet, category: linen, color: white, rooms: [bedroom], profiles: [highreach, frequency], source: curated}
+  - {name: weighted blanket, category: linen, color: grey, rooms: [bedroom], profiles: [lowreach], source: curated}
+  - {name: guest bedding set, category: linen, color: striped, rooms: [bedroom], profiles: [highreach, frequency], source: curated}
+  - {name: tablecloth, category: linen, color: red gingham, rooms: [kitchen], profiles: [ladybug, room], source: curated}
+  - {name: placemats, category: linen, color: striped, rooms: [kitchen], profiles: [ladybug, room], source: curated}
+  - {name: cloth napkins, category: linen, color: tartan, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: table runner, category: linen, color: floral, rooms: [kitchen, living_room], profiles: [thematic], source: curated}
+  - {name: bath mat, category: linen, color: navy blue, rooms: [bathroom], profiles: [room], source: curated}
+  - {name: shower curtain, category: linen, color: polka-dot, rooms: [bathroom], profiles: [ladybug, room], source: curated}
+  - {name: lace doily, category: linen, color: white lace, rooms: [living_room], profiles: [cluttercore], source: curated}
+  - {name: picnic blanket, category: linen, color: red and white checkered, rooms: [living_room], profiles: [thematic, ladybug], source: curated}
+  # toiletries: personal hygiene and bath
+  - {name: toothbrush, category: toiletries, color: blue, rooms: [bathroom], profiles: [frequency, room, efficient], source: curated}
+  - {name: toothpaste, category: toiletries, color: white and red, rooms: [bathroom], profiles: [frequency, room], source: curated}
+  - {name: dental floss, category: toiletries, color: white, rooms: [bathroom], profiles: [frequency], source: curated}
+  - {name: mouthwash, category: toiletries, color: green, rooms: [bathroom], profiles: [frequency, taxonomic], source: curated}
+  - {name: shampoo, category: toiletries, color: blue, rooms: [bathroom], profiles: [frequency, taxonomic, room], source: curated}
+  - {name: conditioner, category: toiletries, color: lavender, rooms: [bathroom], profiles: [taxonomic], source: curated}
+  - {name: shower gel, category: toiletries, color: orange, rooms: [bathroom], profiles: [taxonomic, room], source: curated}
+  - {name: loofah, category: toiletries, color: natural, rooms: [bathroom], profiles: [thematic, room], source: curated}
+  - {name: bath bombs, category: toiletries, color: rainbow, rooms: [bathroom], profiles: [thematic, ladybug], source: curated}
+  - {name: bath salts, category: toiletries, color: lavender, rooms: [bathroom], profiles: [thematic], source: curated}
+  - {name: deodorant, category: toiletries, color: white, rooms: [bathroom, bedroom], profiles: [frequency], source: curated}
+  - {name: razor, category: toiletries, color: blue, rooms: [bathroom], profiles: [frequency, highreach], source: curated}
+  - {name: shaving cream, category: toiletries, color: white, rooms: [bathroom], profiles: [frequency], source: curated}
+  - {name: hairbrush, category: toiletries, color: pink, rooms: [bathroom, bedroom], profiles: [frequency, room], source: curated}
+  - {name: wide-tooth comb, category: toiletries, color: tortoiseshell, rooms: [bathroom], profiles: [ladybug], source: curated}
+  - {name: shower cap, category: toiletries, color: polka-dot, rooms: [bathroom], profiles: [ladybug], source: curated}
+  - {name: nail clippers, category: toiletries, color: silver, rooms: [bathroom, bedroom], profiles: [taxonomic], source: curated}
+  - {name: pumice stone, category: toiletries, color: grey, rooms: [bathroom], profiles: [thematic], source: curated}
+  - {name: hand cream, category: toiletries, color: pastel pink, rooms: [bathroom, bedroom], profiles: [frequency], source: curated}
+  - {name: sunscreen, category: toiletries, color: yellow, rooms: [bathroom], profiles: [thematic, lowreach], source: curated}
+  - {name: lip balm, category: toiletries, color: cherry red, rooms: [bedroom, bathroom], profiles: [frequency], source: curated}
+  - {name: contact lens case, category: toiletries, color: green, rooms: [bathroom], profiles: [efficient], source: curated}
+  - {name: retainer case, category: toiletries, color: purple, rooms: [bathroom, bedroom], profiles: [frequency], source: curated}
+  - {name: bubble bath, category: toiletries, color: pink, rooms: [bathroom], profiles: [thematic, room], source: curated}
+  - {name: toothbrush holder, category: toiletries, color: white ceramic, rooms: [bathroom], profiles: [room], source: curated}
+  - {name: soap dish, category: toiletries, color: sea green, rooms: [bathroom], profiles: [room], source: curated}
+  - {name: facial cleanser, category: toiletries, color: white, rooms: [bathroom], profiles: [frequency], source: curated}
+  - {name: box of tampons, category: toiletries, color: purple, rooms: [bathroom], profiles: [highreach], source: curated}
+  - {name: hand sanitizer, category: toiletries, color: clear, rooms: [office, kitchen], profiles: [efficient], source: curated}
+  # cosmetics: makeup and skincare
+  - {name: lipstick, category: cosmetics, color: crimson red, rooms: [bedroom, bathroom], profiles: [ladybug], source: curated}
+  - {name: mascara, category: cosmetics, color: black, rooms: [bathroom], profiles: [frequency], source: curated}
+  - {name: blush compact, category: cosmetics, color: pink, rooms: [bathroom, bedroom], profiles: [ladybug], source: curated}
+  - {name: eyeshadow palette, category: cosmetics, color: rainbow, rooms: [bathroom, bedroom], profiles: [ladybug], source: curated}
+  - {name: nail polish, category: cosmetics, color: coral, rooms: [bedroom, bathroom], profiles: [ladybug, highreach], source: curated}
+  - {name: nail polish remover, category: cosmetics, color: clear, rooms: [bathroom], profiles: [highreach], source: curated}
+  - {name: makeup brushes, category: cosmetics, color: rose gold, rooms: [bedroom, bathroom], profiles: [taxonomic], source: curated}
+  - {name: makeup bag, category: cosmetics, color: leopard print, rooms: [bedroom, bathroom], profiles: [ladybug], source: curated}
+  - {name: perfume bottle, category: cosmetics, color: amber glass, rooms: [bedroom, bathroom], profiles: [highreach, cluttercore], source: curated}
+  - {name: moisturizer, category: cosmetics, color: white, rooms: [bathroom], profiles: [frequency], source: curated}
+  - {name: face serum, category: cosmetics, color: amber, rooms: [bathroom], profiles: [thematic], source: curated}
+  - {name: clay face mask, category: cosmetics, color: green, rooms: [bathroom], profiles: [thematic], source: curated}
+  - {name: jade roller, category: cosmetics, color: green jade, rooms: [bathroom], profiles: [thematic], source: curated}
+  - {name: compact mirror, category: cosmetics, color: gold, rooms: [bedroom], profiles: [cluttercore], source: curated}
+  # medicine: first aid, medication and health devices
+  - {name: first aid kit, category: medicine, color: red, rooms: [bathroom, kitchen], profiles: [lowreach, efficient, frequency], source: curated}
+  - {name: adhesive bandages, category: medicine, color: beige, rooms: [bathroom], profiles: [frequency, taxonomic], source: curated}
+  - {name: box of painkillers, category: medicine, color: white and blue, rooms: [bathroom], profiles: [highreach, taxonomic], source: curated}
+  - {name: cough syrup, category: medicine, color: dark red, rooms: [bathroom, bedroom], profiles: [highreach], source: curated}
+  - {name: multivitamins, category: medicine, color: orange, rooms: [kitchen, bathroom], profiles: [frequency, efficient], source: curated}
+  - {name: weekly pill organizer, category: medicine, color: rainbow, rooms: [bedroom, bathroom], profiles: [frequency, efficient, ladybug], source: curated}
+  - {name: digital thermometer, category: medicine, color: white, rooms: [bathroom, bedroom], profiles: [taxonomic], source: curated}
+  - {name: prescription pills, category: medicine, color: amber, rooms: [bathroom, bedroom], profiles: [highreach], source: curated}
+  - {name: antiseptic cream, category: medicine, color: white, rooms: [bathroom], profiles: [taxonomic], source: curated}
+  - {name: eye drops, category: medicine, color: white, rooms: [bathroom, bedroom], profiles: [frequency], source: curated}
+  - {name: nasal spray, category: medicine, color: blue, rooms: [bathroom, bedroom], profiles: [taxonomic], source: curated}
+  - {name: gel ice pack, category: medicine, color: blue, rooms: [kitchen, bathroom], profiles: [lowreach], source: curated}
+  - {name: asthma inhaler, category: medicine, color: blue, rooms: [bedroom, office], profiles: [efficient, lowreach], source: curated}
+  - {name: blood pressure monitor, category: medicine, color: white, rooms: [bedroom], profiles: [lowreach], source: curated}
+  - {name: hot water bottle, category: medicine, color: knitted cable, rooms: [bedroom], profiles: [ladybug, cluttercore], source: curated}
+  - {name: sleeping pills, category: medicine, color: white, rooms: [bedroom], profiles: [highreach], source: curated}
+  - {name: insect repellent, category: medicine, color: green, rooms: [bathroom], profiles: [thematic], source: curated}
+  - {name: after-sun gel, category: medicine, color: aloe green, rooms: [bathroom], profiles: [thematic], source: curated}
+  # cleaning_supplies: chemicals, brushes and wipes
+  - {name: bleach, category: cleaning_supplies, color: white, rooms: [bathroom], profiles: [highreach, room], source: curated}
+  - {name: glass cleaner, category: cleaning_supplies, color: blue, rooms: [bathroom, kitchen], profiles: [highreach, taxonomic], source: curated}
+  - {name: all-purpose cleaner, category: cleaning_supplies, color: lemon yellow, rooms: [kitchen, bathroom], profiles: [highreach, taxonomic], source: curated}
+  - {name: drain unblocker, category: cleaning_supplies, color: black, rooms: [kitchen, bathroom], profiles: [highreach], source: curated}
+  - {name: oven cleaner, category: cleaning_supplies, color: orange, rooms: [kitchen], profiles: [highreach, frequency], source: curated}
+  - {name: toilet bowl cleaner, category: cleaning_supplies, color: blue, rooms: [bathroom], profiles: [highreach, room], source: curated}
+  - {name: toilet brush, category: cleaning_supplies, color: white, rooms: [bathroom], profiles: [room, lowreach], source: curated}
+  - {name: dishwashing liquid, category: cleaning_supplies, color: green, rooms: [kitchen], profiles: [frequency, room], source: curated}
+  - {name: dishwasher tablets, category: cleaning_supplies, color: blue and white, rooms: [kitchen], profiles: [highreach], source: curated}
+  - {name: rubber gloves, category: cleaning_supplies, color: yellow, rooms: [kitchen, bathroom], profiles: [taxonomic], source: curated}
+  - {name: feather duster, category: cleaning_supplies, color: rainbow, rooms: [living_room], profiles: [ladybug, cluttercore], source: curated}
+  - {name: dustpan and brush, category: cleaning_supplies, color: red, rooms: [kitchen, living_room], profiles: [lowreach], source: curated}
+  - {name: squeegee, category: cleaning_supplies, color: grey, rooms: [bathroom], profiles: [room], source: curated}
+  - {name: furniture polish, category: cleaning_supplies, color: brown, rooms: [living_room], profiles: [highreach], source: curated}
+  - {name: limescale remover, category: cleaning_supplies, color: purple, rooms: [bathroom], profiles: [highreach], source: curated}
+  - {name: roll of bin bags, category: cleaning_supplies, color: black, rooms: [kitchen], profiles: [efficient], source: curated}
+  - {name: silver polish, category: cleaning_supplies, color: pink, rooms: [living_room], profiles: [highreach, frequency], source: curated}
+  - {name: disinfectant wipes, category: cleaning_supplies, color: white and green, rooms: [kitchen, bathroom], profiles: [efficient], source: curated}
+  - {name: cleaning bucket, category: cleaning_supplies, color: blue, rooms: [kitchen, bathroom], profiles: [lowreach, exclusionist], source: curated}
+  # laundry: washing, drying and ironing
+  - {name: laundry detergent, category: laundry, color: orange, rooms: [bathroom], profiles: [lowreach], source: curated}
+  - {name: fabric softener, category: laundry, color: pastel blue, rooms: [bathroom], profiles: [lowreach], source: curated}
+  - {name: stain remover pen, category: laundry, color: white, rooms: [bedroom], profiles: [efficient], source: curated}
+  - {name: clothes pegs, category: laundry, color: multicolor, rooms: [bathroom], profiles: [ladybug], source: curated}
+  - {name: laundry basket, category: laundry, color: wicker, rooms: [bathroom, bedroom], profiles: [lowreach, room], source: curated}
+  - {name: steam iron, category: laundry, color: blue, rooms: [bedroom], profiles: [taxonomic, frequency], source: curated}
+  - {name: mesh laundry bag, category: laundry, color: white, rooms: [bathroom, bedroom], profiles: [taxonomic], source: curated}
+  - {name: velvet clothes hangers, category: laundry, color: black, rooms: [bedroom], profiles: [taxonomic, room], source: curated}
+  - {name: laundry pods, category: laundry, color: multicolor, rooms: [bathroom], profiles: [highreach], source: curated}
+  - {name: lint roller, category: laundry, color: red, rooms: [bedroom], profiles: [efficient], source: curated}
+  - {name: single odd sock, category: laundry, color: argyle, rooms: [living_room], profiles: [exclusionist], source: curated}
+  # decor: ornaments, keepsakes and knick-knacks
+  - {name: photo frame, category: decor, color: gold, rooms: [living_room, bedroom], profiles: [cluttercore, frequency, room], source: curated}
+  - {name: snow globe, category: decor, color: clear glass, rooms: [living_room, bedroom], profiles: [cluttercore, highreach], source: curated}
+  - {name: porcelain shepherdess figurine, category: decor, color: pastel, rooms: [living_room], profiles: [cluttercore, highreach], source: curated}
+  - {name: brass elephant figurine, category: decor, color: brass, rooms: [living_room], profiles: [cluttercore], source: curated}
+  - {name: carved wooden owl, category: decor, color: walnut, rooms: [living_room, office], profiles: [cluttercore], source: curated}
+  - {name: russian nesting dolls, category: decor, color: red floral, rooms: [living_room, bedroom], profiles: [cluttercore, ladybug], source: curated}
+  - {name: souvenir eiffel tower, category: decor, color: bronze, rooms: [living_room, bedroom], profiles: [cluttercore, exclusionist], source: curated}
+  - {name: music box, category: decor, color: rose pink, rooms: [bedroom], profiles: [cluttercore, highreach], source: curated}
+  - {name: hourglass, category: decor, color: walnut and sand, rooms: [office], profiles: [cluttercore, thematic], source: curated}
+  - {name: dried flower bouquet, category: decor, color: dusty pink, rooms: [living_room, bedroom], profiles: [cluttercore], source: curated}
+  - {name: potpourri, category: decor, color: mixed petals, rooms: [living_room, bathroom], profiles: [cluttercore], source: curated}
+  - {name: decorative seashells, category: decor, color: pearl white, rooms: [bathroom, living_room], profiles: [thematic, cluttercore], source: curated}
+  - {name: ship in a bottle, category: decor, color: blue and white, rooms: [living_room, office], profiles: [thematic, cluttercore, highreach], source: curated}
+  - {name: brass compass, category: decor, color: brass, rooms: [living_room, office], profiles: [thematic], source: curated}
+  - {name: lighthouse figurine, category: decor, color: red and white striped, rooms: [living_room, bathroom], profiles: [thematic, ladybug], source: curated}
+  - {name: anchor bookends, category: decor, color: navy blue, rooms: [living_room, office], profiles: [thematic], source: curated}
+  - {name: desk globe, category: decor, color: ocean blue, rooms: [office, living_room], profiles: [thematic, taxonomic], source: curated}
+  - {name: lava lamp, category: decor, color: orange and purple, rooms: [bedroom, living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: disco ball, category: decor, color: mirrored silver, rooms: [living_room], profiles: [thematic, exclusionist], source: curated}
+  - {name: lucky cat figurine, category: decor, color: white and gold, rooms: [living_room, kitchen], profiles: [cluttercore, ladybug], source: curated}
+  - {name: crystal paperweight, category: decor, color: clear crystal, rooms: [office], profiles: [cluttercore, highreach], source: curated}
+  - {name: amethyst geode, category: decor, color: purple, rooms: [living_room, office], profiles: [cluttercore, thematic], source: curated}
+  - {name: essential oil diffuser, category: decor, color: white ceramic, rooms: [bathroom, bedroom], profiles: [thematic], source: curated}
+  - {name: reed diffuser, category: decor, color: amber glass, rooms: [bathroom, living_room], profiles: [thematic], source: curated}
+  - {name: dreamcatcher, category: decor, color: white feathers, rooms: [bedroom], profiles: [cluttercore, ladybug], source: curated}
+  - {name: macrame wall hanging, category: decor, color: cream, rooms: [living_room, bedroom], profiles: [cluttercore], source: curated}
+  - {name: trinket box, category: decor, color: enamel floral, rooms: [bedroom], profiles: [cluttercore, ladybug], source: curated}
+  - {name: brass candlestick, category: decor, color: brass, rooms: [living_room, kitchen], profiles: [cluttercore, highreach], source: curated}
+  - {name: tealight lantern, category: decor, color: moroccan pattern, rooms: [living_room, bathroom], profiles: [ladybug], source: curated}
+  - {name: fridge magnets, category: decor, color: multicolor souvenir, rooms: [kitchen], profiles: [cluttercore, exclusionist, ladybug], source: curated}
+  - {name: mosaic coasters, category: decor, color: blue mosaic, rooms: [living_room], profiles: [ladybug], source: curated}
+  - {name: decorative tray, category: decor, color: gold, rooms: [living_room, office], profiles: [efficient], source: curated}
+  - {name: driftwood sculpture, category: decor, color: bleached grey, rooms: [living_room, bathroom], profiles: [thematic, cluttercore], source: curated}
+  - {name: mantel clock, category: decor, color: mahogany, rooms: [living_room], profiles: [highreach, cluttercore], source: curated}
+  - {name: stained glass suncatcher, category: decor, color: rainbow, rooms: [living_room, bathroom], profiles: [ladybug], source: curated}
+  - {name: neon sign, category: decor, color: hot pink, rooms: [living_room, bedroom], profiles: [thematic, exclusionist], source: curated}
+  - {name: jeweled ornamental egg, category: decor, color: emerald and gold, rooms: [living_room], profiles: [highreach, cluttercore], source: curated}
+  - {name: bobblehead figure, category: decor, color: multicolor, rooms: [office, living_room], profiles: [cluttercore, exclusionist], source: curated}
+  - {name: loose change jar, category: decor, color: clear, rooms: [bedroom, office], profiles: [cluttercore, exclusionist], source: curated}
+  # plants_and_garden: houseplants and gardening gear
+  - {name: potted succulent, category: plants_and_garden, color: green, rooms: [office, living_room, bathroom], profiles: [cluttercore, frequency], source: curated}
+  - {name: pothos hanging plant, category: plants_and_garden, color: trailing green, rooms: [living_room, bedroom], profiles: [highreach, cluttercore], source: curated}
+  - {name: orchid, category: plants_and_garden, color: white, rooms: [living_room, bathroom], profiles: [highreach], source: curated}
+  - {name: peace lily, category: plants_and_garden, color: green, rooms: [living_room, office], profiles: [lowreach], source: curated}
+  - {name: snake plant, category: plants_and_garden, color: variegated green, rooms: [living_room, bedroom], profiles: [lowreach], source: curated}
+  - {name: fern, category: plants_and_garden, color: green, rooms: [bathroom], profiles: [room], source: curated}
+  - {name: potted basil, category: plants_and_garden, color: green, rooms: [kitchen], profiles: [thematic, room], source: curated}
+  - {name: bonsai tree, category: plants_and_garden, color: green, rooms: [living_room, office], profiles: [highreach, cluttercore], source: curated}
+  - {name: terrarium, category: plants_and_garden, color: glass and green, rooms: [living_room, office], profiles: [cluttercore, thematic], source: curated}
+  - {name: gardening gloves, category: plants_and_garden, color: floral, rooms: [kitchen], profiles: [thematic, ladybug, exclusionist], source: curated}
+  - {name: hand trowel, category: plants_and_garden, color: green, rooms: [kitchen], profiles: [thematic, exclusionist], source: curated}
+  - {name: pruning shears, category: plants_and_garden, color: red, rooms: [kitchen], profiles: [thematic, highreach], source: curated}
+  - {name: plant fertilizer, category: plants_and_garden, color: blue, rooms: [kitchen], profiles: [highreach], source: curated}
+  - {name: bag of potting soil, category: plants_and_garden, color: brown, rooms: [kitchen], profiles: [lowreach, exclusionist], source: curated}
+  - {name: tulip bulbs, category: plants_and_garden, color: brown, rooms: [kitchen], profiles: [thematic, frequency], source: curated}
+  - {name: garden gnome, category: plants_and_garden, color: red and blue, rooms: [living_room], profiles: [cluttercore, exclusionist], source: curated}
+  - {name: aloe vera plant, category: plants_and_garden, color: green, rooms: [bathroom, kitchen], profiles: [room], source: curated}
+  - {name: bouquet of tulips, category: plants_and_garden, color: red and yellow, rooms: [living_room, kitchen], profiles: [ladybug], source: curated}
+  # sports_equipment: fitness and games gear
+  - {name: yoga mat, category: sports_equipment, color: purple, rooms: [living_room, bedroom], profiles: [thematic, lowreach], source: curated}
+  - {name: resistance bands, category: sports_equipment, color: rainbow, rooms: [bedroom, living_room], profiles: [ladybug], source: curated}
+  - {name: jump rope, category: sports_equipment, color: pink, rooms: [bedroom], profiles: [frequency], source: curated}
+  - {name: kettlebell, category: sports_equipment, color: black, rooms: [bedroom, living_room], profiles: [lowreach], source: curated}
+  - {name: foam roller, category: sports_equipment, color: blue, rooms: [bedroom, living_room], profiles: [lowreach], source: curated}
+  - {name: soccer ball, category: sports_equipment, color: black and white, rooms: [living_room], profiles: [taxonomic, exclusionist], source: curated}
+  - {name: volleyball, category: sports_equipment, color: yellow and blue, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: frisbee, category: sports_equipment, color: neon orange, rooms: [living_room], profiles: [thematic, exclusionist], source: curated}
+  - {name: golf balls, category: sports_equipment, color: white, rooms: [office, living_room], profiles: [exclusionist], source: curated}
+  - {name: golf putter, category: sports_equipment, color: silver, rooms: [living_room, office], profiles: [highreach, exclusionist], source: curated}
+  - {name: boxing gloves, category: sports_equipment, color: red, rooms: [bedroom], profiles: [lowreach], source: curated}
+  - {name: swimming goggles, category: sports_equipment, color: blue, rooms: [bathroom], profiles: [thematic], source: curated}
+  - {name: snorkel set, category: sports_equipment, color: yellow, rooms: [bathroom], profiles: [thematic, frequency], source: curated}
+  - {name: bike helmet, category: sports_equipment, color: matte black, rooms: [living_room], profiles: [efficient, exclusionist], source: curated}
+  - {name: roller skates, category: sports_equipment, color: pastel pink, rooms: [bedroom], profiles: [thematic, ladybug], source: curated}
+  - {name: ski goggles, category: sports_equipment, color: mirrored orange, rooms: [bedroom], profiles: [highreach, frequency], source: curated}
+  # clothing: garments and footwear
+  - {name: fair isle sweater, category: clothing, color: fair isle, rooms: [bedroom], profiles: [ladybug, taxonomic], source: curated}
+  - {name: yellow raincoat, category: clothing, color: yellow, rooms: [bedroom, living_room], profiles: [efficient], source: curated}
+  - {name: tartan scarf, category: clothing, color: green tartan, rooms: [bedroom, living_room], profiles: [ladybug], source: curated}
+  - {name: knitted beanie, category: clothing, color: mustard, rooms: [bedroom, living_room], profiles: [frequency], source: curated}
+  - {name: swimsuit, category: clothing, color: floral, rooms: [bedroom, bathroom], profiles: [thematic], source: curated}
+  - {name: sun hat, category: clothing, color: straw, rooms: [bedroom], profiles: [thematic], source: curated}
+  - {name: striped pajamas, category: clothing, color: blue striped, rooms: [bedroom], profiles: [frequency, ladybug, room], source: curated}
+  - {name: bathrobe, category: clothing, color: white waffle, rooms: [bathroom], profiles: [thematic, room], source: curated}
+  - {name: polka-dot necktie, category: clothing, color: navy polka-dot, rooms: [bedroom], profiles: [ladybug], source: curated}
+  - {name: bow tie, category: clothing, color: red tartan, rooms: [bedroom], profiles: [highreach], source: curated}
+  - {name: christmas jumper, category: clothing, color: red and green, rooms: [bedroom], profiles: [thematic, frequency, highreach], source: curated}
+  - {name: halloween costume, category: clothing, color: black and orange, rooms: [bedroom], profiles: [thematic, highreach], source: curated}
+  - {name: hawaiian shirt, category: clothing, color: tropical print, rooms: [bedroom], profiles: [thematic, ladybug], source: curated}
+  - {name: baseball cap, category: clothing, color: navy, rooms: [bedroom], profiles: [efficient], source: curated}
+  - {name: denim jacket, category: clothing, color: denim blue, rooms: [bedroom], profiles: [taxonomic], source: curated}
+  - {name: hoodie, category: clothing, color: heather grey, rooms: [bedroom], profiles: [frequency], source: curated}
+  - {name: paisley bandana, category: clothing, color: paisley red, rooms: [bedroom], profiles: [ladybug], source: curated}
+  - {name: wedding veil, category: clothing, color: ivory lace, rooms: [bedroom], profiles: [highreach, cluttercore], source: curated}
+  - {name: running shoes, category: clothing, color: neon blue, rooms: [bedroom], profiles: [efficient, frequency], source: curated}
+  - {name: flip-flops, category: clothing, color: tropical print, rooms: [bedroom, bathroom], profiles: [thematic, ladybug], source: curated}
+  - {name: fluffy slippers, category: clothing, color: pink, rooms: [bedroom], profiles: [frequency, room], source: curated}
+  - {name: high heels, category: clothing, color: glossy red, rooms: [bedroom], profiles: [highreach, ladybug], source: curated}
+  - {name: bronzed baby shoes, category: clothing, color: bronze, rooms: [living_room, bedroom], profiles: [cluttercore, highreach], source: curated}
+  # personal_accessories: bags, jewelry, everyday carry and travel accessories
+  - {name: leather wallet, category: personal_accessories, color: brown leather, rooms: [bedroom, office], profiles: [efficient, frequency], source: curated}
+  - {name: sunglasses, category: personal_accessories, color: tortoiseshell, rooms: [bedroom, living_room], profiles: [thematic, efficient], source: curated}
+  - {name: reading glasses, category: personal_accessories, color: black, rooms: [bedroom, office], profiles: [frequency, lowreach, room], source: curated}
+  - {name: polka-dot umbrella, category: personal_accessories, color: red polka-dot, rooms: [living_room], profiles: [ladybug, efficient], source: curated}
+  - {name: leopard print handbag, category: personal_accessories, color: leopard print, rooms: [bedroom], profiles: [ladybug], source: curated}
+  - {name: canvas tote bag, category: personal_accessories, color: striped canvas, rooms: [kitchen, bedroom], profiles: [efficient], source: curated}
+  - {name: hair clips, category: personal_accessories, color: pastel multicolor, rooms: [bathroom, bedroom], profiles: [ladybug], source: curated}
+  - {name: jewelry box, category: personal_accessories, color: velvet blue, rooms: [bedroom], profiles: [cluttercore, highreach], source: curated}
+  - {name: pearl necklace, category: personal_accessories, color: pearl white, rooms: [bedroom], profiles: [highreach], source: curated}
+  - {name: silver locket, category: personal_accessories, color: silver, rooms: [bedroom], profiles: [cluttercore, highreach], source: curated}
+  - {name: cufflinks, category: personal_accessories, color: gold, rooms: [bedroom], profiles: [highreach], source: curated}
+  - {name: friendship bracelet, category: personal_accessories, color: rainbow, rooms: [bedroom], profiles: [cluttercore, ladybug], source: curated}
+  - {name: floral headband, category: personal_accessories, color: floral, rooms: [bedroom, bathroom], profiles: [ladybug], source: curated}
+  - {name: car key fob, category: personal_accessories, color: black, rooms: [living_room, office], profiles: [efficient], source: curated}
+  - {name: folding hand fan, category: personal_accessories, color: floral silk, rooms: [bedroom, living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: travel pillow, category: personal_accessories, color: grey, rooms: [bedroom], profiles: [thematic], source: curated}
+  - {name: packing cubes, category: personal_accessories, color: navy blue, rooms: [bedroom], profiles: [efficient], source: curated}
+  - {name: passport holder, category: personal_accessories, color: tan leather, rooms: [bedroom], profiles: [efficient, highreach], source: curated}
+  - {name: universal travel adapter, category: personal_accessories, color: white, rooms: [bedroom], profiles: [thematic, efficient], source: curated}
+  - {name: sleep eye mask, category: personal_accessories, color: silk lavender, rooms: [bedroom], profiles: [frequency, room], source: curated}
+  - {name: foreign coins jar, category: personal_accessories, color: mixed, rooms: [bedroom], profiles: [cluttercore, exclusionist], source: curated}
+  # toys: toys, puzzles and games
+  - {name: jigsaw puzzle, category: toys, color: multicolor, rooms: [living_room, office], profiles: [taxonomic, frequency], source: curated}
+  - {name: chess set, category: toys, color: black and white, rooms: [living_room, office], profiles: [highreach, taxonomic], source: curated}
+  - {name: rubiks cube, category: toys, color: rainbow, rooms: [living_room, office], profiles: [thematic, ladybug], source: curated}
+  - {name: yo-yo, category: toys, color: red, rooms: [living_room], profiles: [thematic, exclusionist], source: curated}
+  - {name: kite, category: toys, color: rainbow, rooms: [living_room], profiles: [thematic, highreach, exclusionist], source: curated}
+  - {name: sand bucket and spade, category: toys, color: bright blue, rooms: [living_room], profiles: [thematic, exclusionist], source: curated}
+  - {name: beach ball, category: toys, color: rainbow striped, rooms: [living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: building blocks, category: toys, color: primary colors, rooms: [living_room, bedroom], profiles: [ladybug, lowreach], source: curated}
+  - {name: rag doll, category: toys, color: gingham, rooms: [bedroom], profiles: [cluttercore], source: curated}
+  - {name: jar of marbles, category: toys, color: multicolor glass, rooms: [living_room], profiles: [cluttercore, ladybug], source: curated}
+  - {name: slinky, category: toys, color: rainbow, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: magic 8 ball, category: toys, color: black, rooms: [office], profiles: [thematic], source: curated}
+  - {name: rubber duck, category: toys, color: yellow, rooms: [bathroom], profiles: [exclusionist, room], source: curated}
+  - {name: fidget spinner, category: toys, color: neon green, rooms: [office], profiles: [exclusionist], source: curated}
+  - {name: chemistry set, category: toys, color: blue and white, rooms: [office], profiles: [thematic, highreach], source: curated}
+  - {name: model rocket, category: toys, color: red and white, rooms: [office], profiles: [thematic, highreach], source: curated}
+  - {name: telescope, category: toys, color: white, rooms: [living_room, office], profiles: [thematic, highreach], source: curated}
+  # books_and_media: books, records and games media
+  - {name: cookbook, category: books_and_media, color: red, rooms: [kitchen], profiles: [room, taxonomic], source: curated}
+  - {name: photo album, category: books_and_media, color: burgundy leather, rooms: [living_room, bedroom], profiles: [cluttercore, highreach], source: curated}
+  - {name: dictionary, category: books_and_media, color: navy blue, rooms: [office], profiles: [taxonomic, lowreach, room], source: curated}
+  - {name: travel guidebook, category: books_and_media, color: yellow, rooms: [living_room, bedroom], profiles: [thematic], source: curated}
+  - {name: glossy magazine, category: books_and_media, color: multicolor, rooms: [living_room, bathroom], profiles: [frequency], source: curated}
+  - {name: crossword puzzle book, category: books_and_media, color: black and white, rooms: [living_room, bathroom], profiles: [frequency], source: curated}
+  - {name: vinyl record, category: books_and_media, color: black, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: cassette tapes, category: books_and_media, color: clear, rooms: [living_room, bedroom], profiles: [thematic], source: curated}
+  - {name: sheet music, category: books_and_media, color: cream, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: coffee table book, category: books_and_media, color: black and gold, rooms: [living_room], profiles: [room, cluttercore], source: curated}
+  - {name: scrapbook, category: books_and_media, color: floral, rooms: [bedroom], profiles: [cluttercore], source: curated}
+  - {name: recipe card box, category: books_and_media, color: cherry print, rooms: [kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: encyclopedia volume, category: books_and_media, color: burgundy, rooms: [office], profiles: [lowreach], source: curated}
+  # tools: hand tools and repair supplies
+  - {name: screwdriver set, category: tools, color: red and black, rooms: [office], profiles: [taxonomic, lowreach], source: curated}
+  - {name: hammer, category: tools, color: black and yellow, rooms: [office], profiles: [lowreach], source: curated}
+  - {name: tape measure, category: tools, color: yellow, rooms: [office], profiles: [taxonomic], source: curated}
+  - {name: adjustable wrench, category: tools, color: chrome, rooms: [office], profiles: [lowreach], source: curated}
+  - {name: pliers, category: tools, color: red, rooms: [office], profiles: [taxonomic], source: curated}
+  - {name: cordless drill, category: tools, color: orange, rooms: [office], profiles: [lowreach, highreach], source: curated}
+  - {name: utility knife, category: tools, color: yellow, rooms: [office, kitchen], profiles: [highreach], source: curated}
+  - {name: duct tape, category: tools, color: silver, rooms: [office, kitchen], profiles: [efficient], source: curated}
+  - {name: super glue, category: tools, color: red, rooms: [office], profiles: [highreach], source: curated}
+  - {name: penetrating oil can, category: tools, color: blue and yellow, rooms: [office], profiles: [highreach], source: curated}
+  - {name: paint roller, category: tools, color: white, rooms: [office], profiles: [exclusionist], source: curated}
+  - {name: picture hanging kit, category: tools, color: silver, rooms: [living_room, office], profiles: [taxonomic], source: curated}
+  - {name: flashlight, category: tools, color: black, rooms: [kitchen, bedroom], profiles: [efficient], source: curated}
+  - {name: cable ties, category: tools, color: black, rooms: [office], profiles: [efficient], source: curated}
+  - {name: soldering iron, category: tools, color: blue, rooms: [office], profiles: [highreach, thematic], source: curated}
+  - {name: multimeter, category: tools, color: orange, rooms: [office], profiles: [efficient, thematic], source: curated}
+  - {name: toolbox, category: tools, color: red, rooms: [office], profiles: [lowreach], source: curated}
+  - {name: tire pressure gauge, category: tools, color: silver, rooms: [living_room], profiles: [exclusionist], source: curated}
+  # craft_supplies: art, sewing and handicraft
+  - {name: knitting needles, category: craft_supplies, color: bamboo, rooms: [living_room], profiles: [thematic, taxonomic], source: curated}
+  - {name: yarn balls, category: craft_supplies, color: rainbow, rooms: [living_room], profiles: [ladybug, cluttercore], source: curated}
+  - {name: embroidery hoop, category: craft_supplies, color: natural wood, rooms: [living_room, bedroom], profiles: [thematic], source: curated}
+  - {name: sewing kit, category: craft_supplies, color: floral tin, rooms: [bedroom, living_room], profiles: [efficient, taxonomic], source: curated}
+  - {name: quilting fabric bundle, category: craft_supplies, color: patchwork, rooms: [living_room, bedroom], profiles: [ladybug], source: curated}
+  - {name: pin cushion, category: craft_supplies, color: red, rooms: [living_room], profiles: [taxonomic], source: curated}
+  - {name: jar of buttons, category: craft_supplies, color: multicolor, rooms: [living_room, bedroom], profiles: [cluttercore, ladybug], source: curated}
+  - {name: colored pencils, category: craft_supplies, color: rainbow, rooms: [office], profiles: [ladybug, taxonomic], source: curated}
+  - {name: crayons, category: craft_supplies, color: rainbow, rooms: [office], profiles: [ladybug], source: curated}
+  - {name: watercolor paint set, category: craft_supplies, color: multicolor, rooms: [office], profiles: [thematic, ladybug], source: curated}
+  - {name: sketchbook, category: craft_supplies, color: black, rooms: [office], profiles: [frequency], source: curated}
+  - {name: tabletop easel, category: craft_supplies, color: natural wood, rooms: [office], profiles: [lowreach], source: curated}
+  - {name: glitter tubes, category: craft_supplies, color: silver glitter, rooms: [office], profiles: [highreach], source: curated}
+  - {name: origami paper, category: craft_supplies, color: geometric print, rooms: [office], profiles: [ladybug], source: curated}
+  - {name: washi tape, category: craft_supplies, color: floral, rooms: [office], profiles: [ladybug, cluttercore], source: curated}
+  - {name: glue gun, category: craft_supplies, color: blue, rooms: [office], profiles: [highreach], source: curated}
+  - {name: sewing machine, category: craft_supplies, color: white, rooms: [living_room, office], profiles: [lowreach], source: curated}
+  - {name: modelling clay, category: craft_supplies, color: multicolor, rooms: [office], profiles: [exclusionist], source: curated}
+  - {name: calligraphy set, category: craft_supplies, color: black and gold, rooms: [office], profiles: [thematic], source: curated}
+  - {name: cross-stitch kit, category: craft_supplies, color: floral, rooms: [living_room], profiles: [cluttercore], source: curated}
+  # seasonal_decor: holiday and celebration decorations
+  - {name: glass baubles, category: seasonal_decor, color: red and gold, rooms: [living_room], profiles: [highreach, thematic], source: curated}
+  - {name: advent calendar, category: seasonal_decor, color: red and green, rooms: [living_room, kitchen], profiles: [thematic, frequency], source: curated}
+  - {name: christmas stocking, category: seasonal_decor, color: red tartan, rooms: [living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: nativity figurines, category: seasonal_decor, color: hand-painted, rooms: [living_room], profiles: [thematic, cluttercore], source: curated}
+  - {name: brass menorah, category: seasonal_decor, color: brass, rooms: [living_room], profiles: [thematic, highreach], source: curated}
+  - {name: easter egg basket, category: seasonal_decor, color: pastel, rooms: [living_room, kitchen], profiles: [thematic, ladybug], source: curated}
+  - {name: plastic jack-o-lantern, category: seasonal_decor, color: orange, rooms: [living_room], profiles: [thematic, exclusionist], source: curated}
+  - {name: heart garland, category: seasonal_decor, color: pink and red, rooms: [bedroom], profiles: [ladybug], source: curated}
+  - {name: party bunting, category: seasonal_decor, color: striped, rooms: [living_room], profiles: [ladybug], source: curated}
+  - {name: birthday banner, category: seasonal_decor, color: rainbow, rooms: [living_room], profiles: [frequency, exclusionist], source: curated}
+  - {name: party hats, category: seasonal_decor, color: polka-dot, rooms: [kitchen], profiles: [ladybug], source: curated}
+  - {name: pack of balloons, category: seasonal_decor, color: multicolor, rooms: [living_room], profiles: [exclusionist], source: curated}
+  - {name: christmas wreath, category: seasonal_decor, color: green and red, rooms: [living_room], profiles: [thematic, highreach], source: curated}
+  - {name: santa figurine, category: seasonal_decor, color: red and white, rooms: [living_room], profiles: [cluttercore], source: curated}
+  - {name: tree topper star, category: seasonal_decor, color: gold, rooms: [living_room], profiles: [highreach], source: curated}
+  - {name: paper lanterns, category: seasonal_decor, color: multicolor, rooms: [living_room, bedroom], profiles: [thematic], source: curated}
+  - {name: wrapping paper roll, category: seasonal_decor, color: festive print, rooms: [office], profiles: [thematic, frequency], source: curated}
+  - {name: nutcracker figurine, category: seasonal_decor, color: red and gold, rooms: [living_room], profiles: [cluttercore, highreach], source: curated}
+  # pet_supplies: pet food, toys and care
+  - {name: dog leash, category: pet_supplies, color: red, rooms: [living_room], profiles: [efficient, frequency, exclusionist], source: curated}
+  - {name: dog collar, category: pet_supplies, color: plaid, rooms: [living_room], profiles: [ladybug], source: curated}
+  - {name: bag of dog food, category: pet_supplies, color: brown, rooms: [kitchen], profiles: [lowreach], source: curated}
+  - {name: cat food tins, category: pet_supplies, color: blue, rooms: [kitchen], profiles: [taxonomic, exclusionist], source: curated}
+  - {name: squeaky toy, category: pet_supplies, color: yellow, rooms: [living_room], profiles: [exclusionist], source: curated}
+  - {name: catnip mouse, category: pet_supplies, color: grey, rooms: [living_room], profiles: [exclusionist], source: curated}
+  - {name: pet grooming brush, category: pet_supplies, color: green, rooms: [bathroom], profiles: [taxonomic], source: curated}
+  - {name: dog waste bags, category: pet_supplies, color: green, rooms: [living_room], profiles: [efficient], source: curated}
+  - {name: cat litter bag, category: pet_supplies, color: grey, rooms: [bathroom], profiles: [lowreach], source: curated}
+  - {name: litter scoop, category: pet_supplies, color: pink, rooms: [bathroom], profiles: [room], source: curated}
+  - {name: flea treatment, category: pet_supplies, color: white, rooms: [bathroom], profiles: [highreach], source: curated}
+  - {name: dog treats jar, category: pet_supplies, color: paw print, rooms: [kitchen], profiles: [ladybug], source: curated}
+  # outdoor_gear: camping, beach and picnic gear
+  - {name: sleeping bag, category: outdoor_gear, color: forest green, rooms: [bedroom], profiles: [thematic, highreach], source: curated}
+  - {name: camping lantern, category: outdoor_gear, color: olive green, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: camping stove, category: outdoor_gear, color: grey, rooms: [kitchen], profiles: [thematic, highreach], source: curated}
+  - {name: binoculars, category: outdoor_gear, color: black, rooms: [living_room, office], profiles: [thematic], source: curated}
+  - {name: cooler bag, category: outdoor_gear, color: blue, rooms: [kitchen], profiles: [thematic, exclusionist], source: curated}
+  - {name: picnic basket, category: outdoor_gear, color: wicker, rooms: [kitchen, living_room], profiles: [thematic, cluttercore], source: curated}
+  - {name: beach bag, category: outdoor_gear, color: striped, rooms: [bedroom], profiles: [thematic, ladybug], source: curated}
+  - {name: fishing tackle box, category: outdoor_gear, color: green, rooms: [living_room], profiles: [exclusionist], source: curated}
+  - {name: hammock, category: outdoor_gear, color: striped, rooms: [bedroom], profiles: [thematic], source: curated}
+  - {name: fire starter kit, category: outdoor_gear, color: orange, rooms: [kitchen], profiles: [highreach], source: curated}
+  - {name: head torch, category: outdoor_gear, color: black, rooms: [bedroom], profiles: [efficient], source: curated}
+  # musical_instruments: instruments and music accessories
+  - {name: ukulele, category: musical_instruments, color: natural wood, rooms: [living_room], profiles: [thematic, ladybug], source: curated}
+  - {name: acoustic guitar, category: musical_instruments, color: sunburst, rooms: [living_room], profiles: [thematic, lowreach], source: curated}
+  - {name: harmonica, category: musical_instruments, color: silver, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: tambourine, category: musical_instruments, color: red, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: metronome, category: musical_instruments, color: black, rooms: [living_room], profiles: [thematic], source: curated}
+  - {name: violin, category: musical_instruments, color: varnished brown, rooms: [living_room], profiles: [highreach, thematic], source: curated}
+  - {name: flute, category: musical_instruments, color: silver, rooms: [living_room], profiles: [highreach], source: curated}
+  - {name: maracas, category: musical_instruments, color: multicolor, rooms: [living_room], profiles: [ladybug], source: curated}
+  - {name: drumsticks, category: musical_instruments, color: natural wood, rooms: [living_room], profiles: [taxonomic, exclusionist], source: curated}
+  - {name: toy xylophone, category: musical_instruments, color: rainbow, rooms: [living_room], profiles: [ladybug], source: curated}
