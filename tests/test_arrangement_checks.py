@@ -1,0 +1,82 @@
+"""Hard checks and profile constraints on one LLM answer."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from apor.checks.arrangement import RATIONALE, answer_schema, check_answer
+from apor.models import ObjectInstance, ProfileConstraints, RatioRange, Surface
+
+SURFACES = {
+    "shelf_a.low": Surface(name="low", kind="open_shelf", level="low", enclosed=False),
+    "shelf_a.high": Surface(name="high", kind="open_shelf", level="high", enclosed=False),
+    "cabinet_a.drawer_1": Surface(name="drawer_1", kind="drawer", level="mid", enclosed=True),
+}
+POOL = [ObjectInstance(instance_id="mug", object_id="mug"), ObjectInstance(instance_id="mug#2", object_id="mug"),
+        ObjectInstance(instance_id="pen", object_id="pen")]
+SCHEMA = answer_schema(POOL, list(SURFACES))
+NONE = ProfileConstraints()
+
+
+def check(answer, constraints=NONE, truncated=False, schema=SCHEMA):
+    content = answer if isinstance(answer, str) else json.dumps(answer)
+    return check_answer(content, truncated, POOL, SURFACES, constraints, schema)
+
+
+def test_schema_is_keyed_enum():
+    assert SCHEMA["required"] == ["mug", "mug#2", "pen"]
+    assert SCHEMA["additionalProperties"] is False
+    assert SCHEMA["properties"]["mug#2"]["enum"] == [*SURFACES, "UNPLACED"]
+    with_rationale = answer_schema(POOL, list(SURFACES), rationale_chars=100)
+    assert list(with_rationale["properties"])[0] == RATIONALE
+    assert with_rationale["properties"][RATIONALE]["maxLength"] == 100
+
+
+def test_valid_answer():
+    v = check({"mug": "shelf_a.low", "mug#2": "UNPLACED", "pen": "cabinet_a.drawer_1"})
+    assert v.ok and v.placements == {"mug": "shelf_a.low", "mug#2": "UNPLACED", "pen": "cabinet_a.drawer_1"}
+
+
+@pytest.mark.parametrize(
+    "answer, expected",
+    [
+        ('{"mug": "shelf_a.low"', "not valid JSON"),
+        ("[1, 2]", "must be a JSON object"),
+        ({"mug": "shelf_a.low", "pen": "UNPLACED"}, "missing from the answer: mug#2"),
+        ({"mug": "shelf_a.low", "mug#2": "UNPLACED", "pen": "UNPLACED", "cup": "UNPLACED"}, "unknown objects"),
+        ({"mug": "fridge.top", "mug#2": "UNPLACED", "pen": "UNPLACED"}, "unknown surfaces: mug -> 'fridge.top'"),
+        ({"mug": 3, "mug#2": "UNPLACED", "pen": "UNPLACED"}, "unknown surfaces"),
+    ],
+)
+def test_hard_problems_are_named(answer, expected):
+    v = check(answer)
+    assert not v.ok and v.hard and expected in v.feedback()
+    assert v.placements == {}
+
+
+def test_truncated_answer_is_a_failure_even_if_it_parses():
+    v = check({"mug": "shelf_a.low", "mug#2": "UNPLACED", "pen": "UNPLACED"}, truncated=True)
+    assert not v.ok and "cut off" in v.feedback()
+
+
+def test_schema_catches_a_long_rationale():
+    schema = answer_schema(POOL, list(SURFACES), rationale_chars=5)
+    v = check({RATIONALE: "far too long", "mug": "shelf_a.low", "mug#2": "UNPLACED", "pen": "UNPLACED"}, schema=schema)
+    assert v.hard and "schema" in v.feedback()
+
+
+def test_forbidden_level_is_a_soft_miss():
+    v = check({"mug": "shelf_a.high", "mug#2": "UNPLACED", "pen": "shelf_a.low"}, ProfileConstraints(forbidden_levels=["high"]))
+    assert not v.hard and v.soft == ["this user never uses high surfaces, but placed there: mug"]
+    assert v.placements["mug"] == "shelf_a.high"
+
+
+def test_forbidden_enclosed_and_ratio():
+    c = ProfileConstraints(forbidden_enclosed=True, unplaced_ratio=RatioRange(min=0.5, max=1.0))
+    v = check({"mug": "cabinet_a.drawer_1", "mug#2": "shelf_a.low", "pen": "UNPLACED"}, c)
+    assert len(v.soft) == 2
+    assert "drawers" in v.soft[0] and "33%" in v.soft[1]
+    ok = check({"mug": "UNPLACED", "mug#2": "shelf_a.low", "pen": "UNPLACED"}, c)
+    assert ok.ok
