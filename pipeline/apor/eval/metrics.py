@@ -1,0 +1,247 @@
+"""Placement accuracy on APOR (paper *Metrics*; DESIGN.md "Reference scorer").
+
+A scenario is scored over its actionable objects only (objects shown in the partial scene,
+corrupted ones included, are context, never scored). Three numbers per scenario:
+
+    pa_mix    all actionable objects                      ("place or abstain, right?")
+    pa_place  actionable objects whose target is a real surface   ("where to place")
+    pa_abs    actionable objects whose target is UNPLACED          ("when not to place")
+
+pa_place / pa_abs are undefined (None) when the scenario has no object of that kind, and are
+then skipped when averaging. Instances of one canonical object are interchangeable: for each
+object_id and each target surface t,
+
+    correct(t) = min(#its actionable instances whose target is t, #its actionable instances predicted t)
+
+pa_mix = sum over every t / #actionable, pa_place = sum over t != UNPLACED / #(target != UNPLACED),
+pa_abs = sum over t == UNPLACED / #(target == UNPLACED).
+
+Worked cases (each is also a pytest case in tests/test_eval_metrics.py):
+
+    actionable (instance: target)            predicted                      mix   place  abs
+    mug: shelf, mug#2: drawer                mug: drawer, mug#2: shelf      1     1      None  (swapped twins)
+    mug: shelf, mug#2: shelf                 mug: shelf,  mug#2: drawer     1/2   1/2    None
+    mug: shelf, mug#2: UNPLACED              mug: UNPLACED, mug#2: UNPLACED 1/2   0      1
+    pen: UNPLACED, cup: UNPLACED             pen: UNPLACED, cup: top        1/2   None   1/2
+    pen: top, cup: UNPLACED, key: top        pen: top, cup: top, key: top   2/3   1      0
+
+>>> s = score_objects([("coffee_mug", "coffee_mug", "shelf"), ("coffee_mug#2", "coffee_mug", "drawer")],
+...                   {"coffee_mug": "drawer", "coffee_mug#2": "shelf"})
+>>> s.pa_mix, s.pa_place, s.pa_abs
+(1.0, 1.0, None)
+>>> s = score_objects([("pen", "pen", "UNPLACED"), ("cup", "cup", "UNPLACED")], {"pen": "UNPLACED", "cup": "desk.top"})
+>>> s.pa_mix, s.pa_place, s.pa_abs
+(0.5, None, 0.5)
+
+Aggregation (paper: "computed per scene and averaged uniformly (macro) ... the unweighted mean
+of profile scores so that each profile contributes equally"): per metric, the mean over the
+scenarios of each profile where the metric is defined, then the unweighted mean over the
+profiles where it is defined. Breakdowns (complexity tercile, mode) apply the same two-level
+mean inside each group, so a group's number is also balanced across profiles.
+
+>>> scores = [
+...     ScenarioScore("a", "room", "low", "empty", "clean", n_place=2, n_abs=0, correct_place=2, correct_abs=0),
+...     ScenarioScore("b", "room", "low", "missing1", "clean", n_place=0, n_abs=2, correct_place=0, correct_abs=0),
+...     ScenarioScore("c", "exclusionist", "mid", "empty", "clean", n_place=0, n_abs=4, correct_place=0, correct_abs=4),
+... ]
+>>> profile_means(scores)["room"]      # mix (1 + 0) / 2; place: only "a" defines it; abs: only "b"
+Triplet(pa_mix=0.5, pa_place=1.0, pa_abs=0.0)
+>>> aggregate(scores)                  # exclusionist is (1.0, None, 1.0); each profile counts once
+Triplet(pa_mix=0.75, pa_place=1.0, pa_abs=0.5)
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+
+from apor.errors import AporError
+from apor.models import UNPLACED, Scenario
+
+METRICS: tuple[str, ...] = ("pa_mix", "pa_place", "pa_abs")
+
+# Paper Table V: clean partial scenes next to their corrupted pairs (same k objects, e errors).
+MODE_PAIRS: tuple[tuple[int, str, str], ...] = (
+    (5, "placed5_correct", "placed5_err1"),
+    (10, "placed10_correct", "placed10_err2"),
+)
+TERCILES: tuple[str, ...] = ("low", "mid", "high")
+
+
+class ScoringError(AporError):
+    """A scenario that cannot be scored (for example one with no actionable object)."""
+
+
+@dataclass(frozen=True)
+class Triplet:
+    """pa_mix | pa_place | pa_abs; None where undefined (nothing to average)."""
+
+    pa_mix: float | None
+    pa_place: float | None
+    pa_abs: float | None
+
+    def to_dict(self) -> dict[str, float | None]:
+        return asdict(self)
+
+
+class _Counts:
+    """pa_mix / pa_place / pa_abs from the four counts (shared by ObjectScore and ScenarioScore)."""
+
+    n_place: int  # actionable instances whose target is a real surface
+    n_abs: int  # actionable instances whose target is UNPLACED
+    correct_place: int
+    correct_abs: int
+
+    @property
+    def n_actionable(self) -> int:
+        return self.n_place + self.n_abs
+
+    @property
+    def pa_mix(self) -> float:
+        return (self.correct_place + self.correct_abs) / self.n_actionable
+
+    @property
+    def pa_place(self) -> float | None:
+        return self.correct_place / self.n_place if self.n_place else None
+
+    @property
+    def pa_abs(self) -> float | None:
+        return self.correct_abs / self.n_abs if self.n_abs else None
+
+    @property
+    def triplet(self) -> Triplet:
+        return Triplet(self.pa_mix, self.pa_place, self.pa_abs)
+
+
+@dataclass(frozen=True)
+class ObjectScore(_Counts):
+    """Counts behind one scenario's triplet."""
+
+    n_place: int
+    n_abs: int
+    correct_place: int
+    correct_abs: int
+
+
+@dataclass(frozen=True)
+class ScenarioScore(_Counts):
+    """One scored scenario, with what the breakdowns group by (split: "clean" or "errors",
+    the scenario file it came from)."""
+
+    scenario_id: str
+    profile_id: str
+    complexity_tercile: str
+    mode: str
+    split: str
+    n_place: int
+    n_abs: int
+    correct_place: int
+    correct_abs: int
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            **asdict(self),
+            "n_actionable": self.n_actionable,
+            "pa_mix": self.pa_mix,
+            "pa_place": self.pa_place,
+            "pa_abs": self.pa_abs,
+        }
+
+
+def score_objects(
+    actionable: Sequence[tuple[str, str, str]], predicted: Mapping[str, str | None]
+) -> ObjectScore:
+    """Score actionable instances `(instance_id, object_id, target_surface_id)` against
+    `predicted[instance_id]` (a surface id; a missing key or None counts as wrong).
+
+    Raises ScoringError when there is no actionable instance (no scenario is built that way).
+    """
+    if not actionable:
+        raise ScoringError("no actionable object: pa_mix is undefined (scenarios always have at least one)")
+    targets: Counter[tuple[str, str]] = Counter()
+    guesses: Counter[tuple[str, str]] = Counter()
+    for instance_id, object_id, target in actionable:
+        targets[(object_id, target)] += 1
+        guess = predicted.get(instance_id)
+        if guess is not None:
+            guesses[(object_id, guess)] += 1
+    correct_place = correct_abs = 0
+    for key, n_target in targets.items():
+        hit = min(n_target, guesses[key])
+        if key[1] == UNPLACED:
+            correct_abs += hit
+        else:
+            correct_place += hit
+    n_abs = sum(n for (_, t), n in targets.items() if t == UNPLACED)
+    return ObjectScore(len(actionable) - n_abs, n_abs, correct_place, correct_abs)
+
+
+def actionable_targets(scenario: Scenario) -> list[tuple[str, str, str]]:
+    """`(instance_id, object_id, target_surface_id)` of each actionable object, from the goal."""
+    goal = {p.instance_id: p.surface_id for p in scenario.goal}
+    missing = [a.instance_id for a in scenario.actionable if a.instance_id not in goal]
+    if missing:
+        raise ScoringError(f"scenario {scenario.scenario_id}: actionable {missing[:5]} not in its goal")
+    return [(a.instance_id, a.object_id, goal[a.instance_id]) for a in scenario.actionable]
+
+
+def score_scenario(scenario: Scenario, predicted: Mapping[str, str | None], split: str = "clean") -> ScenarioScore:
+    """Score one scenario given `predicted[instance_id] -> surface_id` for its actionable objects."""
+    try:
+        counts = score_objects(actionable_targets(scenario), predicted)
+    except ScoringError as exc:
+        raise ScoringError(f"scenario {scenario.scenario_id}: {exc}") from None
+    return ScenarioScore(
+        scenario.scenario_id,
+        scenario.profile_id,
+        scenario.complexity_tercile,
+        scenario.mode,
+        split,
+        counts.n_place,
+        counts.n_abs,
+        counts.correct_place,
+        counts.correct_abs,
+    )
+
+
+def _mean(values: Iterable[float | None]) -> float | None:
+    kept = [v for v in values if v is not None and not math.isnan(v)]
+    return sum(kept) / len(kept) if kept else None
+
+
+def profile_means(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
+    """Per profile, the macro mean over its scenarios of each metric (undefined ones skipped)."""
+    by_profile: dict[str, list[ScenarioScore]] = defaultdict(list)
+    for s in scores:
+        by_profile[s.profile_id].append(s)
+    return {
+        profile: Triplet(*(_mean(getattr(s, m) for s in group) for m in METRICS))
+        for profile, group in sorted(by_profile.items())
+    }
+
+
+def aggregate(scores: Iterable[ScenarioScore]) -> Triplet:
+    """Macro over scenarios within each profile, then the unweighted mean over profiles."""
+    per_profile = profile_means(scores)
+    return Triplet(*(_mean(getattr(t, m) for t in per_profile.values()) for m in METRICS))
+
+
+def breakdown(scores: Iterable[ScenarioScore], key: Callable[[ScenarioScore], str]) -> dict[str, Triplet]:
+    """`aggregate` inside each group of `key(score)` (for example lambda s: s.complexity_tercile)."""
+    groups: dict[str, list[ScenarioScore]] = defaultdict(list)
+    for s in scores:
+        groups[key(s)].append(s)
+    return {name: aggregate(group) for name, group in sorted(groups.items())}
+
+
+def by_tercile(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
+    """Paper Table IV: low / mid / high complexity terciles (in that order)."""
+    groups = breakdown(scores, lambda s: s.complexity_tercile)
+    return {t: groups[t] for t in (*TERCILES, *sorted(set(groups) - set(TERCILES))) if t in groups}
+
+
+def by_mode(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
+    """Every mode present (Table V reads placed5_correct/placed5_err1, placed10_correct/placed10_err2)."""
+    return breakdown(scores, lambda s: s.mode)
