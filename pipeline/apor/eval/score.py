@@ -1,0 +1,496 @@
+"""`apor score PREDICTIONS`: score anyone's predictions on an exported APOR dataset.
+
+Predictions are a Parquet or CSV file with one row per actionable object:
+
+    scenario_id                              instance_id    surface_id
+    lowreach-2-kitchen-a0-placed5_correct    coffee_mug#2   cupboard_a.shelf_1
+    lowreach-2-kitchen-a0-placed5_correct    banana         UNPLACED
+
+Other columns (margin, probs, ...) are ignored. Predictions may cover a subset of the scenarios:
+only the scenarios they name are scored, and the report says so. Within a named scenario every
+actionable object needs exactly one row whose surface is in the scenario's `surfaces` (S+),
+unless `allow_missing`, which counts a missing object as wrong. Anything else is refused with
+an `InvalidPredictionsError` naming the file, the first offending rows and how many there are.
+
+Scope of the tables: overall, per profile (Table III) and per tercile (Table IV) are computed
+on the clean scenarios (scenarios/<variant>/clean.parquet); the corrupted scenarios
+(errors.parquet) appear in the per-mode breakdown and in Table V next to their clean pairs, and
+in `by_split`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter, defaultdict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import pyarrow.parquet as pq
+
+from apor.errors import AporError, InputError
+from apor.eval.metrics import (
+    MODE_PAIRS,
+    ScenarioScore,
+    Triplet,
+    aggregate,
+    by_mode,
+    by_tercile,
+    profile_means,
+    score_scenario,
+)
+from apor.io import write_text
+from apor.models import Scenario
+
+SPLITS: tuple[str, ...] = ("clean", "errors")
+PREDICTION_COLUMNS: tuple[str, ...] = ("scenario_id", "instance_id", "surface_id")
+MAX_EXAMPLES = 5
+
+# Paper Table III's column order and names; other profiles follow, by id.
+PAPER_PROFILES: dict[str, str] = {
+    "room": "Room",
+    "frequency": "Frequency",
+    "exclusionist": "Exclusionist",
+    "cluttercore": "Cluttercore",
+    "taxonomic": "Taxonomic",
+    "efficient": "Efficient",
+    "thematic": "Thematic",
+    "ladybug": "Ladybug",
+    "lowreach": "LowReach",
+    "highreach": "HighReach",
+}
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One kind of bad prediction row: how many rows, and the first few."""
+
+    kind: str
+    count: int
+    examples: tuple[str, ...]
+
+
+class InvalidPredictionsError(AporError):
+    """A predictions file that cannot be scored; lists every kind of problem found."""
+
+    def __init__(self, path: Path | str, problems: Sequence[Problem]):
+        self.path, self.problems = Path(path), list(problems)
+        lines = [f"{self.path}: predictions refused ({len(self.problems)} kind(s) of problem; rows count from 1 = first data row)"]
+        for p in self.problems:
+            more = f", ... ({p.count - len(p.examples)} more)" if p.count > len(p.examples) else ""
+            lines.append(f"  - {p.kind}: {p.count}; first: {'; '.join(p.examples)}{more}")
+        super().__init__("\n".join(lines))
+
+
+# ---------------------------------------------------------------- loading
+
+
+def load_scenarios(dataset_dir: Path | str, variant: str = "reduced40") -> dict[str, list[Scenario]]:
+    """{"clean": [...], "errors": [...]} from `dataset_dir/scenarios/<variant>/`."""
+    folder = Path(dataset_dir) / "scenarios" / variant
+    out: dict[str, list[Scenario]] = {}
+    for split in SPLITS:
+        path = folder / f"{split}.parquet"
+        if not path.is_file():
+            raise InputError(path, None, f"missing scenario file (is {Path(dataset_dir)} an APOR dataset with variant '{variant}'?)")
+        out[split] = read_scenario_file(path)
+    return out
+
+
+def read_scenario_file(path: Path) -> list[Scenario]:
+    """The rows of one scenario Parquet file as Scenario records (extra columns are ignored)."""
+    table = pq.read_table(path)
+    fields = list(Scenario.model_fields)
+    absent = [f for f in fields if f not in table.column_names]
+    if absent:
+        raise InputError(path, absent[0], f"column missing (and {len(absent) - 1} more)" if len(absent) > 1 else "column missing")
+    rows = table.select(fields).to_pylist()
+    try:
+        return [Scenario.model_validate(row) for row in rows]
+    except ValueError as exc:
+        raise InputError(path, None, f"not a valid scenario row: {exc}") from None
+
+
+def read_predictions(path: Path | str) -> pd.DataFrame:
+    """scenario_id, instance_id, surface_id (str) from a .parquet/.pq or .csv file; other columns kept."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "predictions file not found")
+    suffix = path.suffix.lower()
+    if suffix in (".parquet", ".pq"):
+        frame = pd.read_parquet(path)
+    elif suffix == ".csv":
+        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
+    else:
+        raise InputError(path, None, f"unknown predictions format '{suffix}' (use .parquet or .csv)")
+    absent = [c for c in PREDICTION_COLUMNS if c not in frame.columns]
+    if absent:
+        raise InputError(path, absent[0], f"column missing; predictions need columns {list(PREDICTION_COLUMNS)}")
+    if frame.empty:
+        raise InputError(path, None, "no prediction rows")
+    return frame.reset_index(drop=True)
+
+
+# ---------------------------------------------------------------- checking
+
+
+def _cell(value: object) -> str | None:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    text = str(value)
+    return text if text else None
+
+
+def check_predictions(
+    scenarios: Mapping[str, Scenario],
+    frame: pd.DataFrame,
+    path: Path | str,
+    allow_missing: bool = False,
+) -> tuple[dict[str, dict[str, str]], int]:
+    """Validate prediction rows against the scenarios they name.
+
+    Returns ({scenario_id: {instance_id: surface_id}}, number of actionable objects of the named
+    scenarios without a prediction). Raises InvalidPredictionsError listing every problem.
+    """
+    found: dict[str, list[str]] = defaultdict(list)
+    counts: Counter[str] = Counter()
+
+    def bad(kind: str, text: str) -> None:
+        counts[kind] += 1
+        if len(found[kind]) < MAX_EXAMPLES:
+            found[kind].append(text)
+
+    actionable = {sid: {a.instance_id for a in s.actionable} for sid, s in scenarios.items()}
+    in_goal = {sid: {p.instance_id for p in s.goal} for sid, s in scenarios.items()}
+    surfaces = {sid: set(s.surfaces) for sid, s in scenarios.items()}
+    chosen: dict[str, dict[str, str]] = defaultdict(dict)
+    first_row: dict[tuple[str, str], int] = {}
+    answered: set[tuple[str, str]] = set()
+    columns = [frame[c].tolist() for c in PREDICTION_COLUMNS]
+    for n, (sid, iid, surface) in enumerate(zip(*columns), start=1):
+        sid, iid, surface = _cell(sid), _cell(iid), _cell(surface)
+        if sid is None or iid is None or surface is None:
+            bad("empty scenario_id, instance_id or surface_id", f"row {n}")
+            continue
+        if sid not in scenarios:
+            bad("unknown scenario_id", f"row {n} ({sid!r})")
+            continue
+        if iid not in actionable[sid]:
+            if iid in in_goal[sid]:
+                bad("instance not actionable in its scenario (it lies in the partial scene)", f"row {n} ({sid!r}, {iid!r})")
+            else:
+                bad("unknown instance_id for its scenario", f"row {n} ({sid!r}, {iid!r})")
+            continue
+        key = (sid, iid)
+        answered.add(key)  # a refused surface is reported once, not again as a missing object
+        if surface not in surfaces[sid]:
+            bad("surface_id outside the scenario's surfaces (S+)", f"row {n} ({sid!r}, {iid!r}, {surface!r})")
+            continue
+        if key in first_row:
+            bad("duplicated (scenario_id, instance_id)", f"row {n} (same as row {first_row[key]}: {sid!r}, {iid!r})")
+            continue
+        first_row[key] = n
+        chosen[sid][iid] = surface
+
+    named = {_cell(s) for s in columns[0]} & set(scenarios)
+    n_missing = 0
+    for sid in sorted(named):
+        for a in scenarios[sid].actionable:
+            if (sid, a.instance_id) not in answered:
+                n_missing += 1
+                if not allow_missing:
+                    bad("actionable object without a prediction (allow_missing counts them as wrong)", f"({sid!r}, {a.instance_id!r})")
+    if counts:
+        raise InvalidPredictionsError(path, [Problem(k, counts[k], tuple(found[k])) for k in counts])
+    return {sid: dict(chosen[sid]) for sid in sorted(named)}, n_missing
+
+
+# ---------------------------------------------------------------- the report
+
+
+@dataclass(frozen=True)
+class ScoreReport:
+    """Scores of one predictions file. Tables: `to_markdown()`; everything: `to_dict()` / `to_json()`."""
+
+    predictions: str
+    dataset: str
+    variant: str
+    allow_missing: bool
+    n_scenarios: int  # scored (named by the predictions)
+    n_scenarios_available: int  # in the dataset's clean + errors files
+    n_missing_predictions: int  # actionable objects without a prediction, counted wrong
+    overall: Triplet  # clean scenarios
+    by_split: dict[str, Triplet]  # clean, errors, all
+    by_profile: dict[str, Triplet]  # clean scenarios, macro over each profile's scenarios
+    by_tercile: dict[str, Triplet]  # clean scenarios
+    by_mode: dict[str, Triplet]  # every mode of both files
+    n_by_split: dict[str, int]
+    n_by_profile: dict[str, int]
+    n_by_tercile: dict[str, int]
+    n_by_mode: dict[str, int]
+    scenarios: tuple[ScenarioScore, ...] = field(repr=False)
+    profile_names: dict[str, str] = field(default_factory=dict, repr=False)
+
+    @property
+    def subset(self) -> bool:
+        """True when the predictions name fewer scenarios than the dataset has."""
+        return self.n_scenarios < self.n_scenarios_available
+
+    def notes(self) -> list[str]:
+        clean, errors = self.n_by_split.get("clean", 0), self.n_by_split.get("errors", 0)
+        out = [f"Scored {self.n_scenarios} of {self.n_scenarios_available} scenarios (variant {self.variant}: "
+               f"{clean} clean, {errors} corrupted)."]
+        if self.subset:
+            out.append("The predictions cover a subset of the dataset: only the scenarios they name are scored.")
+        if self.n_missing_predictions:
+            out.append(f"{self.n_missing_predictions} actionable objects had no prediction and count as wrong (allow_missing).")
+        out.append("Overall, per-profile and per-tercile numbers use the clean scenarios; per-mode numbers and Table V use both files.")
+        return out
+
+    def to_dict(self, per_scenario: bool = False) -> dict[str, object]:
+        def table(d: Mapping[str, Triplet]) -> dict[str, dict[str, float | None]]:
+            return {k: v.to_dict() for k, v in d.items()}
+
+        out: dict[str, object] = {
+            "predictions": self.predictions,
+            "dataset": self.dataset,
+            "variant": self.variant,
+            "allow_missing": self.allow_missing,
+            "n_scenarios": self.n_scenarios,
+            "n_scenarios_available": self.n_scenarios_available,
+            "subset": self.subset,
+            "n_missing_predictions": self.n_missing_predictions,
+            "overall": self.overall.to_dict(),
+            "by_split": table(self.by_split),
+            "by_profile": table(self.by_profile),
+            "by_tercile": table(self.by_tercile),
+            "by_mode": table(self.by_mode),
+            "counts": {
+                "by_split": self.n_by_split,
+                "by_profile": self.n_by_profile,
+                "by_tercile": self.n_by_tercile,
+                "by_mode": self.n_by_mode,
+            },
+            "notes": self.notes(),
+        }
+        if per_scenario:
+            out["scenarios"] = [s.to_dict() for s in self.scenarios]
+        return out
+
+    def to_json(self, per_scenario: bool = False) -> str:
+        return json.dumps(self.to_dict(per_scenario), indent=2, sort_keys=False, ensure_ascii=False) + "\n"
+
+    def per_scenario_frame(self) -> pd.DataFrame:
+        """One row per scored scenario (undefined metrics as NaN), for Parquet."""
+        frame = pd.DataFrame([s.to_dict() for s in self.scenarios])
+        return frame.astype({"pa_place": float, "pa_abs": float}) if len(frame) else frame
+
+    def to_markdown(self, label: str = "predictions") -> str:
+        reports = {label: self}
+        parts = [f"## APOR scores: {label}", "", *self.notes(), ""]
+        parts += ["### Table III: by user profile (pa_mix; Average: pa_mix | pa_place | pa_abs)", "",
+                  table_by_profile(reports), "", profile_detail(self), ""]
+        parts += ["### Table IV: by environment complexity (pa_mix | pa_place | pa_abs)", "", table_by_tercile(reports), ""]
+        parts += ["### Table V: clean vs corrupted partial scenes (pa_mix)", "", table_correct_vs_errors(reports), ""]
+        parts += ["### By mode", "", mode_detail(self), ""]
+        return "\n".join(parts)
+
+
+def _fmt(value: float | None, digits: int = 2) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def _triplet(t: Triplet | None, digits: int = 2) -> str:
+    if t is None:
+        return "–"
+    return " \\| ".join(_fmt(v, digits) for v in (t.pa_mix, t.pa_place, t.pa_abs))
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _header(cells: Sequence[str], left: int = 1) -> list[str]:
+    return [_row(cells), _row([":--"] * left + ["--:"] * (len(cells) - left))]
+
+
+def _profile_order(profiles: set[str]) -> list[str]:
+    return [p for p in PAPER_PROFILES if p in profiles] + sorted(profiles - set(PAPER_PROFILES))
+
+
+def table_by_profile(reports: Mapping[str, ScoreReport]) -> str:
+    """Paper Table III: one row per model, pa_mix per profile, then the average triplet."""
+    profiles = _profile_order({p for r in reports.values() for p in r.by_profile})
+    names = {**PAPER_PROFILES, **{k: v for r in reports.values() for k, v in r.profile_names.items()}}
+    lines = _header(["Model", *(names.get(p, p) for p in profiles), "Average (mix \\| place \\| abs)"])
+    for label, r in reports.items():
+        cells = [_fmt(r.by_profile[p].pa_mix) if p in r.by_profile else "–" for p in profiles]
+        lines.append(_row([label, *cells, _triplet(r.overall)]))
+    return "\n".join(lines)
+
+
+def profile_detail(report: ScoreReport) -> str:
+    names = {**PAPER_PROFILES, **report.profile_names}
+    lines = _header(["Profile", "scenarios", "pa_mix", "pa_place", "pa_abs"])
+    for p in _profile_order(set(report.by_profile)):
+        t = report.by_profile[p]
+        lines.append(_row([names.get(p, p), str(report.n_by_profile[p]), _fmt(t.pa_mix), _fmt(t.pa_place), _fmt(t.pa_abs)]))
+    return "\n".join(lines)
+
+
+def table_by_tercile(reports: Mapping[str, ScoreReport]) -> str:
+    """Paper Table IV: one row per model, the triplet per complexity tercile."""
+    terciles = ["low", "mid", "high"]
+    lines = _header(["Model", "Low", "Mid", "High"])
+    for label, r in reports.items():
+        lines.append(_row([label, *(_triplet(r.by_tercile.get(t)) for t in terciles)]))
+    return "\n".join(lines)
+
+
+def table_correct_vs_errors(reports: Mapping[str, ScoreReport]) -> str:
+    """Paper Table V: pa_mix of placed{k}_correct next to its corrupted pair placed{k}_err{e}."""
+    header = ["Model"]
+    for k, correct, errors in MODE_PAIRS:
+        e = errors.rsplit("err", 1)[1]
+        header += [f"k={k} correct", f"k={k} errors ({e})"]
+    lines = _header(header)
+    for label, r in reports.items():
+        cells = []
+        for _, correct, errors in MODE_PAIRS:
+            for mode in (correct, errors):
+                t = r.by_mode.get(mode)
+                cells.append(_fmt(t.pa_mix if t else None, 3))
+        lines.append(_row([label, *cells]))
+    return "\n".join(lines)
+
+
+def mode_detail(report: ScoreReport) -> str:
+    lines = _header(["Mode", "scenarios", "pa_mix", "pa_place", "pa_abs"])
+    for mode, t in report.by_mode.items():
+        lines.append(_row([mode, str(report.n_by_mode[mode]), _fmt(t.pa_mix, 3), _fmt(t.pa_place, 3), _fmt(t.pa_abs, 3)]))
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------- entry points
+
+
+def build_report(
+    scores: Sequence[ScenarioScore],
+    *,
+    predictions: str,
+    dataset: str,
+    variant: str,
+    allow_missing: bool,
+    n_available: int,
+    n_missing: int,
+    profile_names: Mapping[str, str] | None = None,
+) -> ScoreReport:
+    clean = [s for s in scores if s.split == "clean"]
+    errors = [s for s in scores if s.split == "errors"]
+    terciles = by_tercile(clean)
+    modes = by_mode(scores)
+    return ScoreReport(
+        predictions=predictions,
+        dataset=dataset,
+        variant=variant,
+        allow_missing=allow_missing,
+        n_scenarios=len(scores),
+        n_scenarios_available=n_available,
+        n_missing_predictions=n_missing,
+        overall=aggregate(clean),
+        by_split={"clean": aggregate(clean), "errors": aggregate(errors), "all": aggregate(scores)},
+        by_profile=profile_means(clean),
+        by_tercile=terciles,
+        by_mode=modes,
+        n_by_split={"clean": len(clean), "errors": len(errors), "all": len(scores)},
+        n_by_profile=dict(sorted(Counter(s.profile_id for s in clean).items())),
+        n_by_tercile={t: sum(s.complexity_tercile == t for s in clean) for t in terciles},
+        n_by_mode={m: sum(s.mode == m for s in scores) for m in modes},
+        scenarios=tuple(scores),
+        profile_names=dict(profile_names or {}),
+    )
+
+
+def score_frame(
+    scenarios: Mapping[str, Sequence[Scenario]],
+    predictions: pd.DataFrame,
+    *,
+    source: Path | str = "<predictions>",
+    dataset: str = "",
+    variant: str = "reduced40",
+    allow_missing: bool = False,
+    profile_names: Mapping[str, str] | None = None,
+) -> ScoreReport:
+    """Score an in-memory predictions frame against {"clean": [...], "errors": [...]} scenarios."""
+    by_id: dict[str, Scenario] = {}
+    split_of: dict[str, str] = {}
+    for split, rows in scenarios.items():
+        for s in rows:
+            if s.scenario_id in by_id:
+                raise InputError(dataset or "<scenarios>", "scenario_id", f"scenario {s.scenario_id!r} appears twice")
+            by_id[s.scenario_id] = s
+            split_of[s.scenario_id] = split
+    chosen, n_missing = check_predictions(by_id, predictions, source, allow_missing)
+    scores = [score_scenario(by_id[sid], chosen[sid], split_of[sid]) for sid in chosen]
+    return build_report(
+        scores,
+        predictions=str(source),
+        dataset=dataset,
+        variant=variant,
+        allow_missing=allow_missing,
+        n_available=len(by_id),
+        n_missing=n_missing,
+        profile_names=profile_names,
+    )
+
+
+def _profile_names(dataset_dir: Path) -> dict[str, str]:
+    """Display names from profiles.parquet when the dataset has it (id -> name); else none."""
+    path = dataset_dir / "profiles.parquet"
+    if not path.is_file():
+        return {}
+    try:
+        table = pq.read_table(path, columns=["id", "name"])
+    except (KeyError, ValueError, OSError):
+        return {}
+    return dict(zip(table.column("id").to_pylist(), table.column("name").to_pylist()))
+
+
+def score_predictions(
+    dataset_dir: Path | str,
+    predictions_path: Path | str,
+    variant: str = "reduced40",
+    allow_missing: bool = False,
+) -> ScoreReport:
+    """Score a predictions file (Parquet or CSV) on `dataset_dir/scenarios/<variant>/`."""
+    dataset_dir, predictions_path = Path(dataset_dir), Path(predictions_path)
+    scenarios = load_scenarios(dataset_dir, variant)
+    frame = read_predictions(predictions_path)
+    return score_frame(
+        scenarios,
+        frame,
+        source=predictions_path,
+        dataset=str(dataset_dir),
+        variant=variant,
+        allow_missing=allow_missing,
+        profile_names=_profile_names(dataset_dir),
+    )
+
+
+def run_score_command(
+    predictions: Path,
+    dataset: Path,
+    variant: str = "reduced40",
+    json_path: Path | None = None,
+    allow_missing: bool = False,
+) -> str:
+    """What `apor score` does: score, write the JSON report if asked, return the Markdown to print.
+
+    Raises AporError subclasses (InputError, InvalidPredictionsError) for the CLI to show.
+    """
+    report = score_predictions(dataset, predictions, variant=variant, allow_missing=allow_missing)
+    if json_path is not None:
+        write_text(report.to_json(), Path(json_path))
+    return report.to_markdown(label=Path(predictions).stem)
