@@ -1,0 +1,590 @@
+"""Dataset invariants (`apor validate DATASET`), checked from the files of the folder alone.
+
+`validate_dataset(path)` returns one `Violation` per problem found (an empty list for a good
+dataset): the file, the row (an id where there is one) and what is wrong. What it checks:
+
+- manifest.json: every listed file exists with its row count, size and sha256; no Parquet file is
+  left unlisted; the config hash is the sha256 of the canonical config it records;
+- schemas: environments, arrangements, failures and scenarios have the contract's columns;
+- identifiers: user `<profile_id>-<n>`, env `<user_id>-<room>`, arrangement `<env_id>-a<index>`,
+  scenario `<target>-<mode>`; every reference (profile, user, environment, arrangement) exists and
+  agrees (user/profile/room); surfaces and furniture exist in the catalog when it is there;
+- arrangements: object ids are the canonical ids of their instances, surfaces are the
+  environment's or UNPLACED, n_objects/n_unplaced are right, failures are not also arrangements;
+- reduction: the reduced variant has the same arrangements and placed objects, its unplaced objects
+  are a subsequence of the raw ones and number round_half_up(ratio * raw unplaced);
+- scenarios (each variant): goal = the target's placements, surfaces = env surfaces + UNPLACED,
+  history = the other arrangements of the environment in that variant by index, partial objects on
+  real surfaces and in the goal, actionable = the goal objects not in the partial scene (so every
+  UNPLACED target is actionable), injected errors on a real wrong surface, shown in the partial
+  scene there and not actionable, the mode's shape (k, n_errors, partial size, feasibility), paired
+  error/correct scenarios share their k objects and actionable set, every feasible mode present,
+  and the raw/reduced versions of a scenario share their partial scene;
+- stats.json and README.md: equal to what the files give (recomputed, re-rendered), every column
+  documented, the card's data_files point at existing files.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import re
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from apor.dataset import RAW, SPLITS, DatasetLayout
+from apor.io import arrow_schema, sha256_file
+from apor.models import UNPLACED, Arrangement, Environment, GenerationFailure, Placement, Scenario, canonical_object_id
+from apor.stages.abstention import round_half_up
+from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODE_SHAPE, PAIRED_MODE, PLACED_KS, correct_mode, error_mode
+
+
+@dataclass(frozen=True, order=True)
+class Violation:
+    file: str  # path relative to the dataset folder
+    row: str | None  # an id (scenario_id, arrangement_id, ...) or "row N"
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.file}" + (f" [{self.row}]" if self.row else "") + f": {self.message}"
+
+
+def validate_dataset(path: Path | str) -> list[Violation]:
+    """Every invariant of the dataset folder `path`; [] when it is sound."""
+    return _Validator(Path(path)).run()
+
+
+_INSTANCE = re.compile(r"^(?P<object>[a-z0-9]+(?:_[a-z0-9]+)*)(?:#(?P<n>[2-9]|[1-9][0-9]+))?$")
+
+
+def _placements(items: Iterable[Placement]) -> list[tuple[str, str, str]]:
+    return [(p.instance_id, p.object_id, p.surface_id) for p in items]
+
+
+class _Validator:
+    def __init__(self, root: Path):
+        self.root = root
+        self.layout = DatasetLayout.discover(root)
+        self.violations: list[Violation] = []
+        self.manifest: dict = {}
+
+    # -------------------------------------------------------------- plumbing
+
+    def bad(self, path: Path | str, row: str | None, message: str) -> None:
+        rel = self.layout.relative(path) if isinstance(path, Path) else path
+        self.violations.append(Violation(rel, row, message))
+
+    def table(self, path: Path, model: type[BaseModel] | None = None) -> pa.Table | None:
+        if not path.exists():
+            self.bad(path, None, "file is missing")
+            return None
+        try:
+            table = pq.read_table(path)
+        except (OSError, pa.ArrowException) as exc:
+            self.bad(path, None, f"not a readable Parquet file ({exc})")
+            return None
+        if model is not None:
+            expected = arrow_schema(model)
+            if not table.schema.equals(expected):
+                have = {f.name: f.type for f in table.schema}
+                want = {f.name: f.type for f in expected}
+                missing = [n for n in want if n not in have]
+                extra = [n for n in have if n not in want]
+                changed = [n for n in want if n in have and have[n] != want[n]]
+                self.bad(path, None, f"schema differs from the contract: missing {missing}, extra {extra}, retyped {changed}")
+        return table
+
+    def records(self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str) -> list:
+        """Rows as records; a row that is not a valid record is a violation and is skipped."""
+        out = []
+        if table is None:
+            return out
+        for i, row in enumerate(table.to_pylist()):
+            data = {k: v for k, v in row.items() if k not in model.model_computed_fields}
+            try:
+                record = model.model_validate(data)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                where = ".".join(str(p) for p in first["loc"])
+                self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
+                continue
+            for name in model.model_computed_fields:
+                if name in row and row[name] != getattr(record, name):
+                    self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
+            out.append(record)
+        return out
+
+    def unique(self, path: Path, ids: Iterable[str], what: str) -> None:
+        seen: set[str] = set()
+        for i in ids:
+            if i in seen:
+                self.bad(path, i, f"duplicate {what}")
+            seen.add(i)
+
+    # -------------------------------------------------------------- run
+
+    def run(self) -> list[Violation]:
+        if not self.root.is_dir():
+            return [Violation(str(self.root.name), None, "dataset folder not found")]
+        self.check_manifest()
+        lay = self.layout
+        profiles_t = self.table(lay.profiles)
+        users_t = self.table(lay.users)
+        env_t = self.table(lay.environments, Environment)
+        fail_t = self.table(lay.failures, GenerationFailure)
+        catalog = {n: self.table(lay.catalog(n)) for n in lay.catalog_names()}
+        self.envs = {e.env_id: e for e in self.records(lay.environments, env_t, Environment, "env_id")}
+        self.check_ids(profiles_t, users_t, env_t, catalog)
+        self.arrangements: dict[str, dict[str, Arrangement]] = {}
+        for variant in (RAW, lay.reduced_variant):
+            path = lay.arrangements(variant)
+            table = self.table(path, Arrangement)
+            recs = self.records(path, table, Arrangement, "arrangement_id")
+            self.unique(path, (a.arrangement_id for a in recs), "arrangement_id")
+            self.arrangements[variant] = {a.arrangement_id: a for a in recs}
+            self.check_arrangements(path, recs, catalog)
+        self.check_failures(fail_t)
+        self.check_reduction()
+        self.partials: dict[str, dict[str, list[tuple[str, str, str]]]] = {}
+        for variant in lay.variants:
+            self.check_scenarios(variant)
+        self.check_cross_variant()
+        self.check_stats_and_card()
+        return sorted(set(self.violations), key=self.violations.index)
+
+    # -------------------------------------------------------------- manifest
+
+    def check_manifest(self) -> None:
+        lay = self.layout
+        try:
+            self.manifest = json.loads(lay.manifest.read_text())
+        except OSError:
+            self.bad(lay.manifest, None, "file is missing")
+            return
+        except ValueError as exc:
+            self.bad(lay.manifest, None, f"not valid JSON ({exc})")
+            return
+        config = self.manifest.get("config")
+        if not isinstance(config, dict):
+            self.bad(lay.manifest, "config", "no config recorded")
+        else:
+            digest = hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+            if digest != self.manifest.get("config_hash"):
+                self.bad(lay.manifest, "config_hash", "is not the sha256 of the canonical config recorded beside it")
+        files = self.manifest.get("files")
+        if not isinstance(files, dict):
+            self.bad(lay.manifest, "files", "no file list")
+            return
+        for rel, info in sorted(files.items()):
+            path = self.root / rel
+            if not path.is_file():
+                self.bad(lay.manifest, rel, "listed file is missing")
+                continue
+            if info.get("sha256") != sha256_file(path):
+                self.bad(lay.manifest, rel, "sha256 does not match the file")
+            if info.get("bytes") != path.stat().st_size:
+                self.bad(lay.manifest, rel, f"size {info.get('bytes')} != {path.stat().st_size} bytes on disk")
+            if path.suffix == ".parquet":
+                try:
+                    rows = pq.read_metadata(path).num_rows
+                except (OSError, pa.ArrowException):
+                    continue  # reported when the file is read
+                if info.get("rows") != rows:
+                    self.bad(lay.manifest, rel, f"rows {info.get('rows')} != {rows} in the file")
+        required = [lay.relative(p) for p in lay.data_files()] + [lay.relative(lay.stats), lay.relative(lay.readme)]
+        for rel in required:
+            if rel not in files:
+                self.bad(lay.manifest, rel, "file is not listed")
+        for path in sorted(self.root.rglob("*.parquet")):
+            rel = path.relative_to(self.root).as_posix()
+            if rel not in files and rel not in required:
+                self.bad(lay.manifest, rel, "Parquet file in the folder is not listed (stale?)")
+
+    # -------------------------------------------------------------- identifiers
+
+    def check_ids(self, profiles_t, users_t, env_t, catalog) -> None:
+        lay = self.layout
+        profile_ids: set[str] = set()
+        if profiles_t is not None:
+            col = "id" if "id" in profiles_t.column_names else "profile_id" if "profile_id" in profiles_t.column_names else None
+            if col is None:
+                self.bad(lay.profiles, None, "no id column")
+            else:
+                ids = profiles_t.column(col).to_pylist()
+                self.unique(lay.profiles, ids, "profile id")
+                profile_ids = set(ids)
+        self.users: dict[str, dict] = {}
+        if users_t is not None:
+            missing = {"user_id", "profile_id", "index"} - set(users_t.column_names)
+            if missing:
+                self.bad(lay.users, None, f"missing columns {sorted(missing)}")
+            else:
+                rows = users_t.to_pylist()
+                self.unique(lay.users, (u["user_id"] for u in rows), "user_id")
+                for u in rows:
+                    self.users[u["user_id"]] = u
+                    if u["profile_id"] not in profile_ids:
+                        self.bad(lay.users, u["user_id"], f"unknown profile {u['profile_id']}")
+                    if u["user_id"] != f"{u['profile_id']}-{u['index']}":
+                        self.bad(lay.users, u["user_id"], f"user_id is not <profile_id>-<index> ({u['profile_id']}-{u['index']})")
+        if env_t is not None:
+            self.unique(lay.environments, env_t.column("env_id").to_pylist(), "env_id")
+        furniture = self._catalog_ids(catalog, "furniture", "furniture_id")
+        surfaces = self._catalog_ids(catalog, "surfaces", "surface_id")
+        for env in self.envs.values():
+            user = self.users.get(env.user_id)
+            if user is None:
+                self.bad(lay.environments, env.env_id, f"unknown user {env.user_id}")
+            elif user["profile_id"] != env.profile_id:
+                self.bad(lay.environments, env.env_id, f"profile {env.profile_id} but its user has {user['profile_id']}")
+            if env.env_id != f"{env.user_id}-{env.room}":
+                self.bad(lay.environments, env.env_id, f"env_id is not <user_id>-<room> ({env.user_id}-{env.room})")
+            if UNPLACED in env.surface_ids:
+                self.bad(lay.environments, env.env_id, "UNPLACED is listed among the real surfaces")
+            if len(set(env.surface_ids)) != len(env.surface_ids):
+                self.bad(lay.environments, env.env_id, "a surface is listed twice")
+            for s in env.surface_ids:
+                if s != UNPLACED and s.split(".", 1)[0] not in env.furniture_ids:
+                    self.bad(lay.environments, env.env_id, f"surface {s} is not on one of its furniture pieces")
+                if surfaces is not None and s not in surfaces:
+                    self.bad(lay.environments, env.env_id, f"surface {s} is not in catalog/surfaces")
+            if furniture is not None:
+                for f in env.furniture_ids:
+                    if f not in furniture:
+                        self.bad(lay.environments, env.env_id, f"furniture {f} is not in catalog/furniture")
+
+    def _catalog_ids(self, catalog: dict, name: str, column: str) -> set[str] | None:
+        table = catalog.get(name)
+        if table is None or column not in table.column_names:
+            return None
+        return set(table.column(column).to_pylist())
+
+    # -------------------------------------------------------------- arrangements
+
+    def check_arrangements(self, path: Path, recs: list[Arrangement], catalog: dict) -> None:
+        objects = self._catalog_ids(catalog, "objects", "object_id")
+        for a in recs:
+            env = self.envs.get(a.env_id)
+            if env is None:
+                self.bad(path, a.arrangement_id, f"unknown environment {a.env_id}")
+                continue
+            if a.arrangement_id != f"{a.env_id}-a{a.index}":
+                self.bad(path, a.arrangement_id, f"arrangement_id is not <env_id>-a<index> ({a.env_id}-a{a.index})")
+            if (a.user_id, a.profile_id, a.room) != (env.user_id, env.profile_id, env.room):
+                self.bad(path, a.arrangement_id, "user/profile/room differ from its environment")
+            real = set(env.surface_ids)
+            for p in a.placements:
+                m = _INSTANCE.match(p.instance_id)
+                if m is None:
+                    self.bad(path, a.arrangement_id, f"instance id {p.instance_id!r} is not <object_id> or <object_id>#<n>")
+                if p.object_id != canonical_object_id(p.instance_id):
+                    self.bad(path, a.arrangement_id, f"{p.instance_id} has object_id {p.object_id}")
+                if p.surface_id != UNPLACED and p.surface_id not in real:
+                    self.bad(path, a.arrangement_id, f"{p.instance_id} is on {p.surface_id}, not a surface of {env.env_id}")
+                if objects is not None and p.object_id not in objects:
+                    self.bad(path, a.arrangement_id, f"object {p.object_id} is not in catalog/objects")
+        by_env: dict[tuple[str, int], str] = {}
+        for a in recs:
+            if (a.env_id, a.index) in by_env:
+                self.bad(path, a.arrangement_id, f"index {a.index} of {a.env_id} appears twice")
+            by_env[(a.env_id, a.index)] = a.arrangement_id
+
+    def check_failures(self, fail_t) -> None:
+        path = self.layout.failures
+        recs = self.records(path, fail_t, GenerationFailure, "arrangement_id")
+        self.unique(path, (f.arrangement_id for f in recs), "arrangement_id")
+        raw = self.arrangements.get(RAW, {})
+        for f in recs:
+            env = self.envs.get(f.env_id)
+            if env is None:
+                self.bad(path, f.arrangement_id, f"unknown environment {f.env_id}")
+            elif (f.user_id, f.profile_id, f.room) != (env.user_id, env.profile_id, env.room):
+                self.bad(path, f.arrangement_id, "user/profile/room differ from its environment")
+            if f.arrangement_id != f"{f.env_id}-a{f.index}":
+                self.bad(path, f.arrangement_id, "arrangement_id is not <env_id>-a<index>")
+            if f.arrangement_id in raw:
+                self.bad(path, f.arrangement_id, "recorded as failed but present in arrangements/raw.parquet")
+            if not f.reasons:
+                self.bad(path, f.arrangement_id, "no reason recorded")
+
+    # -------------------------------------------------------------- reduction
+
+    def check_reduction(self) -> None:
+        variant = self.layout.reduced_variant
+        path = self.layout.arrangements(variant)
+        ratio = (self.manifest.get("config") or {}).get("abstention_ratio")
+        if not isinstance(ratio, (int, float)) or isinstance(ratio, bool):
+            self.bad(self.layout.manifest, "config", "no abstention_ratio to check the reduced variant against")
+            ratio = None
+        raw, reduced = self.arrangements.get(RAW, {}), self.arrangements.get(variant, {})
+        for aid in sorted(set(raw) ^ set(reduced)):
+            where = "raw only" if aid in raw else f"{variant} only"
+            self.bad(path, aid, f"arrangement in {where}")
+        for aid in sorted(set(raw) & set(reduced)):
+            r, d = raw[aid], reduced[aid]
+            derived = {"placements", *Arrangement.model_computed_fields}
+            if r.model_dump(exclude=derived) != d.model_dump(exclude=derived):
+                self.bad(path, aid, "fields other than placements differ from raw")
+            if [p for p in r.placements if p.surface_id != UNPLACED] != [p for p in d.placements if p.surface_id != UNPLACED]:
+                self.bad(path, aid, "placed objects differ from raw")
+            raw_unplaced = [p for p in r.placements if p.surface_id == UNPLACED]
+            kept = [p for p in d.placements if p.surface_id == UNPLACED]
+            it = iter(r.placements)
+            if not all(any(p == q for q in it) for p in d.placements):
+                self.bad(path, aid, "placements are not a subsequence of raw (order or content changed)")
+            elif ratio is not None and len(kept) != round_half_up(ratio, len(raw_unplaced)):
+                self.bad(
+                    path, aid,
+                    f"keeps {len(kept)} of {len(raw_unplaced)} unplaced objects, expected "
+                    f"round_half_up({ratio} * {len(raw_unplaced)}) = {round_half_up(ratio, len(raw_unplaced))}",
+                )
+
+    # -------------------------------------------------------------- scenarios
+
+    def check_scenarios(self, variant: str) -> None:
+        lay = self.layout
+        arrangements = self.arrangements.get(variant, {})
+        by_env: dict[str, list[Arrangement]] = defaultdict(list)
+        for a in arrangements.values():
+            by_env[a.env_id].append(a)
+        for group in by_env.values():
+            group.sort(key=lambda a: a.index)
+        scenarios: dict[str, tuple[Path, Scenario]] = {}
+        for split in SPLITS:
+            path = lay.scenarios(variant, split)
+            recs = self.records(path, self.table(path, Scenario), Scenario, "scenario_id")
+            for s in recs:
+                if s.scenario_id in scenarios:
+                    self.bad(path, s.scenario_id, "duplicate scenario_id in this variant")
+                    continue
+                scenarios[s.scenario_id] = (path, s)
+                expected_split = "clean" if s.mode in CLEAN_MODES else "errors" if s.mode in ERROR_MODES else None
+                if expected_split is None:
+                    self.bad(path, s.scenario_id, f"unknown mode {s.mode!r}")
+                    continue
+                if expected_split != split:
+                    self.bad(path, s.scenario_id, f"mode {s.mode} belongs to the {expected_split} split")
+                self.check_scenario(path, s, variant, arrangements, by_env)
+        self.partials[variant] = {sid: _placements(s.partial) for sid, (_, s) in scenarios.items()}
+        # pairing
+        for sid, (path, s) in scenarios.items():
+            if s.mode not in PAIRED_MODE:
+                continue
+            pair_id = f"{s.target_arrangement_id}-{PAIRED_MODE[s.mode]}"
+            pair = scenarios.get(pair_id)
+            if pair is None:
+                self.bad(path, sid, f"its paired scenario {pair_id} is missing")
+                continue
+            _, c = pair
+            if {p.instance_id for p in s.partial} != {p.instance_id for p in c.partial}:
+                self.bad(path, sid, f"its in-scene objects differ from those of {pair_id}")
+            if s.actionable != c.actionable:
+                self.bad(path, sid, f"its actionable objects differ from those of {pair_id}")
+        # completeness: every feasible mode of every target, nothing else
+        expected: set[str] = set()
+        for env_id, group in by_env.items():
+            if len(group) < 2:
+                continue
+            env = self.envs.get(env_id)
+            for a in group:
+                n_placed = sum(p.surface_id != UNPLACED for p in a.placements)
+                expected.add(f"{a.arrangement_id}-empty")
+                if n_placed >= 1:
+                    expected.add(f"{a.arrangement_id}-missing1")
+                for k in PLACED_KS:
+                    if n_placed > k:
+                        expected.add(f"{a.arrangement_id}-{correct_mode(k)}")
+                        if env is not None and len(env.surface_ids) >= 2:
+                            expected.add(f"{a.arrangement_id}-{error_mode(k)}")
+        for sid in sorted(expected - set(scenarios)):
+            mode = sid.rsplit("-", 1)[1]
+            split = "clean" if mode in CLEAN_MODES else "errors"
+            self.bad(lay.scenarios(variant, split), sid, "feasible scenario is missing")
+        for sid in sorted(set(scenarios) - expected):
+            path, s = scenarios[sid]
+            if s.target_arrangement_id in arrangements and s.mode in MODE_SHAPE:
+                self.bad(path, sid, "scenario is not feasible (too few placed objects, or no history)")
+
+    def check_scenario(self, path: Path, s: Scenario, variant: str, arrangements: dict, by_env: dict) -> None:
+        sid = s.scenario_id
+        bad = lambda message: self.bad(path, sid, message)  # noqa: E731
+        if s.variant != variant:
+            bad(f"variant column is {s.variant!r}, the file is {variant}")
+        if sid != f"{s.target_arrangement_id}-{s.mode}":
+            bad("scenario_id is not <target_arrangement_id>-<mode>")
+        k, n_errors = MODE_SHAPE[s.mode]
+        if (s.k, s.n_errors) != (k, n_errors):
+            bad(f"k={s.k}, n_errors={s.n_errors} but mode {s.mode} means k={k}, n_errors={n_errors}")
+        target = arrangements.get(s.target_arrangement_id)
+        if target is None:
+            bad(f"target {s.target_arrangement_id} is not in arrangements/{variant}.parquet")
+            return
+        env = self.envs.get(target.env_id)
+        if env is None:
+            return  # reported with the arrangement
+        if (s.env_id, s.user_id, s.profile_id, s.room) != (env.env_id, env.user_id, env.profile_id, env.room):
+            bad("env/user/profile/room differ from the target's environment")
+        if (s.complexity, s.complexity_tercile) != (env.complexity, env.complexity_tercile):
+            bad("complexity differs from the environment's")
+        if s.surfaces != [*env.surface_ids, UNPLACED]:
+            bad("surfaces are not the environment's surfaces followed by UNPLACED")
+        if _placements(s.goal) != _placements(target.placements):
+            bad(f"goal differs from the placements of {target.arrangement_id} ({variant})")
+        others = [a for a in by_env.get(target.env_id, []) if a.arrangement_id != target.arrangement_id]
+        if s.history_ids != [a.arrangement_id for a in others]:
+            bad(f"history_ids {s.history_ids} are not the other arrangements of {env.env_id} by index")
+        elif [_placements(h) for h in s.history] != [_placements(a.placements) for a in others]:
+            bad("history placements differ from the history arrangements")
+        truth = {p.instance_id: p for p in target.placements}
+        real = set(env.surface_ids)
+        in_scene: dict[str, Placement] = {}
+        for p in s.partial:
+            if p.instance_id in in_scene:
+                bad(f"{p.instance_id} is twice in the partial scene")
+            in_scene[p.instance_id] = p
+            if p.surface_id not in real:
+                bad(f"{p.instance_id} is in the partial scene on {p.surface_id}, not a real surface of {env.env_id}")
+            goal = truth.get(p.instance_id)
+            if goal is None:
+                bad(f"{p.instance_id} is in the partial scene but not in the goal")
+            elif goal.object_id != p.object_id:
+                bad(f"{p.instance_id} has object_id {p.object_id} in the partial scene, {goal.object_id} in the goal")
+        expected_actionable = [(p.instance_id, p.object_id) for p in target.placements if p.instance_id not in in_scene]
+        actionable = [(a.instance_id, a.object_id) for a in s.actionable]
+        if actionable != expected_actionable:
+            bad("actionable is not the goal objects absent from the partial scene (in goal order)")
+        for p in target.placements:
+            if p.surface_id == UNPLACED and p.instance_id not in {a for a, _ in actionable}:
+                bad(f"{p.instance_id} has target UNPLACED but is not actionable")
+        wrong = {i: p.surface_id for i, p in in_scene.items() if i in truth and truth[i].surface_id != p.surface_id}
+        injected = {}
+        for e in s.injected_errors:
+            injected[e.instance_id] = e.shown_surface_id
+            goal = truth.get(e.instance_id)
+            if goal is None:
+                bad(f"injected error {e.instance_id} is not in the goal")
+                continue
+            if e.object_id != goal.object_id or e.true_surface_id != goal.surface_id:
+                bad(f"injected error {e.instance_id} does not record its true object/surface")
+            if e.shown_surface_id == goal.surface_id:
+                bad(f"injected error {e.instance_id} is shown on its true surface")
+            if e.shown_surface_id not in real:
+                bad(f"injected error {e.instance_id} is shown on {e.shown_surface_id}, not a real surface")
+            if e.instance_id in {a for a, _ in actionable}:
+                bad(f"injected error {e.instance_id} is actionable")
+            shown = in_scene.get(e.instance_id)
+            if shown is None or shown.surface_id != e.shown_surface_id:
+                bad(f"injected error {e.instance_id} is not in the partial scene at {e.shown_surface_id}")
+        if wrong != injected:
+            extra = sorted(set(wrong) - set(injected))
+            if extra:
+                bad(f"{extra} are in the partial scene on a wrong surface without being injected errors")
+        if len(s.injected_errors) != s.n_errors:
+            bad(f"{len(s.injected_errors)} injected errors but n_errors={s.n_errors}")
+        n_placed = sum(p.surface_id != UNPLACED for p in target.placements)
+        if s.mode == "empty" and s.partial:
+            bad("the empty mode has objects in the partial scene")
+        elif s.mode == "missing1" and len(s.partial) != n_placed - 1:
+            bad(f"missing1 shows {len(s.partial)} of the {n_placed} placed objects, expected {n_placed - 1}")
+        elif k is not None and len(s.partial) != k:
+            bad(f"{s.mode} shows {len(s.partial)} objects, expected {k}")
+
+    def check_cross_variant(self) -> None:
+        reduced, raw = (self.partials.get(v, {}) for v in self.layout.variants)
+        for sid in sorted(set(reduced) & set(raw)):
+            if reduced[sid] != raw[sid]:
+                mode = sid.rsplit("-", 1)[1]
+                split = "clean" if mode in CLEAN_MODES else "errors"
+                self.bad(
+                    self.layout.scenarios(self.layout.reduced_variant, split), sid,
+                    "partial scene differs from the raw variant's (the placed objects are the same, so must the choices be)",
+                )
+
+    # -------------------------------------------------------------- stats and card
+
+    def check_stats_and_card(self) -> None:
+        from apor.stages.export import compute_stats, llm_record, render_card, undocumented_columns, parquet_columns
+
+        lay = self.layout
+        if not all(p.exists() for p in lay.data_files()):
+            return  # missing files reported above; the stats cannot be recomputed
+        try:
+            stats = compute_stats(lay)
+        except (OSError, pa.ArrowException, KeyError, TypeError) as exc:
+            self.bad(lay.stats, None, f"cannot recompute the statistics from the files ({exc})")
+            return
+        try:
+            written = json.loads(lay.stats.read_text())
+        except OSError:
+            self.bad(lay.stats, None, "file is missing")
+            written = None
+        except ValueError as exc:
+            self.bad(lay.stats, None, f"not valid JSON ({exc})")
+            written = None
+        if written is not None:
+            for key, have, want in _differences(written, json.loads(json.dumps(stats))):
+                self.bad(lay.stats, key, f"is {have!r}, the files give {want!r}")
+        for rel, column in undocumented_columns(parquet_columns(lay)):
+            self.bad(lay.readme, rel, f"column {column} is not described in the card")
+        try:
+            card = lay.readme.read_text()
+        except OSError:
+            self.bad(lay.readme, None, "file is missing")
+            return
+        self.check_front_matter(card)
+        m = self.manifest
+        if not isinstance(m.get("config"), dict) or not isinstance(m.get("llm"), dict):
+            return
+        expected = render_card(
+            lay,
+            stats=stats,
+            config=m["config"],
+            config_hash=str(m.get("config_hash")),
+            llm=llm_record(m["llm"]),
+            license=str(m.get("license")),
+            complexity_doc=str(m.get("complexity_formula")),
+        )
+        if card != expected:
+            diff = [
+                line for line in difflib.unified_diff(card.splitlines(), expected.splitlines(), lineterm="", n=0)
+                if line[:1] in "+-" and not line.startswith(("+++", "---"))
+            ]
+            self.bad(lay.readme, None, "differs from the card the files give: " + " | ".join(diff[:6]))
+
+    def check_front_matter(self, card: str) -> None:
+        lay = self.layout
+        if not card.startswith("---\n") or "\n---\n" not in card[4:]:
+            self.bad(lay.readme, None, "no YAML front matter")
+            return
+        try:
+            meta = yaml.safe_load(card[4 : card.index("\n---\n", 4)])
+        except yaml.YAMLError as exc:
+            self.bad(lay.readme, None, f"front matter is not YAML ({exc})")
+            return
+        configs = (meta or {}).get("configs") or []
+        names = {c.get("config_name") for c in configs}
+        for variant in lay.variants:
+            if variant not in names:
+                self.bad(lay.readme, "configs", f"no config for variant {variant}")
+        for c in configs:
+            for f in c.get("data_files") or []:
+                if not (self.root / str(f.get("path"))).is_file():
+                    self.bad(lay.readme, c.get("config_name"), f"data file {f.get('path')} does not exist")
+
+
+def _differences(have: object, want: object, key: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, have, want) for every leaf where two JSON values differ."""
+    if isinstance(have, dict) and isinstance(want, dict):
+        out = []
+        for k in sorted(set(have) | set(want), key=str):
+            out += _differences(have.get(k), want.get(k), f"{key}.{k}" if key else str(k))
+        return out
+    return [] if have == want else [(key or "(root)", have, want)]

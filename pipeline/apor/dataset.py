@@ -1,0 +1,170 @@
+"""The dataset folder: where every file lives (one place), and reading records back from it.
+
+    datasets/<name>/
+      README.md  manifest.json  stats.json
+      catalog/{objects,furniture,surfaces}.parquet
+      profiles.parquet  users.parquet  environments.parquet  failures.parquet
+      arrangements/{raw,<reduced>}.parquet
+      scenarios/{<reduced>,raw}/{clean,errors}.parquet
+
+The exporter, the stage runners, the validator and the loader all go through `DatasetLayout`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import TypeVar
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+from pydantic import BaseModel
+
+from apor.models import Arrangement, Environment, GenerationFailure
+
+RAW = "raw"
+SPLITS: tuple[str, ...] = ("clean", "errors")
+DEFAULT_REDUCED = "reduced40"
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class DatasetLayout:
+    """Paths of every file of one dataset folder."""
+
+    def __init__(self, root: Path | str, reduced_variant: str = DEFAULT_REDUCED):
+        if reduced_variant == RAW or not reduced_variant:
+            raise ValueError(f"bad reduced variant name {reduced_variant!r}")
+        self.root = Path(root)
+        self.reduced_variant = reduced_variant
+
+    @classmethod
+    def from_config(cls, config) -> DatasetLayout:  # config: apor.config.RunConfig
+        return cls(config.dataset_dir, config.reduced_variant)
+
+    @classmethod
+    def discover(cls, root: Path | str) -> DatasetLayout:
+        """The layout of an existing folder: the reduced variant named by its manifest, else the one
+        arrangements file other than raw.parquet, else the default."""
+        root = Path(root)
+        try:
+            variants = json.loads((root / "manifest.json").read_text())["variants"]
+            reduced = [v for v in variants if v != RAW]
+            if len(reduced) == 1 and isinstance(reduced[0], str):
+                return cls(root, reduced[0])
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        stems = sorted(p.stem for p in (root / "arrangements").glob("*.parquet") if p.stem != RAW)
+        return cls(root, stems[0] if len(stems) == 1 else DEFAULT_REDUCED)
+
+    def with_root(self, root: Path | str) -> DatasetLayout:
+        return DatasetLayout(root, self.reduced_variant)
+
+    # -------------------------------------------------------------- variants
+
+    @property
+    def variants(self) -> tuple[str, str]:
+        """(reduced, raw): the evaluation variant first."""
+        return (self.reduced_variant, RAW)
+
+    # -------------------------------------------------------------- files
+
+    @property
+    def readme(self) -> Path:
+        return self.root / "README.md"
+
+    @property
+    def manifest(self) -> Path:
+        return self.root / "manifest.json"
+
+    @property
+    def stats(self) -> Path:
+        return self.root / "stats.json"
+
+    @property
+    def catalog_dir(self) -> Path:
+        return self.root / "catalog"
+
+    def catalog(self, name: str) -> Path:
+        return self.catalog_dir / f"{name}.parquet"
+
+    def catalog_names(self) -> list[str]:
+        """Stems of the catalog files present on disk, sorted."""
+        return sorted(p.stem for p in self.catalog_dir.glob("*.parquet"))
+
+    @property
+    def profiles(self) -> Path:
+        return self.root / "profiles.parquet"
+
+    @property
+    def users(self) -> Path:
+        return self.root / "users.parquet"
+
+    @property
+    def environments(self) -> Path:
+        return self.root / "environments.parquet"
+
+    @property
+    def failures(self) -> Path:
+        return self.root / "failures.parquet"
+
+    def arrangements(self, variant: str) -> Path:
+        self._check_variant(variant)
+        return self.root / "arrangements" / f"{variant}.parquet"
+
+    def scenarios(self, variant: str, split: str) -> Path:
+        self._check_variant(variant)
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; splits are {', '.join(SPLITS)}")
+        return self.root / "scenarios" / variant / f"{split}.parquet"
+
+    def data_files(self, catalog_names: Iterable[str] | None = None) -> list[Path]:
+        """Every Parquet file of the layout, in the order they are written and listed."""
+        names = self.catalog_names() if catalog_names is None else sorted(catalog_names)
+        files = [self.catalog(n) for n in names]
+        files += [self.profiles, self.users, self.environments, self.failures]
+        files += [self.arrangements(v) for v in (RAW, self.reduced_variant)]
+        files += [self.scenarios(v, s) for v in self.variants for s in SPLITS]
+        return files
+
+    def relative(self, path: Path) -> str:
+        """`scenarios/reduced40/clean.parquet`: how files are named in the manifest and the card."""
+        return Path(path).relative_to(self.root).as_posix()
+
+    def _check_variant(self, variant: str) -> None:
+        if variant not in (RAW, self.reduced_variant):
+            raise ValueError(f"unknown variant {variant!r}; this dataset has {RAW} and {self.reduced_variant}")
+
+
+# ------------------------------------------------------------------ records <-> Parquet
+
+
+def read_table(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
+    return pq.read_table(path, columns=list(columns) if columns is not None else None)
+
+
+def row_to_record(row: dict, model: type[M]) -> M:
+    """A Parquet row back into its record; computed fields (n_objects, n_unplaced) are dropped."""
+    data = {k: v for k, v in row.items() if k not in model.model_computed_fields}
+    return model.model_validate(data)
+
+
+def table_records(table: pa.Table, model: type[M]) -> list[M]:
+    return [row_to_record(row, model) for row in table.to_pylist()]
+
+
+def read_records(path: Path, model: type[M]) -> list[M]:
+    return table_records(read_table(path), model)
+
+
+def read_arrangements(layout: DatasetLayout, variant: str) -> list[Arrangement]:
+    return read_records(layout.arrangements(variant), Arrangement)
+
+
+def read_environments(layout: DatasetLayout) -> list[Environment]:
+    return read_records(layout.environments, Environment)
+
+
+def read_failures(layout: DatasetLayout) -> list[GenerationFailure]:
+    return read_records(layout.failures, GenerationFailure)
