@@ -163,14 +163,19 @@ def build_world(seed: int = 7, per_env: int = 6, max_objects: int = 20, drop: di
 
 
 def fixture_config(root: Path, name: str = "fixture", **updates) -> RunConfig:
-    return RunConfig(name=name, seed=20260101, **updates).model_copy(update={"root": Path(root)})
+    """The run config of the fixture world (2 users per profile, kitchen and office), under `root`."""
+    fields = {"seed": 20260101, "users_per_profile": 2, "rooms": ROOMS, "profiles": PROFILES, **updates}
+    return RunConfig(name=name, **fields).model_copy(update={"root": Path(root)})
 
 
-def write_dataset(root: Path, world: World | None = None, name: str = "fixture", **config_updates) -> ExportResult:
+def write_dataset(
+    root: Path, world: World | None = None, name: str = "fixture", dest: Path | None = None, **config_updates
+) -> ExportResult:
+    """Export the fixture world into root/datasets/<name> (or `dest`) with the real exporter."""
     world = world or build_world()
     config = fixture_config(root, name, **config_updates)
     return export_dataset(
-        config.dataset_dir,
+        dest or config.dataset_dir,
         config=config,
         catalog=world.catalog,
         profiles=world.profiles,

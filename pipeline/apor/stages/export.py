@@ -723,6 +723,11 @@ def refresh_metadata(layout: DatasetLayout, config) -> bool:
     existing manifest (or, without one, taken from the arrangements' provenance and stage 2)."""
     if not all(p.exists() for p in layout.data_files()):
         return False
+    try:
+        for path in layout.data_files():
+            pq.read_metadata(path)
+    except (OSError, pa.ArrowException):
+        return False  # a file of a later stage is unreadable: that stage must run again first
     previous: dict = {}
     try:
         previous = json.loads(layout.manifest.read_text())
