@@ -1,0 +1,47 @@
+"""The LLM layer: one async client (cache first, then any OpenAI-compatible server), the
+SQLite response cache, the embedded llama-cpp-python server, and prompt templates."""
+
+from apor.llm.cache import CacheCounts, FailedAttempt, ResponseCache, StoredAnswer
+from apor.llm.client import ChatRequest, ChatResult, ClientStats, LLMClient, probe
+from apor.llm.dialects import DIALECTS, ProbeReport, parse_json_answer, schema_errors
+from apor.llm.errors import (
+    AnswerError,
+    EmbeddedServerError,
+    EndpointDown,
+    LLMError,
+    RequestRejected,
+    TransportError,
+)
+from apor.llm.messages import normalize_messages, request_key
+from apor.llm.prompts import PromptLibrary
+from apor.llm.server import EMBEDDED_MODELS, EmbeddedServer, Endpoint, RemoteEndpoint, endpoint_for, serve_forever
+
+__all__ = [
+    "DIALECTS",
+    "EMBEDDED_MODELS",
+    "AnswerError",
+    "CacheCounts",
+    "ChatRequest",
+    "ChatResult",
+    "ClientStats",
+    "EmbeddedServer",
+    "EmbeddedServerError",
+    "Endpoint",
+    "EndpointDown",
+    "FailedAttempt",
+    "LLMClient",
+    "LLMError",
+    "ProbeReport",
+    "PromptLibrary",
+    "RemoteEndpoint",
+    "RequestRejected",
+    "ResponseCache",
+    "StoredAnswer",
+    "TransportError",
+    "endpoint_for",
+    "normalize_messages",
+    "parse_json_answer",
+    "probe",
+    "request_key",
+    "schema_errors",
+]

@@ -1,0 +1,697 @@
+"""The one LLM client of a run: cache first, then OpenAI-compatible HTTP with retries.
+
+    async with LLMClient(settings, ResponseCache(path), endpoint_for(settings)) as client:
+        result = await client.complete(ChatRequest.from_settings(settings, messages, schema, seed))
+        if result.truncated: ...            # a failed answer: re-prompt
+        value = result.parsed_json()        # AnswerError when not JSON; validate it yourself
+
+`complete`:
+1. normalises the messages (Gemma-safe, see messages.py) and computes the cache key from the
+   model, the messages, the sampling parameters, the seed and the logical schema;
+2. returns a cached answer without contacting any server (an embedded server is not even
+   started; a remote endpoint without `settings.model` is asked GET /v1/models once, because
+   its model name is part of the key);
+3. otherwise, on the first miss, starts the endpoint and probes each URL's dialect, then sends
+   the request to the least busy URL, retrying connection errors, timeouts, 408/409/425/429
+   (Retry-After honoured) and 5xx with capped exponential backoff and jitter, within
+   `settings.max_attempts_per_request` attempts; every failed attempt is recorded in the cache;
+4. stores every HTTP 200 answer (truncated or garbage included) and returns it.
+
+Identical requests in flight at once are sent once (the others wait for that answer).
+After `settings.early_stop_failures` requests in a row failed, or at once on HTTP 401/403 or a
+"model not found" answer, every further miss raises `EndpointDown`.
+The API key is sent as a Bearer header to remote endpoints only; it is never logged, stored,
+or put in an exception message or repr.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import email.utils
+import json
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+
+import httpx
+
+from apor.config import LLMSettings
+from apor.llm.cache import ResponseCache, StoredAnswer
+from apor.llm.dialects import (
+    DIALECTS,
+    ProbeAnswer,
+    ProbeReport,
+    UrlProbe,
+    parse_json_answer,
+    probe_dialect,
+    wire_body,
+)
+from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
+from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
+from apor.llm.server import Endpoint, display_url, endpoint_for
+
+RETRYABLE_STATUS = frozenset({408, 409, 425, 429})
+_DETAIL_CHARS = 300
+
+
+@dataclass(frozen=True)
+class ChatRequest:
+    messages: list[dict]  # [{"role": "system"|"user"|"assistant", "content": str}, ...]
+    schema: dict | None  # JSON Schema the answer must follow (None = free text)
+    seed: int  # per-request seed, sent to the server
+    temperature: float
+    top_p: float
+    max_tokens: int
+    purpose: str = "arrangement"  # for stats/progress only, NOT part of the cache key
+
+    @classmethod
+    def from_settings(
+        cls,
+        settings: LLMSettings,
+        messages: list[dict],
+        schema: dict | None,
+        seed: int,
+        *,
+        purpose: str = "arrangement",
+        temperature: float | None = None,
+        top_p: float | None = None,
+        max_tokens: int | None = None,
+    ) -> ChatRequest:
+        """A request with the run's sampling parameters unless overridden (CSLM summaries use 0)."""
+        return cls(
+            messages=messages,
+            schema=schema,
+            seed=seed,
+            temperature=settings.temperature if temperature is None else temperature,
+            top_p=settings.top_p if top_p is None else top_p,
+            max_tokens=settings.max_tokens if max_tokens is None else max_tokens,
+            purpose=purpose,
+        )
+
+
+@dataclass(frozen=True)
+class ChatResult:
+    content: str
+    finish_reason: str
+    prompt_tokens: int
+    completion_tokens: int
+    request_hash: str
+    model: str
+    dialect: str
+    cached: bool  # True when no request was sent for this call (cache hit or a twin request in flight)
+    latency_s: float  # of the HTTP request that produced the answer (the original one when cached)
+
+    @property
+    def truncated(self) -> bool:
+        """finish_reason "length": the answer was cut off. The caller must treat it as a failed answer."""
+        return self.finish_reason == "length"
+
+    def parsed_json(self) -> object:
+        """The answer as JSON (whitespace and one Markdown code fence tolerated); AnswerError if not JSON."""
+        try:
+            return parse_json_answer(self.content)
+        except json.JSONDecodeError as exc:
+            snippet = self.content[:120]
+            raise AnswerError(f"the answer is not valid JSON ({exc.msg} at char {exc.pos}): {snippet!r}") from exc
+
+
+@dataclass
+class PurposeStats:
+    requests: int = 0
+    cache_hits: int = 0
+    answers: int = 0
+    failed_requests: int = 0
+
+
+@dataclass
+class ClientStats:
+    """Counters of one client. Tokens, latency and busy time count sent requests only."""
+
+    requests: int = 0  # complete() calls
+    cache_hits: int = 0  # calls answered without a request of their own
+    requests_sent: int = 0  # HTTP attempts of completions, retries included (probes excluded)
+    answers: int = 0  # HTTP 200 answers received and stored
+    truncated: int = 0  # results (sent or cached) with finish_reason "length"
+    retries: int = 0  # attempts after the first one of a request
+    transport_failures: int = 0  # failed attempts (connection errors, timeouts, 429, 5xx, ...)
+    failed_requests: int = 0  # calls that ended in TransportError
+    probe_requests: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    latency_s: float = 0.0  # summed latency of the answers received
+    busy_seconds: float = 0.0  # wall time with at least one completion in flight (finished spans)
+    by_purpose: dict[str, PurposeStats] = field(default_factory=dict)
+
+    @property
+    def tokens_per_s(self) -> float:
+        """Completion tokens per busy second (all URLs together)."""
+        return self.completion_tokens / self.busy_seconds if self.busy_seconds > 0 else 0.0
+
+    def purpose(self, name: str) -> PurposeStats:
+        return self.by_purpose.setdefault(name, PurposeStats())
+
+    def as_dict(self) -> dict:
+        return asdict(self) | {"tokens_per_s": self.tokens_per_s}
+
+
+class _Slots:
+    """At most `cap` requests in flight per URL; a new request goes to the least busy URL."""
+
+    def __init__(self, urls: list[str], cap: int):
+        self.cap = cap
+        self.in_flight = {u: 0 for u in urls}
+        self.sent = {u: 0 for u in urls}
+        self._waiters: collections.deque[asyncio.Future] = collections.deque()
+
+    def _pick(self) -> str | None:
+        free = [u for u, n in self.in_flight.items() if n < self.cap]
+        if not free:
+            return None
+        return min(free, key=lambda u: (self.in_flight[u], self.sent[u]))
+
+    async def acquire(self) -> str:
+        while True:
+            url = self._pick()
+            if url is not None:
+                self.in_flight[url] += 1
+                self.sent[url] += 1
+                return url
+            waiter = asyncio.get_running_loop().create_future()
+            self._waiters.append(waiter)
+            try:
+                await waiter
+            except asyncio.CancelledError:
+                if waiter in self._waiters:
+                    self._waiters.remove(waiter)
+                elif waiter.done() and not waiter.cancelled():
+                    self._wake()  # we were woken but will not use the slot: pass it on
+                raise
+
+    def release(self, url: str) -> None:
+        self.in_flight[url] -= 1
+        self._wake()
+
+    def _wake(self) -> None:
+        while self._waiters:
+            waiter = self._waiters.popleft()
+            if not waiter.done():
+                waiter.set_result(None)
+                return
+
+
+class _Flight:
+    """One request being fetched; twins wait for its outcome."""
+
+    def __init__(self) -> None:
+        self.done = asyncio.Event()
+        self.result: ChatResult | None = None
+        self.error: BaseException | None = None
+
+
+@dataclass(frozen=True)
+class _Failure:
+    detail: str
+    kind: str  # "retry" | "reject" | "down"
+    status: int | None = None
+    retry_after: float | None = None
+
+
+class LLMClient:
+    """Async client shared by every LLM task of a run. See the module docstring."""
+
+    def __init__(self, settings: LLMSettings, cache: ResponseCache | None, endpoint: Endpoint | None = None):
+        self.settings = settings
+        self.cache = cache
+        self.endpoint: Endpoint = endpoint if endpoint is not None else endpoint_for(settings)
+        self.stats = ClientStats()
+        self.probe_report: ProbeReport | None = None
+        self._secret = settings.api_key
+        self._http: httpx.AsyncClient | None = None
+        self._started = False
+        self._ready = False
+        self._lock = asyncio.Lock()
+        self._down: EndpointDown | None = None
+        self._dialects: dict[str, str] = {}
+        self._slots: _Slots | None = None
+        self._flights: dict[str, _Flight] = {}
+        self._consecutive_failures = 0
+        self._busy_count = 0
+        self._busy_since = 0.0
+        self._jitter = random.Random()
+        self._sleep = asyncio.sleep  # the one place the client waits between attempts (tests record it)
+
+    def __repr__(self) -> str:
+        return f"LLMClient(endpoint={self.endpoint!r}, model={self.endpoint.model!r}, ready={self._ready})"
+
+    async def __aenter__(self) -> LLMClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        """Close the HTTP client and the endpoint (stops an embedded server). Idempotent."""
+        try:
+            if self._http is not None:
+                await self._http.aclose()
+                self._http = None
+        finally:
+            await self.endpoint.close()
+            self._started = self._ready = False
+
+    # ------------------------------------------------------------------ public
+
+    @property
+    def capacity(self) -> int:
+        """Requests the endpoint serves at once (all URLs): size the caller's task pool with it."""
+        urls = self.endpoint.base_urls or [""]
+        return self.endpoint.max_in_flight * len(urls)
+
+    def dialect_for(self, url: str) -> str | None:
+        return self._dialects.get(url)
+
+    async def complete(self, request: ChatRequest) -> ChatResult:
+        """The answer to `request`, from the cache or the endpoint. See the module docstring."""
+        if self.cache is None:
+            raise RuntimeError("this LLMClient has no response cache (it was made for probing only)")
+        self.stats.requests += 1
+        per_purpose = self.stats.purpose(request.purpose)
+        per_purpose.requests += 1
+        messages = normalize_messages(request.messages)
+        model = await self._model()
+        identity = request_identity(
+            model=model,
+            messages=messages,
+            temperature=request.temperature,
+            top_p=request.top_p,
+            max_tokens=request.max_tokens,
+            seed=request.seed,
+            schema=request.schema,
+        )
+        key = request_key(identity)
+        while True:
+            stored = self.cache.get(key)
+            if stored is not None:
+                return self._hit(key, stored, per_purpose)
+            twin = self._flights.get(key)
+            if twin is None:
+                break
+            await twin.done.wait()
+            if twin.result is not None:
+                return self._hit(key, self._stored_from(twin.result), per_purpose)
+            if isinstance(twin.error, asyncio.CancelledError) or twin.error is None:
+                continue  # the twin was cancelled: fetch it ourselves
+            raise twin.error
+        flight = _Flight()
+        self._flights[key] = flight
+        try:
+            result = await self._fetch(key, identity, request)
+            flight.result = result
+            per_purpose.answers += 1
+            if result.truncated:
+                self.stats.truncated += 1
+            return result
+        except TransportError as exc:
+            per_purpose.failed_requests += 1
+            flight.error = exc  # twins waiting for this request fail the same way
+            raise
+        except BaseException as exc:
+            flight.error = exc
+            raise
+        finally:
+            if flight.result is None and flight.error is None:
+                flight.error = asyncio.CancelledError()
+            del self._flights[key]
+            flight.done.set()
+
+    async def ready(self, *, exhaustive: bool = False) -> ProbeReport:
+        """Start the endpoint and choose each URL's dialect (done by the first cache miss anyway)."""
+        async with self._lock:
+            if self._down is not None:
+                raise self._down
+            if not self._ready:
+                try:
+                    await self._start_endpoint()
+                    self.probe_report = await self._probe_all(exhaustive=exhaustive)
+                except EndpointDown as exc:
+                    self._down = exc
+                    raise
+                self._slots = _Slots(self.endpoint.base_urls, self.endpoint.max_in_flight)
+                self._ready = True
+        assert self.probe_report is not None
+        return self.probe_report
+
+    # ------------------------------------------------------------------ internals
+
+    def _redact(self, text: str) -> str:
+        if self._secret and self._secret in text:
+            text = text.replace(self._secret, "***")
+        return text
+
+    def _hit(self, key: str, stored: StoredAnswer, per_purpose: PurposeStats) -> ChatResult:
+        self.stats.cache_hits += 1
+        per_purpose.cache_hits += 1
+        if stored.finish_reason == "length":
+            self.stats.truncated += 1
+        return ChatResult(
+            content=stored.content,
+            finish_reason=stored.finish_reason,
+            prompt_tokens=stored.prompt_tokens,
+            completion_tokens=stored.completion_tokens,
+            request_hash=key,
+            model=stored.model,
+            dialect=stored.dialect,
+            cached=True,
+            latency_s=stored.latency_s,
+        )
+
+    @staticmethod
+    def _stored_from(result: ChatResult) -> StoredAnswer:
+        return StoredAnswer(
+            content=result.content,
+            finish_reason=result.finish_reason,
+            prompt_tokens=result.prompt_tokens,
+            completion_tokens=result.completion_tokens,
+            model=result.model,
+            dialect=result.dialect,
+            latency_s=result.latency_s,
+        )
+
+    def _client(self) -> httpx.AsyncClient:
+        if self._http is None:
+            timeout = httpx.Timeout(self.settings.request_timeout_s, connect=min(10.0, self.settings.request_timeout_s), pool=None)
+            urls = max(1, len(self.endpoint.base_urls) or len(self.settings.base_urls))
+            limits = httpx.Limits(max_connections=self.endpoint.max_in_flight * urls + 2, max_keepalive_connections=None)
+            # Proxy variables must not capture requests to the embedded server on 127.0.0.1.
+            trust_env = self.endpoint.kind != "embedded"
+            self._http = httpx.AsyncClient(timeout=timeout, limits=limits, trust_env=trust_env)
+        return self._http
+
+    async def _start_endpoint(self) -> None:
+        if self._started:
+            return
+        try:
+            await self.endpoint.start()
+        except EndpointDown as exc:
+            raise EndpointDown(self._redact(str(exc))) from None
+        if not self.endpoint.base_urls or not self.endpoint.model:
+            raise EndpointDown(f"{self.endpoint.describe()} started without a URL or a model. {self.endpoint.hint()}")
+        self._started = True
+
+    async def _model(self) -> str:
+        model = self.endpoint.model
+        if model:
+            return model
+        async with self._lock:  # a remote endpoint without settings.model: GET /v1/models once
+            if self._down is not None:
+                raise self._down
+            try:
+                await self._start_endpoint()
+            except EndpointDown as exc:
+                self._down = exc
+                raise
+        assert self.endpoint.model
+        return self.endpoint.model
+
+    async def _probe_all(self, *, exhaustive: bool) -> ProbeReport:
+        urls = self.endpoint.base_urls
+        report = ProbeReport(
+            endpoint=self.endpoint.kind,
+            description=self.endpoint.describe(),
+            model=self.endpoint.model or "",
+            startup_s=getattr(self.endpoint, "startup_s", None),
+            notes=list(getattr(self.endpoint, "notes", [])),
+        )
+        for url in urls:
+            if self.settings.dialect != "auto":
+                probed = UrlProbe(url=display_url(url), dialect=self.settings.dialect, how="configured")
+            else:
+                probed = await probe_dialect(
+                    display_url(url), report.model, lambda body, u=url: self._probe_send(u, body), exhaustive=exhaustive
+                )
+                if probed.dialect is None:
+                    tried = "; ".join(f"{o.dialect}: {o.outcome} ({o.detail})" for o in probed.outcomes)
+                    raise EndpointDown(
+                        self._redact(
+                            f"{self.endpoint.describe()}: no structured-output dialect works at {display_url(url)} "
+                            f"({tried}). {self.endpoint.hint()}"
+                        )
+                    )
+            self._dialects[url] = probed.dialect  # type: ignore[assignment]
+            report.urls.append(probed)
+        return report
+
+    async def _probe_send(self, url: str, body: dict) -> ProbeAnswer:
+        """One probe request. Transport failures and 5xx are retried a few times: llama-cpp-python
+        answers 500 to a dialect it does not know, and only a repeated error is taken as that."""
+        attempts = 3
+        last: _Failure | None = None
+        latency = 0.0
+        for attempt in range(attempts):
+            if attempt:
+                await self._sleep(self._backoff(attempt, last.retry_after if last else None))
+            self.stats.probe_requests += 1
+            start = time.perf_counter()
+            outcome = await self._post(url, body)
+            latency = time.perf_counter() - start
+            if isinstance(outcome, dict):
+                content, _, _, _ = self._read_answer(outcome)
+                return ProbeAnswer(200, content=content, latency_s=latency)
+            if outcome.kind == "down":
+                raise EndpointDown(f"{self.endpoint.describe()} cannot serve this run: {outcome.detail}")
+            last = outcome
+            if outcome.kind == "reject":
+                break
+        assert last is not None
+        detail = last.detail.removeprefix(f"HTTP {last.status}: ") if last.status else last.detail
+        return ProbeAnswer(last.status, detail=detail, latency_s=latency)
+
+    def _backoff(self, attempt: int, retry_after: float | None) -> float:
+        """Delay before attempt `attempt + 1` (attempt >= 1): Retry-After if given, else capped exponential with jitter."""
+        if retry_after is not None:
+            return max(0.0, min(retry_after, self.settings.request_timeout_s))
+        ceiling = min(self.settings.backoff_max_s, self.settings.backoff_base_s * 2 ** (attempt - 1))
+        return ceiling / 2 + self._jitter.uniform(0, ceiling / 2)
+
+    def _busy(self, delta: int) -> None:
+        now = time.perf_counter()
+        if delta > 0 and self._busy_count == 0:
+            self._busy_since = now
+        self._busy_count += delta
+        if delta < 0 and self._busy_count == 0:
+            self.stats.busy_seconds += now - self._busy_since
+
+    async def _post(self, url: str, body: dict) -> dict | _Failure:
+        """One HTTP attempt: the decoded 200 body, or what went wrong."""
+        headers = self.endpoint.auth_headers()
+        try:
+            response = await self._client().post(f"{url}/chat/completions", json=body, headers=headers)
+        except httpx.TimeoutException as exc:
+            return _Failure(f"timed out after {self.settings.request_timeout_s:g} s ({type(exc).__name__})", "retry")
+        except httpx.TransportError as exc:
+            text = str(exc)
+            return _Failure(self._redact(f"{type(exc).__name__}: {text}" if text else type(exc).__name__), "retry")
+        status = response.status_code
+        if status == 200:
+            try:
+                data = response.json()
+                if not isinstance(data, dict) or not data.get("choices"):
+                    raise ValueError("no choices")
+                return data
+            except ValueError:
+                return _Failure(f"HTTP 200 with an unreadable body: {self._redact(response.text[:120])!r}", "retry", 200)
+        detail = self._redact(_error_detail(response))
+        where = display_url(url)
+        if status in (401, 403):
+            key_state = "was refused" if self._secret else "is not set"
+            return _Failure(
+                f"{where} answered HTTP {status} (unauthorized: {detail}); APOR_LLM_API_KEY {key_state}. "
+                f"{self.endpoint.hint()}",
+                "down",
+                status,
+            )
+        if status == 404 or (status in (400, 422) and _says_model_missing(detail)):
+            return _Failure(
+                f"{where} answered HTTP {status} to a chat completion for model {body.get('model')!r}: {detail}. "
+                f"{self.endpoint.hint()}",
+                "down",
+                status,
+            )
+        if status in RETRYABLE_STATUS or status >= 500:
+            return _Failure(f"HTTP {status}: {detail}", "retry", status, _retry_after(response))
+        return _Failure(f"HTTP {status}: {detail}", "reject", status)
+
+    @staticmethod
+    def _read_answer(data: dict) -> tuple[str, str, int, int]:
+        choice = data["choices"][0] if isinstance(data["choices"], list) else {}
+        message = choice.get("message") or {}
+        content = message.get("content")
+        usage = data.get("usage") or {}
+        return (
+            content if isinstance(content, str) else "",
+            str(choice.get("finish_reason") or "unknown"),
+            int(usage.get("prompt_tokens") or 0),
+            int(usage.get("completion_tokens") or 0),
+        )
+
+    async def _fetch(self, key: str, identity: dict, request: ChatRequest) -> ChatResult:
+        if not self._ready:
+            await self.ready()
+        assert self.cache is not None and self._slots is not None
+        settings = self.settings
+        budget = settings.max_attempts_per_request
+        failure: _Failure | None = None
+        for attempt in range(1, budget + 1):
+            if self._down is not None:
+                raise self._down
+            if attempt > 1:
+                await self._sleep(self._backoff(attempt - 1, failure.retry_after if failure else None))
+                self.stats.retries += 1
+            url = await self._slots.acquire()
+            dialect = self._dialects[url]
+            body = wire_body(
+                dialect,
+                model=identity["model"],  # type: ignore[arg-type]
+                messages=identity["messages"],  # type: ignore[arg-type]
+                schema=request.schema,
+                temperature=request.temperature,
+                top_p=request.top_p,
+                max_tokens=request.max_tokens,
+                seed=request.seed,
+            )
+            self.stats.requests_sent += 1
+            self._busy(+1)
+            start = time.perf_counter()
+            try:
+                outcome = await self._post(url, body)
+            finally:
+                latency = time.perf_counter() - start
+                self._busy(-1)
+                self._slots.release(url)
+            if isinstance(outcome, dict):
+                content, finish_reason, prompt_tokens, completion_tokens = self._read_answer(outcome)
+                stored = StoredAnswer(
+                    content=content,
+                    finish_reason=finish_reason,
+                    prompt_tokens=prompt_tokens,
+                    completion_tokens=completion_tokens,
+                    model=str(identity["model"]),
+                    dialect=dialect,
+                    latency_s=round(latency, 6),
+                    request=canonical_json(identity),
+                )
+                self.cache.put(key, stored)
+                self._consecutive_failures = 0
+                self.stats.answers += 1
+                self.stats.prompt_tokens += prompt_tokens
+                self.stats.completion_tokens += completion_tokens
+                self.stats.latency_s += latency
+                return ChatResult(
+                    content=content,
+                    finish_reason=finish_reason,
+                    prompt_tokens=prompt_tokens,
+                    completion_tokens=completion_tokens,
+                    request_hash=key,
+                    model=stored.model,
+                    dialect=dialect,
+                    cached=False,
+                    latency_s=stored.latency_s,
+                )
+            failure = outcome
+            self.stats.transport_failures += 1
+            self.cache.record_failure(key, f"attempt {attempt}/{budget} at {display_url(url)}: {failure.detail}")
+            if failure.kind == "down":
+                self._down = EndpointDown(f"{self.endpoint.describe()} cannot serve this run: {failure.detail}")
+                raise self._down
+            if failure.kind == "reject":
+                self._request_failed()
+                raise RequestRejected(
+                    f"request {key[:12]} was rejected by {display_url(url)}: {failure.detail}",
+                    status=failure.status or 0,
+                    request_hash=key,
+                    attempts=attempt,
+                )
+        assert failure is not None
+        self._request_failed(failure.detail)
+        raise TransportError(
+            f"request {key[:12]} failed after {budget} attempts; last: {failure.detail}",
+            request_hash=key,
+            attempts=budget,
+        )
+
+    def _request_failed(self, last_detail: str = "") -> None:
+        self.stats.failed_requests += 1
+        self._consecutive_failures += 1
+        if self._consecutive_failures >= self.settings.early_stop_failures and self._down is None:
+            self._down = EndpointDown(
+                f"{self._consecutive_failures} requests in a row failed at {self.endpoint.describe()}"
+                + (f" (last: {last_detail})" if last_detail else "")
+                + f"; stopping. Answers obtained so far are cached; rerun to resume. {self.endpoint.hint()}"
+            )
+            raise self._down
+
+
+def _error_detail(response: httpx.Response) -> str:
+    """The server's error message: OpenAI-style {"error": {"message"}}, FastAPI {"detail"}, or text."""
+    text = response.text
+    try:
+        data = response.json()
+    except ValueError:
+        data = None
+    if isinstance(data, dict):
+        error = data.get("error")
+        if isinstance(error, dict) and error.get("message"):
+            text = str(error["message"])
+        elif isinstance(error, str):
+            text = error
+        elif data.get("detail"):
+            text = data["detail"] if isinstance(data["detail"], str) else json.dumps(data["detail"])
+        elif data.get("message"):
+            text = str(data["message"])
+    text = " ".join(text.split())
+    return text[:_DETAIL_CHARS] + ("..." if len(text) > _DETAIL_CHARS else "")
+
+
+def _says_model_missing(detail: str) -> bool:
+    d = detail.lower()
+    return "model" in d and ("not found" in d or "does not exist" in d or "not exist" in d or "unknown model" in d)
+
+
+def _retry_after(response: httpx.Response) -> float | None:
+    value = response.headers.get("retry-after")
+    if value is None:
+        return None
+    try:
+        return max(0.0, float(value))
+    except ValueError:
+        pass
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=timezone.utc)
+    return max(0.0, (when - datetime.now(timezone.utc)).total_seconds())
+
+
+async def probe(settings: LLMSettings, *, exhaustive: bool = True, endpoint: Endpoint | None = None) -> ProbeReport:
+    """`apor llm probe`: start the endpoint, try the dialects on every URL, report, stop.
+
+    With `exhaustive` every dialect is tried (the pipeline itself stops at the first that works).
+    Raises EndpointDown when the endpoint is unusable.
+    """
+    async with LLMClient(settings, None, endpoint) as client:
+        return await client.ready(exhaustive=exhaustive)
+
+
+__all__ = [
+    "DIALECTS",
+    "ChatRequest",
+    "ChatResult",
+    "ClientStats",
+    "LLMClient",
+    "PurposeStats",
+    "probe",
+]

@@ -1,0 +1,50 @@
+"""Errors of the LLM layer.
+
+Two of them matter to a caller:
+
+- `TransportError`: one request could not be answered (every transport attempt failed, or the
+  server rejected the request itself). The caller records the failure and goes on.
+- `EndpointDown`: the endpoint as a whole is unusable (unreachable, wrong model name, wrong key,
+  or too many requests in a row failed). The caller aborts the run; every answer obtained so far
+  stays in the response cache, so a rerun resumes from there.
+
+`AnswerError` is raised when an answer that did arrive cannot be read (not JSON).
+No message of any of them ever contains the API key.
+"""
+
+from __future__ import annotations
+
+from apor.errors import AporError
+
+
+class LLMError(AporError):
+    """Base class of the LLM layer's errors."""
+
+
+class TransportError(LLMError):
+    """A request got no usable HTTP answer within its attempt budget."""
+
+    def __init__(self, message: str, *, request_hash: str = "", attempts: int = 0):
+        super().__init__(message)
+        self.request_hash = request_hash
+        self.attempts = attempts
+
+
+class RequestRejected(TransportError):
+    """The server refused this request as such (HTTP 400/413/422...): retrying cannot help."""
+
+    def __init__(self, message: str, *, status: int, request_hash: str = "", attempts: int = 1):
+        super().__init__(message, request_hash=request_hash, attempts=attempts)
+        self.status = status
+
+
+class EndpointDown(LLMError):
+    """The endpoint cannot serve this run: stop and tell the user what to fix."""
+
+
+class EmbeddedServerError(EndpointDown):
+    """The embedded llama-cpp-python server could not be started (or died)."""
+
+
+class AnswerError(LLMError):
+    """An answer arrived but cannot be read (for example it is not JSON)."""

@@ -1,0 +1,43 @@
+"""Fixtures for the LLM layer's tests: a real fault-injecting OpenAI-compatible server."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Callable, Iterator
+
+import pytest
+from fault_server import FaultConfig, FaultServer
+
+
+@pytest.fixture
+def fault_server() -> Iterator[Callable[..., FaultServer]]:
+    """A factory: `fault_server(http_500=0.5)` or `fault_server(FaultConfig(...))` starts a
+    server on 127.0.0.1; every server started is stopped at the end of the test."""
+    servers: list[FaultServer] = []
+
+    def start(config: FaultConfig | None = None, **overrides: object) -> FaultServer:
+        if config is None:
+            config = FaultConfig(**overrides)  # type: ignore[arg-type]
+        server = FaultServer(config).start()
+        servers.append(server)
+        return server
+
+    yield start
+    for server in servers:
+        server.stop()
+
+
+@pytest.fixture
+def closed_port_url() -> str:
+    """A base URL on 127.0.0.1 where nothing listens."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return f"http://127.0.0.1:{port}/v1"
+
+
+@pytest.fixture
+def no_llm_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The LLM environment variables of the machine running the tests must not leak in."""
+    for name in ("APOR_LLM_API_KEY", "APOR_LLM_URL", "APOR_LLM_MODEL"):
+        monkeypatch.delenv(name, raising=False)

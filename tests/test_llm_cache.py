@@ -1,0 +1,88 @@
+"""The SQLite response cache."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+
+from apor.llm.cache import ResponseCache, StoredAnswer
+
+
+def answer(content: str = '{"mug": "UNPLACED"}', finish_reason: str = "stop") -> StoredAnswer:
+    return StoredAnswer(
+        content=content,
+        finish_reason=finish_reason,
+        prompt_tokens=12,
+        completion_tokens=7,
+        model="m",
+        dialect="json_object",
+        latency_s=1.25,
+        request='{"model":"m"}',
+    )
+
+
+def test_round_trip_and_reopen(tmp_path):
+    path = tmp_path / "sub" / "responses.sqlite"
+    with ResponseCache(path) as cache:
+        assert cache.get("k1") is None
+        cache.put("k1", answer())
+        assert cache.get("k1") == answer()
+    with ResponseCache(path) as reopened:
+        assert reopened.get("k1") == answer()
+        assert reopened.counts().answers == 1
+
+
+def test_the_first_answer_under_a_key_wins(tmp_path):
+    with ResponseCache(tmp_path / "c.sqlite") as cache:
+        cache.put("k", answer("first"))
+        cache.put("k", answer("second"))
+        assert cache.get("k").content == "first"
+
+
+def test_failed_attempts_are_kept_apart_from_answers(tmp_path):
+    with ResponseCache(tmp_path / "c.sqlite") as cache:
+        cache.record_failure("k", "attempt 1: HTTP 500")
+        cache.record_failure("k", "attempt 2: timed out")
+        cache.record_failure("other", "attempt 1: HTTP 429")
+        assert cache.get("k") is None
+        assert [f.error for f in cache.failures("k")] == ["attempt 1: HTTP 500", "attempt 2: timed out"]
+        cache.put("k", answer(finish_reason="length"))
+        counts = cache.counts()
+        assert (counts.answers, counts.truncated_answers) == (1, 1)
+        assert (counts.failed_attempts, counts.keys_with_failures, counts.keys_failed_unanswered) == (3, 2, 1)
+
+
+def test_wal_mode_and_plain_sqlite_schema(tmp_path):
+    path = tmp_path / "c.sqlite"
+    ResponseCache(path).close()
+    db = sqlite3.connect(path)
+    assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    assert {"answers", "failed_attempts", "meta"} <= tables
+
+
+def test_committed_answers_survive_sigkill(tmp_path):
+    """A process killed right after put() returns loses nothing it had stored."""
+    path = tmp_path / "c.sqlite"
+    script = textwrap.dedent(
+        f"""
+        import os, signal
+        from apor.llm.cache import ResponseCache, StoredAnswer
+        cache = ResponseCache({str(path)!r})
+        for i in range(50):
+            cache.put(f"k{{i}}", StoredAnswer(f"answer {{i}}", "stop", 1, 1, "m", "prompt", 0.1))
+        cache.record_failure("k50", "attempt 1: HTTP 500")
+        os.kill(os.getpid(), signal.SIGKILL)
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", script], timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    with ResponseCache(path) as cache:
+        assert cache.counts().answers == 50
+        assert cache.get("k49").content == "answer 49"
+        assert len(cache.failures("k50")) == 1
+    assert os.path.getsize(path) > 0

@@ -1,0 +1,114 @@
+"""Gemma-safe message normalisation and the cache key."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from apor.llm.messages import TURN_SEPARATOR, normalize_messages, request_identity, request_key
+
+roles = st.sampled_from(["system", "user", "assistant"])
+texts = st.text(max_size=20)
+message = st.fixed_dictionaries({"role": roles, "content": texts})
+# Conversations a caller can send: the first non-system turn is the user's.
+conversations = st.lists(message, min_size=1, max_size=12).filter(
+    lambda ms: next((m["role"] for m in ms if m["role"] != "system"), "user") == "user"
+)
+
+
+@given(conversations)
+def test_normalised_turns_alternate_from_the_user_without_system(messages):
+    out = normalize_messages(messages)
+    assert out[0]["role"] == "user"
+    assert all(m["role"] in ("user", "assistant") for m in out)
+    assert all(a["role"] != b["role"] for a, b in zip(out, out[1:]))
+    assert all(set(m) == {"role", "content"} for m in out)
+
+
+@given(conversations)
+def test_normalisation_keeps_every_text_in_order(messages):
+    out = normalize_messages(messages)
+    assert TURN_SEPARATOR.join(m["content"] for m in out) == TURN_SEPARATOR.join(m["content"] for m in messages)
+
+
+@given(conversations)
+def test_normalisation_is_idempotent_and_does_not_mutate_its_input(messages):
+    before = [dict(m) for m in messages]
+    once = normalize_messages(messages)
+    assert messages == before
+    assert normalize_messages(once) == once
+
+
+def test_system_text_goes_first_into_the_first_user_turn():
+    out = normalize_messages(
+        [
+            {"role": "system", "content": "You are tidy."},
+            {"role": "user", "content": "Place the mug."},
+            {"role": "assistant", "content": "{}"},
+            {"role": "user", "content": "Wrong: mug missing."},
+            {"role": "user", "content": "Try again."},
+        ]
+    )
+    assert out == [
+        {"role": "user", "content": "You are tidy.\n\nPlace the mug."},
+        {"role": "assistant", "content": "{}"},
+        {"role": "user", "content": "Wrong: mug missing.\n\nTry again."},
+    ]
+
+
+@pytest.mark.parametrize(
+    "messages, problem",
+    [
+        ([], "at least one message"),
+        ([{"role": "assistant", "content": "hi"}], "first turn"),
+        ([{"role": "system", "content": "s"}, {"role": "assistant", "content": "a"}], None),
+        ([{"role": "tool", "content": "x"}], "unknown role"),
+        ([{"role": "user", "content": None}], "content must be a string"),
+    ],
+)
+def test_bad_conversations_are_refused_or_repaired(messages, problem):
+    if problem is None:  # system text becomes the user's first turn, so the assistant follows it
+        assert [m["role"] for m in normalize_messages(messages)] == ["user", "assistant"]
+        return
+    with pytest.raises(ValueError, match=problem):
+        normalize_messages(messages)
+
+
+BASE = dict(
+    model="m",
+    messages=[{"role": "user", "content": "hi"}],
+    temperature=0.7,
+    top_p=0.95,
+    max_tokens=100,
+    seed=1,
+    schema={"type": "object"},
+)
+
+
+def key(**changes):
+    return request_key(request_identity(**(BASE | changes)))
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"model": "other"},
+        {"messages": [{"role": "user", "content": "hi!"}]},
+        {"temperature": 0.0},
+        {"top_p": 0.9},
+        {"max_tokens": 101},
+        {"seed": 2},
+        {"schema": None},
+        {"schema": {"type": "object", "required": ["a"]}},
+    ],
+)
+def test_the_key_depends_on_everything_that_determines_the_answer(change):
+    assert key(**change) != key()
+
+
+def test_the_key_is_canonical():
+    assert key(temperature=1, top_p=1) == key(temperature=1.0, top_p=1.0)
+    reordered = {"required": ["a"], "type": "object"}
+    assert key(schema={"type": "object", "required": ["a"]}) == key(schema=reordered)
+    assert len(key()) == 64 and int(key(), 16) >= 0

@@ -1,0 +1,58 @@
+"""Endpoints: URL handling, choosing remote vs embedded, the embedded models' names."""
+
+from __future__ import annotations
+
+import pytest
+
+from apor.config import LLMSettings
+from apor.llm import EMBEDDED_MODELS, EmbeddedServer, EndpointDown, RemoteEndpoint, endpoint_for
+from apor.llm.server import display_url, normalize_base_url
+
+pytestmark = pytest.mark.usefixtures("no_llm_env")
+
+
+@pytest.mark.parametrize(
+    "given, expected",
+    [
+        ("http://gpu:8000", "http://gpu:8000/v1"),
+        ("http://gpu:8000/", "http://gpu:8000/v1"),
+        ("http://gpu:8000/v1/", "http://gpu:8000/v1"),
+        ("https://proxy.example/openai/v1", "https://proxy.example/openai/v1"),
+    ],
+)
+def test_base_urls_end_in_v1(given, expected):
+    assert normalize_base_url(given) == expected
+
+
+def test_a_base_url_must_be_http():
+    with pytest.raises(EndpointDown, match="not an http"):
+        normalize_base_url("gpu:8000")
+
+
+def test_credentials_in_a_url_are_not_displayed():
+    assert display_url("http://user:pw@gpu:8000/v1") == "http://gpu:8000/v1"
+    assert "pw" not in repr(RemoteEndpoint(LLMSettings(base_urls=["http://user:pw@gpu:8000"])))
+
+
+def test_embedded_when_no_url_is_given_remote_otherwise():
+    embedded = endpoint_for(LLMSettings())
+    assert isinstance(embedded, EmbeddedServer)
+    assert (embedded.model, embedded.max_in_flight, embedded.base_urls) == ("gemma-3-270m-q4_k_m", 1, [])
+    assert endpoint_for(LLMSettings(embedded_model="smollm2-135m")).model == "smollm2-135m-instruct-q4_1"
+    remote = endpoint_for(LLMSettings(base_urls=["http://a:1", "http://b:2/v1"], concurrency=3, model="x"))
+    assert isinstance(remote, RemoteEndpoint)
+    assert (remote.base_urls, remote.max_in_flight, remote.model) == (["http://a:1/v1", "http://b:2/v1"], 3, "x")
+
+
+def test_the_embedded_model_names_are_stable():
+    """They are part of every cache key: renaming one invalidates every cached answer."""
+    assert {k: (m.alias, m.chat_format) for k, m in EMBEDDED_MODELS.items()} == {
+        "gemma3-270m": ("gemma-3-270m-q4_k_m", "gemma"),
+        "smollm2-135m": ("smollm2-135m-instruct-q4_1", "chatml"),
+    }
+
+
+def test_the_api_key_goes_to_remote_endpoints_only(monkeypatch):
+    monkeypatch.setenv("APOR_LLM_API_KEY", "sk-123")
+    assert RemoteEndpoint(LLMSettings(base_urls=["http://a:1"])).auth_headers() == {"Authorization": "Bearer sk-123"}
+    assert EmbeddedServer.from_settings(LLMSettings()).auth_headers() == {}
