@@ -73,6 +73,124 @@ def environments(config: Path = ConfigOption) -> None:
     _report(run_environments(cfg), cfg.dataset_dir)
 
 
+ProgressOption = typer.Option(True, "--progress/--no-progress", help="Show the live progress bar.")
+
+
+@app.command()
+def generate(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
+    """Stage 3: arrangements from the LLM (arrangements/raw.parquet, failures.parquet)."""
+    from apor.runner import run_generate
+
+    cfg = _config(config)
+    _report(run_generate(cfg, progress), cfg.dataset_dir)
+
+
+@app.command()
+def reduce(config: Path = ConfigOption) -> None:
+    """Stage 4: the controlled-abstention variant (arrangements/reduced40.parquet)."""
+    from apor.stages.export import run_reduce
+
+    cfg = _config(config)
+    _report(run_reduce(cfg), cfg.dataset_dir)
+
+
+@app.command()
+def scenarios(config: Path = ConfigOption) -> None:
+    """Stage 5: scenarios of both variants (scenarios/<variant>/{clean,errors}.parquet)."""
+    from apor.stages.export import run_scenarios
+
+    cfg = _config(config)
+    _report(run_scenarios(cfg), cfg.dataset_dir)
+
+
+@app.command()
+def run(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
+    """Every stage, then the dataset card, manifest and stats; the folder is replaced atomically."""
+    from apor.runner import run_all
+
+    cfg = _config(config)
+    result = run_all(cfg, progress)
+    s = result.stats
+    typer.echo(f"dataset: {result.path}")
+    for key in ("arrangements", "failures", "scenarios"):
+        if key in s:
+            typer.echo(f"  {key}: {s[key]}")
+
+
+@app.command()
+def validate(dataset: Path = typer.Argument(..., help="A dataset folder (datasets/<name>).")) -> None:
+    """Check every invariant of an exported dataset from its files alone; exit 1 listing violations."""
+    from apor.checks.dataset import validate_dataset
+
+    violations = validate_dataset(dataset)
+    for v in violations:
+        typer.echo(str(v))
+    if violations:
+        typer.secho(f"{len(violations)} violation(s) in {dataset}", err=True, fg=typer.colors.RED)
+        raise typer.Exit(1)
+    typer.echo(f"ok: {dataset} satisfies every invariant")
+
+
+@app.command()
+def score(
+    predictions: Path = typer.Argument(..., help="Parquet or CSV with scenario_id, instance_id, surface_id."),
+    dataset: Path = typer.Option(..., "--dataset", "-d", help="A dataset folder."),
+    variant: str = typer.Option("reduced40", help="Scenario variant."),
+    json_path: Path | None = typer.Option(None, "--json", help="Also write the summary as JSON here."),
+    allow_missing: bool = typer.Option(False, "--allow-missing", help="Count missing actionable objects as wrong."),
+) -> None:
+    """Score anyone's predictions with the reference metrics (pa_mix, pa_place, pa_abs)."""
+    from apor.eval.score import run_score_command
+
+    typer.echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
+
+
+llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
+app.add_typer(llm_app, name="llm")
+
+
+@llm_app.command("probe")
+def llm_probe(config: Path = ConfigOption) -> None:
+    """Which model and structured-output dialect the endpoint speaks (starts the embedded one if needed)."""
+    import asyncio
+
+    from apor.llm.client import probe
+
+    typer.echo(str(asyncio.run(probe(_config(config).llm))))
+
+
+@llm_app.command("serve")
+def llm_serve(
+    config: Path = ConfigOption,
+    port: int | None = typer.Option(None, help="Port on 127.0.0.1 (default: a free one)."),
+) -> None:
+    """Run the embedded llama-cpp-python server in the foreground until Ctrl-C."""
+    from apor.llm.server import serve_forever
+
+    serve_forever(_config(config).llm, port=port)
+
+
+catalog_app = typer.Typer(help="The object catalog.", no_args_is_help=True)
+app.add_typer(catalog_app, name="catalog")
+
+
+@catalog_app.command("expand")
+def catalog_expand(
+    profile: str = typer.Option(..., "--profile", "-p", help="Profile id the new objects should serve."),
+    count: int = typer.Option(10, "--count", "-n", min=1, max=100),
+    config: Path = ConfigOption,
+) -> None:
+    """Ask the LLM for new objects; append the valid, new ones to catalogs/objects_llm.yaml."""
+    from apor.runner import run_catalog_expand
+
+    expansion = run_catalog_expand(_config(config), profile, count)
+    for obj in expansion.added:
+        typer.echo(f"+ {obj.name} ({obj.category}, {obj.color}; {', '.join(obj.rooms)})")
+    for reason in expansion.rejected:
+        typer.echo(f"- rejected {reason}")
+    typer.echo(f"{len(expansion.added)} of {count} added in {expansion.requests} request(s)")
+
+
 def main() -> None:
     """Entry point: expected failures (AporError) become one red line and exit code 2, no traceback."""
     try:

@@ -6,14 +6,28 @@ before it writes anything, so bad input never leaves partial output behind.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import asyncio
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
-from apor.config import RunConfig
-from apor.inputs import Catalog, load_catalog, load_profiles
-from apor.io import records_table, write_parquet
-from apor.models import Environment, Profile, User
-from apor.stages.catalogs import catalog_tables
-from apor.stages.environments import build_environments, build_users
+import pyarrow as pa
+import yaml
+
+from apor.config import LLMSettings, RunConfig
+from apor.dataset import DatasetLayout
+from apor.errors import InputError
+from apor.inputs import LLM_OBJECTS_FILE, Catalog, load_catalog, load_model, load_profiles
+from apor.io import records_table, write_parquet, write_text
+from apor.llm.cache import ResponseCache
+from apor.llm.client import LLMClient
+from apor.llm.server import endpoint_for
+from apor.llm.prompts import PromptLibrary
+from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, User
+from apor.progress import progress_bar
+from apor.stages.catalogs import Expansion, catalog_tables, expand_catalog
+from apor.stages.environments import COMPLEXITY_DOC, build_environments, build_users
+from apor.stages.export import ExportResult, export_dataset
+from apor.stages.generate import ArrangementGenerator, EnvironmentTask, GenerationResult, generate_arrangements
 
 
 @dataclass(frozen=True)
@@ -60,3 +74,116 @@ def run_environments(config: RunConfig) -> dict[str, int]:
     write_parquet(records_table(world.users, User), out / "users.parquet")
     write_parquet(records_table(world.environments, Environment), out / "environments.parquet")
     return {"profiles": len(world.inputs.profiles), "users": len(world.users), "environments": len(world.environments)}
+
+
+# ---------------------------------------------------------------- stage 3: generation
+
+
+@dataclass(frozen=True)
+class Generated:
+    world: World
+    result: GenerationResult
+    llm_info: dict[str, str]
+
+
+def llm_info(arrangements: list[Arrangement], settings: LLMSettings) -> dict[str, str]:
+    """Which model and dialect produced the data (from provenance, so a cached rerun reports the same)."""
+    models = sorted({a.provenance.model for a in arrangements})
+    dialects = sorted({a.provenance.dialect for a in arrangements})
+    return {
+        "model": ", ".join(models) or (settings.model or settings.embedded_model),
+        "dialect": ", ".join(dialects) or settings.dialect,
+        "endpoint": "remote OpenAI-compatible server" if settings.base_urls else "embedded llama-cpp-python server",
+    }
+
+
+async def _generate(config: RunConfig, world: World, progress: bool) -> GenerationResult:
+    profiles = {p.id: p for p in world.inputs.profiles}
+    users = {u.user_id: u for u in world.users}
+    tasks = [EnvironmentTask(e, users[e.user_id], profiles[e.profile_id]) for e in world.environments]
+    cache = ResponseCache(config.path("cache"))
+    async with LLMClient(config.llm, cache, endpoint_for(config.llm)) as client:
+        generator = ArrangementGenerator(config, world.inputs.catalog, client)
+        total = len(tasks) * config.generation.arrangements_per_env
+        with progress_bar("arrangements", total, client.stats.as_dict, progress) as advance:
+            return await generate_arrangements(
+                generator, tasks, lambda outcome: advance(isinstance(outcome, GenerationFailure))
+            )
+
+
+def generate(config: RunConfig, progress: bool = True) -> Generated:
+    world = build_world(config)
+    result = asyncio.run(_generate(config, world, progress))
+    return Generated(world=world, result=result, llm_info=llm_info(result.arrangements, config.llm))
+
+
+def write_generation_log(result: GenerationResult, path: Path) -> None:
+    """Wall-clock timing per arrangement: a log, not data (it differs between runs), so it lives
+    under logs/ and is left out of the manifest's reproducible files."""
+    write_parquet(
+        pa.Table.from_pylist([asdict(t) for t in result.timings], schema=TIMING_SCHEMA),
+        path,
+    )
+
+
+TIMING_SCHEMA = pa.schema(
+    [("arrangement_id", pa.string()), ("latency_s", pa.float64()), ("requests_cached", pa.int64()), ("requests_total", pa.int64())]
+)
+
+
+def run_generate(config: RunConfig, progress: bool = True) -> dict[str, int]:
+    generated = generate(config, progress)
+    layout = DatasetLayout.from_config(config)
+    write_parquet(records_table(generated.result.arrangements, Arrangement), layout.arrangements("raw"))
+    write_parquet(records_table(generated.result.failures, GenerationFailure), layout.failures)
+    write_generation_log(generated.result, config.dataset_dir / "logs" / "generation.parquet")
+    return {"arrangements": len(generated.result.arrangements), "failures": len(generated.result.failures)}
+
+
+# ---------------------------------------------------------------- everything: `apor run`
+
+
+def run_all(config: RunConfig, progress: bool = True) -> ExportResult:
+    """Every stage from the curated inputs to the exported dataset folder, swapped in atomically."""
+    generated = generate(config, progress)
+    world = generated.world
+    result = export_dataset(
+        config.dataset_dir,
+        config=config,
+        catalog=catalog_tables(world.inputs.catalog),
+        profiles=world.inputs.profiles,
+        users=world.users,
+        environments=world.environments,
+        arrangements=generated.result.arrangements,
+        failures=generated.result.failures,
+        llm=generated.llm_info,
+        complexity_doc=COMPLEXITY_DOC,
+    )
+    write_generation_log(generated.result, config.dataset_dir / "logs" / "generation.parquet")
+    return result
+
+
+# ---------------------------------------------------------------- catalog expansion
+
+
+async def _expand(config: RunConfig, profile_id: str, count: int) -> Expansion:
+    inputs = load_inputs(config)
+    profile = next((p for p in inputs.profiles if p.id == profile_id), None)
+    if profile is None:
+        raise InputError(config.path("profiles"), "profile", f"no profile {profile_id!r}")
+    async with LLMClient(config.llm, ResponseCache(config.path("cache")), endpoint_for(config.llm)) as client:
+        return await expand_catalog(
+            client, PromptLibrary(config.path("prompts")), inputs.catalog, profile, count, config.seed
+        )
+
+
+def run_catalog_expand(config: RunConfig, profile_id: str, count: int) -> Expansion:
+    """Append LLM-proposed objects to catalogs/objects_llm.yaml (validated, de-duplicated)."""
+    expansion = asyncio.run(_expand(config, profile_id, count))
+    if expansion.added:
+        path = config.path("catalogs") / LLM_OBJECTS_FILE
+        existing = list(load_model(path, ObjectsFile).objects) if path.exists() else []
+        objects = [o.model_dump(mode="json", exclude_none=True) for o in [*existing, *expansion.added]]
+        header = "# Objects proposed by the LLM (`apor catalog expand`), validated and de-duplicated.\n"
+        write_text(header + yaml.safe_dump({"objects": objects}, sort_keys=False, allow_unicode=True), path)
+    return expansion

@@ -102,24 +102,37 @@ class _Validator:
                 self.bad(path, None, f"schema differs from the contract: missing {missing}, extra {extra}, retyped {changed}")
         return table
 
-    def records(self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str) -> list:
-        """Rows as records; a row that is not a valid record is a violation and is skipped."""
-        out = []
+    def records(
+        self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str, raw: str | None = None
+    ) -> list:
+        """Rows as records; a row that is not a valid record is a violation and is skipped.
+
+        With `raw`, that (large) column is kept out of the record (set to []) and returned beside
+        it as read, as (record, value) pairs: the history of a scenario is compared to the
+        arrangements directly, which is much cheaper than validating it as records. Rows are read
+        a batch at a time so the whole table never exists as Python objects at once."""
+        out: list = []
         if table is None:
             return out
-        for i, row in enumerate(table.to_pylist()):
-            data = {k: v for k, v in row.items() if k not in model.model_computed_fields}
-            try:
-                record = model.model_validate(data)
-            except ValidationError as exc:
-                first = exc.errors()[0]
-                where = ".".join(str(p) for p in first["loc"])
-                self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
-                continue
-            for name in model.model_computed_fields:
-                if name in row and row[name] != getattr(record, name):
-                    self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
-            out.append(record)
+        i = -1
+        for batch in table.to_batches(max_chunksize=2048):
+            for row in batch.to_pylist():
+                i += 1
+                data = {k: v for k, v in row.items() if k not in model.model_computed_fields}
+                kept = data.get(raw) if raw else None
+                if raw:
+                    data[raw] = []
+                try:
+                    record = model.model_validate(data)
+                except ValidationError as exc:
+                    first = exc.errors()[0]
+                    where = ".".join(str(p) for p in first["loc"])
+                    self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
+                    continue
+                for name in model.model_computed_fields:
+                    if name in row and row[name] != getattr(record, name):
+                        self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
+                out.append((record, kept) if raw else record)
         return out
 
     def unique(self, path: Path, ids: Iterable[str], what: str) -> None:
@@ -205,6 +218,8 @@ class _Validator:
                 self.bad(lay.manifest, rel, "file is not listed")
         for path in sorted(self.root.rglob("*.parquet")):
             rel = path.relative_to(self.root).as_posix()
+            if rel.split("/", 1)[0] == "logs":  # run logs (wall-clock timing) are not data
+                continue
             if rel not in files and rel not in required:
                 self.bad(lay.manifest, rel, "Parquet file in the folder is not listed (stale?)")
 
@@ -357,11 +372,12 @@ class _Validator:
             by_env[a.env_id].append(a)
         for group in by_env.values():
             group.sort(key=lambda a: a.index)
+        placements = {aid: [p.model_dump() for p in a.placements] for aid, a in arrangements.items()}
         scenarios: dict[str, tuple[Path, Scenario]] = {}
         for split in SPLITS:
             path = lay.scenarios(variant, split)
-            recs = self.records(path, self.table(path, Scenario), Scenario, "scenario_id")
-            for s in recs:
+            recs = self.records(path, self.table(path, Scenario), Scenario, "scenario_id", raw="history")
+            for s, history in recs:
                 if s.scenario_id in scenarios:
                     self.bad(path, s.scenario_id, "duplicate scenario_id in this variant")
                     continue
@@ -372,7 +388,7 @@ class _Validator:
                     continue
                 if expected_split != split:
                     self.bad(path, s.scenario_id, f"mode {s.mode} belongs to the {expected_split} split")
-                self.check_scenario(path, s, variant, arrangements, by_env)
+                self.check_scenario(path, s, history, variant, arrangements, placements, by_env)
         self.partials[variant] = {sid: _placements(s.partial) for sid, (_, s) in scenarios.items()}
         # pairing
         for sid, (path, s) in scenarios.items():
@@ -413,7 +429,9 @@ class _Validator:
             if s.target_arrangement_id in arrangements and s.mode in MODE_SHAPE:
                 self.bad(path, sid, "scenario is not feasible (too few placed objects, or no history)")
 
-    def check_scenario(self, path: Path, s: Scenario, variant: str, arrangements: dict, by_env: dict) -> None:
+    def check_scenario(
+        self, path: Path, s: Scenario, history: list | None, variant: str, arrangements: dict, placements: dict, by_env: dict
+    ) -> None:
         sid = s.scenario_id
         bad = lambda message: self.bad(path, sid, message)  # noqa: E731
         if s.variant != variant:
@@ -441,7 +459,7 @@ class _Validator:
         others = [a for a in by_env.get(target.env_id, []) if a.arrangement_id != target.arrangement_id]
         if s.history_ids != [a.arrangement_id for a in others]:
             bad(f"history_ids {s.history_ids} are not the other arrangements of {env.env_id} by index")
-        elif [_placements(h) for h in s.history] != [_placements(a.placements) for a in others]:
+        elif history != [placements[a.arrangement_id] for a in others]:
             bad("history placements differ from the history arrangements")
         truth = {p.instance_id: p for p in target.placements}
         real = set(env.surface_ids)

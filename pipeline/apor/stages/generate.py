@@ -1,0 +1,239 @@
+"""Stage 3: arrangements from the LLM, validated, re-prompted and restarted when they fail.
+
+One task = one arrangement: build the prompt (profile, persona, furniture, up to three previous
+arrangements of the same environment, the objects), ask for the keyed enum schema, check the
+answer, and on failure re-prompt with the errors (the bad answer as the assistant turn, what was
+wrong as the user turn) up to `max_repairs` times, then restart from scratch with a new seed up
+to `max_restarts` times. Arrangements of one environment are generated in order (each one sees
+the previous ones); environments run concurrently. Every request goes through the LLM client's
+response cache, so an interrupted run resumes and a rerun makes no request at all.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from apor.checks.arrangement import answer_schema, check_answer
+from apor.config import RunConfig
+from apor.inputs import Catalog
+from apor.llm.client import ChatRequest, LLMClient
+from apor.llm.prompts import PromptLibrary
+from apor.models import (
+    UNPLACED,
+    Arrangement,
+    Environment,
+    GenerationFailure,
+    ObjectInstance,
+    Placement,
+    Profile,
+    Provenance,
+    Surface,
+    User,
+)
+from apor.seeding import derive_seed
+from apor.stages.environments import pool_for
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Per-arrangement wall-clock facts: logged apart from the data, which must be reproducible."""
+
+    arrangement_id: str
+    latency_s: float
+    requests_cached: int
+    requests_total: int
+
+
+@dataclass
+class GenerationResult:
+    arrangements: list[Arrangement] = field(default_factory=list)
+    failures: list[GenerationFailure] = field(default_factory=list)
+    timings: list[Timing] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class EnvironmentTask:
+    environment: Environment
+    user: User
+    profile: Profile
+
+
+class ArrangementGenerator:
+    """Everything one run's generation needs, shared by all environments."""
+
+    def __init__(self, config: RunConfig, catalog: Catalog, client: LLMClient):
+        self.config = config
+        self.catalog = catalog
+        self.client = client
+        self.prompts = PromptLibrary(config.path("prompts"))
+        self.objects = {o.object_id: o for o in catalog.objects}
+        self.surfaces: dict[str, Surface] = {
+            f"{p.furniture_id}.{s.name}": s for p in catalog.furniture for s in p.surfaces
+        }
+
+    def pool(self, arrangement_id: str, room: str) -> list[ObjectInstance]:
+        g = self.config.generation
+        return pool_for(
+            arrangement_id,
+            room,
+            self.catalog.objects,
+            self.config.seed,
+            max_objects=g.max_objects,
+            room_relevant_fraction=g.room_relevant_fraction,
+            max_instances=g.max_instances_per_object,
+            duplicate_probability=g.duplicate_probability,
+        )
+
+    def prompt(self, task: EnvironmentTask, pool: Sequence[ObjectInstance], history: Sequence[Arrangement]) -> str:
+        env = task.environment
+        pieces = self.catalog.piece_by_id
+        return self.prompts.render(
+            "arrangement.md.j2",
+            profile=task.profile,
+            user=task.user,
+            room=env.room,
+            furniture=[pieces[f] for f in env.furniture_ids],
+            history=[_by_surface(a) for a in history[-self.config.generation.history_in_prompt :]]
+            if self.config.generation.history_in_prompt
+            else [],
+            objects=[
+                {"instance_id": x.instance_id, **self.objects[x.object_id].model_dump(include={"name", "category", "color"})}
+                for x in pool
+            ],
+            rationale=self.config.llm.rationale,
+        )
+
+    async def arrangement(
+        self, task: EnvironmentTask, index: int, history: Sequence[Arrangement]
+    ) -> tuple[Arrangement | GenerationFailure, Timing]:
+        env, llm, g = task.environment, self.config.llm, self.config.generation
+        arrangement_id = f"{env.env_id}-a{index}"
+        pool = self.pool(arrangement_id, env.room)
+        schema = answer_schema(pool, env.surface_ids, llm.rationale_max_chars if llm.rationale else None)
+        first_turn = [{"role": "user", "content": self.prompt(task, pool, history)}]
+        reasons: list[str] = []
+        flagged: tuple[dict[str, str], list[str], object] | None = None
+        usage = [0, 0]
+        latency, cached, total = 0.0, 0, 0
+        attempt = 0
+        for restart in range(g.max_restarts + 1):
+            messages = list(first_turn)
+            for repair in range(g.max_repairs + 1):
+                attempt += 1
+                request = ChatRequest(
+                    messages=messages,
+                    schema=schema,
+                    seed=derive_seed(self.config.seed, arrangement_id, "llm", restart, repair) % (2**31),
+                    temperature=llm.temperature,
+                    top_p=llm.top_p,
+                    max_tokens=llm.max_tokens,
+                    purpose="arrangement",
+                )
+                result = await self.client.complete(request)
+                usage[0] += result.prompt_tokens
+                usage[1] += result.completion_tokens
+                latency += result.latency_s
+                cached += result.cached
+                total += 1
+                verdict = check_answer(
+                    result.content, result.truncated, pool, self.surfaces, task.profile.constraints, schema
+                )
+                if verdict.ok:
+                    return self._arrangement(task, index, pool, verdict.placements, result, attempt, [], usage), Timing(
+                        arrangement_id, latency, cached, total
+                    )
+                reasons.append(f"attempt {attempt}: {verdict.feedback()}")
+                if not verdict.hard:
+                    flagged = (verdict.placements, verdict.soft, result)
+                messages = [
+                    *messages,
+                    {"role": "assistant", "content": result.content},
+                    {"role": "user", "content": self.prompts.render("repair.md.j2", problems=verdict.feedback())},
+                ]
+            if flagged is not None:
+                # Soft misses only: the answer is usable; keep it and say what it misses.
+                placements, misses, kept = flagged
+                return self._arrangement(task, index, pool, placements, kept, attempt, misses, usage), Timing(
+                    arrangement_id, latency, cached, total
+                )
+        failure = GenerationFailure(
+            arrangement_id=arrangement_id,
+            env_id=env.env_id,
+            user_id=env.user_id,
+            profile_id=env.profile_id,
+            room=env.room,
+            index=index,
+            attempts=attempt,
+            reasons=reasons,
+        )
+        return failure, Timing(arrangement_id, latency, cached, total)
+
+    def _arrangement(self, task, index, pool, placements, result, attempts, flags, usage) -> Arrangement:
+        env = task.environment
+        return Arrangement(
+            arrangement_id=f"{env.env_id}-a{index}",
+            env_id=env.env_id,
+            user_id=env.user_id,
+            profile_id=env.profile_id,
+            room=env.room,
+            index=index,
+            placements=[
+                Placement(instance_id=x.instance_id, object_id=x.object_id, surface_id=placements[x.instance_id])
+                for x in pool
+            ],
+            provenance=Provenance(
+                model=result.model,
+                dialect=result.dialect,
+                request_hash=result.request_hash,
+                attempts=attempts,
+                flags=flags,
+                prompt_tokens=usage[0],
+                completion_tokens=usage[1],
+            ),
+        )
+
+    async def environment(self, task: EnvironmentTask, on_done: Callable[[Arrangement | GenerationFailure], None]):
+        """The environment's arrangements in order; a failed one is skipped in later histories."""
+        history: list[Arrangement] = []
+        outcomes = []
+        for index in range(self.config.generation.arrangements_per_env):
+            outcome, timing = await self.arrangement(task, index, history)
+            if isinstance(outcome, Arrangement):
+                history.append(outcome)
+            outcomes.append((outcome, timing))
+            on_done(outcome)
+        return outcomes
+
+
+def _by_surface(arrangement: Arrangement) -> list[tuple[str, list[str]]]:
+    """A past arrangement as (surface, objects) lines, UNPLACED last, for the prompt."""
+    groups: dict[str, list[str]] = {}
+    for p in arrangement.placements:
+        groups.setdefault(p.surface_id, []).append(p.instance_id)
+    return sorted(groups.items(), key=lambda kv: (kv[0] == UNPLACED, kv[0]))
+
+
+async def generate_arrangements(
+    generator: ArrangementGenerator,
+    tasks: Sequence[EnvironmentTask],
+    on_done: Callable[[Arrangement | GenerationFailure], None] = lambda _: None,
+) -> GenerationResult:
+    """All environments, at most `llm.concurrency` at once; outputs sorted by id (order-independent)."""
+    gate = asyncio.Semaphore(generator.config.llm.concurrency)
+
+    async def one(task: EnvironmentTask):
+        async with gate:
+            return await generator.environment(task, on_done)
+
+    result = GenerationResult()
+    async with asyncio.TaskGroup() as group:
+        running = [group.create_task(one(t)) for t in tasks]
+    for job in running:
+        for outcome, timing in job.result():
+            (result.arrangements if isinstance(outcome, Arrangement) else result.failures).append(outcome)
+            result.timings.append(timing)
+    result.arrangements.sort(key=lambda a: a.arrangement_id)
+    result.failures.sort(key=lambda f: f.arrangement_id)
+    return result
