@@ -73,10 +73,11 @@ def check_answer(
         hard.append("unknown surfaces: " + ", ".join(f"{i} -> {v!r}" for i, v in sorted(bad_surface.items())))
     if not hard:
         # The schema check catches whatever the explicit checks above do not name (e.g. rationale too long).
-        try:
-            jsonschema.validate(data, schema)
-        except jsonschema.ValidationError as exc:
-            hard.append(f"the answer does not follow the schema: {exc.message}")
+        # The schema is ours and known to be valid: skip jsonschema's meta-schema check, which
+        # cost 25 ms per answer (bench/bench_generation.py overhead).
+        error = next(jsonschema.Draft202012Validator(schema).iter_errors(data), None)
+        if error is not None:
+            hard.append(f"the answer does not follow the schema: {error.message}")
     if hard:
         return Verdict(hard=hard)
 

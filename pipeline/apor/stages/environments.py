@@ -148,20 +148,24 @@ def sample_object_pool(
     relevant = [o.object_id for o in objects if room in o.rooms]
     everything = [o.object_id for o in objects]
     counts: dict[str, int] = {}
+    total = 0
     n_relevant_target = round(max_objects * room_relevant_fraction)
 
     def add(object_id: str) -> None:
+        nonlocal total
         counts[object_id] = 1
-        if max_instances > 1 and sum(counts.values()) < max_objects and rng.random() < duplicate_probability:
+        total += 1
+        if max_instances > 1 and total < max_objects and rng.random() < duplicate_probability:
             counts[object_id] = 2
+            total += 1
 
     for object_id in rng.sample(relevant, len(relevant)):
-        if len(counts) >= n_relevant_target or sum(counts.values()) >= max_objects:
+        if len(counts) >= n_relevant_target or total >= max_objects:
             break
         add(object_id)
     rest = [o for o in everything if o not in counts]
     for object_id in rng.sample(rest, len(rest)):
-        if sum(counts.values()) >= max_objects:
+        if total >= max_objects:
             break
         add(object_id)
     instances = [
