@@ -54,7 +54,8 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing
+from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from itertools import combinations
 
@@ -89,8 +90,8 @@ class PEMConfig:
     init_std: float = 0.1  # N(0, init_std^2) for E_o, E_s, K, e_empty; b starts at 0
     seeds: tuple[int, ...] = (42, 43, 44, 45, 46)
     dtype: str = "float32"  # torch's default; float64 for exact cross-checks
-    chunk_size: int = 48  # models per padded chunk of the batched trainer
-    workers: int = 2  # chunks trained concurrently (numpy releases the GIL in its kernels)
+    chunk_size: int = 150  # models per padded chunk of the batched trainer
+    workers: int = 2  # worker processes for the chunks (1: in this process)
 
 
 # ---------------------------------------------------------------- problems
@@ -124,13 +125,15 @@ class PEMProblem:
 
 
 def _python(value: object) -> object:
-    """numpy arrays (as pandas gives nested Parquet lists) -> lists, recursively."""
+    """numpy arrays (as pandas gives nested Parquet lists) -> lists, NaN -> None, recursively."""
     if isinstance(value, np.ndarray):
         return [_python(v) for v in value.tolist()] if value.dtype == object else value.tolist()
     if isinstance(value, list):
         return [_python(v) for v in value]
     if isinstance(value, dict):
         return {k: _python(v) for k, v in value.items()}
+    if isinstance(value, float) and math.isnan(value):
+        return None  # pandas' missing value of a nullable column (k)
     return value
 
 
@@ -211,7 +214,7 @@ class Scenes:
     n_empty: np.ndarray  # (n_scenes,) number of surfaces of S+ with nothing on them
 
     def vocab_weights(self, n_vocab: int) -> np.ndarray:
-        """(n_scenes, n_vocab): sum of an object's entry weights (g = this @ E_o / |S+| + ...)."""
+        """(n_scenes, n_vocab): sum of an object's entry weights (sum_s c_s = this @ E_o)."""
         out = np.zeros((len(self.obj), n_vocab))
         rows = np.repeat(np.arange(len(self.obj)), self.obj.shape[1])
         np.add.at(out, (rows, self.obj.ravel()), self.w.ravel())
@@ -225,19 +228,27 @@ class Scenes:
         return out
 
 
+def _encode(scene: np.ndarray, pos: np.ndarray, obj: np.ndarray, surf: np.ndarray, n_scenes: int, n_surfaces: int) -> Scenes:
+    """Scenes from flat entries: entry k is object obj[k] on surf[k], at position pos[k] of scene[k]."""
+    width = int(pos.max(initial=-1)) + 1 or 1
+    sizes = np.bincount(scene * n_surfaces + surf, minlength=n_scenes * n_surfaces)
+    out_obj = np.zeros((n_scenes, width), dtype=np.intp)
+    out_surf = np.zeros((n_scenes, width), dtype=np.intp)
+    out_w = np.zeros((n_scenes, width))
+    out_obj[scene, pos] = obj
+    out_surf[scene, pos] = surf
+    out_w[scene, pos] = 1.0 / sizes[scene * n_surfaces + surf]
+    n_empty = np.count_nonzero(sizes.reshape(n_scenes, n_surfaces) == 0, axis=1).astype(np.float64)
+    return Scenes(out_obj, out_surf, out_w, n_empty)
+
+
 def encode_scenes(scenes: Sequence[Sequence[tuple[int, int]]], n_surfaces: int) -> Scenes:
     """Padded context arrays from scenes given as (vocab index, surface index) per instance."""
-    width = max((len(s) for s in scenes), default=0) or 1
-    obj = np.zeros((len(scenes), width), dtype=np.intp)
-    surf = np.zeros((len(scenes), width), dtype=np.intp)
-    w = np.zeros((len(scenes), width))
-    n_empty = np.zeros(len(scenes))
-    for i, scene in enumerate(scenes):
-        sizes = np.bincount(np.array([s for _, s in scene], dtype=np.intp), minlength=n_surfaces)
-        n_empty[i] = np.count_nonzero(sizes == 0)
-        for j, (o, s) in enumerate(scene):
-            obj[i, j], surf[i, j], w[i, j] = o, s, 1.0 / sizes[s]
-    return Scenes(obj, surf, w, n_empty)
+    lengths = [len(s) for s in scenes]
+    flat = np.array([e for s in scenes for e in s], dtype=np.intp).reshape(-1, 2)
+    scene = np.repeat(np.arange(len(scenes)), lengths)
+    pos = np.concatenate([np.arange(n) for n in lengths]) if scenes else np.zeros(0, np.intp)
+    return _encode(scene, pos.astype(np.intp), flat[:, 0], flat[:, 1], len(scenes), n_surfaces)
 
 
 @dataclass(frozen=True)
@@ -254,6 +265,7 @@ class TrainingSet:
 
 
 def _removal_sets(n_placed: int, config: PEMConfig, rng: np.random.Generator) -> list[tuple[int, ...]]:
+    """Distinct sets of positions (in the demonstration's placed list) to move to UNPLACED."""
     if n_placed == 0:
         return [()]
     r_top = min(config.r_max, n_placed)
@@ -262,46 +274,59 @@ def _removal_sets(n_placed: int, config: PEMConfig, rng: np.random.Generator) ->
         return [c for r in range(1, r_top + 1) for c in combinations(range(n_placed), r)]
     chosen: list[tuple[int, ...]] = []
     seen: set[tuple[int, ...]] = set()
-    while len(chosen) < config.c_max:
-        r = int(rng.integers(1, r_top + 1))
-        subset = tuple(sorted(int(i) for i in rng.choice(n_placed, size=r, replace=False)))
-        if subset not in seen:
-            seen.add(subset)
-            chosen.append(subset)
+    while len(chosen) < config.c_max:  # candidates in rounds: r ~ U{1..r_top}, then r of n uniformly
+        sizes = rng.integers(1, r_top + 1, size=2 * config.c_max)
+        order = np.argsort(rng.random((2 * config.c_max, n_placed)), axis=1)
+        for r, row in zip(sizes, order):
+            subset = tuple(sorted(row[:r].tolist()))
+            if subset not in seen and len(chosen) < config.c_max:
+                seen.add(subset)
+                chosen.append(subset)
     return chosen
 
 
 def training_set(problem: PEMProblem, config: PEMConfig, seed: int) -> TrainingSet:
     """The synthetic partial scenes of the history and their instances (see the module docstring)."""
     rng = np.random.default_rng(derive_seed(seed, "pem", problem.problem_id, "scenes"))
-    u = problem.unplaced
-    scenes: list[list[tuple[int, int]]] = []
-    xs: list[int] = []
-    ys: list[int] = []
-    idx: list[int] = []
+    u, n_s = problem.unplaced, len(problem.surfaces)
+    parts: dict[str, list[np.ndarray]] = defaultdict(list)
+    n_scenes = 0
     for demo in problem.history:
-        placed = [j for j, (_, s) in enumerate(demo) if s != u]
-        for removal in _removal_sets(len(placed), config, rng):
-            moved = {placed[i] for i in removal}
-            scene = [(o, u if j in moved else s) for j, (o, s) in enumerate(demo)]
-            for j, (o, s) in enumerate(demo):
-                if j in moved or s == u:
-                    xs.append(o)
-                    ys.append(s)
-                    idx.append(len(scenes))
-            scenes.append(scene)
-    as_int = lambda a: np.array(a, dtype=np.intp)  # noqa: E731
-    return TrainingSet(encode_scenes(scenes, len(problem.surfaces)), as_int(xs), as_int(ys), as_int(idx))
+        obj = np.array([o for o, _ in demo], dtype=np.intp)
+        surf = np.array([s for _, s in demo], dtype=np.intp)
+        placed = np.flatnonzero(surf != u)
+        removals = _removal_sets(len(placed), config, rng)
+        moved = np.zeros((len(removals), len(demo)), dtype=bool)
+        for i, removal in enumerate(removals):
+            moved[i, placed[list(removal)]] = True
+        scene_surf = np.where(moved, u, surf[None, :])  # (scenes, instances of the demonstration)
+        rows, cols = np.nonzero(moved | (surf == u)[None, :])  # every instance lying on UNPLACED
+        parts["x"].append(obj[cols])
+        parts["y"].append(surf[cols])
+        parts["scene"].append(rows + n_scenes)
+        parts["e_scene"].append(np.repeat(np.arange(len(removals)), len(demo)) + n_scenes)
+        parts["e_pos"].append(np.tile(np.arange(len(demo)), len(removals)))
+        parts["e_obj"].append(np.tile(obj, len(removals)))
+        parts["e_surf"].append(scene_surf.ravel())
+        n_scenes += len(removals)
+    cat = {k: np.concatenate(v).astype(np.intp) if v else np.zeros(0, np.intp) for k, v in parts.items()}
+    if not cat:
+        cat = {k: np.zeros(0, np.intp) for k in ("x", "y", "scene", "e_scene", "e_pos", "e_obj", "e_surf")}
+    scenes = _encode(cat["e_scene"], cat["e_pos"], cat["e_obj"], cat["e_surf"], n_scenes, n_s)
+    return TrainingSet(scenes, cat["x"], cat["y"], cat["scene"])
 
 
-def minibatch_schedule(n_instances: int, config: PEMConfig, seed: int, problem_id: str) -> list[np.ndarray]:
-    """The model's minibatches in order: each epoch a fresh permutation cut into batch_size pieces."""
+def minibatch_schedule(n_instances: int, config: PEMConfig, seed: int, problem_id: str) -> np.ndarray:
+    """The model's minibatches in order, (epochs * ceil(N / batch_size), batch_size), -1 = padding:
+    each epoch a fresh uniform permutation of the N instances cut into batch_size pieces (the
+    last piece of an epoch may be smaller)."""
     rng = np.random.default_rng(derive_seed(seed, "pem", problem_id, "shuffle"))
-    steps = []
-    for _ in range(config.epochs):
-        order = rng.permutation(n_instances)
-        steps += [order[i : i + config.batch_size] for i in range(0, n_instances, config.batch_size)]
-    return steps
+    n_b = config.batch_size
+    per_epoch = -(-n_instances // n_b)
+    order = np.full((config.epochs, per_epoch * n_b), -1, dtype=np.intp)
+    if n_instances:
+        order[:, :n_instances] = rng.permuted(np.tile(np.arange(n_instances), (config.epochs, 1)), axis=1)
+    return order.reshape(config.epochs * per_epoch, n_b)
 
 
 def init_params(problem: PEMProblem, config: PEMConfig, seed: int) -> dict[str, np.ndarray]:
@@ -473,7 +498,8 @@ def train_one(problem: PEMProblem, config: PEMConfig = PEMConfig(), seed: int = 
     trainable = trainable_masks(problem, config)
     state = {k: {"m": np.zeros_like(params[k]), "v": np.zeros_like(params[k])} for k in PARAM_NAMES}
     losses = []
-    for step, batch in enumerate(minibatch_schedule(len(data), config, seed, problem.problem_id), start=1):
+    for step, row in enumerate(minibatch_schedule(len(data), config, seed, problem.problem_id), start=1):
+        batch = row[row >= 0]
         sc = data.scene[batch]
         loss, grads = reference_loss_and_grads(params, data.x[batch], data.y[batch], W_scene[sc], empty_scene[sc])
         if record_loss:
@@ -505,87 +531,109 @@ def reference_predict(problems: Sequence[PEMProblem], config: PEMConfig = PEMCon
 
 
 @dataclass
-class _Batch:
-    """Per-model inputs of one iteration, padded: models (n), instances (B), context entries (L)."""
+class _Layout:
+    """A model's parameters as rows of d floats in one flat vector (so E_o(x) is a row gather):
+    rows [0, V) E_o, [V, V+S) E_s, [V+S, V+2S) K, row V+2S e_empty, then b (S floats, padded)."""
 
-    x: np.ndarray  # (n, B) vocab index of the instance
-    Wv: np.ndarray  # (n, B, V) weight of each vocab entry in the scene (sum over surfaces)
-    obj: np.ndarray  # (n, B, L) context entries
-    surf: np.ndarray  # (n, B, L)
-    w: np.ndarray  # (n, B, L)
-    n_empty: np.ndarray  # (n, B)
+    n_v: int
+    n_s: int
+    d: int
+
+    @property
+    def n_rows(self) -> int:
+        return self.n_v + 2 * self.n_s + 1 + -(-self.n_s // self.d)
+
+    @property
+    def size(self) -> int:
+        return self.n_rows * self.d
+
+    def views(self, flat: np.ndarray) -> _ParamViews:
+        m, v, s, d = flat.shape[0], self.n_v, self.n_s, self.d
+        rows = flat.reshape(m, self.n_rows, d)
+        start_b = (v + 2 * s + 1) * d
+        return _ParamViews(rows=rows, E_o=rows[:, :v], E_s=rows[:, v : v + s], K=rows[:, v + s : v + 2 * s],
+                           e_empty=rows[:, v + 2 * s], b=flat[:, start_b : start_b + s])
 
 
 @dataclass
 class _ParamViews:
-    """Views of a flat (models, P) array as the model's parameter tensors."""
+    """Views of a flat (models, P) array as the parameter tensors of each model."""
 
+    rows: np.ndarray  # (M, R, d)
     E_o: np.ndarray  # (M, V, d)
     E_s: np.ndarray  # (M, S, d)
     K: np.ndarray  # (M, S, d)
-    b: np.ndarray  # (M, S)
     e_empty: np.ndarray  # (M, d)
+    b: np.ndarray  # (M, S)
 
 
-def _layout(n_v: int, n_s: int, d: int) -> dict[str, tuple[int, int, tuple[int, ...]]]:
-    shapes = {"E_o": (n_v, d), "E_s": (n_s, d), "K": (n_s, d), "b": (n_s,), "e_empty": (d,)}
-    out, start = {}, 0
-    for k in PARAM_NAMES:
-        size = int(np.prod(shapes[k]))
-        out[k] = (start, start + size, shapes[k])
-        start += size
-    return out
+@dataclass
+class _Batch:
+    """Inputs of one iteration for the first n models of a chunk: B instances each, L context entries."""
 
+    x: np.ndarray  # (n, B) vocab index of each instance
+    Wv: np.ndarray  # (n, B, V) summed entry weight of each vocab object in the instance's scene
+    obj: np.ndarray  # (n, B, L) context entries: object, surface, weight 1/|C_s| (0 = padding)
+    surf: np.ndarray
+    w: np.ndarray
+    n_empty: np.ndarray  # (n, B)
+    slot: np.ndarray = field(init=False)  # (n, B, 1): model * B + instance, for flat indexing
+    model: np.ndarray = field(init=False)  # (n, 1)
 
-def _views(flat: np.ndarray, layout: Mapping[str, tuple[int, int, tuple[int, ...]]]) -> _ParamViews:
-    m = flat.shape[0]
-    return _ParamViews(**{k: flat[:, a:b].reshape(m, *shape) for k, (a, b, shape) in layout.items()})
+    def __post_init__(self) -> None:
+        n, n_b = self.x.shape
+        self.slot = np.arange(n * n_b).reshape(n, n_b, 1)
+        self.model = np.arange(n)[:, None]
 
 
 def batched_forward(P: _ParamViews, n: int, inv_s: np.ndarray, s_mask: np.ndarray, batch: _Batch) -> dict[str, np.ndarray]:
-    """Scores of the first n models of a chunk on their minibatches (see the module docstring).
+    """Softmax over S+ for the first n models of a chunk on their minibatches.
 
-    E_o(x) . c_s = sum over context entries on s of w * E_o(x) . E_o(entry), and
-    sum_s c_s = Wv @ E_o, so c_s itself is never built.
+    c_s is never built: E_o(x) . c_s = sum over context entries on s of w * E_o(x) . E_o(entry),
+    read from U = E_o E_o(x)^T, and sum_s c_s = Wv @ E_o.
     """
     E_o, E_s, K = P.E_o[:n], P.E_s[:n], P.K[:n]
     n_b, n_v, n_s = batch.x.shape[1], E_o.shape[1], E_s.shape[1]
-    ex = np.take_along_axis(E_o, batch.x[..., None], axis=1)  # (n, B, d)
+    ex = P.rows[batch.model, batch.x]  # (n, B, d) = E_o(x)
+    ex_t = np.ascontiguousarray(ex.transpose(0, 2, 1))
     g = (batch.Wv @ E_o + batch.n_empty[..., None] * P.e_empty[:n, None, :]) * inv_s[:n, None, None]
     a = _sigmoid(g @ K.transpose(0, 2, 1))  # (n, B, S)
-    u = ex @ E_o.transpose(0, 2, 1)  # (n, B, V): E_o(x) . E_o(v)
-    q = np.take_along_axis(u, batch.obj, axis=2) * batch.w  # (n, B, L)
-    rows = np.arange(n * n_b)[:, None]
-    cx = np.bincount((rows * n_s + batch.surf.reshape(n * n_b, -1)).ravel(), weights=q.ravel(),
-                     minlength=n * n_b * n_s).reshape(n, n_b, n_s).astype(E_o.dtype, copy=False)  # E_o(x) . c_s
+    u_t = E_o @ ex_t  # (n, V, B): E_o(v) . E_o(x)
+    u_index = (batch.model[..., None] * n_v + batch.obj) * n_b + np.arange(n_b)[None, :, None]
+    q = u_t.reshape(-1)[u_index] * batch.w  # (n, B, L)
+    s_index = batch.slot * n_s + batch.surf
+    cx = np.bincount(s_index.ravel(), weights=q.ravel(), minlength=n * n_b * n_s)
     h = np.einsum("nbd,nbd->nb", ex, g)  # E_o(x) . g
-    score = ex @ E_s.transpose(0, 2, 1) + cx + a * h[..., None] + P.b[:n, None, :] + s_mask[:n, None, :]
-    return {"ex": ex, "g": g, "a": a, "h": h, "p": _softmax(score).astype(E_o.dtype, copy=False)}
+    score = E_s @ ex_t  # (n, S, B)
+    score = score.transpose(0, 2, 1) + cx.reshape(n, n_b, n_s).astype(ex.dtype, copy=False)
+    score += a * h[..., None]
+    score += P.b[:n, None, :] + s_mask[:n, None, :]
+    return {"ex": ex, "g": g, "a": a, "h": h, "s_index": s_index, "p": _softmax(score)}
 
 
 def batched_backward(
     P: _ParamViews, n: int, inv_s: np.ndarray, batch: _Batch, f: Mapping[str, np.ndarray], G: np.ndarray, out: _ParamViews
 ) -> None:
-    """Gradients for the first n models given G = d loss / d score (n, B, S), written into `out`."""
+    """Gradients of the first n models given G = d loss / d score (n, B, S), written into `out`."""
     E_o, E_s, K = P.E_o[:n], P.E_s[:n], P.K[:n]
     ex, g, a, h = f["ex"], f["g"], f["a"], f["h"]
     n_b, n_v = batch.x.shape[1], E_o.shape[1]
+    G_t = G.transpose(0, 2, 1)
     out.b[:n] = G.sum(axis=1)
-    out.E_s[:n] = G.transpose(0, 2, 1) @ ex
+    out.E_s[:n] = G_t @ ex
     Z = G * h[..., None] * a * (1.0 - a)  # d loss / d (K(s) . g)
     out.K[:n] = Z.transpose(0, 2, 1) @ g
-    dh = (G * a).sum(axis=2)
-    d_g = Z @ K + dh[..., None] * ex
-    dq = np.take_along_axis(G, batch.surf, axis=2) * batch.w  # (n, B, L)
-    rows = np.arange(n * n_b)[:, None]
-    du = np.bincount((rows * n_v + batch.obj.reshape(n * n_b, -1)).ravel(), weights=dq.ravel(),
-                     minlength=n * n_b * n_v).reshape(n, n_b, n_v).astype(E_o.dtype, copy=False)
+    dh = np.einsum("nbs,nbs->nb", G, a)
+    dq = G.reshape(-1)[f["s_index"]] * batch.w  # (n, B, L)
+    v_index = batch.slot * n_v + batch.obj
+    du = np.bincount(v_index.ravel(), weights=dq.ravel(), minlength=n * n_b * n_v)
+    du = du.reshape(n, n_b, n_v).astype(E_o.dtype, copy=False)
     d_ex = G @ E_s + dh[..., None] * g + du @ E_o
-    d_gsum = d_g * inv_s[:n, None, None]
+    d_gsum = (Z @ K + dh[..., None] * ex) * inv_s[:n, None, None]
     out.e_empty[:n] = np.einsum("nb,nbd->nd", batch.n_empty, d_gsum)
-    X = np.zeros_like(du)
-    np.put_along_axis(X, batch.x[..., None], 1.0, axis=2)
-    A = np.concatenate([batch.Wv, du, X], axis=1)  # (n, 3B, V)
+    onehot = np.zeros_like(du)
+    onehot.reshape(n * n_b, n_v)[np.arange(n * n_b), batch.x.ravel()] = 1.0
+    A = np.concatenate([batch.Wv, du, onehot], axis=1)  # (n, 3B, V)
     R = np.concatenate([d_gsum, ex, d_ex], axis=1)  # (n, 3B, d)
     out.E_o[:n] = A.transpose(0, 2, 1) @ R
 
@@ -597,13 +645,13 @@ class _Chunk:
     problems: list[PEMProblem]
     config: PEMConfig
     seed: int
-    layout: dict[str, tuple[int, int, tuple[int, ...]]]
+    layout: _Layout
     n_steps: np.ndarray  # (M,) descending
     params: np.ndarray  # (M, P)
     decay: np.ndarray  # (M, P): weight_decay where optimised, else 0 (padding, unseen objects)
     inv_s: np.ndarray  # (M,)
-    s_mask: np.ndarray  # (M, S): 0 on real surfaces, a large negative number on padding
-    # all instances and scenes of the chunk, concatenated (indices are global within the chunk)
+    s_mask: np.ndarray  # (M, S): 0 on real surfaces, -1e30 on padding (p = 0 there)
+    # instances and scenes of all the chunk's models, concatenated (indices global in the chunk)
     inst_x: np.ndarray
     inst_y: np.ndarray
     inst_scene: np.ndarray
@@ -611,7 +659,16 @@ class _Chunk:
     scene_Wv: np.ndarray  # (n_scenes, V)
     steps: np.ndarray  # (T, M, B) global instance index (0 where padded)
     step_w: np.ndarray  # (T, M, B) 1 / minibatch size, 0 where padded
-    order: list[int] = field(default_factory=list)  # index of each model in the caller's problem list
+    order: list[int] = field(default_factory=list)  # each model's index in the caller's problem list
+
+    def batch(self, t: int) -> tuple[int, _Batch, np.ndarray, np.ndarray]:
+        """Active models n at iteration t, their minibatches, targets y and instance weights."""
+        n = int(np.count_nonzero(self.n_steps > t))
+        gid = self.steps[t, :n]
+        sc = self.inst_scene[gid]
+        batch = _Batch(x=self.inst_x[gid], Wv=self.scene_Wv[sc], obj=self.scenes.obj[sc], surf=self.scenes.surf[sc],
+                       w=self.scenes.w[sc], n_empty=self.scenes.n_empty[sc])
+        return n, batch, self.inst_y[gid], self.step_w[t, :n]
 
 
 def _pad(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -620,100 +677,98 @@ def _pad(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return out
 
 
-def _build_chunk(problems: list[PEMProblem], data: list[TrainingSet], schedules: list[list[np.ndarray]],
-                 config: PEMConfig, seed: int) -> _Chunk:
+def _build_chunk(problems: Sequence[PEMProblem], data: Sequence[TrainingSet], config: PEMConfig, seed: int) -> _Chunk:
     dtype = np.dtype(config.dtype)
-    d, n_b, m = config.dim, config.batch_size, len(problems)
-    n_v = max(len(p.vocab) for p in problems)
-    n_s = max(len(p.surfaces) for p in problems)
+    n_b, m = config.batch_size, len(problems)
+    layout = _Layout(max(len(p.vocab) for p in problems), max(len(p.surfaces) for p in problems), config.dim)
     width = max(t.scenes.obj.shape[1] for t in data)
-    layout = _layout(n_v, n_s, d)
-    n_p = layout["e_empty"][1]
-    params = np.zeros((m, n_p), dtype=dtype)
-    decay = np.zeros((m, n_p), dtype=dtype)
-    pv, dv = _views(params, layout), _views(decay, layout)
-    s_mask = np.full((m, n_s), -1e30, dtype=dtype)  # exp(-1e30 - max) == 0: padded surfaces get p = 0
+    params = np.zeros((m, layout.size), dtype=dtype)
+    decay = np.zeros((m, layout.size), dtype=dtype)
+    pv, dv = layout.views(params), layout.views(decay)
+    s_mask = np.full((m, layout.n_s), -1e30, dtype=dtype)
     inv_s = np.zeros(m, dtype=dtype)
-    xs, ys, scs, objs, surfs, ws, empties, wvs = [], [], [], [], [], [], [], []
-    inst_offset = scene_offset = 0
-    inst_offsets = []
-    for i, (problem, t) in enumerate(zip(problems, data)):
-        init = init_params(problem, config, seed)
-        masks = trainable_masks(problem, config)
-        for k in PARAM_NAMES:
-            region = tuple(slice(0, s) for s in init[k].shape)
-            getattr(pv, k)[i][region] = init[k]
-            getattr(dv, k)[i][region] = masks[k] * config.weight_decay
-        s_mask[i, : len(problem.surfaces)] = 0.0
-        inv_s[i] = 1.0 / len(problem.surfaces)
-        xs.append(t.x)
-        ys.append(t.y)
-        scs.append(t.scene + scene_offset)
-        objs.append(_pad(t.scenes.obj, (len(t.scenes.obj), width)))
-        surfs.append(_pad(t.scenes.surf, (len(t.scenes.obj), width)))
-        ws.append(_pad(t.scenes.w, (len(t.scenes.obj), width)))
-        empties.append(t.scenes.n_empty)
-        wvs.append(_pad(t.scenes.vocab_weights(len(problem.vocab)), (len(t.scenes.obj), n_v)))
-        inst_offsets.append(inst_offset)
-        inst_offset += len(t)
-        scene_offset += len(t.scenes.obj)
-    n_steps = np.array([len(s) for s in schedules])
+    schedules = [minibatch_schedule(len(t), config, seed, p.problem_id) for p, t in zip(problems, data)]
+    n_steps = np.array([len(s) for s in schedules], dtype=np.intp)
     steps = np.zeros((int(n_steps.max(initial=0)), m, n_b), dtype=np.intp)
     step_w = np.zeros((int(n_steps.max(initial=0)), m, n_b), dtype=dtype)
-    for i, schedule in enumerate(schedules):
-        for t, batch in enumerate(schedule):
-            steps[t, i, : len(batch)] = batch + inst_offsets[i]
-            step_w[t, i, : len(batch)] = 1.0 / len(batch)
-    cat = lambda parts, dt=np.intp: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)  # noqa: E731
+    parts: dict[str, list[np.ndarray]] = defaultdict(list)
+    inst_offset = scene_offset = 0
+    for i, (problem, t, schedule) in enumerate(zip(problems, data, schedules)):
+        init, masks = init_params(problem, config, seed), trainable_masks(problem, config)
+        for k in PARAM_NAMES:
+            region = (i, *(slice(0, s) for s in init[k].shape))
+            getattr(pv, k)[region] = init[k]
+            getattr(dv, k)[region] = masks[k] * config.weight_decay
+        s_mask[i, : len(problem.surfaces)] = 0.0
+        inv_s[i] = 1.0 / len(problem.surfaces)
+        real = schedule >= 0
+        steps[: len(schedule), i] = np.where(real, schedule + inst_offset, 0)
+        step_w[: len(schedule), i] = real / np.maximum(real.sum(axis=1, keepdims=True), 1)
+        n_sc = len(t.scenes.obj)
+        parts["x"].append(t.x)
+        parts["y"].append(t.y)
+        parts["scene"].append(t.scene + scene_offset)
+        parts["obj"].append(_pad(t.scenes.obj, (n_sc, width)))
+        parts["surf"].append(_pad(t.scenes.surf, (n_sc, width)))
+        parts["w"].append(_pad(t.scenes.w, (n_sc, width)))
+        parts["n_empty"].append(t.scenes.n_empty)
+        parts["Wv"].append(_pad(t.scenes.vocab_weights(len(problem.vocab)), (n_sc, layout.n_v)))
+        inst_offset += len(t)
+        scene_offset += n_sc
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
     return _Chunk(
-        problems=problems, config=config, seed=seed, layout=layout, n_steps=n_steps, params=params, decay=decay,
-        inv_s=inv_s, s_mask=s_mask, inst_x=cat(xs), inst_y=cat(ys), inst_scene=cat(scs),
-        scenes=Scenes(np.concatenate(objs), np.concatenate(surfs), np.concatenate(ws).astype(dtype),
-                      np.concatenate(empties).astype(dtype)),
-        scene_Wv=np.concatenate(wvs).astype(dtype), steps=steps, step_w=step_w,
+        problems=list(problems), config=config, seed=seed, layout=layout, n_steps=n_steps, params=params,
+        decay=decay, inv_s=inv_s, s_mask=s_mask, inst_x=cat["x"], inst_y=cat["y"], inst_scene=cat["scene"],
+        scenes=Scenes(cat["obj"], cat["surf"], cat["w"].astype(dtype), cat["n_empty"].astype(dtype)),
+        scene_Wv=cat["Wv"].astype(dtype), steps=steps, step_w=step_w,
     )
+
+
+def chunk_loss_and_grads(chunk: _Chunk, t: int, grads: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Minibatch losses (n,) of the models active at iteration t and the gradient of each model's
+    own loss (no weight decay) in the flat layout (M, P); rows of inactive models are left alone."""
+    n, batch, y, wrow = chunk.batch(t)
+    grads = np.zeros_like(chunk.params) if grads is None else grads
+    P, dP = chunk.layout.views(chunk.params), chunk.layout.views(grads)
+    f = batched_forward(P, n, chunk.inv_s, chunk.s_mask, batch)
+    p = f["p"]
+    flat = (batch.slot[..., 0] * p.shape[2] + y).ravel()
+    p_y = p.reshape(-1)[flat].reshape(y.shape)
+    losses = -(wrow * np.log(np.where(wrow > 0, p_y, 1.0))).sum(axis=1)
+    G = p * wrow[..., None]  # d loss / d score = w (p - onehot(y))
+    G.reshape(-1)[flat] -= wrow.ravel()
+    batched_backward(P, n, chunk.inv_s, batch, f, G, dP)
+    return losses, grads
 
 
 def _train_chunk(chunk: _Chunk) -> None:
     """All Adam steps of a chunk's models; model i is active for its first n_steps[i] iterations.
 
     Models are sorted by n_steps (descending), so the active ones are always a prefix [:n] and
-    share their Adam step count: bias corrections are scalars per iteration.
+    share their Adam step count: the bias corrections are scalars per iteration.
     """
     cfg = chunk.config
-    m, n_p = chunk.params.shape
     grads = np.zeros_like(chunk.params)
-    m1 = np.zeros_like(chunk.params)
-    m2 = np.zeros_like(chunk.params)
-    tmp = np.zeros_like(chunk.params)
-    P, dP = _views(chunk.params, chunk.layout), _views(grads, chunk.layout)
+    m1, m2, tmp = np.zeros_like(grads), np.zeros_like(grads), np.zeros_like(grads)
     b1, b2 = cfg.beta1, cfg.beta2
     for t in range(chunk.steps.shape[0]):
         n = int(np.count_nonzero(chunk.n_steps > t))
-        gid = chunk.steps[t, :n]
-        wrow = chunk.step_w[t, :n]
-        sc = chunk.inst_scene[gid]
-        batch = _Batch(x=chunk.inst_x[gid], Wv=chunk.scene_Wv[sc], obj=chunk.scenes.obj[sc],
-                       surf=chunk.scenes.surf[sc], w=chunk.scenes.w[sc], n_empty=chunk.scenes.n_empty[sc])
-        f = batched_forward(P, n, chunk.inv_s, chunk.s_mask, batch)
-        G = f["p"] * wrow[..., None]
-        np.put_along_axis(G, chunk.inst_y[gid][..., None],
-                          np.take_along_axis(G, chunk.inst_y[gid][..., None], axis=2) - wrow[..., None], axis=2)
-        batched_backward(P, n, chunk.inv_s, batch, f, G, dP)
-        # torch.optim.Adam with L2 weight decay: g += wd * p; moments; bias-corrected step
+        chunk_loss_and_grads(chunk, t, grads)
+        # torch.optim.Adam, L2 weight decay: g += wd * p; m, v moments; bias-corrected step, here
+        # as lr * sqrt(1 - b2^t) / (1 - b1^t) * m / (sqrt(v) + eps * sqrt(1 - b2^t)) (same value)
         step = t + 1
         lr_t = cfg.lr * math.sqrt(1.0 - b2**step) / (1.0 - b1**step)
         eps_t = cfg.eps * math.sqrt(1.0 - b2**step)
         p, g, mm, vv, tt = chunk.params[:n], grads[:n], m1[:n], m2[:n], tmp[:n]
         np.multiply(p, chunk.decay[:n], out=tt)
         g += tt
-        mm *= b1
-        np.multiply(g, 1.0 - b1, out=tt)
-        mm += tt
         vv *= b2
         np.multiply(g, g, out=tt)
         tt *= 1.0 - b2
         vv += tt
+        mm *= b1
+        g *= 1.0 - b1
+        mm += g
         np.sqrt(vv, out=tt)
         tt += eps_t
         np.divide(mm, tt, out=tt)
@@ -722,92 +777,133 @@ def _train_chunk(chunk: _Chunk) -> None:
 
 
 def _predict_chunk(chunk: _Chunk) -> list[list[PEMPrediction]]:
-    """Every query of every model of the chunk in one padded forward pass."""
+    """Every scenario of every model of the chunk in one padded forward pass."""
     dtype = chunk.params.dtype
-    P = _views(chunk.params, chunk.layout)
-    n_v = P.E_o.shape[1]
-    per_model = []
+    P = chunk.layout.views(chunk.params)
+    n_v = chunk.layout.n_v
+    encoded = []
     for problem in chunk.problems:
-        n_s = len(problem.surfaces)
-        rows = [(qi, o) for qi, q in enumerate(problem.queries) for o in q.objects]
-        scenes = encode_scenes([q.context for q in problem.queries], n_s)
-        per_model.append((rows, scenes))
-    n_rows = max((len(r) for r, _ in per_model), default=0)
-    width = max(s.obj.shape[1] for _, s in per_model)
+        scenes = encode_scenes([q.context for q in problem.queries], len(problem.surfaces))
+        rows = np.repeat(np.arange(len(problem.queries)), [len(q.objects) for q in problem.queries])
+        encoded.append((scenes, rows, np.array([o for q in problem.queries for o in q.objects], dtype=np.intp)))
     m = len(chunk.problems)
+    n_rows = max(len(r) for _, r, _ in encoded)
+    width = max(s.obj.shape[1] for s, _, _ in encoded)
     x = np.zeros((m, n_rows), dtype=np.intp)
     Wv = np.zeros((m, n_rows, n_v), dtype=dtype)
-    obj = np.zeros((m, n_rows, width), dtype=np.intp)
-    surf = np.zeros((m, n_rows, width), dtype=np.intp)
-    w = np.zeros((m, n_rows, width), dtype=dtype)
-    n_empty = np.zeros((m, n_rows), dtype=dtype)
-    for i, (problem, (rows, scenes)) in enumerate(zip(chunk.problems, per_model)):
-        q_idx = np.array([qi for qi, _ in rows], dtype=np.intp)
-        x[i, : len(rows)] = [o for _, o in rows]
-        Wv[i, : len(rows), : len(problem.vocab)] = scenes.vocab_weights(len(problem.vocab))[q_idx]
-        obj[i, : len(rows), : scenes.obj.shape[1]] = scenes.obj[q_idx]
-        surf[i, : len(rows), : scenes.obj.shape[1]] = scenes.surf[q_idx]
-        w[i, : len(rows), : scenes.obj.shape[1]] = scenes.w[q_idx]
-        n_empty[i, : len(rows)] = scenes.n_empty[q_idx]
-    f = batched_forward(P, m, chunk.inv_s, chunk.s_mask, _Batch(x, Wv, obj, surf, w, n_empty))
+    obj, surf = np.zeros((m, n_rows, width), dtype=np.intp), np.zeros((m, n_rows, width), dtype=np.intp)
+    w, n_empty = np.zeros((m, n_rows, width), dtype=dtype), np.zeros((m, n_rows), dtype=dtype)
+    for i, (problem, (scenes, rows, objects)) in enumerate(zip(chunk.problems, encoded)):
+        k, wd = len(rows), scenes.obj.shape[1]
+        x[i, :k] = objects
+        Wv[i, :k, : len(problem.vocab)] = scenes.vocab_weights(len(problem.vocab))[rows]
+        obj[i, :k, :wd], surf[i, :k, :wd], w[i, :k, :wd] = scenes.obj[rows], scenes.surf[rows], scenes.w[rows]
+        n_empty[i, :k] = scenes.n_empty[rows]
+    p = batched_forward(P, m, chunk.inv_s, chunk.s_mask, _Batch(x, Wv, obj, surf, w, n_empty))["p"]
     out = []
-    for i, (problem, (rows, _)) in enumerate(zip(chunk.problems, per_model)):
+    for i, problem in enumerate(chunk.problems):
         preds: list[PEMPrediction] = []
         start = 0
         for q in problem.queries:
-            probs = f["p"][i, start : start + len(q.objects), : len(problem.surfaces)]
-            preds += _predictions(problem, q, probs, chunk.seed)
+            preds += _predictions(problem, q, p[i, start : start + len(q.objects), : len(problem.surfaces)], chunk.seed)
             start += len(q.objects)
         out.append(preds)
     return out
 
 
-def trained_params(chunk: _Chunk, i: int) -> dict[str, np.ndarray]:
-    """Model i's parameters without padding."""
-    problem = chunk.problems[i]
-    views = _views(chunk.params, chunk.layout)
-    n_v, n_s = len(problem.vocab), len(problem.surfaces)
-    return {"E_o": views.E_o[i, :n_v].copy(), "E_s": views.E_s[i, :n_s].copy(), "K": views.K[i, :n_s].copy(),
-            "b": views.b[i, :n_s].copy(), "e_empty": views.e_empty[i].copy()}
+def _chunk_params(chunk: _Chunk) -> list[dict[str, np.ndarray]]:
+    """Each model's trained parameters without padding."""
+    views = chunk.layout.views(chunk.params)
+    out = []
+    for i, problem in enumerate(chunk.problems):
+        n_v, n_s = len(problem.vocab), len(problem.surfaces)
+        out.append({"E_o": views.E_o[i, :n_v].copy(), "E_s": views.E_s[i, :n_s].copy(), "K": views.K[i, :n_s].copy(),
+                    "b": views.b[i, :n_s].copy(), "e_empty": views.e_empty[i].copy()})
+    return out
 
 
-def _chunks(problems: Sequence[PEMProblem], config: PEMConfig, seed: int) -> list[_Chunk]:
+@dataclass(frozen=True)
+class _ChunkJob:
+    problems: tuple[PEMProblem, ...]
+    data: tuple[TrainingSet, ...]
+    order: tuple[int, ...]
+    config: PEMConfig
+    seed: int
+    keep_params: bool
+
+
+def _run_job(job: _ChunkJob) -> tuple[tuple[int, ...], list[list[PEMPrediction]], list[dict[str, np.ndarray]] | None]:
+    """Build, train and predict one chunk (runs in a worker process when workers > 1)."""
+    chunk = _build_chunk(job.problems, job.data, job.config, job.seed)
+    _train_chunk(chunk)
+    return job.order, _predict_chunk(chunk), _chunk_params(chunk) if job.keep_params else None
+
+
+def _jobs(problems: Sequence[PEMProblem], config: PEMConfig, seed: int, keep_params: bool) -> list[_ChunkJob]:
+    """Problems sorted by their number of minibatches (then vocabulary, surfaces), cut into chunks."""
     data = [training_set(p, config, seed) for p in problems]
-    schedules = [minibatch_schedule(len(t), config, seed, p.problem_id) for p, t in zip(problems, data)]
-    order = sorted(range(len(problems)), key=lambda i: (-len(schedules[i]), len(problems[i].vocab),
-                                                        len(problems[i].surfaces), problems[i].problem_id))
-    chunks = []
-    for start in range(0, len(order), config.chunk_size):
-        ids = order[start : start + config.chunk_size]
-        chunk = _build_chunk([problems[i] for i in ids], [data[i] for i in ids], [schedules[i] for i in ids], config, seed)
-        chunk.order = ids
-        chunks.append(chunk)
-    return chunks
+    steps = [-(-len(t) // config.batch_size) for t in data]
+    order = sorted(range(len(problems)), key=lambda i: (-steps[i], len(problems[i].vocab), len(problems[i].surfaces),
+                                                        problems[i].problem_id))
+    return [
+        _ChunkJob(tuple(problems[i] for i in ids), tuple(data[i] for i in ids), tuple(ids), config, seed, keep_params)
+        for ids in (order[k : k + config.chunk_size] for k in range(0, len(order), config.chunk_size))
+    ]
 
 
-def train_chunks(problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig(), seed: int = 42) -> list[_Chunk]:
-    """Train every problem (batched); the chunks hold the trained parameters."""
-    chunks = _chunks(problems, config, seed)
-    if config.workers > 1 and len(chunks) > 1:
-        with ThreadPoolExecutor(max_workers=config.workers) as pool:
-            list(pool.map(_train_chunk, chunks))
+def _process_pool(workers: int) -> ProcessPoolExecutor:
+    """Worker processes for chunks: numpy's small kernels hold the GIL, so threads would not help.
+    `spawn` keeps the workers independent of the parent's threads (OpenBLAS)."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _run(problems: Sequence[PEMProblem], config: PEMConfig, seed: int, keep_params: bool,
+         executor: Executor | None) -> tuple[list[list[PEMPrediction]], list[dict[str, np.ndarray]] | None]:
+    jobs = _jobs(problems, config, seed, keep_params)
+    if executor is not None:
+        results = list(executor.map(_run_job, jobs))
+    elif config.workers > 1 and len(jobs) > 1:
+        with _process_pool(min(config.workers, len(jobs))) as pool:
+            results = list(pool.map(_run_job, jobs))
     else:
-        for chunk in chunks:
-            _train_chunk(chunk)
-    return chunks
+        results = [_run_job(job) for job in jobs]
+    preds: list[list[PEMPrediction]] = [[] for _ in problems]
+    params: list[dict[str, np.ndarray]] = [{} for _ in problems]
+    for order, chunk_preds, chunk_params in results:
+        for j, i in enumerate(order):
+            preds[i] = chunk_preds[j]
+            if chunk_params is not None:
+                params[i] = chunk_params[j]
+    return preds, params if keep_params else None
 
 
-def train_and_predict(problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig(), seed: int = 42) -> list[PEMPrediction]:
-    """Train all problems' models together and predict their scenarios; problems' order kept."""
-    chunks = train_chunks(problems, config, seed)
-    by_problem: dict[int, list[PEMPrediction]] = {}
-    for chunk in chunks:
-        for i, preds in zip(chunk.order, _predict_chunk(chunk)):
-            by_problem[i] = preds
-    return [p for i in range(len(problems)) for p in by_problem[i]]
+def train_and_predict(
+    problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig(), seed: int = 42, executor: Executor | None = None
+) -> list[PEMPrediction]:
+    """Train every problem's model together (batched) and predict all their scenarios.
+
+    Predictions come in the order of `problems`, then of each problem's scenarios and actionable
+    objects. With config.workers > 1 the chunks run in worker processes (or on `executor`).
+    """
+    preds, _ = _run(problems, config, seed, False, executor)
+    return [p for group in preds for p in group]
+
+
+def train_models(
+    problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig(), seed: int = 42, executor: Executor | None = None
+) -> list[PEMModel]:
+    """The batched trainer's models (unpadded parameters), in the order of `problems`."""
+    _, params = _run(problems, config, seed, True, executor)
+    assert params is not None
+    return [PEMModel(problem, p, seed) for problem, p in zip(problems, params)]
 
 
 def predict_seeds(problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig()) -> pd.DataFrame:
-    """predictions_frame over every seed of config.seeds (column `seed` tells them apart)."""
-    frames = [predictions_frame(train_and_predict(problems, config, seed)) for seed in config.seeds]
+    """predictions_frame for every seed of config.seeds (column `seed`), one process pool for all."""
+    pool = _process_pool(config.workers) if config.workers > 1 else None
+    try:
+        frames = [predictions_frame(train_and_predict(problems, config, seed, pool)) for seed in config.seeds]
+    finally:
+        if pool is not None:
+            pool.shutdown()
     return pd.concat(frames, ignore_index=True)
