@@ -487,3 +487,10 @@ def test_a_fully_cached_run_never_starts_the_embedded_server(tmp_path):
     with pytest.raises(EndpointDown, match="no model file in this test"):
         Run(settings, cache_path, endpoint=EmbeddedServer(spec))(complete_all([req(2)]))
     assert calls == ["locate"]
+
+
+def test_a_configured_dialect_the_server_refuses_is_endpoint_down_at_once(fault_server, tmp_path):
+    server = fault_server(dialect="llama_cpp_python")
+    with pytest.raises(EndpointDown, match="set llm.dialect to auto"):
+        Run(settings_for(server.url, dialect="json_schema"), tmp_path / "c.sqlite")(complete_all([req(1)]))
+    assert server.stats.completions == 1

@@ -148,5 +148,5 @@ def test_a_server_failing_every_probe_is_endpoint_down(fault_server):
 
 def test_probe_reports_every_url(fault_server):
     a, b = fault_server(dialect="json_schema"), fault_server(dialect="llama_cpp_python")
-    report = asyncio.run(probe(LLMSettings(base_urls=[a.url, b.url], model="fault-model")))
+    report = asyncio.run(probe(LLMSettings(base_urls=[a.url, b.url], model="fault-model", backoff_base_s=0.001)))
     assert report.dialects == {a.url: "json_schema", b.url: "json_object"}

@@ -30,6 +30,7 @@ import asyncio
 import collections
 import email.utils
 import json
+import logging
 import random
 import time
 from dataclasses import asdict, dataclass, field
@@ -51,6 +52,8 @@ from apor.llm.dialects import (
 from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
 from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
 from apor.llm.server import Endpoint, display_url, endpoint_for
+
+log = logging.getLogger("apor.llm")
 
 RETRYABLE_STATUS = frozenset({408, 409, 425, 429})
 _DETAIL_CHARS = 300
@@ -330,7 +333,7 @@ class LLMClient:
         """Start the endpoint and choose each URL's dialect (done by the first cache miss anyway)."""
         async with self._lock:
             if self._down is not None:
-                raise self._down
+                raise self._down_error() from None
             if not self._ready:
                 try:
                     await self._start_endpoint()
@@ -338,12 +341,20 @@ class LLMClient:
                 except EndpointDown as exc:
                     self._down = exc
                     raise
+                for line in self.probe_report.lines():
+                    log.info("LLM %s", line)
                 self._slots = _Slots(self.endpoint.base_urls, self.endpoint.max_in_flight)
                 self._ready = True
         assert self.probe_report is not None
         return self.probe_report
 
     # ------------------------------------------------------------------ internals
+
+    def _down_error(self) -> EndpointDown:
+        """A fresh copy of the error that stopped the endpoint (one object raised in many tasks
+        would grow its traceback each time)."""
+        assert self._down is not None
+        return type(self._down)(str(self._down))
 
     def _redact(self, text: str) -> str:
         if self._secret and self._secret in text:
@@ -406,7 +417,7 @@ class LLMClient:
             return model
         async with self._lock:  # a remote endpoint without settings.model: GET /v1/models once
             if self._down is not None:
-                raise self._down
+                raise self._down_error() from None
             try:
                 await self._start_endpoint()
             except EndpointDown as exc:
@@ -545,7 +556,7 @@ class LLMClient:
         failure: _Failure | None = None
         for attempt in range(1, budget + 1):
             if self._down is not None:
-                raise self._down
+                raise self._down_error() from None
             if attempt > 1:
                 await self._sleep(self._backoff(attempt - 1, failure.retry_after if failure else None))
                 self.stats.retries += 1
@@ -599,9 +610,11 @@ class LLMClient:
                     cached=False,
                     latency_s=stored.latency_s,
                 )
-            failure = outcome
+            failure = _refuses_dialect(outcome, dialect, url) or outcome
             self.stats.transport_failures += 1
-            self.cache.record_failure(key, f"attempt {attempt}/{budget} at {display_url(url)}: {failure.detail}")
+            where = f"attempt {attempt}/{budget} at {display_url(url)}"
+            self.cache.record_failure(key, f"{where}: {failure.detail}")
+            log.warning("LLM request %s, %s failed: %s", key[:12], where, failure.detail)
             if failure.kind == "down":
                 self._down = EndpointDown(f"{self.endpoint.describe()} cannot serve this run: {failure.detail}")
                 raise self._down
@@ -631,6 +644,18 @@ class LLMClient:
                 + f"; stopping. Answers obtained so far are cached; rerun to resume. {self.endpoint.hint()}"
             )
             raise self._down
+
+
+def _refuses_dialect(failure: _Failure, dialect: str, url: str) -> _Failure | None:
+    """llama-cpp-python's answer to a configured json_schema dialect: no retry can help."""
+    if failure.status == 500 and dialect == "json_schema" and "'json_object'" in failure.detail:
+        return _Failure(
+            f"{display_url(url)} refuses response_format json_schema ({failure.detail}). This is how "
+            "llama-cpp-python's server answers: set llm.dialect to auto (probe) or json_object.",
+            "down",
+            500,
+        )
+    return None
 
 
 def _error_detail(response: httpx.Response) -> str:

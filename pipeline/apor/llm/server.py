@@ -176,7 +176,7 @@ class RemoteEndpoint:
         return (
             "Check APOR_LLM_URL (a comma-separated list of OpenAI-compatible base URLs, e.g. "
             "http://gpu-box:8000/v1; unset it to use the embedded local model), APOR_LLM_MODEL "
-            f"(now {self._model or 'unset: the server’s first model'}) and APOR_LLM_API_KEY."
+            f"(now {self._model or 'unset: the first model the server lists'}) and APOR_LLM_API_KEY."
         )
 
     async def start(self) -> None:
@@ -311,11 +311,23 @@ def _free_port(host: str) -> int:
         return s.getsockname()[1]
 
 
-def _cpu_count() -> int:
+def default_threads() -> int:
+    """Decoding threads of the embedded server: APOR_LLM_THREADS, else half the usable CPUs.
+
+    Not all of them: llama.cpp's threads wait for each other at every step, so when another
+    process takes a core they stall. Measured on a 2-core machine under load: a 10-object
+    arrangement took 13-21 s with 1 thread and 12-113 s with 2.
+    """
+    if value := os.environ.get("APOR_LLM_THREADS"):
+        try:
+            return max(1, int(value))
+        except ValueError:
+            raise EmbeddedServerError(f"APOR_LLM_THREADS must be a whole number, got {value!r}") from None
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cpus = len(os.sched_getaffinity(0))
     except AttributeError:
-        return max(1, os.cpu_count() or 1)
+        cpus = os.cpu_count() or 1
+    return max(1, cpus // 2)
 
 
 class EmbeddedServer:
@@ -338,7 +350,7 @@ class EmbeddedServer:
         self._requested_port = port
         self.port: int | None = None
         self.startup_timeout_s = startup_timeout_s
-        self.threads = threads or _cpu_count()
+        self.threads = threads or default_threads()
         self._log_path = Path(log_path) if log_path else None
         self._log_file = None
         self._log_is_temp = False
