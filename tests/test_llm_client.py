@@ -7,7 +7,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fault_server import FaultConfig, keyed_enum_schema
+from fault_server import keyed_enum_schema
 
 from apor.config import LLMSettings
 from apor.llm import (
@@ -494,3 +494,31 @@ def test_a_configured_dialect_the_server_refuses_is_endpoint_down_at_once(fault_
     with pytest.raises(EndpointDown, match="set llm.dialect to auto"):
         Run(settings_for(server.url, dialect="json_schema"), tmp_path / "c.sqlite")(complete_all([req(1)]))
     assert server.stats.completions == 1
+
+
+def test_an_answer_stored_meanwhile_by_another_process_wins(fault_server, tmp_path):
+    """Two processes sharing a cache fetch one key: both return what the cache keeps."""
+    server = fault_server()
+    settings = settings_for(server.url, dialect="json_schema")
+    path = tmp_path / "c.sqlite"
+
+    class LateCache(ResponseCache):
+        """Misses the first lookup, as if the other process stored its answer just after it."""
+
+        misses = 1
+
+        def get(self, key):
+            if self.misses:
+                self.misses -= 1
+                super().put(key, StoredAnswer('{"mug": "UNPLACED"}', "stop", 1, 1, "fault-model", "prompt", 9.0))
+                return None
+            return super().get(key)
+
+    async def main():
+        with LateCache(path) as cache:
+            async with LLMClient(settings, cache, endpoint_for(settings)) as client:
+                return await client.complete(req(1))
+
+    result = asyncio.run(main())
+    assert server.stats.answered == 1  # this process did fetch its own answer ...
+    assert (result.content, result.dialect, result.cached) == ('{"mug": "UNPLACED"}', "prompt", False)  # ... but kept the stored one

@@ -17,7 +17,16 @@ import pytest
 from fault_server import keyed_enum_schema
 
 from apor.config import LLMSettings
-from apor.llm import ChatRequest, EmbeddedServer, LLMClient, RemoteEndpoint, ResponseCache, schema_errors
+from apor.llm import (
+    ChatRequest,
+    EmbeddedServer,
+    EmbeddedServerError,
+    LLMClient,
+    RemoteEndpoint,
+    ResponseCache,
+    schema_errors,
+)
+from apor.llm.server import EmbeddedModel
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -186,3 +195,15 @@ def test_serve_forever_serves_until_ctrl_c():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_server_that_cannot_load_its_model_fails_with_its_output(tmp_path):
+    bogus = tmp_path / "not-a-model.gguf"
+    bogus.write_bytes(b"this is not a GGUF file")
+    server = EmbeddedServer(EmbeddedModel("bogus", "bogus-model", "gemma", 2048, "none", lambda: bogus))
+    with pytest.raises(EmbeddedServerError) as info:
+        asyncio.run(server.start())
+    message = str(info.value)
+    assert "exited with code" in message and "before it was ready" in message
+    assert str(bogus) in message or "gguf" in message.lower()  # the tail of the server's own output
+    assert server.process is None

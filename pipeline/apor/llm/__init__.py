@@ -44,4 +44,5 @@ __all__ = [
     "probe",
     "request_key",
     "schema_errors",
+    "serve_forever",
 ]

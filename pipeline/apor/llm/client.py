@@ -392,9 +392,11 @@ class LLMClient:
 
     def _client(self) -> httpx.AsyncClient:
         if self._http is None:
-            timeout = httpx.Timeout(self.settings.request_timeout_s, connect=min(10.0, self.settings.request_timeout_s), pool=None)
+            total = self.settings.request_timeout_s
+            timeout = httpx.Timeout(total, connect=min(10.0, total), pool=None)
             urls = max(1, len(self.endpoint.base_urls) or len(self.settings.base_urls))
-            limits = httpx.Limits(max_connections=self.endpoint.max_in_flight * urls + 2, max_keepalive_connections=None)
+            connections = self.endpoint.max_in_flight * urls + 2  # + the probe's
+            limits = httpx.Limits(max_connections=connections, max_keepalive_connections=None)
             # Proxy variables must not capture requests to the embedded server on 127.0.0.1.
             trust_env = self.endpoint.kind != "embedded"
             self._http = httpx.AsyncClient(timeout=timeout, limits=limits, trust_env=trust_env)
@@ -406,7 +408,7 @@ class LLMClient:
         try:
             await self.endpoint.start()
         except EndpointDown as exc:
-            raise EndpointDown(self._redact(str(exc))) from None
+            raise type(exc)(self._redact(str(exc))) from None
         if not self.endpoint.base_urls or not self.endpoint.model:
             raise EndpointDown(f"{self.endpoint.describe()} started without a URL or a model. {self.endpoint.hint()}")
         self._started = True
@@ -480,7 +482,8 @@ class LLMClient:
         return ProbeAnswer(last.status, detail=detail, latency_s=latency)
 
     def _backoff(self, attempt: int, retry_after: float | None) -> float:
-        """Delay before attempt `attempt + 1` (attempt >= 1): Retry-After if given, else capped exponential with jitter."""
+        """Delay before attempt `attempt + 1` (attempt >= 1): Retry-After if given (at most the request
+        timeout), else capped exponential backoff with jitter: a uniform draw in [ceiling / 2, ceiling]."""
         if retry_after is not None:
             return max(0.0, min(retry_after, self.settings.request_timeout_s))
         ceiling = min(self.settings.backoff_max_s, self.settings.backoff_base_s * 2 ** (attempt - 1))
@@ -512,7 +515,8 @@ class LLMClient:
                     raise ValueError("no choices")
                 return data
             except ValueError:
-                return _Failure(f"HTTP 200 with an unreadable body: {self._redact(response.text[:120])!r}", "retry", 200)
+                snippet = self._redact(response.text[:120])
+                return _Failure(f"HTTP 200 with an unreadable body: {snippet!r}", "retry", 200)
         detail = self._redact(_error_detail(response))
         where = display_url(url)
         if status in (401, 403):
@@ -594,19 +598,22 @@ class LLMClient:
                     request=canonical_json(identity),
                 )
                 self.cache.put(key, stored)
+                # Another process sharing the cache may have stored this key first: its answer wins,
+                # so this run and any rerun see the same one.
+                stored = self.cache.get(key) or stored
                 self._consecutive_failures = 0
                 self.stats.answers += 1
                 self.stats.prompt_tokens += prompt_tokens
                 self.stats.completion_tokens += completion_tokens
                 self.stats.latency_s += latency
                 return ChatResult(
-                    content=content,
-                    finish_reason=finish_reason,
-                    prompt_tokens=prompt_tokens,
-                    completion_tokens=completion_tokens,
+                    content=stored.content,
+                    finish_reason=stored.finish_reason,
+                    prompt_tokens=stored.prompt_tokens,
+                    completion_tokens=stored.completion_tokens,
                     request_hash=key,
                     model=stored.model,
-                    dialect=dialect,
+                    dialect=stored.dialect,
                     cached=False,
                     latency_s=stored.latency_s,
                 )

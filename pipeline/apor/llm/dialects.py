@@ -241,8 +241,11 @@ class ProbeReport:
             out.append(f"url:      {u.url}")
             for o in u.outcomes:
                 out.append(f"  {o.dialect:<12} {o.outcome:<9} {o.latency_s:6.2f} s  {o.detail}")
-            label = {"probed": "first dialect whose answer validated", "configured": "set in the config (not probed)",
-                     "fallback": "no dialect validated; the schema goes in the prompt and answers are validated locally"}
+            label = {
+                "probed": "first dialect whose answer validated",
+                "configured": "set in the config (not probed)",
+                "fallback": "no dialect validated; the schema goes in the prompt, answers are validated locally",
+            }
             out.append(f"  chosen: {u.dialect} ({label.get(u.how, u.how)})")
         out.extend(f"note: {n}" for n in self.notes)
         return out
