@@ -296,3 +296,23 @@ def test_bad_inputs_are_refused():
         build_scenarios([good, stray], [e], "raw", SEED)
     with pytest.raises(ValueError, match="twice"):
         build_scenarios([good, good], [e], "raw", SEED)
+
+
+def test_the_cyclic_gc_pause_is_restored():
+    import gc
+
+    from apor.stages.scenarios import cyclic_gc_paused
+
+    e = env()
+    arrangements = [with_placed(e, 0, 6), with_placed(e, 1, 6)]
+    assert gc.isenabled()
+    build_scenarios(arrangements, [e], "raw", SEED)
+    assert gc.isenabled()
+    with cyclic_gc_paused():
+        assert not gc.isenabled()
+        build_scenarios(arrangements, [e], "raw", SEED)
+        assert not gc.isenabled()  # nested: left as the caller set it
+    assert gc.isenabled()
+    with pytest.raises(ValueError):
+        build_scenarios(arrangements, [], "raw", SEED)
+    assert gc.isenabled()

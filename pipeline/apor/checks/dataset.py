@@ -31,9 +31,10 @@ import hashlib
 import json
 import re
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -42,9 +43,27 @@ from pydantic import BaseModel, ValidationError
 
 from apor.dataset import RAW, SPLITS, DatasetLayout
 from apor.io import arrow_schema, sha256_file
-from apor.models import UNPLACED, Arrangement, Environment, GenerationFailure, Placement, Scenario, canonical_object_id
+from apor.models import (
+    ROOMS,
+    UNPLACED,
+    Arrangement,
+    Environment,
+    GenerationFailure,
+    Placement,
+    Scenario,
+    canonical_object_id,
+)
 from apor.stages.abstention import round_half_up
-from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODE_SHAPE, PAIRED_MODE, PLACED_KS, correct_mode, error_mode
+from apor.stages.scenarios import (
+    CLEAN_MODES,
+    ERROR_MODES,
+    MODE_SHAPE,
+    PAIRED_MODE,
+    PLACED_KS,
+    correct_mode,
+    cyclic_gc_paused,
+    error_mode,
+)
 
 
 @dataclass(frozen=True, order=True)
@@ -57,6 +76,7 @@ class Violation:
         return f"{self.file}" + (f" [{self.row}]" if self.row else "") + f": {self.message}"
 
 
+@cyclic_gc_paused()
 def validate_dataset(path: Path | str) -> list[Violation]:
     """Every invariant of the dataset folder `path`; [] when it is sound."""
     return _Validator(Path(path)).run()
@@ -67,6 +87,74 @@ _INSTANCE = re.compile(r"^(?P<object>[a-z0-9]+(?:_[a-z0-9]+)*)(?:#(?P<n>[2-9]|[1
 
 def _placements(items: Iterable[Placement]) -> list[tuple[str, str, str]]:
     return [(p.instance_id, p.object_id, p.surface_id) for p in items]
+
+
+class _P(NamedTuple):
+    instance_id: str
+    object_id: str
+    surface_id: str
+
+
+class _A(NamedTuple):
+    instance_id: str
+    object_id: str
+
+
+class _E(NamedTuple):
+    instance_id: str
+    object_id: str
+    true_surface_id: str
+    shown_surface_id: str
+
+
+class _Row(NamedTuple):
+    """A scenario row as read (history kept as the dicts Arrow gives)."""
+
+    scenario_id: str
+    variant: str
+    mode: str
+    k: int | None
+    n_errors: int
+    user_id: str
+    profile_id: str
+    env_id: str
+    room: str
+    complexity: float
+    complexity_tercile: str
+    target_arrangement_id: str
+    surfaces: list[str]
+    history_ids: list[str]
+    history: list[list[dict]]
+    partial: list[_P]
+    actionable: list[_A]
+    goal: list[_P]
+    injected_errors: list[_E]
+
+
+_NESTED = {"partial": _P, "actionable": _A, "goal": _P, "injected_errors": _E}
+_TERCILES = ("low", "mid", "high")
+
+
+def _scenario_row(row: dict) -> _Row:
+    """Raises ValueError naming the first null or out-of-range value."""
+    for name in _Row._fields:
+        if name != "k" and row.get(name) is None:
+            raise ValueError(f"{name} is null")
+    if row["room"] not in ROOMS:
+        raise ValueError(f"room {row['room']!r} is not one of {', '.join(ROOMS)}")
+    if row["complexity_tercile"] not in _TERCILES:
+        raise ValueError(f"complexity_tercile {row['complexity_tercile']!r} is not low, mid or high")
+    for name in ("surfaces", "history_ids"):
+        if None in row[name]:
+            raise ValueError(f"{name} holds a null")
+    for name, kind in _NESTED.items():
+        items = []
+        for item in row[name]:
+            if item is None or None in item.values():
+                raise ValueError(f"{name} holds a null")
+            items.append(kind(**item))
+        row[name] = items
+    return _Row(**row)
 
 
 class _Validator:
@@ -102,38 +190,61 @@ class _Validator:
                 self.bad(path, None, f"schema differs from the contract: missing {missing}, extra {extra}, retyped {changed}")
         return table
 
-    def records(
-        self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str, raw: str | None = None
-    ) -> list:
-        """Rows as records; a row that is not a valid record is a violation and is skipped.
-
-        With `raw`, that (large) column is kept out of the record (set to []) and returned beside
-        it as read, as (record, value) pairs: the history of a scenario is compared to the
-        arrangements directly, which is much cheaper than validating it as records. Rows are read
-        a batch at a time so the whole table never exists as Python objects at once."""
+    def records(self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str) -> list:
+        """Rows as records; a row that is not a valid record is a violation and is skipped."""
         out: list = []
         if table is None:
             return out
-        i = -1
-        for batch in table.to_batches(max_chunksize=2048):
-            for row in batch.to_pylist():
-                i += 1
-                data = {k: v for k, v in row.items() if k not in model.model_computed_fields}
-                kept = data.get(raw) if raw else None
-                if raw:
-                    data[raw] = []
-                try:
-                    record = model.model_validate(data)
-                except ValidationError as exc:
-                    first = exc.errors()[0]
-                    where = ".".join(str(p) for p in first["loc"])
-                    self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
-                    continue
-                for name in model.model_computed_fields:
-                    if name in row and row[name] != getattr(record, name):
-                        self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
-                out.append((record, kept) if raw else record)
+        computed = list(model.model_computed_fields)
+        for i, row in enumerate(table.to_pylist()):
+            data = {k: v for k, v in row.items() if k not in computed}
+            try:
+                record = model.model_validate(data)
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                where = ".".join(str(p) for p in first["loc"])
+                self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
+                continue
+            for name in computed:
+                if name in row and row[name] != getattr(record, name):
+                    self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
+            out.append(record)
         return out
+
+    def scenario_rows(self, path: Path) -> Iterator[_Row] | None:
+        """The rows of a scenario file as light tuples, streamed (None when the file is unusable).
+
+        Scenario files are the bulk of a dataset; validating every nested placement as a pydantic
+        record costs several seconds at paper scale. The Arrow schema is checked against the
+        contract instead, nulls and enumerated values row by row here, and the history is compared
+        to the arrangements as read. Rows are converted a batch at a time."""
+        if not path.exists():
+            self.bad(path, None, "file is missing")
+            return None
+        try:
+            parquet = pq.ParquetFile(path)
+        except (OSError, pa.ArrowException) as exc:
+            self.bad(path, None, f"not a readable Parquet file ({exc})")
+            return None
+        have, want = parquet.schema_arrow, arrow_schema(Scenario)
+        if not have.equals(want):
+            missing = [n for n in want.names if n not in have.names]
+            extra = [n for n in have.names if n not in want.names]
+            changed = [n for n in want.names if n in have.names and have.field(n).type != want.field(n).type]
+            self.bad(path, None, f"schema differs from the contract: missing {missing}, extra {extra}, retyped {changed}")
+            return None
+
+        def rows() -> Iterator[_Row]:
+            i = -1
+            for batch in parquet.iter_batches(batch_size=1024):
+                for row in batch.to_pylist():
+                    i += 1
+                    try:
+                        yield _scenario_row(row)
+                    except ValueError as exc:
+                        self.bad(path, str(row.get("scenario_id") or f"row {i}"), f"invalid row: {exc}")
+
+        return rows()
 
     def unique(self, path: Path, ids: Iterable[str], what: str) -> None:
         seen: set[str] = set()
@@ -373,23 +484,29 @@ class _Validator:
         for group in by_env.values():
             group.sort(key=lambda a: a.index)
         placements = {aid: [p.model_dump() for p in a.placements] for aid, a in arrangements.items()}
-        scenarios: dict[str, tuple[Path, Scenario]] = {}
+        goals = {aid: _placements(a.placements) for aid, a in arrangements.items()}
+        scenarios: dict[str, tuple[Path, _Row]] = {}
+        usable: set[str] = set()
         for split in SPLITS:
             path = lay.scenarios(variant, split)
-            recs = self.records(path, self.table(path, Scenario), Scenario, "scenario_id", raw="history")
-            for s, history in recs:
+            recs = self.scenario_rows(path)
+            if recs is None:
+                continue  # missing, unreadable or not the contract's schema: reported, not checked further
+            usable.add(split)
+            for s in recs:
                 if s.scenario_id in scenarios:
                     self.bad(path, s.scenario_id, "duplicate scenario_id in this variant")
                     continue
-                scenarios[s.scenario_id] = (path, s)
                 expected_split = "clean" if s.mode in CLEAN_MODES else "errors" if s.mode in ERROR_MODES else None
                 if expected_split is None:
                     self.bad(path, s.scenario_id, f"unknown mode {s.mode!r}")
+                    scenarios[s.scenario_id] = (path, s._replace(history=[]))
                     continue
                 if expected_split != split:
                     self.bad(path, s.scenario_id, f"mode {s.mode} belongs to the {expected_split} split")
-                self.check_scenario(path, s, history, variant, arrangements, placements, by_env)
-        self.partials[variant] = {sid: _placements(s.partial) for sid, (_, s) in scenarios.items()}
+                self.check_scenario(path, s, variant, arrangements, placements, goals, by_env)
+                scenarios[s.scenario_id] = (path, s._replace(history=[]))  # checked; drop the bulk
+        self.partials[variant] = {sid: s.partial for sid, (_, s) in scenarios.items()}
         # pairing
         for sid, (path, s) in scenarios.items():
             if s.mode not in PAIRED_MODE:
@@ -423,14 +540,15 @@ class _Validator:
         for sid in sorted(expected - set(scenarios)):
             mode = sid.rsplit("-", 1)[1]
             split = "clean" if mode in CLEAN_MODES else "errors"
-            self.bad(lay.scenarios(variant, split), sid, "feasible scenario is missing")
+            if split in usable:
+                self.bad(lay.scenarios(variant, split), sid, "feasible scenario is missing")
         for sid in sorted(set(scenarios) - expected):
             path, s = scenarios[sid]
             if s.target_arrangement_id in arrangements and s.mode in MODE_SHAPE:
                 self.bad(path, sid, "scenario is not feasible (too few placed objects, or no history)")
 
     def check_scenario(
-        self, path: Path, s: Scenario, history: list | None, variant: str, arrangements: dict, placements: dict, by_env: dict
+        self, path: Path, s: _Row, variant: str, arrangements: dict, placements: dict, goals: dict, by_env: dict
     ) -> None:
         sid = s.scenario_id
         bad = lambda message: self.bad(path, sid, message)  # noqa: E731
@@ -454,12 +572,12 @@ class _Validator:
             bad("complexity differs from the environment's")
         if s.surfaces != [*env.surface_ids, UNPLACED]:
             bad("surfaces are not the environment's surfaces followed by UNPLACED")
-        if _placements(s.goal) != _placements(target.placements):
+        if s.goal != goals[target.arrangement_id]:  # _P tuples == plain tuples field by field
             bad(f"goal differs from the placements of {target.arrangement_id} ({variant})")
         others = [a for a in by_env.get(target.env_id, []) if a.arrangement_id != target.arrangement_id]
         if s.history_ids != [a.arrangement_id for a in others]:
             bad(f"history_ids {s.history_ids} are not the other arrangements of {env.env_id} by index")
-        elif history != [placements[a.arrangement_id] for a in others]:
+        elif s.history != [placements[a.arrangement_id] for a in others]:
             bad("history placements differ from the history arrangements")
         truth = {p.instance_id: p for p in target.placements}
         real = set(env.surface_ids)

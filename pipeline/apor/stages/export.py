@@ -44,7 +44,7 @@ from apor.errors import AporError
 from apor.io import records_table, sha256_file, write_json, write_parquet, write_text
 from apor.models import UNPLACED, Arrangement, Environment, GenerationFailure, Profile, Scenario, User
 from apor.stages.abstention import reduce_all
-from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODES, build_scenarios, canonical_order
+from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODES, build_scenarios, canonical_order, cyclic_gc_paused
 
 #: Version of the file contract (column names and meanings). Bump it with any schema change.
 SCHEMA_VERSION = "1.0"
@@ -257,6 +257,19 @@ def _span(values: Sequence[int | float]) -> dict[str, int | float | None]:
 
 def _as_table(data: pa.Table | Sequence[BaseModel], model: type[BaseModel]) -> pa.Table:
     return data if isinstance(data, pa.Table) else records_table(data, model)
+
+
+ROWS_PER_CHUNK = 2048
+
+
+def chunked_table(records: Sequence[BaseModel], model: type[BaseModel]) -> pa.Table:
+    """records_table a chunk at a time, so the rows never all exist as Python dicts at once (a
+    scenario row holds its whole history); one contiguous table, so the bytes written do not
+    depend on the chunking."""
+    if len(records) <= ROWS_PER_CHUNK:
+        return records_table(records, model)
+    parts = [records_table(records[i : i + ROWS_PER_CHUNK], model) for i in range(0, len(records), ROWS_PER_CHUNK)]
+    return pa.concat_tables(parts).combine_chunks()
 
 
 # ------------------------------------------------------------------ stats (from the files alone)
@@ -618,6 +631,7 @@ class ExportResult:
     stats: dict
 
 
+@cyclic_gc_paused()
 def export_dataset(
     dest: Path,
     *,
@@ -665,8 +679,9 @@ def export_dataset(
             write_parquet(records_table(by_variant[variant], Arrangement), layout.arrangements(variant))
         for variant in layout.variants:
             splits = build_scenarios(by_variant[variant], env_records, variant, config.seed)
-            write_parquet(records_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
-            write_parquet(records_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
+            write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
+            write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
+            del splits
         stats = write_metadata(
             layout, config=config_json, config_hash=config_hash, llm=llm_info, license=license, complexity_doc=complexity_doc
         )
@@ -780,8 +795,8 @@ def run_scenarios(config) -> dict[str, int]:
     counts: dict[str, int] = {}
     for variant in layout.variants:
         splits = build_scenarios(read_arrangements(layout, variant), envs, variant, config.seed)
-        write_parquet(records_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
-        write_parquet(records_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
+        write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
+        write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
         counts[f"{variant}_clean"] = len(splits.clean)
         counts[f"{variant}_errors"] = len(splits.errors)
     refresh_metadata(layout, config)

@@ -24,9 +24,11 @@ the same placed objects, so they get the same choices; nothing depends on proces
 
 from __future__ import annotations
 
+import gc
 import random
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import NamedTuple
 
 from apor.models import UNPLACED, ActionableObject, Arrangement, Environment, InjectedError, Placement, Scenario
@@ -61,6 +63,24 @@ MODE_SHAPE: dict[str, tuple[int | None, int]] = {
 class ScenarioSplits(NamedTuple):
     clean: list[Scenario]
     errors: list[Scenario]
+
+
+@contextmanager
+def cyclic_gc_paused() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector while building or reading many records.
+
+    Records and their lists hold no reference cycles (reference counting frees them), but the
+    collector still walks every live container each time a generation fills up; with hundreds of
+    thousands of placements alive that made scenario building grow faster than linearly (4x the
+    arrangements took ~7x the time, ~3.3x with the collector paused). Process-wide, restored on
+    exit, and nesting-safe; usable as a decorator."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def scenario_id(arrangement_id: str, mode: str) -> str:
@@ -120,6 +140,7 @@ def _check_inputs(arrangements: Sequence[Arrangement], envs: dict[str, Environme
             raise ValueError(f"arrangement {a.arrangement_id}: surfaces {unknown} are not in {env.env_id}")
 
 
+@cyclic_gc_paused()
 def build_scenarios(
     arrangements: Sequence[Arrangement], environments: Sequence[Environment], variant: str, master_seed: int
 ) -> ScenarioSplits:
