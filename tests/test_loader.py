@@ -106,3 +106,22 @@ def test_apor_load_finds_a_non_default_reduced_variant(tmp_path):
     assert len(apor.load(folder, variant="reduced50")) > 0
     with pytest.raises(ValueError, match="reduced50"):
         apor.load(folder)  # the default variant name is reduced40; the error names the one present
+
+
+def test_an_empty_split_loads_everywhere(tmp_path, hf_offline):
+    from datasets import load_dataset
+
+    from apor.checks.dataset import validate_dataset
+    from dataset_fixtures import build_world
+
+    folder = write_dataset(tmp_path, world=build_world(max_objects=5)).path  # never more than 5 placed: no errors
+    errors = folder / "scenarios/reduced40/errors.parquet"
+    assert pq.read_metadata(errors).num_rows == 0
+    assert validate_dataset(folder) == []
+    assert len(pd.read_parquet(errors)) == 0 and len(apor.load(folder, split="errors")) == 0
+    assert duckdb.sql(f"SELECT count(*) FROM '{errors.as_posix()}'").fetchall() == [(0,)]
+    assert pq.read_schema(errors).names == pq.read_schema(folder / "scenarios/reduced40/clean.parquet").names
+    # Hugging Face `datasets` cannot hold an empty split: the card's configs leave it out
+    ds = load_dataset(str(folder), cache_dir=str(hf_offline))
+    assert set(ds) == {"clean"} and ds["clean"].num_rows > 0
+    assert "`scenarios/reduced40/errors.parquet`" in (folder / "README.md").read_text()

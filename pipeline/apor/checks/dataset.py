@@ -708,7 +708,10 @@ class _Validator:
         configs = (meta or {}).get("configs") or []
         names = {c.get("config_name") for c in configs}
         for variant in lay.variants:
-            if variant not in names:
+            has_rows = any(
+                p.exists() and pq.read_metadata(p).num_rows for p in (lay.scenarios(variant, s) for s in SPLITS)
+            )
+            if has_rows and variant not in names:
                 self.bad(lay.readme, "configs", f"no config for variant {variant}")
         for c in configs:
             for f in c.get("data_files") or []:

@@ -396,23 +396,29 @@ def _size_category(n: int) -> str:
     return "1M<n<10M"
 
 
+def empty_files(layout: DatasetLayout) -> list[str]:
+    """Scenario and arrangement files with no row (left out of the card's configs)."""
+    files = [layout.scenarios(v, s) for v in layout.variants for s in SPLITS]
+    files += [layout.arrangements(v) for v in (RAW, layout.reduced_variant)]
+    return [layout.relative(p) for p in files if pq.read_metadata(p).num_rows == 0]
+
+
 def front_matter(layout: DatasetLayout, stats: Mapping, license: str, pretty_name: str) -> str:
     """Hugging Face card metadata: one config per variant with splits clean/errors, plus the
-    arrangements of both variants; the evaluation variant is the default config."""
-    configs = [
-        {
-            "config_name": v,
-            "data_files": [{"split": s, "path": layout.relative(layout.scenarios(v, s))} for s in SPLITS],
-            **({"default": True} if v == layout.reduced_variant else {}),
-        }
-        for v in layout.variants
-    ]
-    configs.append(
-        {
-            "config_name": "arrangements",
-            "data_files": [{"split": v, "path": layout.relative(layout.arrangements(v))} for v in (RAW, layout.reduced_variant)],
-        }
-    )
+    arrangements of both variants; the evaluation variant is the default config. A file without
+    rows is left out (Hugging Face `datasets` cannot load an empty split: "Instruction ...
+    corresponds to no data"), and so is a config left without any split."""
+    candidates = [
+        (v, [(s, layout.scenarios(v, s)) for s in SPLITS]) for v in layout.variants
+    ] + [("arrangements", [(v, layout.arrangements(v)) for v in (RAW, layout.reduced_variant)])]
+    empty = set(empty_files(layout))
+    configs = []
+    for name, splits in candidates:
+        files = [{"split": s, "path": layout.relative(p)} for s, p in splits if layout.relative(p) not in empty]
+        if files:
+            configs.append({"config_name": name, "data_files": files})
+    if configs and configs[0]["config_name"] == layout.reduced_variant:
+        configs[0]["default"] = True
     meta = {
         "license": license,
         "pretty_name": pretty_name,
@@ -557,6 +563,7 @@ def render_card(
         column_groups=column_groups,
         complexity_doc=complexity_doc.strip("\n"),
         scenario_files={v: {s: layout.relative(layout.scenarios(v, s)) for s in SPLITS} for v in layout.variants},
+        empty_files=empty_files(layout),
     )
 
 
