@@ -125,3 +125,20 @@ def test_an_empty_split_loads_everywhere(tmp_path, hf_offline):
     ds = load_dataset(str(folder), cache_dir=str(hf_offline))
     assert set(ds) == {"clean"} and ds["clean"].num_rows > 0
     assert "`scenarios/reduced40/errors.parquet`" in (folder / "README.md").read_text()
+
+
+def test_layout_discovery_without_a_manifest(tmp_path):
+    from apor.dataset import DatasetLayout
+
+    folder = write_dataset(tmp_path, abstention_ratio=0.3).path
+    assert DatasetLayout.discover(folder).reduced_variant == "reduced30"
+    (folder / "manifest.json").unlink()
+    layout = DatasetLayout.discover(folder)  # falls back to the one non-raw arrangements file
+    assert layout.reduced_variant == "reduced30"
+    assert layout.scenarios("raw", "clean") == folder / "scenarios" / "raw" / "clean.parquet"
+    errors = folder / "scenarios" / "reduced30" / "errors.parquet"
+    assert len(apor.load(folder, variant="reduced30", split="errors")) == pq.read_metadata(errors).num_rows > 0
+    with pytest.raises(ValueError, match="unknown split"):
+        layout.scenarios("raw", "train")
+    with pytest.raises(ValueError, match="unknown variant"):
+        layout.arrangements("reduced40")
