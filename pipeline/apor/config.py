@@ -38,7 +38,7 @@ class LLMSettings(Settings):
     rationale: bool = Field(False, description="Add a short leading `rationale` property to the answer schema.")
     rationale_max_chars: int = Field(300, ge=20)
     request_timeout_s: float = Field(300.0, gt=0)
-    concurrency: int = Field(4, ge=1, description="Environments generated at once.")
+    concurrency: int = Field(4, ge=1, description="Requests in flight per remote URL (the embedded server takes one).")
     max_attempts_per_request: int = Field(6, ge=1, description="Transport attempts of one request (errors, 5xx).")
     backoff_base_s: float = Field(0.5, ge=0)
     backoff_max_s: float = Field(30.0, ge=0)

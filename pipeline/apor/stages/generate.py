@@ -220,8 +220,9 @@ async def generate_arrangements(
     tasks: Sequence[EnvironmentTask],
     on_done: Callable[[Arrangement | GenerationFailure], None] = lambda _: None,
 ) -> GenerationResult:
-    """All environments, at most `llm.concurrency` at once; outputs sorted by id (order-independent)."""
-    gate = asyncio.Semaphore(generator.config.llm.concurrency)
+    """All environments, as many at once as the endpoint serves requests in flight (the embedded
+    server one, a remote URL `llm.concurrency`); outputs sorted by id, so order never matters."""
+    gate = asyncio.Semaphore(generator.client.capacity)
 
     async def one(task: EnvironmentTask):
         async with gate:
