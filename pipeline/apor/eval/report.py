@@ -319,6 +319,12 @@ async def _llm_runs(
 # ---------------------------------------------------------------- entry point
 
 
+def default_out_dir(dataset_dir: Path | str) -> Path:
+    """`<dataset>.eval` beside the dataset folder (never inside it: the dataset is exported atomically)."""
+    dataset_dir = Path(dataset_dir)
+    return dataset_dir.parent / f"{dataset_dir.name}.eval"
+
+
 def run_eval(
     dataset_dir: Path | str,
     models: Sequence[str] | str = MODELS,
@@ -341,7 +347,7 @@ def run_eval(
     models, seeds = parse_models(models), parse_seeds(seeds)
     if not 0.0 <= tau:
         raise EvalError(f"tau must be >= 0, got {tau}")
-    out = Path(out_dir) if out_dir is not None else dataset_dir.parent / f"{dataset_dir.name}.eval"
+    out = Path(out_dir) if out_dir is not None else default_out_dir(dataset_dir)
     needs_llm = "cslm" in models or "apollo" in models
     if needs_llm and (llm_settings is None or cache_path is None):
         raise EvalError("CSLM and APOLLO need llm_settings and cache_path (from the run config)")
@@ -867,6 +873,7 @@ __all__ = [
     "EvalResult",
     "PEMRun",
     "SweepResult",
+    "default_out_dir",
     "parse_models",
     "parse_seeds",
     "render_markdown",
