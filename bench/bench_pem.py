@@ -17,8 +17,10 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import resource
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -124,44 +126,60 @@ def main(argv: list[str] | None = None) -> int:
     print(f"config: d={config.dim} epochs={config.epochs} batch={config.batch_size} lr={config.lr} wd={config.weight_decay} "
           f"C_max={config.c_max} r_max={config.r_max} dtype={config.dtype} chunk={config.chunk_size} workers={config.workers}")
 
-    batched_times, results = [], []
+    load_before = os.getloadavg()
+    results = []
+    cpu0 = time.process_time()
+    pool = pem.process_pool(config.workers) if config.workers > 1 else None
+    t = time.perf_counter()
+    if pool is not None:  # start the workers before timing (spawn: about a second, once per run)
+        list(pool.map(abs, range(config.workers)))
+    pool_start = time.perf_counter() - t
+    t = time.perf_counter()
+    runs = pem.train_and_predict_seeds(problems, config, seeds, executor=pool)  # all seeds pipelined
+    total_batched = time.perf_counter() - t
+    split = {"clean": [s for s in scenarios if "_err" not in s.mode], "errors": [s for s in scenarios if "_err" in s.mode]}
     for seed in seeds:
-        t = time.perf_counter()
-        preds = pem.train_and_predict(problems, config, seed)
-        batched_times.append(time.perf_counter() - t)
-        report = score_frame({"clean": [s for s in scenarios if "_err" not in s.mode],
-                              "errors": [s for s in scenarios if "_err" in s.mode]}, pem.predictions_frame(preds))
+        report = score_frame(split, pem.predictions_frame(runs[seed]))
         results.append(report.overall)
-        print(f"  batched seed {seed}: {batched_times[-1]:.1f} s  pa_mix|place|abs = "
-              f"{report.overall.pa_mix:.3f} | {report.overall.pa_place:.3f} | {report.overall.pa_abs:.3f}")
-    total_batched = sum(batched_times)
+        print(f"  seed {seed}: pa_mix|place|abs = {report.overall.pa_mix:.3f} | {report.overall.pa_place:.3f} | "
+              f"{report.overall.pa_abs:.3f}")
+    if pool is not None:
+        pool.shutdown()
+    batched_cpu = time.process_time() - cpu0 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime \
+        + resource.getrusage(resource.RUSAGE_CHILDREN).ru_stime
 
     rng = random.Random(0)
     subset = rng.sample(problems, min(args.reference_models, len(problems)))
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     ref_preds = pem.reference_predict(subset, config, seeds[0])
-    ref_time = time.perf_counter() - t
+    ref_time, ref_cpu = time.perf_counter() - t, time.process_time() - c
     per_model_ref = ref_time / len(subset)
     ref_extrapolated = per_model_ref * len(problems) * len(seeds)
+    ref_cpu_extrapolated = ref_cpu / len(subset) * len(problems) * len(seeds)
+    load_after = os.getloadavg()
 
     # same models, same seed: how close the two implementations are on the subset
-    batched_subset = pem.train_and_predict(subset, config, seeds[0])
+    batched_subset = pem.train_and_predict(subset, replace(config, workers=1), seeds[0])
     pa = np.concatenate([p.probs for p in ref_preds])
     pb = np.concatenate([p.probs for p in batched_subset])
     agree = np.mean([a.surface_id == b.surface_id for a, b in zip(ref_preds, batched_subset)])
 
     n_models = len(problems) * len(seeds)
+    per_scen = total_batched / (n_scen * len(seeds))
     print()
-    print(f"batched:   {total_batched:.1f} s for {len(seeds)} seed(s) x {len(problems)} models "
-          f"= {total_batched / n_models * 1e3:.1f} ms/model, {total_batched / (n_scen * len(seeds)) * 1e3:.2f} ms/scenario "
-          f"(train + predict)")
-    print(f"reference: {ref_time:.1f} s for {len(subset)} models (seed {seeds[0]}) = {per_model_ref * 1e3:.0f} ms/model; "
-          f"extrapolated per model to {n_models} models: {ref_extrapolated:.0f} s, "
+    print(f"load average (1 min) before/after: {load_before[0]:.2f} / {load_after[0]:.2f} on {os.cpu_count()} cores "
+          "(above ~0.5 other processes share the cores and wall times grow)")
+    print(f"batched:   {total_batched:.1f} s wall for {len(seeds)} seed(s) x {len(problems)} models (train + predict; "
+          f"+{pool_start:.1f} s to start {config.workers} worker processes once) = {total_batched / n_models * 1e3:.1f} ms/model, "
+          f"{per_scen * 1e3:.2f} ms/scenario; CPU {batched_cpu:.1f} s")
+    print(f"reference: {ref_time:.1f} s wall / {ref_cpu:.1f} s CPU for {len(subset)} models (seed {seeds[0]}) = "
+          f"{per_model_ref * 1e3:.0f} ms/model; extrapolated per model to {n_models} models: {ref_extrapolated:.0f} s wall, "
+          f"{ref_cpu_extrapolated:.0f} s CPU, {ref_extrapolated / (n_scen * len(seeds)) * 1e3:.1f} ms/scenario")
+    print(f"speed-up batched vs reference loop: {ref_extrapolated / total_batched:.1f}x wall, "
+          f"{ref_cpu_extrapolated / batched_cpu:.1f}x CPU time")
+    print(f"paper PEM: {PAPER_S_PER_SCENE * 1e3:.0f} ms/scene (Apple M4 Pro); batched here: {per_scen * 1e3:.2f} ms/scenario "
+          f"({PAPER_S_PER_SCENE / per_scen:.0f}x less); reference loop here: "
           f"{ref_extrapolated / (n_scen * len(seeds)) * 1e3:.1f} ms/scenario")
-    print(f"speed-up batched vs reference loop: {ref_extrapolated / total_batched:.1f}x")
-    print(f"paper PEM: {PAPER_S_PER_SCENE * 1e3:.0f} ms/scene (Apple M4 Pro); batched here: "
-          f"{total_batched / (n_scen * len(seeds)) * 1e3:.2f} ms/scenario "
-          f"({PAPER_S_PER_SCENE / (total_batched / (n_scen * len(seeds))):.0f}x less)")
     print(f"cross-check on the reference subset: max |p_batched - p_reference| = {np.abs(pa - pb).max():.2e}, "
           f"argmax agreement {agree:.4f}")
     mix = [r.pa_mix for r in results]

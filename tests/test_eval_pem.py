@@ -253,6 +253,19 @@ def test_gradient_matches_torch_autograd():
         np.testing.assert_allclose(grads[k], T[k].grad.numpy(), rtol=1e-9, atol=1e-12, err_msg=k)
 
 
+def test_softmax_over_surfaces_survives_scores_far_apart():
+    rng = np.random.default_rng(5)
+    for dtype in (np.float32, np.float64):
+        score = rng.normal(0, 3, (3, 5, 4)).astype(dtype)
+        score[1, :, 2] -= 300.0  # one instance far below the rest of its model's batch
+        score[2, 4, :] = -1e30  # a padded surface
+        expected = np.exp(score.astype(np.float64) - score.astype(np.float64).max(axis=1, keepdims=True))
+        expected /= expected.sum(axis=1, keepdims=True)
+        got = pem._softmax_surfaces(score.copy())
+        np.testing.assert_allclose(got, expected, rtol=1e-5 if dtype == np.float32 else 1e-12, atol=1e-30)
+        assert not got[2, 4].any()
+
+
 # ---------------------------------------------------------------- optimiser
 
 
@@ -324,9 +337,12 @@ def test_a_model_does_not_depend_on_the_models_trained_with_it():
 def test_worker_processes_give_the_same_predictions():
     problems = _world_problems()[:4]
     cfg = replace(F64, epochs=2, chunk_size=2)
-    sequential = pem.train_and_predict(problems, cfg, seed=42)
-    parallel = pem.train_and_predict(problems, replace(cfg, workers=2), seed=42)
-    np.testing.assert_array_equal(_probs(sequential), _probs(parallel))
+    sequential = {seed: pem.train_and_predict(problems, cfg, seed=seed) for seed in (42, 43)}
+    parallel = pem.train_and_predict_seeds(problems, replace(cfg, workers=2), seeds=[42, 43])
+    for seed in (42, 43):
+        np.testing.assert_array_equal(_probs(sequential[seed]), _probs(parallel[seed]))
+        assert {p.seed for p in parallel[seed]} == {seed}
+    assert not np.allclose(_probs(parallel[42]), _probs(parallel[43]))
 
 
 def test_unseen_objects_keep_their_initial_embedding():

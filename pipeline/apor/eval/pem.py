@@ -52,10 +52,10 @@ Both have hand-derived gradients, checked against central finite differences in 
 from __future__ import annotations
 
 import math
+import multiprocessing
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
-import multiprocessing
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from itertools import combinations
 
@@ -90,7 +90,7 @@ class PEMConfig:
     init_std: float = 0.1  # N(0, init_std^2) for E_o, E_s, K, e_empty; b starts at 0
     seeds: tuple[int, ...] = (42, 43, 44, 45, 46)
     dtype: str = "float32"  # torch's default; float64 for exact cross-checks
-    chunk_size: int = 150  # models per padded chunk of the batched trainer
+    chunk_size: int = 48  # models per padded chunk of the batched trainer (cache-sized)
     workers: int = 2  # worker processes for the chunks (1: in this process)
 
 
@@ -410,7 +410,7 @@ def reference_forward(params: Mapping[str, np.ndarray], x: np.ndarray, W: np.nda
     a = _sigmoid(g @ K.T)  # (B, S)
     v = E_s[None] + c + a[..., None] * g[:, None, :]  # (B, S, d)
     ex = E_o[x]  # (B, d)
-    score = np.einsum("bsd,bd->bs", v, ex) + b
+    score = (v @ ex[:, :, None])[..., 0] + b
     return {"c": c, "g": g, "a": a, "v": v, "ex": ex, "n_empty": n_empty, "p": _softmax(score)}
 
 
@@ -427,14 +427,15 @@ def reference_loss_and_grads(
     G[np.arange(n_b), y] -= 1.0
     G /= n_b  # d loss / d score
     dv = G[..., None] * f["ex"][:, None, :]  # (B, S, d)
-    d_ex = np.einsum("bs,bsd->bd", G, f["v"])
+    d_ex = (G[:, None, :] @ f["v"])[:, 0]
     a, g = f["a"], f["g"]
-    d_a = np.einsum("bsd,bd->bs", dv, g)
+    d_a = (dv @ g[:, :, None])[..., 0]
     d_z = d_a * a * (1.0 - a)
-    d_g = np.einsum("bs,bsd->bd", a, dv) + d_z @ K
+    d_g = (a[:, None, :] @ dv)[:, 0] + d_z @ K
     d_c = dv + d_g[:, None, :] / n_s
+    n_v, d = E_o.shape
     grads = {
-        "E_o": np.einsum("bsv,bsd->vd", W, d_c),
+        "E_o": W.reshape(-1, n_v).T @ d_c.reshape(-1, d),
         "E_s": dv.sum(axis=0),
         "K": d_z.T @ g,
         "b": G.sum(axis=0),
@@ -533,7 +534,10 @@ def reference_predict(problems: Sequence[PEMProblem], config: PEMConfig = PEMCon
 @dataclass
 class _Layout:
     """A model's parameters as rows of d floats in one flat vector (so E_o(x) is a row gather):
-    rows [0, V) E_o, [V, V+S) E_s, [V+S, V+2S) K, row V+2S e_empty, then b (S floats, padded)."""
+    rows [0, V) E_o, row V e_empty, [V+1, V+1+S) E_s, [V+1+S, V+1+2S) K, then b (S floats).
+
+    e_empty sits right after E_o: with the number of empty surfaces as its weight, it is one more
+    "object" of the scene sum g, and its gradient comes out of the same product as E_o's."""
 
     n_v: int
     n_s: int
@@ -541,7 +545,7 @@ class _Layout:
 
     @property
     def n_rows(self) -> int:
-        return self.n_v + 2 * self.n_s + 1 + -(-self.n_s // self.d)
+        return self.n_v + 1 + 2 * self.n_s + -(-self.n_s // self.d)
 
     @property
     def size(self) -> int:
@@ -550,9 +554,10 @@ class _Layout:
     def views(self, flat: np.ndarray) -> _ParamViews:
         m, v, s, d = flat.shape[0], self.n_v, self.n_s, self.d
         rows = flat.reshape(m, self.n_rows, d)
-        start_b = (v + 2 * s + 1) * d
-        return _ParamViews(rows=rows, E_o=rows[:, :v], E_s=rows[:, v : v + s], K=rows[:, v + s : v + 2 * s],
-                           e_empty=rows[:, v + 2 * s], b=flat[:, start_b : start_b + s])
+        start_b = (v + 1 + 2 * s) * d
+        return _ParamViews(rows=rows, E_o=rows[:, :v], E_oe=rows[:, : v + 1], e_empty=rows[:, v],
+                           E_s=rows[:, v + 1 : v + 1 + s], K=rows[:, v + 1 + s : v + 1 + 2 * s],
+                           b=flat[:, start_b : start_b + s])
 
 
 @dataclass
@@ -561,86 +566,119 @@ class _ParamViews:
 
     rows: np.ndarray  # (M, R, d)
     E_o: np.ndarray  # (M, V, d)
+    E_oe: np.ndarray  # (M, V + 1, d): E_o and e_empty
+    e_empty: np.ndarray  # (M, d)
     E_s: np.ndarray  # (M, S, d)
     K: np.ndarray  # (M, S, d)
-    e_empty: np.ndarray  # (M, d)
     b: np.ndarray  # (M, S)
 
 
 @dataclass
 class _Batch:
-    """Inputs of one iteration for the first n models of a chunk: B instances each, L context entries."""
+    """Inputs of one iteration for the first n models of a chunk: B instances, L context entries each."""
 
     x: np.ndarray  # (n, B) vocab index of each instance
-    Wv: np.ndarray  # (n, B, V) summed entry weight of each vocab object in the instance's scene
-    obj: np.ndarray  # (n, B, L) context entries: object, surface, weight 1/|C_s| (0 = padding)
-    surf: np.ndarray
-    w: np.ndarray
-    n_empty: np.ndarray  # (n, B)
-    slot: np.ndarray = field(init=False)  # (n, B, 1): model * B + instance, for flat indexing
-    model: np.ndarray = field(init=False)  # (n, 1)
+    Wv: np.ndarray  # (n, B, V + 1): summed entry weight of each object in the scene; last: #empty surfaces
+    w: np.ndarray  # (n, B, L) weight 1/|C_s| of each context entry (0 = padding)
+    u_index: np.ndarray  # (n, B, L) flat index of (model, entry object, instance) in (n, V, B)
+    s_index: np.ndarray  # (n, B, L) flat index of (model, entry surface, instance) in (n, S, B)
+    v_index: np.ndarray  # (n, B, L) flat index of (model, instance, entry object) in (n, B, V + 1)
+    model: np.ndarray  # (n, 1)
 
-    def __post_init__(self) -> None:
-        n, n_b = self.x.shape
-        self.slot = np.arange(n * n_b).reshape(n, n_b, 1)
-        self.model = np.arange(n)[:, None]
+
+def _index_offsets(n: int, n_b: int, n_v: int, n_s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per (model, instance) offsets of the three flat indices (see _Batch)."""
+    model = np.arange(n)[:, None, None]
+    inst = np.arange(n_b)[None, :, None]
+    return model * n_v * n_b + inst, model * n_s * n_b + inst, (model * n_b + inst) * (n_v + 1)
+
+
+def _make_batch(x: np.ndarray, Wv: np.ndarray, obj: np.ndarray, surf: np.ndarray, w: np.ndarray, n_v: int, n_s: int) -> _Batch:
+    n, n_b = x.shape
+    u_off, s_off, v_off = _index_offsets(n, n_b, n_v, n_s)
+    return _Batch(x=x, Wv=Wv, w=w, u_index=obj * n_b + u_off, s_index=surf * n_b + s_off, v_index=obj + v_off,
+                  model=np.arange(n)[:, None])
+
+
+def _softmax_surfaces(score: np.ndarray) -> np.ndarray:
+    """Softmax over axis 1 of (n, S, B). Shifted by each model's maximum (one cheap reduction)
+    rather than each instance's; when an instance's scores all lie so far below that shift that
+    their sum would underflow, everything is redone with per-instance maxima. Same value."""
+    n, n_s, _ = score.shape
+    ones = np.ones((1, n_s), dtype=score.dtype)
+    p = score - score.reshape(n, -1).max(axis=1)[:, None, None]
+    np.exp(p, out=p)
+    total = ones @ p  # (n, 1, B): the sums over S as a small matrix product
+    if not total.min() > 1e-30:
+        p = score - score.max(axis=1, keepdims=True)
+        np.exp(p, out=p)
+        total = ones @ p
+    p /= total
+    return p
 
 
 def batched_forward(P: _ParamViews, n: int, inv_s: np.ndarray, s_mask: np.ndarray, batch: _Batch) -> dict[str, np.ndarray]:
-    """Softmax over S+ for the first n models of a chunk on their minibatches.
+    """p(s | x) for the first n models of a chunk on their minibatches, laid out (n, S, B).
 
     c_s is never built: E_o(x) . c_s = sum over context entries on s of w * E_o(x) . E_o(entry),
-    read from U = E_o E_o(x)^T, and sum_s c_s = Wv @ E_o.
+    read from U = E_o E_o(x)^T, and sum_s c_s + #empty e_empty = Wv @ [E_o; e_empty]. Surfaces
+    come before instances in the layout; sums over an axis are small products with ones.
     """
-    E_o, E_s, K = P.E_o[:n], P.E_s[:n], P.K[:n]
-    n_b, n_v, n_s = batch.x.shape[1], E_o.shape[1], E_s.shape[1]
+    E_o, E_s = P.E_o[:n], P.E_s[:n]
+    n_b, n_s, d = batch.x.shape[1], E_s.shape[1], E_s.shape[2]
     ex = P.rows[batch.model, batch.x]  # (n, B, d) = E_o(x)
-    ex_t = np.ascontiguousarray(ex.transpose(0, 2, 1))
-    g = (batch.Wv @ E_o + batch.n_empty[..., None] * P.e_empty[:n, None, :]) * inv_s[:n, None, None]
-    a = _sigmoid(g @ K.transpose(0, 2, 1))  # (n, B, S)
+    ex_t = np.ascontiguousarray(ex.transpose(0, 2, 1))  # (n, d, B)
+    g = batch.Wv @ P.E_oe[:n]
+    g *= inv_s[:n, None, None]  # (n, B, d)
+    g_t = np.ascontiguousarray(g.transpose(0, 2, 1))
+    a = _sigmoid(P.K[:n] @ g_t)  # (n, S, B): alpha_s
     u_t = E_o @ ex_t  # (n, V, B): E_o(v) . E_o(x)
-    u_index = (batch.model[..., None] * n_v + batch.obj) * n_b + np.arange(n_b)[None, :, None]
-    q = u_t.reshape(-1)[u_index] * batch.w  # (n, B, L)
-    s_index = batch.slot * n_s + batch.surf
-    cx = np.bincount(s_index.ravel(), weights=q.ravel(), minlength=n * n_b * n_s)
-    h = np.einsum("nbd,nbd->nb", ex, g)  # E_o(x) . g
+    q = u_t.reshape(-1)[batch.u_index]
+    q *= batch.w  # (n, B, L)
+    cx = np.bincount(batch.s_index.ravel(), weights=q.ravel(), minlength=n * n_s * n_b)  # E_o(x) . c_s
+    h = (np.ones((1, d), dtype=ex.dtype) @ (ex_t * g_t))[:, 0]  # (n, B): E_o(x) . g
     score = E_s @ ex_t  # (n, S, B)
-    score = score.transpose(0, 2, 1) + cx.reshape(n, n_b, n_s).astype(ex.dtype, copy=False)
-    score += a * h[..., None]
-    score += P.b[:n, None, :] + s_mask[:n, None, :]
-    return {"ex": ex, "g": g, "a": a, "h": h, "s_index": s_index, "p": _softmax(score)}
+    score += cx.reshape(n, n_s, n_b).astype(ex.dtype, copy=False)
+    score += a * h[:, None, :]
+    score += (P.b[:n] + s_mask[:n])[..., None]
+    return {"ex": ex, "g": g, "a": a, "h": h, "p": _softmax_surfaces(score)}
 
 
 def batched_backward(
     P: _ParamViews, n: int, inv_s: np.ndarray, batch: _Batch, f: Mapping[str, np.ndarray], G: np.ndarray, out: _ParamViews
 ) -> None:
-    """Gradients of the first n models given G = d loss / d score (n, B, S), written into `out`."""
-    E_o, E_s, K = P.E_o[:n], P.E_s[:n], P.K[:n]
+    """Gradients of the first n models given G = d loss / d score (n, S, B), written into `out`."""
+    E_s, K = P.E_s[:n], P.K[:n]
     ex, g, a, h = f["ex"], f["g"], f["a"], f["h"]
-    n_b, n_v = batch.x.shape[1], E_o.shape[1]
-    G_t = G.transpose(0, 2, 1)
-    out.b[:n] = G.sum(axis=1)
-    out.E_s[:n] = G_t @ ex
-    Z = G * h[..., None] * a * (1.0 - a)  # d loss / d (K(s) . g)
-    out.K[:n] = Z.transpose(0, 2, 1) @ g
-    dh = np.einsum("nbs,nbs->nb", G, a)
-    dq = G.reshape(-1)[f["s_index"]] * batch.w  # (n, B, L)
-    v_index = batch.slot * n_v + batch.obj
-    du = np.bincount(v_index.ravel(), weights=dq.ravel(), minlength=n * n_b * n_v)
-    du = du.reshape(n, n_b, n_v).astype(E_o.dtype, copy=False)
-    d_ex = G @ E_s + dh[..., None] * g + du @ E_o
-    d_gsum = (Z @ K + dh[..., None] * ex) * inv_s[:n, None, None]
-    out.e_empty[:n] = np.einsum("nb,nbd->nd", batch.n_empty, d_gsum)
+    n_b, n_s = batch.x.shape[1], E_s.shape[1]
+    n_ve = P.E_oe.shape[1]
+    out.b[:n] = (G @ np.ones((n_b, 1), dtype=G.dtype))[..., 0]
+    np.matmul(G, ex, out=out.E_s[:n])
+    Z = G * a
+    dh = (np.ones((1, n_s), dtype=G.dtype) @ Z)[:, 0]  # (n, B): d loss / d h
+    Z -= Z * a  # G a (1 - a)
+    Z *= h[:, None, :]  # d loss / d (K(s) . g)
+    np.matmul(Z, g, out=out.K[:n])
+    dq = G.reshape(-1)[batch.s_index]
+    dq *= batch.w  # (n, B, L): d loss / d (E_o(x) . E_o(entry))
+    du = np.bincount(batch.v_index.ravel(), weights=dq.ravel(), minlength=n * n_b * n_ve)
+    du = du.reshape(n, n_b, n_ve).astype(G.dtype, copy=False)
+    d_ex = G.transpose(0, 2, 1) @ E_s
+    d_ex += dh[..., None] * g
+    d_ex += du @ P.E_oe[:n]
+    d_gsum = Z.transpose(0, 2, 1) @ K
+    d_gsum += dh[..., None] * ex
+    d_gsum *= inv_s[:n, None, None]
     onehot = np.zeros_like(du)
-    onehot.reshape(n * n_b, n_v)[np.arange(n * n_b), batch.x.ravel()] = 1.0
-    A = np.concatenate([batch.Wv, du, onehot], axis=1)  # (n, 3B, V)
+    onehot.reshape(n * n_b, n_ve)[np.arange(n * n_b), batch.x.ravel()] = 1.0
+    A = np.concatenate([batch.Wv, du, onehot], axis=1)  # (n, 3B, V + 1)
     R = np.concatenate([d_gsum, ex, d_ex], axis=1)  # (n, 3B, d)
-    out.E_o[:n] = A.transpose(0, 2, 1) @ R
+    np.matmul(A.transpose(0, 2, 1), R, out=out.E_oe[:n])  # E_o and, in row V, e_empty
 
 
 @dataclass
 class _Chunk:
-    """Models trained together: padded data, parameters and Adam state."""
+    """Models trained together: padded data, parameters and the index tables of their instances."""
 
     problems: list[PEMProblem]
     config: PEMConfig
@@ -648,17 +686,22 @@ class _Chunk:
     layout: _Layout
     n_steps: np.ndarray  # (M,) descending
     params: np.ndarray  # (M, P)
-    decay: np.ndarray  # (M, P): weight_decay where optimised, else 0 (padding, unseen objects)
+    frozen: list[tuple[int, np.ndarray, np.ndarray]]  # (model, E_o rows, initial values) of unseen objects
     inv_s: np.ndarray  # (M,)
     s_mask: np.ndarray  # (M, S): 0 on real surfaces, -1e30 on padding (p = 0 there)
     # instances and scenes of all the chunk's models, concatenated (indices global in the chunk)
     inst_x: np.ndarray
     inst_y: np.ndarray
     inst_scene: np.ndarray
-    scenes: Scenes
-    scene_Wv: np.ndarray  # (n_scenes, V)
+    scene_obj: np.ndarray  # (n_scenes, L) context entries
+    scene_objB: np.ndarray  # scene_obj * B
+    scene_surfB: np.ndarray  # surface * B
+    scene_w: np.ndarray
+    scene_Wv: np.ndarray  # (n_scenes, V + 1), last column: number of empty surfaces
     steps: np.ndarray  # (T, M, B) global instance index (0 where padded)
     step_w: np.ndarray  # (T, M, B) 1 / minibatch size, 0 where padded
+    offsets: tuple[np.ndarray, np.ndarray, np.ndarray]  # _index_offsets of the chunk
+    model_ids: np.ndarray  # (M, 1)
     order: list[int] = field(default_factory=list)  # each model's index in the caller's problem list
 
     def batch(self, t: int) -> tuple[int, _Batch, np.ndarray, np.ndarray]:
@@ -666,8 +709,10 @@ class _Chunk:
         n = int(np.count_nonzero(self.n_steps > t))
         gid = self.steps[t, :n]
         sc = self.inst_scene[gid]
-        batch = _Batch(x=self.inst_x[gid], Wv=self.scene_Wv[sc], obj=self.scenes.obj[sc], surf=self.scenes.surf[sc],
-                       w=self.scenes.w[sc], n_empty=self.scenes.n_empty[sc])
+        u_off, s_off, v_off = self.offsets
+        batch = _Batch(x=self.inst_x[gid], Wv=self.scene_Wv[sc], w=self.scene_w[sc],
+                       u_index=self.scene_objB[sc] + u_off[:n], s_index=self.scene_surfB[sc] + s_off[:n],
+                       v_index=self.scene_obj[sc] + v_off[:n], model=self.model_ids[:n])
         return n, batch, self.inst_y[gid], self.step_w[t, :n]
 
 
@@ -677,14 +722,22 @@ def _pad(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return out
 
 
+def _scene_weights(scenes: Scenes, n_vocab: int, n_v_padded: int) -> np.ndarray:
+    """(n_scenes, V + 1): vocab weights padded to the chunk's V, then the number of empty surfaces."""
+    out = np.zeros((len(scenes.obj), n_v_padded + 1))
+    out[:, :n_vocab] = scenes.vocab_weights(n_vocab)
+    out[:, n_v_padded] = scenes.n_empty
+    return out
+
+
 def _build_chunk(problems: Sequence[PEMProblem], data: Sequence[TrainingSet], config: PEMConfig, seed: int) -> _Chunk:
     dtype = np.dtype(config.dtype)
     n_b, m = config.batch_size, len(problems)
     layout = _Layout(max(len(p.vocab) for p in problems), max(len(p.surfaces) for p in problems), config.dim)
     width = max(t.scenes.obj.shape[1] for t in data)
     params = np.zeros((m, layout.size), dtype=dtype)
-    decay = np.zeros((m, layout.size), dtype=dtype)
-    pv, dv = layout.views(params), layout.views(decay)
+    pv = layout.views(params)
+    frozen = []
     s_mask = np.full((m, layout.n_s), -1e30, dtype=dtype)
     inv_s = np.zeros(m, dtype=dtype)
     schedules = [minibatch_schedule(len(t), config, seed, p.problem_id) for p, t in zip(problems, data)]
@@ -694,11 +747,16 @@ def _build_chunk(problems: Sequence[PEMProblem], data: Sequence[TrainingSet], co
     parts: dict[str, list[np.ndarray]] = defaultdict(list)
     inst_offset = scene_offset = 0
     for i, (problem, t, schedule) in enumerate(zip(problems, data, schedules)):
-        init, masks = init_params(problem, config, seed), trainable_masks(problem, config)
+        init = init_params(problem, config, seed)
         for k in PARAM_NAMES:
-            region = (i, *(slice(0, s) for s in init[k].shape))
-            getattr(pv, k)[region] = init[k]
-            getattr(dv, k)[region] = masks[k] * config.weight_decay
+            getattr(pv, k)[(i, *(slice(0, s) for s in init[k].shape))] = init[k]
+        # Objects unseen in the history are outside the optimiser. They take no part in any
+        # training computation, so they are held at 0 during training (Adam and the decay then
+        # leave them at 0) and get their initial embedding back afterwards.
+        unseen = np.flatnonzero(~np.array(problem.in_history, dtype=bool))
+        if len(unseen):
+            frozen.append((i, unseen, init["E_o"][unseen]))
+            pv.E_o[i, unseen] = 0.0
         s_mask[i, : len(problem.surfaces)] = 0.0
         inv_s[i] = 1.0 / len(problem.surfaces)
         real = schedule >= 0
@@ -711,34 +769,41 @@ def _build_chunk(problems: Sequence[PEMProblem], data: Sequence[TrainingSet], co
         parts["obj"].append(_pad(t.scenes.obj, (n_sc, width)))
         parts["surf"].append(_pad(t.scenes.surf, (n_sc, width)))
         parts["w"].append(_pad(t.scenes.w, (n_sc, width)))
-        parts["n_empty"].append(t.scenes.n_empty)
-        parts["Wv"].append(_pad(t.scenes.vocab_weights(len(problem.vocab)), (n_sc, layout.n_v)))
+        parts["Wv"].append(_scene_weights(t.scenes, len(problem.vocab), layout.n_v))
         inst_offset += len(t)
         scene_offset += n_sc
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     return _Chunk(
         problems=list(problems), config=config, seed=seed, layout=layout, n_steps=n_steps, params=params,
-        decay=decay, inv_s=inv_s, s_mask=s_mask, inst_x=cat["x"], inst_y=cat["y"], inst_scene=cat["scene"],
-        scenes=Scenes(cat["obj"], cat["surf"], cat["w"].astype(dtype), cat["n_empty"].astype(dtype)),
-        scene_Wv=cat["Wv"].astype(dtype), steps=steps, step_w=step_w,
+        frozen=frozen, inv_s=inv_s, s_mask=s_mask, inst_x=cat["x"], inst_y=cat["y"], inst_scene=cat["scene"],
+        scene_obj=cat["obj"], scene_objB=cat["obj"] * n_b, scene_surfB=cat["surf"] * n_b,
+        scene_w=cat["w"].astype(dtype), scene_Wv=cat["Wv"].astype(dtype), steps=steps, step_w=step_w,
+        offsets=_index_offsets(m, n_b, layout.n_v, layout.n_s), model_ids=np.arange(m)[:, None],
     )
 
 
-def chunk_loss_and_grads(chunk: _Chunk, t: int, grads: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Minibatch losses (n,) of the models active at iteration t and the gradient of each model's
-    own loss (no weight decay) in the flat layout (M, P); rows of inactive models are left alone."""
+def chunk_loss_and_grads(chunk: _Chunk, t: int, grads: np.ndarray | None = None, with_loss: bool = True
+                         ) -> tuple[np.ndarray | None, np.ndarray]:
+    """Minibatch losses (n,) of the models active at iteration t (None unless with_loss) and the
+    gradient of each model's own loss (no weight decay) in the flat layout (M, P)."""
     n, batch, y, wrow = chunk.batch(t)
     grads = np.zeros_like(chunk.params) if grads is None else grads
     P, dP = chunk.layout.views(chunk.params), chunk.layout.views(grads)
     f = batched_forward(P, n, chunk.inv_s, chunk.s_mask, batch)
-    p = f["p"]
-    flat = (batch.slot[..., 0] * p.shape[2] + y).ravel()
-    p_y = p.reshape(-1)[flat].reshape(y.shape)
-    losses = -(wrow * np.log(np.where(wrow > 0, p_y, 1.0))).sum(axis=1)
-    G = p * wrow[..., None]  # d loss / d score = w (p - onehot(y))
+    p = f["p"]  # (n, S, B)
+    flat = ((batch.model * p.shape[1] + y) * p.shape[2] + np.arange(p.shape[2])).ravel()
+    losses = None
+    if with_loss:
+        p_y = p.reshape(-1)[flat].reshape(y.shape)
+        losses = -(wrow * np.log(np.where(wrow > 0, p_y, 1.0))).sum(axis=1)
+    G = p  # d loss / d score = w (p - onehot(y)), in place of p
+    G *= wrow[:, None, :]
     G.reshape(-1)[flat] -= wrow.ravel()
     batched_backward(P, n, chunk.inv_s, batch, f, G, dP)
     return losses, grads
+
+
+ADAM_BLOCK = 16  # models per Adam update: p, g, m, v and a buffer of 16 models stay in a core's L2
 
 
 def _train_chunk(chunk: _Chunk) -> None:
@@ -750,30 +815,37 @@ def _train_chunk(chunk: _Chunk) -> None:
     cfg = chunk.config
     grads = np.zeros_like(chunk.params)
     m1, m2, tmp = np.zeros_like(grads), np.zeros_like(grads), np.zeros_like(grads)
-    b1, b2 = cfg.beta1, cfg.beta2
+    b1, b2, wd = cfg.beta1, cfg.beta2, cfg.weight_decay
     for t in range(chunk.steps.shape[0]):
         n = int(np.count_nonzero(chunk.n_steps > t))
-        chunk_loss_and_grads(chunk, t, grads)
-        # torch.optim.Adam, L2 weight decay: g += wd * p; m, v moments; bias-corrected step, here
-        # as lr * sqrt(1 - b2^t) / (1 - b1^t) * m / (sqrt(v) + eps * sqrt(1 - b2^t)) (same value)
+        chunk_loss_and_grads(chunk, t, grads, with_loss=False)
+        # torch.optim.Adam with L2 weight decay: g += wd * p, m = b1 m + (1 - b1) g,
+        # v = b2 v + (1 - b2) g^2, p -= lr / (1 - b1^t) * m / (sqrt(v / (1 - b2^t)) + eps).
+        # Kept here as m' = m / (1 - b1) and v' = v / (1 - b2) (m' = b1 m' + g, v' = b2 v' + g^2,
+        # two array passes fewer), with the constants folded into the step: the same value.
+        # Padding and unseen objects are 0 with 0 gradient: they stay 0.
         step = t + 1
-        lr_t = cfg.lr * math.sqrt(1.0 - b2**step) / (1.0 - b1**step)
-        eps_t = cfg.eps * math.sqrt(1.0 - b2**step)
-        p, g, mm, vv, tt = chunk.params[:n], grads[:n], m1[:n], m2[:n], tmp[:n]
-        np.multiply(p, chunk.decay[:n], out=tt)
-        g += tt
-        vv *= b2
-        np.multiply(g, g, out=tt)
-        tt *= 1.0 - b2
-        vv += tt
-        mm *= b1
-        g *= 1.0 - b1
-        mm += g
-        np.sqrt(vv, out=tt)
-        tt += eps_t
-        np.divide(mm, tt, out=tt)
-        tt *= lr_t
-        p -= tt
+        bc2 = math.sqrt(1.0 - b2**step)
+        lr_t = cfg.lr * (1.0 - b1) * bc2 / ((1.0 - b1**step) * math.sqrt(1.0 - b2))
+        eps_t = cfg.eps * bc2 / math.sqrt(1.0 - b2)
+        for lo in range(0, n, ADAM_BLOCK):
+            hi = min(n, lo + ADAM_BLOCK)
+            p, g, mm, vv, tt = chunk.params[lo:hi], grads[lo:hi], m1[lo:hi], m2[lo:hi], tmp[lo:hi]
+            np.multiply(p, wd, out=tt)
+            g += tt
+            mm *= b1
+            mm += g
+            vv *= b2
+            np.multiply(g, g, out=tt)
+            vv += tt
+            np.sqrt(vv, out=tt)
+            tt += eps_t
+            np.divide(mm, tt, out=tt)
+            tt *= lr_t
+            p -= tt
+    views = chunk.layout.views(chunk.params)
+    for i, rows, values in chunk.frozen:
+        views.E_o[i, rows] = values
 
 
 def _predict_chunk(chunk: _Chunk) -> list[list[PEMPrediction]]:
@@ -790,16 +862,17 @@ def _predict_chunk(chunk: _Chunk) -> list[list[PEMPrediction]]:
     n_rows = max(len(r) for _, r, _ in encoded)
     width = max(s.obj.shape[1] for s, _, _ in encoded)
     x = np.zeros((m, n_rows), dtype=np.intp)
-    Wv = np.zeros((m, n_rows, n_v), dtype=dtype)
+    Wv = np.zeros((m, n_rows, n_v + 1), dtype=dtype)
     obj, surf = np.zeros((m, n_rows, width), dtype=np.intp), np.zeros((m, n_rows, width), dtype=np.intp)
-    w, n_empty = np.zeros((m, n_rows, width), dtype=dtype), np.zeros((m, n_rows), dtype=dtype)
+    w = np.zeros((m, n_rows, width), dtype=dtype)
     for i, (problem, (scenes, rows, objects)) in enumerate(zip(chunk.problems, encoded)):
         k, wd = len(rows), scenes.obj.shape[1]
         x[i, :k] = objects
-        Wv[i, :k, : len(problem.vocab)] = scenes.vocab_weights(len(problem.vocab))[rows]
+        Wv[i, :k] = _scene_weights(scenes, len(problem.vocab), n_v)[rows]
         obj[i, :k, :wd], surf[i, :k, :wd], w[i, :k, :wd] = scenes.obj[rows], scenes.surf[rows], scenes.w[rows]
-        n_empty[i, :k] = scenes.n_empty[rows]
-    p = batched_forward(P, m, chunk.inv_s, chunk.s_mask, _Batch(x, Wv, obj, surf, w, n_empty))["p"]
+    batch = _make_batch(x, Wv, obj, surf, w, n_v, chunk.layout.n_s)
+    p = batched_forward(P, m, chunk.inv_s, chunk.s_mask, batch)["p"]
+    p = p.transpose(0, 2, 1)  # (m, rows, S)
     out = []
     for i, problem in enumerate(chunk.problems):
         preds: list[PEMPrediction] = []
@@ -851,30 +924,44 @@ def _jobs(problems: Sequence[PEMProblem], config: PEMConfig, seed: int, keep_par
     ]
 
 
-def _process_pool(workers: int) -> ProcessPoolExecutor:
+def process_pool(workers: int) -> ProcessPoolExecutor:
     """Worker processes for chunks: numpy's small kernels hold the GIL, so threads would not help.
     `spawn` keeps the workers independent of the parent's threads (OpenBLAS)."""
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
 
-def _run(problems: Sequence[PEMProblem], config: PEMConfig, seed: int, keep_params: bool,
-         executor: Executor | None) -> tuple[list[list[PEMPrediction]], list[dict[str, np.ndarray]] | None]:
-    jobs = _jobs(problems, config, seed, keep_params)
-    if executor is not None:
-        results = list(executor.map(_run_job, jobs))
-    elif config.workers > 1 and len(jobs) > 1:
-        with _process_pool(min(config.workers, len(jobs))) as pool:
-            results = list(pool.map(_run_job, jobs))
-    else:
-        results = [_run_job(job) for job in jobs]
-    preds: list[list[PEMPrediction]] = [[] for _ in problems]
-    params: list[dict[str, np.ndarray]] = [{} for _ in problems]
+def _collect(n_problems: int, results: Iterable[tuple[tuple[int, ...], list, list | None]]
+             ) -> tuple[list[list[PEMPrediction]], list[dict[str, np.ndarray]]]:
+    preds: list[list[PEMPrediction]] = [[] for _ in range(n_problems)]
+    params: list[dict[str, np.ndarray]] = [{} for _ in range(n_problems)]
     for order, chunk_preds, chunk_params in results:
         for j, i in enumerate(order):
             preds[i] = chunk_preds[j]
             if chunk_params is not None:
                 params[i] = chunk_params[j]
-    return preds, params if keep_params else None
+    return preds, params
+
+
+def _run_seeds(problems: Sequence[PEMProblem], config: PEMConfig, seeds: Sequence[int], keep_params: bool,
+               executor: Executor | None) -> dict[int, tuple[list[list[PEMPrediction]], list[dict[str, np.ndarray]]]]:
+    """Every seed's chunks, heaviest first. With a pool, all seeds are submitted as they are
+    prepared, so the parent's data preparation overlaps the training and no seed waits for the
+    slowest chunk of the previous one."""
+    own = executor is None and config.workers > 1
+    pool = process_pool(config.workers) if own else executor
+    try:
+        pending: dict[int, list] = {}
+        for seed in seeds:
+            jobs = _jobs(problems, config, seed, keep_params)
+            if pool is None or (own and len(jobs) == 1 and len(seeds) == 1):  # nothing to share out
+                pending[seed] = [_run_job(job) for job in jobs]
+            else:
+                pending[seed] = [pool.submit(_run_job, job) for job in jobs]
+        return {seed: _collect(len(problems), (r.result() if isinstance(r, Future) else r for r in results))
+                for seed, results in pending.items()}
+    finally:
+        if own and pool is not None:
+            pool.shutdown()
 
 
 def train_and_predict(
@@ -885,25 +972,29 @@ def train_and_predict(
     Predictions come in the order of `problems`, then of each problem's scenarios and actionable
     objects. With config.workers > 1 the chunks run in worker processes (or on `executor`).
     """
-    preds, _ = _run(problems, config, seed, False, executor)
+    preds, _ = _run_seeds(problems, config, [seed], False, executor)[seed]
     return [p for group in preds for p in group]
+
+
+def train_and_predict_seeds(
+    problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig(), seeds: Sequence[int] | None = None,
+    executor: Executor | None = None,
+) -> dict[int, list[PEMPrediction]]:
+    """`train_and_predict` for several seeds (default config.seeds, the paper's 42-46) in one go."""
+    seeds = list(config.seeds if seeds is None else seeds)
+    runs = _run_seeds(problems, config, seeds, False, executor)
+    return {seed: [p for group in runs[seed][0] for p in group] for seed in seeds}
 
 
 def train_models(
     problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig(), seed: int = 42, executor: Executor | None = None
 ) -> list[PEMModel]:
     """The batched trainer's models (unpadded parameters), in the order of `problems`."""
-    _, params = _run(problems, config, seed, True, executor)
-    assert params is not None
+    _, params = _run_seeds(problems, config, [seed], True, executor)[seed]
     return [PEMModel(problem, p, seed) for problem, p in zip(problems, params)]
 
 
 def predict_seeds(problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig()) -> pd.DataFrame:
-    """predictions_frame for every seed of config.seeds (column `seed`), one process pool for all."""
-    pool = _process_pool(config.workers) if config.workers > 1 else None
-    try:
-        frames = [predictions_frame(train_and_predict(problems, config, seed, pool)) for seed in config.seeds]
-    finally:
-        if pool is not None:
-            pool.shutdown()
-    return pd.concat(frames, ignore_index=True)
+    """predictions_frame over every seed of config.seeds (column `seed` tells them apart)."""
+    runs = train_and_predict_seeds(problems, config)
+    return pd.concat([predictions_frame(runs[seed]) for seed in config.seeds], ignore_index=True)
