@@ -72,12 +72,15 @@ def world(users_per_profile: int):
 
 
 def best(repeat: int, fn):
-    times, result = [], None
+    """(best wall time, best CPU time of this process, result) over `repeat` runs. CPU time is
+    printed too because it is far less disturbed by other processes on a shared machine."""
+    walls, cpus, result = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         result = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), result
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    return (min(walls), min(cpus)), result
 
 
 def run_scale(scale: int, repeat: int) -> dict:
@@ -112,10 +115,14 @@ def run_scale(scale: int, repeat: int) -> dict:
         "arrangements": len(arrangements),
         "scenarios_both_variants": n_scenarios,
         "reduced40_scenarios": result.stats["by_variant"]["reduced40"]["scenarios"]["total"],
-        "t_build_scenarios_s": t_scen,
-        "t_export_s": t_export,
-        "t_validate_s": t_validate,
-        "t_export_validated_s": t_full,
+        "t_build_scenarios_s": t_scen[0],
+        "t_export_s": t_export[0],
+        "t_validate_s": t_validate[0],
+        "t_export_validated_s": t_full[0],
+        "cpu_build_scenarios_s": t_scen[1],
+        "cpu_export_s": t_export[1],
+        "cpu_validate_s": t_validate[1],
+        "cpu_export_validated_s": t_full[1],
         "dataset_mb": size / 1e6,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
@@ -141,13 +148,17 @@ def main() -> None:
         print(f"{r['scale']:>4}x {r['environments']:>5} {r['arrangements']:>5} {r['scenarios_both_variants']:>11} "
               f"{r['t_build_scenarios_s']:>11.2f} {r['t_export_s']:>9.2f} {r['t_validate_s']:>10.2f} "
               f"{r['t_export_validated_s']:>12.2f} {r['dataset_mb']:>6.1f} {r['peak_rss_mb']:>11.0f}")
+    print("CPU seconds: " + "; ".join(
+        f"{r['scale']}x scenarios {r['cpu_build_scenarios_s']:.2f}, export {r['cpu_export_s']:.2f}, "
+        f"validate {r['cpu_validate_s']:.2f}, export+validate {r['cpu_export_validated_s']:.2f}" for r in results))
     base = results[0]
-    for r in results[1:]:
-        ratio = {k: r[k] / base[k] for k in ("t_build_scenarios_s", "t_export_s", "t_validate_s", "t_export_validated_s")}
-        print(f"time({r['scale']}x)/time({base['scale']}x): scenarios {ratio['t_build_scenarios_s']:.2f}, "
-              f"export {ratio['t_export_s']:.2f}, validate {ratio['t_validate_s']:.2f}, "
-              f"export+validate {ratio['t_export_validated_s']:.2f}  (linear = {r['scale'] / base['scale']:.0f})")
-    print(f"1x absolute: scenarios {base['t_build_scenarios_s']:.2f} s, export {base['t_export_s']:.2f} s, "
+    for kind, prefix in (("wall", "t_"), ("cpu", "cpu_")):
+        for r in results[1:]:
+            ratio = {k: r[prefix + k] / base[prefix + k] for k in ("build_scenarios_s", "export_s", "validate_s", "export_validated_s")}
+            print(f"{kind} time({r['scale']}x)/time({base['scale']}x): scenarios {ratio['build_scenarios_s']:.2f}, "
+                  f"export {ratio['export_s']:.2f}, validate {ratio['validate_s']:.2f}, "
+                  f"export+validate {ratio['export_validated_s']:.2f}  (linear = {r['scale'] / base['scale']:.0f})")
+    print(f"1x absolute wall: scenarios {base['t_build_scenarios_s']:.2f} s, export {base['t_export_s']:.2f} s, "
           f"export with validation {base['t_export_validated_s']:.2f} s (aim: under 10 s)")
 
 
