@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from decimal import Decimal
 from pathlib import Path
 from typing import Literal
 
@@ -110,11 +111,14 @@ class RunConfig(Settings):
 
     @property
     def reduced_variant(self) -> str:
-        return f"reduced{round(self.abstention_ratio * 100)}"
+        """`reduced40` for 0.4; exact decimals, so 0.405 is `reduced40.5`, never a twin of 0.4."""
+        percent = (Decimal(str(self.abstention_ratio)) * 100).normalize()
+        return f"reduced{percent:f}"
 
     def canonical_json(self) -> str:
-        """What determines the data: the config without the machine-specific root and endpoint."""
-        data = self.model_dump(mode="json", exclude={"root"})
+        """What determines the data: the config without where things live (root, paths) and
+        without the endpoint (URLs, concurrency), so the hash is the same on every machine."""
+        data = self.model_dump(mode="json", exclude={"root", "paths"})
         data["llm"].pop("base_urls", None)
         data["llm"].pop("concurrency", None)
         return json.dumps(data, sort_keys=True, separators=(",", ":"))

@@ -24,13 +24,12 @@ import importlib.metadata
 import json
 import os
 import platform
-import re
 import shutil
 import tempfile
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path, PureWindowsPath
+from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -38,6 +37,8 @@ import yaml
 from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 from pydantic import BaseModel
+
+from apor.llm.server import display_model
 
 from apor.dataset import RAW, SPLITS, DatasetLayout, read_arrangements, read_environments, read_table
 from apor.errors import AporError
@@ -231,9 +232,7 @@ def llm_record(llm: Mapping[str, object] | None) -> dict[str, str]:
     for value in (model, dialect):
         if "://" in value:
             raise ValueError("the LLM record must not hold a URL")
-    if model.startswith(("/", "~", "\\")) or re.match(r"^[A-Za-z]:[\\/]", model):
-        model = PureWindowsPath(model).name if "\\" in model else Path(model).name
-    return {"model": model, "dialect": dialect}
+    return {"model": display_model(model), "dialect": dialect}
 
 
 def package_versions() -> dict[str, str]:

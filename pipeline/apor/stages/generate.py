@@ -20,6 +20,7 @@ from apor.config import RunConfig
 from apor.inputs import Catalog
 from apor.llm.client import ChatRequest, LLMClient
 from apor.llm.prompts import PromptLibrary
+from apor.llm.server import display_model
 from apor.models import (
     UNPLACED,
     Arrangement,
@@ -184,7 +185,7 @@ class ArrangementGenerator:
                 for x in pool
             ],
             provenance=Provenance(
-                model=result.model,
+                model=display_model(result.model),
                 dialect=result.dialect,
                 request_hash=result.request_hash,
                 attempts=attempts,
