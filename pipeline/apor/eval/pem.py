@@ -555,7 +555,7 @@ class _Layout:
         m, v, s, d = flat.shape[0], self.n_v, self.n_s, self.d
         rows = flat.reshape(m, self.n_rows, d)
         start_b = (v + 1 + 2 * s) * d
-        return _ParamViews(rows=rows, E_o=rows[:, :v], E_oe=rows[:, : v + 1], e_empty=rows[:, v],
+        return _ParamViews(rows=rows, E_o=rows[:, :v], E_oe=rows[:, : v + 1], E_oes=rows[:, : v + 1 + s], e_empty=rows[:, v],
                            E_s=rows[:, v + 1 : v + 1 + s], K=rows[:, v + 1 + s : v + 1 + 2 * s],
                            b=flat[:, start_b : start_b + s])
 
@@ -567,6 +567,7 @@ class _ParamViews:
     rows: np.ndarray  # (M, R, d)
     E_o: np.ndarray  # (M, V, d)
     E_oe: np.ndarray  # (M, V + 1, d): E_o and e_empty
+    E_oes: np.ndarray  # (M, V + 1 + S, d): E_o, e_empty and E_s
     e_empty: np.ndarray  # (M, d)
     E_s: np.ndarray  # (M, S, d)
     K: np.ndarray  # (M, S, d)
@@ -580,7 +581,7 @@ class _Batch:
     x: np.ndarray  # (n, B) vocab index of each instance
     Wv: np.ndarray  # (n, B, V + 1): summed entry weight of each object in the scene; last: #empty surfaces
     w: np.ndarray  # (n, B, L) weight 1/|C_s| of each context entry (0 = padding)
-    u_index: np.ndarray  # (n, B, L) flat index of (model, entry object, instance) in (n, V, B)
+    u_index: np.ndarray  # (n, B, L) flat index of (model, entry object, instance) in (n, V + 1 + S, B)
     s_index: np.ndarray  # (n, B, L) flat index of (model, entry surface, instance) in (n, S, B)
     v_index: np.ndarray  # (n, B, L) flat index of (model, instance, entry object) in (n, B, V + 1)
     model: np.ndarray  # (n, 1)
@@ -590,7 +591,7 @@ def _index_offsets(n: int, n_b: int, n_v: int, n_s: int) -> tuple[np.ndarray, np
     """Per (model, instance) offsets of the three flat indices (see _Batch)."""
     model = np.arange(n)[:, None, None]
     inst = np.arange(n_b)[None, :, None]
-    return model * n_v * n_b + inst, model * n_s * n_b + inst, (model * n_b + inst) * (n_v + 1)
+    return model * (n_v + 1 + n_s) * n_b + inst, model * n_s * n_b + inst, (model * n_b + inst) * (n_v + 1)
 
 
 def _make_batch(x: np.ndarray, Wv: np.ndarray, obj: np.ndarray, surf: np.ndarray, w: np.ndarray, n_v: int, n_s: int) -> _Batch:
@@ -621,23 +622,27 @@ def batched_forward(P: _ParamViews, n: int, inv_s: np.ndarray, s_mask: np.ndarra
     """p(s | x) for the first n models of a chunk on their minibatches, laid out (n, S, B).
 
     c_s is never built: E_o(x) . c_s = sum over context entries on s of w * E_o(x) . E_o(entry),
-    read from U = E_o E_o(x)^T, and sum_s c_s + #empty e_empty = Wv @ [E_o; e_empty]. Surfaces
-    come before instances in the layout; sums over an axis are small products with ones.
+    read from the products [E_o; e_empty; E_s] E_o(x), and sum_s c_s + #empty e_empty =
+    Wv @ [E_o; e_empty]. Surfaces come before instances in the layout; sums over an axis are
+    small products with ones.
     """
-    E_o, E_s = P.E_o[:n], P.E_s[:n]
-    n_b, n_s, d = batch.x.shape[1], E_s.shape[1], E_s.shape[2]
+    n_b, n_v, n_s, d = batch.x.shape[1], P.E_o.shape[1], P.E_s.shape[1], P.E_s.shape[2]
     ex = P.rows[batch.model, batch.x]  # (n, B, d) = E_o(x)
     ex_t = np.ascontiguousarray(ex.transpose(0, 2, 1))  # (n, d, B)
     g = batch.Wv @ P.E_oe[:n]
     g *= inv_s[:n, None, None]  # (n, B, d)
     g_t = np.ascontiguousarray(g.transpose(0, 2, 1))
-    a = _sigmoid(P.K[:n] @ g_t)  # (n, S, B): alpha_s
-    u_t = E_o @ ex_t  # (n, V, B): E_o(v) . E_o(x)
-    q = u_t.reshape(-1)[batch.u_index]
+    a = P.K[:n] @ g_t  # (n, S, B) -> alpha_s = sigmoid(K(s) . g), in place
+    np.negative(a, out=a)
+    np.exp(a, out=a)
+    a += 1.0
+    np.reciprocal(a, out=a)
+    dots = P.E_oes[:n] @ ex_t  # (n, V + 1 + S, B): E_o(v), e_empty and E_s(s) dotted with E_o(x)
+    q = dots.reshape(-1)[batch.u_index]
     q *= batch.w  # (n, B, L)
     cx = np.bincount(batch.s_index.ravel(), weights=q.ravel(), minlength=n * n_s * n_b)  # E_o(x) . c_s
     h = (np.ones((1, d), dtype=ex.dtype) @ (ex_t * g_t))[:, 0]  # (n, B): E_o(x) . g
-    score = E_s @ ex_t  # (n, S, B)
+    score = dots[:, n_v + 1 :]  # (n, S, B): E_s(s) . E_o(x), completed in place
     score += cx.reshape(n, n_s, n_b).astype(ex.dtype, copy=False)
     score += a * h[:, None, :]
     score += (P.b[:n] + s_mask[:n])[..., None]
