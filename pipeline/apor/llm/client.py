@@ -120,6 +120,21 @@ class ChatResult:
             raise AnswerError(f"the answer is not valid JSON ({exc.msg} at char {exc.pos}): {snippet!r}") from exc
 
 
+def _result(key: str, stored: StoredAnswer, *, cached: bool) -> ChatResult:
+    """The ChatResult of a stored answer (just received, or found in the cache)."""
+    return ChatResult(
+        content=stored.content,
+        finish_reason=stored.finish_reason,
+        prompt_tokens=stored.prompt_tokens,
+        completion_tokens=stored.completion_tokens,
+        request_hash=key,
+        model=stored.model,
+        dialect=stored.dialect,
+        cached=cached,
+        latency_s=stored.latency_s,
+    )
+
+
 @dataclass
 class PurposeStats:
     requests: int = 0
@@ -366,17 +381,7 @@ class LLMClient:
         per_purpose.cache_hits += 1
         if stored.finish_reason == "length":
             self.stats.truncated += 1
-        return ChatResult(
-            content=stored.content,
-            finish_reason=stored.finish_reason,
-            prompt_tokens=stored.prompt_tokens,
-            completion_tokens=stored.completion_tokens,
-            request_hash=key,
-            model=stored.model,
-            dialect=stored.dialect,
-            cached=True,
-            latency_s=stored.latency_s,
-        )
+        return _result(key, stored, cached=True)
 
     @staticmethod
     def _stored_from(result: ChatResult) -> StoredAnswer:
@@ -606,17 +611,7 @@ class LLMClient:
                 self.stats.prompt_tokens += prompt_tokens
                 self.stats.completion_tokens += completion_tokens
                 self.stats.latency_s += latency
-                return ChatResult(
-                    content=stored.content,
-                    finish_reason=stored.finish_reason,
-                    prompt_tokens=stored.prompt_tokens,
-                    completion_tokens=stored.completion_tokens,
-                    request_hash=key,
-                    model=stored.model,
-                    dialect=stored.dialect,
-                    cached=False,
-                    latency_s=stored.latency_s,
-                )
+                return _result(key, stored, cached=False)
             failure = _refuses_dialect(outcome, dialect, url) or outcome
             self.stats.transport_failures += 1
             where = f"attempt {attempt}/{budget} at {display_url(url)}"
