@@ -110,11 +110,15 @@ def run(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
 
     cfg = _config(config)
     result = run_all(cfg, progress)
-    s = result.stats
+    stats = result.stats
+    evaluated = stats["by_variant"][stats["evaluation_variant"]]
     typer.echo(f"dataset: {result.path}")
-    for key in ("arrangements", "failures", "scenarios"):
-        if key in s:
-            typer.echo(f"  {key}: {s[key]}")
+    typer.echo(
+        f"  arrangements: {stats['global']['arrangements']} "
+        f"(failed: {stats['generation']['failed_arrangements']}), "
+        f"{stats['evaluation_variant']} scenarios: {evaluated['scenarios']['clean']} clean, "
+        f"{evaluated['scenarios']['errors']} with errors, GT-unplaced ratio {evaluated['gt_unplaced_ratio']}"
+    )
 
 
 @app.command()
