@@ -5,11 +5,13 @@ Synthetic scenario set shaped like APOR's (generated here from a fixed seed, no 
 10-20 objects per arrangement (a few twins), about half room-relevant, about 6 scenarios per
 target (empty, missing1, placed{5,10,15}_correct and their _err pairs when feasible), 5 seeds.
 
-Both implementations run in this process on the same problems. The reference loop is timed on
-a subset of problems and extrapolated per model to the full set (printed as such). Per-scenario
+Both implementations run in this run on the same problems, in alternation (a seed batched, then a
+slice of the reference loop on some of that seed's problems), so that both see the same machine.
+The reference loop is timed on that subset and extrapolated per model to the full set (printed
+as such); its predictions are also compared with the batched ones. Per-scenario
 times are set next to the paper's PEM figure (0.102 s/scene on an Apple M4 Pro, PARSEC).
 
-    .venv/bin/python bench/bench_pem.py [--seeds 5] [--reference-models 12] [--quick]
+    .venv/bin/python bench/bench_pem.py [--seeds 5] [--reference-models 15] [--quick]
 """
 
 from __future__ import annotations
@@ -20,13 +22,29 @@ import random
 import resource
 import sys
 import time
-from dataclasses import replace
 
-import numpy as np
 
-from apor.eval import pem
-from apor.eval.score import score_frame
-from apor.models import UNPLACED, ActionableObject, InjectedError, Placement, Scenario
+def _blas_threads_from_argv(argv: list[str]) -> str:
+    """--blas-threads N, read before numpy is imported (OpenBLAS reads its thread count at load)."""
+    for i, a in enumerate(argv):
+        if a == "--blas-threads" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--blas-threads="):
+            return a.split("=", 1)[1]
+    return "1"
+
+
+# One BLAS thread per process unless asked otherwise: the reference loop's larger products would
+# otherwise use 2 OpenBLAS threads, which stall when other processes share the 2 cores (its time
+# then varied 3-14x between runs here). The batched trainer's products are below OpenBLAS's
+# threading threshold either way. Worker processes inherit the setting. OPENBLAS_CORETYPE is left alone.
+os.environ["OPENBLAS_NUM_THREADS"] = _blas_threads_from_argv(sys.argv[1:])
+
+import numpy as np  # noqa: E402
+
+from apor.eval import pem  # noqa: E402
+from apor.eval.score import score_frame  # noqa: E402
+from apor.models import UNPLACED, ActionableObject, InjectedError, Placement, Scenario  # noqa: E402
 
 PAPER_S_PER_SCENE = 0.102
 ROOMS = ("kitchen", "bathroom", "living_room", "bedroom", "office")
@@ -100,12 +118,14 @@ def synthetic_scenarios(seed: int = 7, n_users: int = 30, catalog_size: int = 58
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5, help="PEM seeds 42.. (paper: 5)")
-    ap.add_argument("--reference-models", type=int, default=12, help="problems timed with the reference loop")
+    ap.add_argument("--reference-models", type=int, default=15, help="problems timed with the reference loop")
     ap.add_argument("--quick", action="store_true", help="1 seed, 60 problems (a smoke run)")
     ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--blas-threads", default="1", help="OPENBLAS_NUM_THREADS for this run and its workers")
     args = ap.parse_args(argv)
 
-    print(f"cores: {os.cpu_count()}  numpy {np.__version__}  OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}")
+    print(f"cores: {os.cpu_count()}  numpy {np.__version__}  OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}  "
+          f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}")
     t0 = time.perf_counter()
     scenarios = synthetic_scenarios()
     problems = pem.build_problems(scenarios)
@@ -126,62 +146,66 @@ def main(argv: list[str] | None = None) -> int:
     print(f"config: d={config.dim} epochs={config.epochs} batch={config.batch_size} lr={config.lr} wd={config.weight_decay} "
           f"C_max={config.c_max} r_max={config.r_max} dtype={config.dtype} chunk={config.chunk_size} workers={config.workers}")
 
-    load_before = os.getloadavg()
-    results = []
-    cpu0 = time.process_time()
+    # Measured in alternation so that both see the same machine (other processes on a shared
+    # machine change its speed from minute to minute): one seed with the batched trainer, then a
+    # slice of the reference loop on problems of that seed, and so on.
+    rng = random.Random(0)
+    subset = rng.sample(range(len(problems)), min(args.reference_models, len(problems)))
+    slices = [subset[i :: len(seeds)] for i in range(len(seeds))]
+    split = {"clean": [s for s in scenarios if "_err" not in s.mode], "errors": [s for s in scenarios if "_err" in s.mode]}
+    results, loads = [], []
+    batched_wall = batched_cpu = ref_wall = ref_cpu = 0.0
+    max_diff, agree, n_ref = 0.0, [], 0
     pool = pem.process_pool(config.workers) if config.workers > 1 else None
     t = time.perf_counter()
     if pool is not None:  # start the workers before timing (spawn: about a second, once per run)
         list(pool.map(abs, range(config.workers)))
     pool_start = time.perf_counter() - t
-    t = time.perf_counter()
-    runs = pem.train_and_predict_seeds(problems, config, seeds, executor=pool)  # all seeds pipelined
-    total_batched = time.perf_counter() - t
-    split = {"clean": [s for s in scenarios if "_err" not in s.mode], "errors": [s for s in scenarios if "_err" in s.mode]}
-    for seed in seeds:
-        report = score_frame(split, pem.predictions_frame(runs[seed]))
+    children = lambda: sum(resource.getrusage(resource.RUSAGE_CHILDREN)[:2])  # noqa: E731
+    for seed, chosen in zip(seeds, slices):
+        loads.append(os.getloadavg()[0])
+        t, c = time.perf_counter(), time.process_time()
+        preds = pem.train_and_predict(problems, config, seed, executor=pool)
+        batched_wall += time.perf_counter() - t
+        batched_cpu += time.process_time() - c  # the parent's share; the workers' is added at the end
+        report = score_frame(split, pem.predictions_frame(preds))
         results.append(report.overall)
+        t, c = time.perf_counter(), time.process_time()
+        ref = pem.reference_predict([problems[i] for i in chosen], config, seed)
+        ref_wall += time.perf_counter() - t
+        ref_cpu += time.process_time() - c
+        n_ref += len(chosen)
+        mine = {(p.scenario_id, p.instance_id): p for p in preds}
+        for r in ref:
+            b = mine[(r.scenario_id, r.instance_id)]
+            max_diff = max(max_diff, float(np.abs(np.array(r.probs) - np.array(b.probs)).max()))
+            agree.append(r.surface_id == b.surface_id)
         print(f"  seed {seed}: pa_mix|place|abs = {report.overall.pa_mix:.3f} | {report.overall.pa_place:.3f} | "
-              f"{report.overall.pa_abs:.3f}")
+              f"{report.overall.pa_abs:.3f}   (load average {loads[-1]:.2f})")
     if pool is not None:
         pool.shutdown()
-    batched_cpu = time.process_time() - cpu0 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime \
-        + resource.getrusage(resource.RUSAGE_CHILDREN).ru_stime
-
-    rng = random.Random(0)
-    subset = rng.sample(problems, min(args.reference_models, len(problems)))
-    t, c = time.perf_counter(), time.process_time()
-    ref_preds = pem.reference_predict(subset, config, seeds[0])
-    ref_time, ref_cpu = time.perf_counter() - t, time.process_time() - c
-    per_model_ref = ref_time / len(subset)
-    ref_extrapolated = per_model_ref * len(problems) * len(seeds)
-    ref_cpu_extrapolated = ref_cpu / len(subset) * len(problems) * len(seeds)
-    load_after = os.getloadavg()
-
-    # same models, same seed: how close the two implementations are on the subset
-    batched_subset = pem.train_and_predict(subset, replace(config, workers=1), seeds[0])
-    pa = np.concatenate([p.probs for p in ref_preds])
-    pb = np.concatenate([p.probs for p in batched_subset])
-    agree = np.mean([a.surface_id == b.surface_id for a, b in zip(ref_preds, batched_subset)])
+    batched_cpu += children()
+    loads.append(os.getloadavg()[0])
 
     n_models = len(problems) * len(seeds)
-    per_scen = total_batched / (n_scen * len(seeds))
+    per_scen = batched_wall / (n_scen * len(seeds))
+    ref_per_model = ref_wall / n_ref
+    ref_total = ref_per_model * n_models
+    ref_cpu_total = ref_cpu / n_ref * n_models
     print()
-    print(f"load average (1 min) before/after: {load_before[0]:.2f} / {load_after[0]:.2f} on {os.cpu_count()} cores "
-          "(above ~0.5 other processes share the cores and wall times grow)")
-    print(f"batched:   {total_batched:.1f} s wall for {len(seeds)} seed(s) x {len(problems)} models (train + predict; "
-          f"+{pool_start:.1f} s to start {config.workers} worker processes once) = {total_batched / n_models * 1e3:.1f} ms/model, "
+    print(f"load average (1 min) during the run: {min(loads):.2f}-{max(loads):.2f} on {os.cpu_count()} cores "
+          "(other processes on the machine slow both sides; above ~1 the workers do not get both cores)")
+    print(f"batched:   {batched_wall:.1f} s wall for {len(seeds)} seed(s) x {len(problems)} models, train + predict "
+          f"(+{pool_start:.1f} s to start {config.workers} worker processes once) = {batched_wall / n_models * 1e3:.1f} ms/model, "
           f"{per_scen * 1e3:.2f} ms/scenario; CPU {batched_cpu:.1f} s")
-    print(f"reference: {ref_time:.1f} s wall / {ref_cpu:.1f} s CPU for {len(subset)} models (seed {seeds[0]}) = "
-          f"{per_model_ref * 1e3:.0f} ms/model; extrapolated per model to {n_models} models: {ref_extrapolated:.0f} s wall, "
-          f"{ref_cpu_extrapolated:.0f} s CPU, {ref_extrapolated / (n_scen * len(seeds)) * 1e3:.1f} ms/scenario")
-    print(f"speed-up batched vs reference loop: {ref_extrapolated / total_batched:.1f}x wall, "
-          f"{ref_cpu_extrapolated / batched_cpu:.1f}x CPU time")
+    print(f"reference: {ref_wall:.1f} s wall / {ref_cpu:.1f} s CPU for {n_ref} models ({len(slices[0])} per seed, measured "
+          f"between the seeds) = {ref_per_model * 1e3:.0f} ms/model; extrapolated per model to {n_models} models: "
+          f"{ref_total:.0f} s wall, {ref_cpu_total:.0f} s CPU, {ref_total / (n_scen * len(seeds)) * 1e3:.1f} ms/scenario")
+    print(f"speed-up batched vs reference loop: {ref_total / batched_wall:.1f}x wall, {ref_cpu_total / batched_cpu:.1f}x CPU time")
     print(f"paper PEM: {PAPER_S_PER_SCENE * 1e3:.0f} ms/scene (Apple M4 Pro); batched here: {per_scen * 1e3:.2f} ms/scenario "
-          f"({PAPER_S_PER_SCENE / per_scen:.0f}x less); reference loop here: "
-          f"{ref_extrapolated / (n_scen * len(seeds)) * 1e3:.1f} ms/scenario")
-    print(f"cross-check on the reference subset: max |p_batched - p_reference| = {np.abs(pa - pb).max():.2e}, "
-          f"argmax agreement {agree:.4f}")
+          f"({PAPER_S_PER_SCENE / per_scen:.0f}x less); reference loop here: {ref_total / (n_scen * len(seeds)) * 1e3:.1f} ms/scenario")
+    print(f"cross-check, reference vs batched on the same {n_ref} models and seeds: max |p difference| = {max_diff:.2e}, "
+          f"argmax agreement {np.mean(agree):.4f}")
     mix = [r.pa_mix for r in results]
     print(f"pa_mix over seeds: mean {np.mean(mix):.3f} (min {min(mix):.3f}, max {max(mix):.3f}) on this synthetic data")
     return 0
