@@ -4,11 +4,13 @@ the offline tau sweep makes no request and meets PEM and CSLM at its ends."""
 from __future__ import annotations
 
 import asyncio
+import doctest
 from pathlib import Path
 
 import pytest
 from eval_fixtures import fast_settings, fixture_dataset, scenarios_of, sent_request
 
+from apor.eval import apollo as apollo_module
 from apor.eval.apollo import PEMDecision, combine, pem_decisions, routed_objects, run_apollo, sweep
 from apor.eval.cslm import CSLM, run_cslm
 from apor.eval.metrics import aggregate, score_scenario
@@ -148,3 +150,8 @@ def test_sweep_needs_no_llm_and_meets_pem_and_cslm_at_its_ends(dataset, fault_se
             d = pem_decisions(frame, seed)[s.scenario_id]
             mid[s.scenario_id] = combine(s, d, cslm[s.scenario_id], 0.3)
         assert at.loc[0.3, "pa_mix"] == pytest.approx(overall(mid))
+
+
+def test_the_worked_examples_in_the_docstrings_hold():
+    result = doctest.testmod(apollo_module)
+    assert result.attempted >= 1 and result.failed == 0

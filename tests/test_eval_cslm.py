@@ -4,6 +4,7 @@ and once against the embedded Gemma 3 270M server (slow)."""
 from __future__ import annotations
 
 import asyncio
+import doctest
 import importlib.util
 import os
 from pathlib import Path
@@ -14,6 +15,7 @@ from fault_server import FaultConfig
 from scenario_fixtures import make_scenario
 
 from apor.config import LLMSettings
+from apor.eval import cslm as cslm_module
 from apor.eval.apollo import PEMDecision, run_apollo
 from apor.eval.cslm import (
     CSLM,
@@ -27,10 +29,11 @@ from apor.eval.cslm import (
     parse_placement,
     parse_rules,
     parse_summary,
+    read_json,
     run_cslm,
     standalone,
 )
-from apor.llm import LLMClient, ResponseCache, endpoint_for
+from apor.llm import AnswerError, LLMClient, ResponseCache, endpoint_for
 from apor.models import UNPLACED
 
 ENV = "cluttercore-1-kitchen"  # six arrangements in the fixture world: six targets share demonstrations
@@ -204,6 +207,17 @@ def test_parsers_refuse_wrong_structures_and_clip_sizes():
         parse_placement({"mug": "a.top", "cup": "a.top"}, ["mug"], surfaces)
     with pytest.raises(ValueError, match="not a surface"):
         parse_placement({"mug": "b.shelf"}, ["mug"], surfaces)
+    # Gemma under llama.cpp's grammar wrote a bare newline inside a rule string: accepted.
+    assert read_json('{ "rules": ["Mugs go up.\n", "Pens\tin drawers"] }') == {"rules": ["Mugs go up.\n", "Pens\tin drawers"]}
+    assert read_json('```json\n{"rules": []}\n```') == {"rules": []}
+    for bad in ("Sure! {'rules': []}", '{"rules": ["cut'):
+        with pytest.raises(AnswerError):
+            read_json(bad)
+
+
+def test_the_worked_examples_in_the_docstrings_hold():
+    result = doctest.testmod(cslm_module)
+    assert result.attempted >= 4 and result.failed == 0
 
 
 # ---------------------------------------------------------------- the real embedded model (slow)

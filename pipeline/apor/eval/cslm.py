@@ -52,6 +52,7 @@ from apor.checks.arrangement import answer_schema
 from apor.config import LLMSettings
 from apor.errors import AporError
 from apor.llm.client import ChatRequest, LLMClient
+from apor.llm.dialects import parse_json_answer
 from apor.llm.errors import AnswerError, TransportError
 from apor.llm.prompts import PromptLibrary
 from apor.models import UNPLACED, ObjectInstance, Placement, Scenario
@@ -207,6 +208,23 @@ def summary_schema(max_items: int, rule_chars: int) -> dict:
         "required": ["summary"],
         "additionalProperties": False,
     }
+
+
+def read_json(content: str) -> object:
+    """The answer as JSON. Raw control characters inside strings are accepted (llama.cpp's JSON
+    grammar lets a model write a bare newline in a string, which strict JSON refuses); anything
+    else that is not JSON raises AnswerError.
+
+    >>> read_json('{"rules": ["Mugs go up.\\n"]}')
+    {'rules': ['Mugs go up.\\n']}
+    """
+    try:
+        return parse_json_answer(content)
+    except json.JSONDecodeError as exc:
+        try:
+            return json.loads(content.strip(), strict=False)
+        except json.JSONDecodeError:
+            raise AnswerError(f"the answer is not valid JSON ({exc.msg} at char {exc.pos}): {content[:120]!r}") from exc
 
 
 def _string_list(value: object, what: str, max_items: int, max_chars: int) -> list[str]:
@@ -449,7 +467,7 @@ class CSLM:
             try:
                 if result.truncated:
                     raise ValueError("the answer was cut off (token limit); answer with a shorter JSON object")
-                value = read(result.parsed_json())
+                value = read(read_json(result.content))
                 break
             except (AnswerError, ValueError) as exc:
                 problems.append(f"attempt {attempt + 1}: {exc}")
@@ -597,6 +615,7 @@ __all__ = [
     "parse_placement",
     "parse_rules",
     "parse_summary",
+    "read_json",
     "rules_schema",
     "run_cslm",
     "standalone",
