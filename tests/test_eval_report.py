@@ -12,6 +12,7 @@ import typer
 from eval_fixtures import fast_settings, fixture_dataset
 from typer.testing import CliRunner
 
+from apor.eval import apollo, command
 from apor.eval.command import eval_command
 from apor.eval.pem import PEMConfig
 from apor.eval.report import (
@@ -160,6 +161,7 @@ def test_the_eval_command(dataset, fault_server, tmp_path, no_llm_env, monkeypat
 
 
 def test_parse_options_and_select_targets(dataset):
+    assert command.DEFAULT_TAU == apollo.DEFAULT_TAU == 0.05
     assert parse_seeds("42-46") == (42, 43, 44, 45, 46)
     assert parse_seeds("42, 44,44") == (42, 44)
     assert parse_models("apollo,PEM") == ("apollo", "pem")

@@ -14,18 +14,9 @@ from pathlib import Path
 
 import typer
 
-from apor.config import load_config
-from apor.eval.apollo import DEFAULT_TAU
-from apor.eval.report import (
-    EvalResult,
-    default_out_dir,
-    parse_models,
-    parse_seeds,
-    profile_names,
-    run_eval,
-    run_sweep,
-    table_iii,
-)
+# apor.eval.apollo.DEFAULT_TAU (the paper's APOR threshold), repeated here so that registering the
+# command imports nothing heavy: the evaluation modules (numpy, pandas, the LLM client) load on use.
+DEFAULT_TAU = 0.05
 
 
 def eval_command(
@@ -41,6 +32,9 @@ def eval_command(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the live progress bars."),
 ) -> None:
     """Evaluate PEM, CSLM and APOLLO: per-scenario metrics (Parquet), Tables III-V, runtime and charts."""
+    from apor.config import load_config
+    from apor.eval.report import default_out_dir, parse_models, parse_seeds, profile_names, run_eval, run_sweep, table_iii
+
     out_dir = out if out is not None else default_out_dir(dataset)
     if sweep:
         result = run_sweep(dataset, out_dir, variant=variant, tau=tau)
@@ -50,7 +44,7 @@ def eval_command(
     names, seed_list = parse_models(models), parse_seeds(seeds)
     needs_llm = "cslm" in names or "apollo" in names
     cfg = load_config(config) if needs_llm else None
-    outcome: EvalResult = run_eval(
+    outcome = run_eval(
         dataset,
         models=names,
         seeds=seed_list,

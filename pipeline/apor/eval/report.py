@@ -17,7 +17,9 @@ both files, so Table V keeps its pairs and every profile is represented early.
 Written to `out_dir`:
     metrics.parquet         one row per (model, seed, scenario): model, seed, scenario_id, split,
                             profile_id, mode, tercile, pa_mix, pa_place, pa_abs, n_actionable,
-                            n_routed (APOLLO; 0 otherwise), t_s (seconds attributed to the scenario).
+                            n_routed (APOLLO; 0 otherwise), t_s (seconds attributed to the scenario:
+                            PEM forward time (measured once, first seed), CSLM's amortised LLM
+                            time, APOLLO's t_PEM + LLM time of its routed call and summaries).
                             CSLM's rows repeat its one set of predictions under every seed.
     predictions/            pem-seed<k>.parquet (surface_id, margin, probs), cslm.parquet,
                             apollo-seed<k>.parquet (surface_id, routed): `apor score` reads them
@@ -308,6 +310,8 @@ async def _llm_runs(
                 "endpoint": client.endpoint.describe(),
                 "client": client.stats.as_dict(),
                 "steps": cslm.stats.as_dict(),  # CSLM and APOLLO together
+                "temperature": {"rules": 0.0, "merge": 0.0, "place": settings.temperature
+                                if cslm_settings.place_temperature is None else cslm_settings.place_temperature},
             }
             if cslm_run is not None:
                 info["cslm"] = cslm_run.stats
@@ -675,9 +679,16 @@ def render_markdown(result: EvalResult, names: Mapping[str, str], charts: Sequen
         "- CSLM runs once; its predictions are fixed across seeds, as in the paper. A CSLM placement that still fails "
         "after its re-prompts leaves its objects without a prediction: they count as wrong.",
         "- Tables III and IV use the clean scenarios; Table V pairs placed{k}_correct with placed{k}_err{e} (both files).",
-        "- Runtime: see the module docstring of apor.eval.report for how shared LLM steps are attributed.",
-        "",
+        "- Runtime: see the module docstring of apor.eval.report for how shared LLM steps are attributed. The "
+        "estimate t_PEM + rho_obj t_CSLM scales CSLM's time by the share of routed objects; the measured APOLLO time "
+        "charges what its routed scenarios need (the summaries of their histories and one placement call each), "
+        "which does not shrink with the number of objects routed, so it can be well above the estimate.",
     ]
+    if llm and "temperature" in llm:  # type: ignore[operator]
+        temps = llm["temperature"]  # type: ignore[index]
+        parts.append(f"- Sampling: rules and merge at temperature {temps['rules']:g}, placement at {temps['place']:g} "
+                     "(the paper used 0 for rule extraction and 1 for the summary and placement prompts).")
+    parts.append("")
     return "\n".join(parts)
 
 
