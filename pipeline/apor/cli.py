@@ -9,6 +9,7 @@ import typer
 
 from apor.config import RunConfig, load_config
 from apor.errors import AporError
+from apor.eval.command import eval_command
 from apor.inputs import input_schemas
 
 app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True)
@@ -148,6 +149,8 @@ def score(
 
     typer.echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
 
+
+app.command("eval")(eval_command)
 
 llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
 app.add_typer(llm_app, name="llm")

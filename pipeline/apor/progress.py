@@ -29,14 +29,17 @@ def progress_bar(description: str, total: int, stats: Callable[[], dict], enable
         refresh_per_second=4,
     )
     start = time.monotonic()
+    # Counters are the client's totals since it was made; show what happened under this bar.
+    baseline = stats()
     failures = 0
 
     def info() -> str:
         s = stats()
         elapsed = max(time.monotonic() - start, 1e-9)
+        since = {k: s.get(k, 0) - baseline.get(k, 0) for k in ("cache_hits", "retries", "completion_tokens")}
         return (
-            f"cache {s.get('cache_hits', 0)} · retries {s.get('retries', 0)} · failed {failures} · "
-            f"{s.get('completion_tokens', 0) / elapsed:.1f} tok/s"
+            f"cache {since['cache_hits']} · retries {since['retries']} · failed {failures} · "
+            f"{since['completion_tokens'] / elapsed:.1f} tok/s"
         )
 
     with progress:
