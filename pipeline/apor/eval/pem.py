@@ -37,16 +37,23 @@ scenes and shuffles use their own derived streams, so a model never depends on w
 models are trained alongside it.
 
 Two implementations of the same training:
-- `train_and_predict`: the many small models together. Problems are sorted by their number of
-  optimisation steps and cut into chunks; a chunk's models live in padded arrays (vocabulary,
-  surfaces and contexts padded, with masks) and take one vectorised Adam step each per
-  iteration, each on its own minibatch. The per-surface context c_s is never materialised:
-  E_o(x) . c_s and g are rebuilt from dot products and a per-scene weight vector over the
-  vocabulary, which turns the work into small batched matrix products.
-- `train_one` / `predict_one`: the straightforward reference for one model, the formulas above
-  written literally (dense c_s per surface), a plain loop over minibatches. Used as the
-  benchmark baseline and to cross-check the batched trainer.
+- `train_and_predict` (`train_and_predict_seeds`, `train_models`): the many small models
+  together. Problems are sorted by their number of optimisation steps and cut into chunks of
+  `chunk_size`; a chunk's models live in padded arrays (vocabulary, surfaces and contexts
+  padded; padded surfaces get probability 0, padded entries weight 0) and take one vectorised
+  Adam step each per iteration, each on its own minibatch. The per-surface context c_s is never
+  materialised: E_o(x) . c_s and g are rebuilt from dot products and a per-scene weight vector
+  over the vocabulary, which turns the work into small batched matrix products. Chunks run in
+  `workers` processes (multiprocessing "spawn": a script that calls this at import time needs
+  the usual `if __name__ == "__main__":` guard).
+- `train_one` / `predict_one` / `reference_predict`: the straightforward reference for one
+  model, the formulas above written literally (dense c_s per surface, numpy products within a
+  minibatch), a plain loop over minibatches. Used as the benchmark baseline and to cross-check
+  the batched trainer (same data, same seeds, same result up to float rounding).
 Both have hand-derived gradients, checked against central finite differences in the tests.
+
+Results of one model do not depend on the others of its chunk (nor on chunk_size or workers)
+beyond float rounding: padding only adds exact zeros.
 """
 
 from __future__ import annotations
