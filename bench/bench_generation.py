@@ -59,7 +59,7 @@ async def bare_loop(url: str, bodies: list[dict], concurrency: int) -> tuple[flo
     async def worker(client: httpx.AsyncClient) -> None:
         nonlocal tokens
         while queue:
-            body = queue.pop()
+            body = queue.pop(0)  # the pipeline's order: llama.cpp reuses the previous prompt's prefix
             response = await client.post(f"{url}/chat/completions", json=body)
             response.raise_for_status()
             tokens += response.json().get("usage", {}).get("completion_tokens", 0)
@@ -91,16 +91,28 @@ def utilisation(arrangements: int) -> None:
     server = EmbeddedServer.from_settings(LLMSettings())
     asyncio.run(server.start())
     try:
+        # Before each side, one unrelated request: it warms the server (weights paged in) and
+        # clears llama.cpp's prompt cache, so neither side starts with the other's prefix cached.
+        reset = wire_body("json_object", model=server.model, messages=[{"role": "user", "content": "Say ok."}],
+                          schema=None, temperature=0.0, top_p=1.0, max_tokens=8, seed=1)
+        asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
         config = fresh_config(
             "mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object", concurrency=1,
         )
         config = config.model_copy(update={"profiles": ["room"], "generation": config.generation.model_copy(
             update={"arrangements_per_env": arrangements, "max_repairs": 0, "max_restarts": 0})})
+        # One full-size arrangement of another seed first: the server's first large prompt is
+        # slower (buffers grow), and that is start-up, not what either side costs per request.
+        warm_up = fresh_config("mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object")
+        generate(warm_up.model_copy(update={"seed": config.seed + 1, "profiles": ["room"], "generation":
+                 config.generation.model_copy(update={"arrangements_per_env": 2})}), progress=False)
+        asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
         start = time.perf_counter()
         generated = generate(config, progress=False).result
         ours = time.perf_counter() - start
         ours_tokens = sum(a.provenance.completion_tokens for a in generated.arrangements)
         bodies = sent_bodies(config, "json_object")
+        asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
         bare, bare_tokens = asyncio.run(bare_loop(server.base_urls[0], bodies, 1))
     finally:
         server.stop()

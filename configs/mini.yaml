@@ -7,6 +7,8 @@ abstention_ratio: 0.4
 generation:
   arrangements_per_env: 3
   max_objects: 10
+  max_repairs: 1     # one re-prompt, not two: tiny CPU models rarely fix a soft miss anyway
+  max_restarts: 1
 llm:
   concurrency: 2
   max_tokens: 400

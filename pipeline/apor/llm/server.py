@@ -327,11 +327,12 @@ def _free_port(host: str) -> int:
 
 
 def default_threads() -> int:
-    """Decoding threads of the embedded server: APOR_LLM_THREADS, else half the usable CPUs.
+    """Decoding threads of the embedded server: APOR_LLM_THREADS, else every usable CPU.
 
-    Not all of them: llama.cpp's threads wait for each other at every step, so when another
-    process takes a core they stall. Measured on a 2-core machine under load: a 10-object
-    arrangement took 13-21 s with 1 thread and 12-113 s with 2.
+    Measured on a 2-core machine (bench/bench_generation.py utilisation, 10-object arrangements):
+    quiet, 2 threads took 12 s a request and 1 thread 17 s; with other jobs taking a core, 2
+    threads stalled (12-113 s) where 1 thread kept 13-21 s, because llama.cpp's threads wait for
+    each other at every step. So: all CPUs by default, APOR_LLM_THREADS=1 on a shared machine.
     """
     if value := os.environ.get("APOR_LLM_THREADS"):
         try:
@@ -339,10 +340,9 @@ def default_threads() -> int:
         except ValueError:
             raise EmbeddedServerError(f"APOR_LLM_THREADS must be a whole number, got {value!r}") from None
     try:
-        cpus = len(os.sched_getaffinity(0))
+        return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:
-        cpus = os.cpu_count() or 1
-    return max(1, cpus // 2)
+        return os.cpu_count() or 1
 
 
 class EmbeddedServer:
