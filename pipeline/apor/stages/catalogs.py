@@ -165,7 +165,7 @@ async def expand_catalog(
                 rejected.append(f"{raw!r}: {str(exc).splitlines()[0]}")
                 continue
             if obj.object_id in known:
-                rejected.append(f"{obj.name!r}: already in the catalog")
+                rejected.append(f"{obj.name!r}: already in the catalog or proposed twice")
                 continue
             known.add(obj.object_id)
             added.append(obj)
