@@ -109,6 +109,15 @@ class DatasetLayout:
     def failures(self) -> Path:
         return self.root / "failures.parquet"
 
+    @property
+    def logs_dir(self) -> Path:
+        """Run logs (wall-clock timing): not data, so neither in the manifest nor validated."""
+        return self.root / "logs"
+
+    @property
+    def generation_log(self) -> Path:
+        return self.logs_dir / "generation.parquet"
+
     def arrangements(self, variant: str) -> Path:
         self._check_variant(variant)
         return self.root / "arrangements" / f"{variant}.parquet"

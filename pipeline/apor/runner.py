@@ -46,8 +46,9 @@ def load_inputs(config: RunConfig) -> Inputs:
 def run_catalogs(config: RunConfig) -> dict[str, int]:
     inputs = load_inputs(config)
     tables = catalog_tables(inputs.catalog)
+    layout = DatasetLayout.from_config(config)
     for name, table in tables.items():
-        write_parquet(table, config.dataset_dir / "catalog" / f"{name}.parquet")
+        write_parquet(table, layout.catalog(name))
     return {name: table.num_rows for name, table in tables.items()}
 
 
@@ -69,10 +70,10 @@ def build_world(config: RunConfig) -> World:
 
 def run_environments(config: RunConfig) -> dict[str, int]:
     world = build_world(config)
-    out = config.dataset_dir
-    write_parquet(records_table(world.inputs.profiles, Profile), out / "profiles.parquet")
-    write_parquet(records_table(world.users, User), out / "users.parquet")
-    write_parquet(records_table(world.environments, Environment), out / "environments.parquet")
+    layout = DatasetLayout.from_config(config)
+    write_parquet(records_table(world.inputs.profiles, Profile), layout.profiles)
+    write_parquet(records_table(world.users, User), layout.users)
+    write_parquet(records_table(world.environments, Environment), layout.environments)
     return {"profiles": len(world.inputs.profiles), "users": len(world.users), "environments": len(world.environments)}
 
 
@@ -136,7 +137,7 @@ def run_generate(config: RunConfig, progress: bool = True) -> dict[str, int]:
     layout = DatasetLayout.from_config(config)
     write_parquet(records_table(generated.result.arrangements, Arrangement), layout.arrangements("raw"))
     write_parquet(records_table(generated.result.failures, GenerationFailure), layout.failures)
-    write_generation_log(generated.result, config.dataset_dir / "logs" / "generation.parquet")
+    write_generation_log(generated.result, layout.generation_log)
     return {"arrangements": len(generated.result.arrangements), "failures": len(generated.result.failures)}
 
 
@@ -159,7 +160,7 @@ def run_all(config: RunConfig, progress: bool = True) -> ExportResult:
         llm=generated.llm_info,
         complexity_doc=COMPLEXITY_DOC,
     )
-    write_generation_log(generated.result, config.dataset_dir / "logs" / "generation.parquet")
+    write_generation_log(generated.result, DatasetLayout.from_config(config).generation_log)
     return result
 
 
