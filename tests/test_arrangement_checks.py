@@ -80,3 +80,15 @@ def test_forbidden_enclosed_and_ratio():
     assert "drawers" in v.soft[0] and "33%" in v.soft[1]
     ok = check({"mug": "UNPLACED", "mug#2": "shelf_a.low", "pen": "UNPLACED"}, c)
     assert ok.ok
+
+
+def test_a_code_fenced_answer_is_read_like_the_probe_reads_it():
+    fenced = '```json\n{"mug": "shelf_a.low", "mug#2": "UNPLACED", "pen": "UNPLACED"}\n```'
+    assert check(fenced).ok
+
+
+def test_a_surface_outside_the_room_is_unknown():
+    room = {k: v for k, v in SURFACES.items() if k != "cabinet_a.drawer_1"}
+    v = check_answer(json.dumps({"mug": "cabinet_a.drawer_1", "mug#2": "UNPLACED", "pen": "UNPLACED"}), False,
+                     POOL, room, NONE, answer_schema(POOL, list(room)))
+    assert v.hard == ["unknown surfaces: mug -> 'cabinet_a.drawer_1'"]

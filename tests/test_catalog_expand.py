@@ -65,6 +65,9 @@ def test_expand_adds_valid_new_objects(tmp_path: Path, server: FaultServer, monk
     final = load_catalog(project / "catalogs")
     ids = [o.object_id for o in final.objects]
     assert len(ids) == len(set(ids))
+    rewritten = yaml.safe_load((project / "catalogs" / LLM_OBJECTS_FILE).read_text())["objects"]
+    assert rewritten[: len(written)] == written, "earlier entries must stay as they were"
+    assert len(rewritten) > len(written), "the second expansion added nothing"
     assert {o.object_id for o in new} <= set(ids)
 
 

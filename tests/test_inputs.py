@@ -47,10 +47,10 @@ def test_objects_counts_and_coverage(catalog):
     objects = catalog.objects
     assert len(objects) == 581
     assert Counter(o.source for o in objects) == {"ithor": 62, "curated": 519}
-    ithor_types = [line for line in (ROOT.parent / "shared/reference/ithor_pickupable_types.txt").read_text().splitlines()
-                   if line and not line.startswith("#")] if (ROOT.parent / "shared/reference").exists() else None
-    if ithor_types:
-        assert sorted(o.ithor_type for o in objects if o.source == "ithor") == sorted(ithor_types)
+    reference = Path(__file__).parent / "data/ithor_pickupable_types.txt"  # copy of the paper's reference list
+    ithor_types = [line for line in reference.read_text().splitlines() if line and not line.startswith("#")]
+    assert len(ithor_types) == 62
+    assert sorted(o.ithor_type for o in objects if o.source == "ithor") == sorted(ithor_types)
     for room in ROOMS:
         assert sum(room in o.rooms for o in objects) >= 80, room
     for profile in PAPER_PROFILES:

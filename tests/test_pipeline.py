@@ -153,3 +153,42 @@ def test_an_eleventh_profile_generates_only_its_own_data(tmp_path: Path):
             assert "minimalist" in table.column("profile_id").to_pylist()
             kept = table.filter(pc.not_equal(table["profile_id"], "minimalist"))
             assert kept.equals(old), name
+
+
+def test_a_refused_request_becomes_a_failure_record(tmp_path: Path):
+    """A request the server refuses every time (here: HTTP 400 for prompts naming one object)
+    is recorded in failures.parquet with its reasons; the rest of the run goes on."""
+    project = copy_project(tmp_path / "project")
+    with_fast_retries(project, dialect="json_schema", early_stop_failures=100)
+    config = load_config(project / "configs/mini.yaml")
+    from apor.runner import build_world
+    from apor.stages.environments import pool_for
+
+    env = build_world(config).environments[0]
+    marker = pool_for(f"{env.env_id}-a0", env.room, build_world(config).inputs.catalog.objects, config.seed,
+                      max_objects=config.generation.max_objects)[0].instance_id
+    with FaultServer(FaultConfig(reject_marker=f"- {marker}:")) as server:
+        run = apor_run(project, server)
+        assert run.returncode == 0, run.stderr[-3000:]
+    failures = pq.read_table(config.dataset_dir / "failures.parquet").to_pylist()
+    assert f"{env.env_id}-a0" in {f["arrangement_id"] for f in failures}
+    for f in failures:
+        assert all("request failed" in r for r in f["reasons"])
+        assert f["attempts"] == config.generation.max_restarts + 1  # one request per restart
+    arrangements = pq.read_table(config.dataset_dir / "arrangements/raw.parquet").num_rows
+    assert arrangements + len(failures) == 30 and arrangements > 0
+    assert validate_dataset(config.dataset_dir) == []
+
+
+def test_unreachable_server_stops_with_one_clear_line(tmp_path: Path, closed_port_url: str):
+    project = copy_project(tmp_path / "project")
+    with_fast_retries(project, early_stop_failures=2, max_attempts_per_request=2)
+    env = dict(os.environ, APOR_LLM_URL=closed_port_url, APOR_LLM_MODEL="some-model")
+    run = subprocess.run(
+        [sys.executable, "-m", "apor", "run", "--config", str(project / "configs/mini.yaml"), "--no-progress"],
+        env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert run.returncode == 2, run.stderr[-3000:]
+    assert "Traceback" not in run.stderr
+    assert closed_port_url.split("/v1")[0] in run.stderr
+    assert not load_config(project / "configs/mini.yaml").dataset_dir.exists()

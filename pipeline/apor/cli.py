@@ -47,10 +47,10 @@ def schemas(
     for rel, text in input_schemas().items():
         path = root / rel
         if check:
-            if not path.exists() or path.read_text() != text:
+            if not path.exists() or path.read_text(encoding="utf-8") != text:
                 stale.append(rel)
         else:
-            path.write_text(text)
+            path.write_text(text, encoding="utf-8")
             typer.echo(f"wrote {path}")
     if stale:
         raise AporError(f"stale JSON Schema(s): {', '.join(stale)}; run `apor schemas`")

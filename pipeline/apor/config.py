@@ -17,7 +17,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from apor.errors import InputError, format_validation_error
-from apor.models import ROOMS, Room
+from apor.models import ROOMS, Room, display_model
 
 
 class Settings(BaseModel):
@@ -82,6 +82,13 @@ class PathSettings(Settings):
     cache: Path = Path("datasets/.cache/responses.sqlite")
 
 
+# LLM settings that change how requests travel, never what is answered.
+TRANSPORT_SETTINGS = (
+    "base_urls", "concurrency", "request_timeout_s", "max_attempts_per_request",
+    "backoff_base_s", "backoff_max_s", "early_stop_failures",
+)
+
+
 class RunConfig(Settings):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="Dataset folder name under datasets/.")
     seed: int = 20260101
@@ -117,10 +124,13 @@ class RunConfig(Settings):
 
     def canonical_json(self) -> str:
         """What determines the data: the config without where things live (root, paths) and
-        without the endpoint (URLs, concurrency), so the hash is the same on every machine."""
+        without how the endpoint is reached (TRANSPORT_SETTINGS), so the hash is the same on
+        every machine and does not change with a timeout."""
         data = self.model_dump(mode="json", exclude={"root", "paths"})
-        data["llm"].pop("base_urls", None)
-        data["llm"].pop("concurrency", None)
+        for transport_only in TRANSPORT_SETTINGS:
+            data["llm"].pop(transport_only, None)
+        if data["llm"]["model"]:
+            data["llm"]["model"] = display_model(data["llm"]["model"])
         return json.dumps(data, sort_keys=True, separators=(",", ":"))
 
     def config_hash(self) -> str:
@@ -131,7 +141,7 @@ def load_config(path: Path) -> RunConfig:
     """Read and validate a preset; an error names the file and the field."""
     path = Path(path)
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(path, None, "config file not found") from None
     except yaml.YAMLError as exc:

@@ -49,7 +49,7 @@ class DatasetLayout:
         arrangements file other than raw.parquet, else the default."""
         root = Path(root)
         try:
-            variants = json.loads((root / "manifest.json").read_text())["variants"]
+            variants = json.loads((root / "manifest.json").read_text(encoding="utf-8"))["variants"]
             reduced = [v for v in variants if v != RAW]
             if len(reduced) == 1 and isinstance(reduced[0], str):
                 return cls(root, reduced[0])

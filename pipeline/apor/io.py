@@ -66,6 +66,21 @@ def records_table(records: Iterable[BaseModel], model: type[BaseModel]) -> pa.Ta
     return pa.Table.from_pylist(rows, schema=arrow_schema(model))
 
 
+def _process_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _process_umask()
+
+
+def usual_permissions(path: Path) -> None:
+    """What open()/mkdir() would have given (0644/0755 under the usual umask): mkstemp and
+    mkdtemp create owner-only files, and a rename keeps that, hiding a dataset from other users."""
+    os.chmod(path, (0o777 if Path(path).is_dir() else 0o666) & ~_UMASK)
+
+
 @contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside `path`; rename it into place only if the block succeeds."""
@@ -75,6 +90,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        usual_permissions(Path(tmp))
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -89,7 +105,7 @@ def write_parquet(table: pa.Table, path: Path) -> None:
 
 def write_text(text: str, path: Path) -> None:
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
 
 
 def write_json(data: object, path: Path) -> None:

@@ -13,6 +13,7 @@ Identifiers (DESIGN.md, "Identifiers and determinism"):
 from __future__ import annotations
 
 import re
+from pathlib import Path, PureWindowsPath
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, computed_field, field_validator, model_validator
@@ -35,6 +36,14 @@ PROFILE_ID = r"^[a-z0-9]+(?:_[a-z0-9]+)*$"
 def slugify(name: str) -> str:
     """`Coffee Mug` -> `coffee_mug`; the object_id of an object's unique name."""
     return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+
+
+def display_model(model: str) -> str:
+    """A model name fit for data files: llama-cpp-python names a model by its file path, which
+    would put a machine's absolute path into the dataset, so a path keeps its file name only."""
+    if model.startswith(("/", "~", "\\")) or re.match(r"^[A-Za-z]:[\\/]", model):
+        return PureWindowsPath(model).name if "\\" in model else Path(model).name
+    return model
 
 
 def canonical_object_id(instance_id: str) -> str:

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import jsonschema
 
+from apor.llm.dialects import parse_json_answer
+
 from apor.models import UNPLACED, ObjectInstance, ProfileConstraints, Surface
 
 RATIONALE = "rationale"
@@ -56,7 +58,7 @@ def check_answer(
     if truncated:
         return Verdict(hard=["the answer was cut off (token limit); answer with the JSON object only"])
     try:
-        data = json.loads(content)
+        data = parse_json_answer(content)  # the same leniency as the dialect probe (one code fence)
     except json.JSONDecodeError as exc:
         return Verdict(hard=[f"the answer is not valid JSON ({exc.msg} at position {exc.pos})"])
     if not isinstance(data, dict):

@@ -21,7 +21,6 @@ import asyncio
 import atexit
 import importlib.util
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -30,7 +29,7 @@ import tempfile
 import time
 import weakref
 from dataclasses import dataclass
-from pathlib import Path, PureWindowsPath
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 from urllib.parse import urlsplit, urlunsplit
 
@@ -61,14 +60,6 @@ def display_url(url: str) -> str:
     if "@" not in parts.netloc:
         return url
     return urlunsplit((parts.scheme, parts.netloc.rsplit("@", 1)[1], parts.path, parts.query, parts.fragment))
-
-
-def display_model(model: str) -> str:
-    """A model name fit for data files: llama-cpp-python names a model by its file path, which
-    would put a machine's absolute path into the dataset, so a path keeps its file name only."""
-    if model.startswith(("/", "~", "\\")) or re.match(r"^[A-Za-z]:[\\/]", model):
-        return PureWindowsPath(model).name if "\\" in model else Path(model).name
-    return model
 
 
 # ------------------------------------------------------------------------------- endpoints

@@ -11,7 +11,7 @@ from apor.errors import AporError
 from apor.inputs import Catalog
 from apor.llm.client import ChatRequest, LLMClient
 from apor.llm.prompts import PromptLibrary
-from apor.models import ROOMS, CatalogObject, Profile
+from apor.models import ROOMS, CatalogObject, Profile, display_model
 from apor.seeding import derive_seed
 
 
@@ -157,7 +157,7 @@ async def expand_catalog(
         except (AporError, KeyError, TypeError) as exc:
             rejected.append(f"round {round_ + 1}: unusable answer ({exc})")
             continue
-        provenance = f"model={result.model}; request={result.request_hash[:16]}"
+        provenance = f"model={display_model(result.model)}; request={result.request_hash[:16]}"
         for raw in proposals:
             try:
                 obj = _proposal(raw, profile, provenance)

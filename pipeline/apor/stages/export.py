@@ -38,12 +38,11 @@ from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 from pydantic import BaseModel
 
-from apor.llm.server import display_model
 
 from apor.dataset import RAW, SPLITS, DatasetLayout, read_arrangements, read_environments, read_table
 from apor.errors import AporError
-from apor.io import records_table, sha256_file, write_json, write_parquet, write_text
-from apor.models import UNPLACED, Arrangement, Environment, GenerationFailure, Profile, Scenario, User
+from apor.io import records_table, sha256_file, usual_permissions, write_json, write_parquet, write_text
+from apor.models import UNPLACED, Arrangement, Environment, GenerationFailure, Profile, Scenario, User, display_model
 from apor.stages.abstention import reduce_all
 from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODES, build_scenarios, canonical_order, cyclic_gc_paused
 
@@ -673,6 +672,7 @@ def export_dataset(
 
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.new-", dir=dest.parent))
+    usual_permissions(tmp)
     try:
         layout = DatasetLayout(tmp, config.reduced_variant)
         for name in sorted(catalog):
@@ -751,7 +751,7 @@ def refresh_metadata(layout: DatasetLayout, config) -> bool:
         return False  # a file of a later stage is unreadable: that stage must run again first
     previous: dict = {}
     try:
-        previous = json.loads(layout.manifest.read_text())
+        previous = json.loads(layout.manifest.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         pass
     llm = previous.get("llm")

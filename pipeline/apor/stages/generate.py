@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 
 from apor.checks.arrangement import answer_schema, check_answer
 from apor.config import RunConfig
+from apor.errors import AporError
 from apor.inputs import Catalog
 from apor.llm.client import ChatRequest, LLMClient
+from apor.llm.errors import TransportError
 from apor.llm.prompts import PromptLibrary
-from apor.llm.server import display_model
 from apor.models import (
     UNPLACED,
     Arrangement,
@@ -32,6 +33,7 @@ from apor.models import (
     Provenance,
     Surface,
     User,
+    display_model,
 )
 from apor.seeding import derive_seed
 from apor.stages.environments import pool_for
@@ -113,6 +115,7 @@ class ArrangementGenerator:
         arrangement_id = f"{env.env_id}-a{index}"
         pool = self.pool(arrangement_id, env.room)
         schema = answer_schema(pool, env.surface_ids, llm.rationale_max_chars if llm.rationale else None)
+        room_surfaces = {s: self.surfaces[s] for s in env.surface_ids}
         first_turn = [{"role": "user", "content": self.prompt(task, pool, history)}]
         reasons: list[str] = []
         flagged: tuple[dict[str, str], list[str], object] | None = None
@@ -132,14 +135,21 @@ class ArrangementGenerator:
                     max_tokens=llm.max_tokens,
                     purpose="arrangement",
                 )
-                result = await self.client.complete(request)
+                try:
+                    result = await self.client.complete(request)
+                except TransportError as exc:
+                    # This request got no answer within its retry budget (or was refused): the
+                    # arrangement tries a restart, then becomes a failure record; the run goes on.
+                    # EndpointDown (server gone, wrong model) is not caught: it stops the run.
+                    reasons.append(f"attempt {attempt}: request failed: {exc}")
+                    break
                 usage[0] += result.prompt_tokens
                 usage[1] += result.completion_tokens
                 latency += result.latency_s
                 cached += result.cached
                 total += 1
                 verdict = check_answer(
-                    result.content, result.truncated, pool, self.surfaces, task.profile.constraints, schema
+                    result.content, result.truncated, pool, room_surfaces, task.profile.constraints, schema
                 )
                 if verdict.ok:
                     return self._arrangement(task, index, pool, verdict.placements, result, attempt, [], usage), Timing(
@@ -208,6 +218,13 @@ class ArrangementGenerator:
         return outcomes
 
 
+def _first_leaf(group: BaseExceptionGroup) -> BaseException:
+    error: BaseException = group
+    while isinstance(error, BaseExceptionGroup):
+        error = error.exceptions[0]
+    return error
+
+
 def _by_surface(arrangement: Arrangement) -> list[tuple[str, list[str]]]:
     """A past arrangement as (surface, objects) lines, UNPLACED last, for the prompt."""
     groups: dict[str, list[str]] = {}
@@ -230,8 +247,16 @@ async def generate_arrangements(
             return await generator.environment(task, on_done)
 
     result = GenerationResult()
-    async with asyncio.TaskGroup() as group:
-        running = [group.create_task(one(t)) for t in tasks]
+    try:
+        async with asyncio.TaskGroup() as group:
+            running = [group.create_task(one(t)) for t in tasks]
+    except BaseExceptionGroup as group:
+        # The TaskGroup wraps the error that stopped it; surface an expected one (EndpointDown)
+        # as itself, so the CLI prints its message instead of a traceback.
+        expected = group.subgroup(lambda e: isinstance(e, AporError))
+        if expected is not None:
+            raise _first_leaf(expected) from None
+        raise
     for job in running:
         for outcome, timing in job.result():
             (result.arrangements if isinstance(outcome, Arrangement) else result.failures).append(outcome)
