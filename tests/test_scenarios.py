@@ -70,7 +70,8 @@ def check_against_definitions(arrangements: list[Arrangement], envs: list[Enviro
             if len(group) < 2:
                 assert modes_of(clean + errors, target.arrangement_id) == set()
                 continue
-            want = {"empty"} | ({"missing1"} if placed else set())
+            # a mode is feasible only if it leaves something actionable: `empty` needs an object
+            want = ({"empty"} if target.placements else set()) | ({"missing1"} if placed else set())
             for k, n_err in KE.items():
                 if len(placed) > k:
                     want.add(f"placed{k}_correct")
@@ -80,6 +81,7 @@ def check_against_definitions(arrangements: list[Arrangement], envs: list[Enviro
             expected_ids |= {f"{target.arrangement_id}-{m}" for m in want}
             for mode in want:
                 s = scenarios[f"{target.arrangement_id}-{mode}"]
+                assert len(s.actionable) >= 1  # something to predict, so the scenario can be scored
                 assert s.variant == variant
                 assert (s.env_id, s.user_id, s.profile_id, s.room) == (e.env_id, e.user_id, e.profile_id, e.room)
                 assert s.goal == target.placements
@@ -166,6 +168,7 @@ def test_scenarios_follow_the_definitions(world, seed):
     envs, arrangements = world
     clean, errors = build_scenarios(arrangements, envs, "raw", seed)
     check_against_definitions(arrangements, envs, clean, errors)
+    assert all(len(s.actionable) >= 1 for s in clean + errors)  # nothing unscorable is built
 
 
 @settings(max_examples=60, deadline=None)
@@ -178,7 +181,12 @@ def test_raw_and_reduced_share_their_choices_and_order_does_not_matter(world, se
     check_against_definitions(reduced_arrangements, envs, reduced.clean, reduced.errors, "reduced40")
     raw_by_id = {s.scenario_id: s for s in raw.clean + raw.errors}
     red_by_id = {s.scenario_id: s for s in reduced.clean + reduced.errors}
-    assert set(raw_by_id) == set(red_by_id)  # the placed objects decide feasibility
+    assert all(len(s.actionable) >= 1 for s in reduced.clean + reduced.errors)
+    # the placed objects decide feasibility, except that a target the reduction leaves without any
+    # object has nothing actionable, so no `empty` scenario
+    objectless = {a.arrangement_id for a in reduced_arrangements if not a.placements}
+    assert set(red_by_id) <= set(raw_by_id)
+    assert set(raw_by_id) - set(red_by_id) == {sid for sid in raw_by_id if sid.removesuffix("-empty") in objectless}
     for sid, s in red_by_id.items():
         assert s.partial == raw_by_id[sid].partial
         assert s.injected_errors == raw_by_id[sid].injected_errors
@@ -200,11 +208,28 @@ def test_no_placed_object_gives_only_empty():
     check_against_definitions(arrangements, [e], clean, errors)
 
 
-def test_empty_arrangement_gives_an_empty_scenario_with_nothing_actionable():
+def test_arrangement_without_objects_gives_no_scenario_as_nothing_is_actionable():
     e = env()
     arrangements = [arrangement(e, 0, []), with_placed(e, 1, 3)]
-    clean, _ = build_scenarios(arrangements, [e], "raw", SEED)
-    assert modes_of(clean, f"{e.env_id}-a0") == {"empty"}
+    clean, errors = build_scenarios(arrangements, [e], "raw", SEED)
+    assert modes_of(clean + errors, f"{e.env_id}-a0") == set()
+    assert modes_of(clean, f"{e.env_id}-a1") == {"empty", "missing1"}  # still the other's history
+    assert all(len(s.actionable) >= 1 for s in clean + errors)
+    check_against_definitions(arrangements, [e], clean, errors)
+
+
+def test_all_unplaced_target_reduced_to_nothing_with_abstention_ratio_0():
+    e = env()
+    raw = [with_placed(e, 0, 0, n_unplaced=3), with_placed(e, 1, 7)]
+    reduced = reduce_all(raw, 0, SEED)
+    assert reduced[0].placements == []
+    clean, errors = build_scenarios(reduced, [e], "reduced0", SEED)
+    assert modes_of(clean + errors, f"{e.env_id}-a0") == set()
+    assert modes_of(clean, f"{e.env_id}-a1") == {"empty", "missing1", "placed5_correct"}
+    assert all(len(s.actionable) >= 1 for s in clean + errors)
+    check_against_definitions(reduced, [e], clean, errors, "reduced0")
+    raw_clean, _ = build_scenarios(raw, [e], "raw", SEED)
+    assert modes_of(raw_clean, f"{e.env_id}-a0") == {"empty"}  # the raw target still has 3 objects
 
 
 @pytest.mark.parametrize("k", [5, 10, 15])

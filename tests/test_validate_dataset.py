@@ -13,7 +13,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from dataset_fixtures import write_dataset
+from dataset_fixtures import build_world, write_dataset
 
 from apor.checks.dataset import Violation, validate_dataset
 from apor.io import write_parquet
@@ -202,6 +202,36 @@ def test_missing_feasible_scenario(ds):
     violations = validate_dataset(ds)
     assert found(violations, RED_CLEAN, "feasible scenario is missing", dropped["scenario_id"])
     assert found(violations, RED_ERRORS, "paired scenario", dropped["scenario_id"].replace("placed10_correct", "placed10_err2"))
+
+
+def test_scenario_with_nothing_actionable(ds):
+    row = edit_row(ds, RED_CLEAN, lambda r: r["mode"] == "missing1", lambda r: r.update(actionable=[]))
+    assert found(validate_dataset(ds), RED_CLEAN, "no actionable object", row["scenario_id"])
+
+
+def test_target_without_objects_has_no_scenario(tmp_path):
+    """abstention_ratio 0 empties an all-UNPLACED arrangement in reduced0: no scenario is expected of
+    it (nothing would be actionable), and one with an empty actionable list is flagged."""
+    world = build_world()
+    target = next(a for a in world.arrangements if a.env_id == world.environments[0].env_id)
+    world.arrangements[world.arrangements.index(target)] = target.model_copy(
+        update={"placements": [p.model_copy(update={"surface_id": UNPLACED}) for p in target.placements]}
+    )
+    folder = write_dataset(tmp_path, world, abstention_ratio=0).path
+    assert validate_dataset(folder) == []
+    clean = next(folder.glob("scenarios/reduced*/clean.parquet")).relative_to(folder).as_posix()
+    raw_ids = {r["scenario_id"] for r in rows(folder, "scenarios/raw/clean.parquet")}
+    empty_id = f"{target.arrangement_id}-empty"
+    assert empty_id in raw_ids  # the raw target still has its objects
+    data = rows(folder, clean)
+    assert not [r for r in data if r["target_arrangement_id"] == target.arrangement_id]
+    template = next(r for r in data if r["mode"] == "empty" and r["env_id"] == target.env_id)
+    injected = {**template, "scenario_id": empty_id, "target_arrangement_id": target.arrangement_id,
+                "goal": [], "actionable": [], "history_ids": [], "history": []}
+    rewrite(folder, clean, data + [injected])
+    violations = validate_dataset(folder)
+    assert found(violations, clean, "no actionable object", empty_id)
+    assert not found(violations, clean, "feasible scenario is missing")
 
 
 def test_mode_shape_k_wrong(ds):

@@ -17,8 +17,9 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
   history = the other arrangements of the environment in that variant by index, partial objects on
   real surfaces and in the goal, actionable = the goal objects not in the partial scene (so every
   UNPLACED target is actionable), injected errors on a real wrong surface, shown in the partial
-  scene there and not actionable, the mode's shape (k, n_errors, partial size, feasibility), paired
-  error/correct scenarios share their k objects and actionable set, every feasible mode present,
+  scene there and not actionable, at least one actionable object (nothing to predict cannot be
+  scored), the mode's shape (k, n_errors, partial size, feasibility), paired error/correct
+  scenarios share their k objects and actionable set, every feasible mode present,
   and the raw/reduced versions of a scenario share their partial scene;
 - stats.json and README.md: equal to what the files give (recomputed, re-rendered), every column
   documented, the card's data_files point at existing files.
@@ -528,14 +529,17 @@ class _Validator:
                 continue
             env = self.envs.get(env_id)
             for a in group:
+                # a mode is feasible only if its actionable list (the objects not shown) is non-empty
+                n_objects = len(a.placements)
                 n_placed = sum(p.surface_id != UNPLACED for p in a.placements)
-                expected.add(f"{a.arrangement_id}-empty")
-                if n_placed >= 1:
+                if n_objects >= 1:
+                    expected.add(f"{a.arrangement_id}-empty")
+                if n_placed >= 1 and n_objects - (n_placed - 1) >= 1:
                     expected.add(f"{a.arrangement_id}-missing1")
                 for k in PLACED_KS:
-                    if n_placed > k:
+                    if n_placed > k and n_objects - k >= 1:
                         expected.add(f"{a.arrangement_id}-{correct_mode(k)}")
-                        if env is not None and len(env.surface_ids) >= 2:
+                        if env is not None and len(env.surface_ids) >= 2:  # _err follows its _correct twin
                             expected.add(f"{a.arrangement_id}-{error_mode(k)}")
         for sid in sorted(expected - set(scenarios)):
             mode = sid.rsplit("-", 1)[1]
@@ -544,7 +548,8 @@ class _Validator:
                 self.bad(lay.scenarios(variant, split), sid, "feasible scenario is missing")
         for sid in sorted(set(scenarios) - expected):
             path, s = scenarios[sid]
-            if s.target_arrangement_id in arrangements and s.mode in MODE_SHAPE:
+            if s.target_arrangement_id in arrangements and s.mode in MODE_SHAPE and s.actionable:
+                # (one with no actionable object is reported as such by check_scenario)
                 self.bad(path, sid, "scenario is not feasible (too few placed objects, or no history)")
 
     def check_scenario(
@@ -595,6 +600,8 @@ class _Validator:
                 bad(f"{p.instance_id} has object_id {p.object_id} in the partial scene, {goal.object_id} in the goal")
         expected_actionable = [(p.instance_id, p.object_id) for p in target.placements if p.instance_id not in in_scene]
         actionable = [(a.instance_id, a.object_id) for a in s.actionable]
+        if not actionable:
+            bad("no actionable object: nothing to predict, the scenario cannot be scored")
         if actionable != expected_actionable:
             bad("actionable is not the goal objects absent from the partial scene (in goal order)")
         for p in target.placements:

@@ -4,18 +4,24 @@ Per (user, environment), every arrangement is once the target A*_G and the other
 the same environment, ordered by index, are its history H. A scenario shows a partial scene (what
 lies on real surfaces) and asks for the actionable objects; the goal is always the whole target.
 
-Modes, each built only when feasible (n_placed = target objects not on UNPLACED):
+Modes, each built only when feasible (n_objects = target objects, n_placed = those not on UNPLACED):
 
     mode               partial scene (on real surfaces)              actionable                 feasible
-    empty              nothing                                        every object               always
+    empty              nothing                                        every object               n_objects >= 1
     missing1           every placed object but one                    that one + the unplaced    n_placed >= 1
     placed{k}_correct  k placed objects, on their true surfaces       every other object         n_placed > k
-    placed{k}_err{e}   the same k objects, e of them on a wrong       same as placed{k}_correct  n_placed > k and the
+    placed{k}_err{e}   the same k objects, e of them on a wrong       same as placed{k}_correct  placed{k}_correct is,
                        real surface (injected_errors)                                            env has >= 2 surfaces
 
-with k in (5, 10, 15) and (k, e) in ((5, 1), (10, 2), (15, 3)). Objects whose target is UNPLACED
-are never in the partial scene and always actionable. Corrupted objects are context only: not
-actionable and not scored, but still in the goal (the goal is the target arrangement).
+with k in (5, 10, 15) and (k, e) in ((5, 1), (10, 2), (15, 3)). The rule behind every row: a
+mode is feasible only if its actionable list is non-empty (a scenario with nothing to predict
+cannot be scored: eval.metrics raises ScoringError, eval.pem PEMError); with the other rules that
+only ever drops `empty`, for a target with no object at all (an all-UNPLACED arrangement whose
+unplaced objects the reduced variant drops, e.g. with abstention_ratio 0), so raw and reduced
+have the same scenarios but such empties. An _err scenario follows its _correct twin. Objects
+whose target is UNPLACED are never in the partial scene and always actionable. Corrupted objects
+are context only: not actionable and not scored, but still in the goal (the goal is the target
+arrangement).
 
 Every random choice draws from derive_rng(master_seed, target_arrangement_id, purpose) over the
 target's placed objects in instance-id order. The raw and reduced variants of an arrangement have
@@ -207,22 +213,33 @@ def _target_scenarios(
             **common,
         )
 
-    clean = [scenario("empty", [])]
+    clean: list[Scenario] = []
+    errors: list[Scenario] = []
+
+    def add(into: list[Scenario], s: Scenario) -> bool:
+        """Keep `s` only when it has something to predict (so something to score)."""
+        if not s.actionable:
+            return False
+        into.append(s)
+        return True
+
+    add(clean, scenario("empty", []))
     missing = missing_choice(master_seed, target)
     if missing is not None:
-        clean.append(scenario("missing1", [p for p in placed if p.instance_id != missing]))
-    errors = []
+        add(clean, scenario("missing1", [p for p in placed if p.instance_id != missing]))
     for k in PLACED_KS:
         kept = kept_choice(master_seed, target, k)
         if kept is None:
             continue
         keep = set(kept)
         partial = [p for p in placed if p.instance_id in keep]
-        clean.append(scenario(correct_mode(k), partial))
+        if not add(clean, scenario(correct_mode(k), partial)):
+            continue  # the _err twin has the same actionable objects: not built either
         shown = error_choice(master_seed, target, k, kept, env.surface_ids)
         if shown is None:
             continue
-        errors.append(
+        add(
+            errors,
             scenario(
                 error_mode(k),
                 [p.model_copy(update={"surface_id": shown[p.instance_id]}) if p.instance_id in shown else p for p in partial],
@@ -236,7 +253,7 @@ def _target_scenarios(
                     for p in partial
                     if p.instance_id in shown
                 ],
-            )
+            ),
         )
     return clean, errors
 
