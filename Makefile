@@ -29,7 +29,10 @@ test-fast: install
 	$(BIN)/python -m pytest -m "not slow"
 
 bench: install
-	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	$(BIN)/python bench/bench_generation.py overhead
+	$(BIN)/python bench/bench_generation.py utilisation
+	$(BIN)/python bench/bench_scenarios.py
+	$(BIN)/python bench/bench_pem.py
 
 llm-serve: install
 	$(BIN)/apor llm serve

@@ -184,3 +184,11 @@ def test_cli_reports_bad_input_in_one_line(tmp_path):
 def test_committed_schemas_are_current():
     result = CliRunner().invoke(app, ["schemas", "--check", "--root", str(ROOT)])
     assert result.exit_code == 0, result.output
+
+
+def test_a_config_outside_configs_resolves_inputs_beside_itself(tmp_path):
+    project = copy_project(tmp_path)
+    own = project / "my-run.yaml"
+    own.write_text((project / "configs/mini.yaml").read_text())
+    assert load_config(own).root == project.resolve()
+    assert load_config(project / "configs/mini.yaml").root == project.resolve()

@@ -1,7 +1,8 @@
 """The run configuration: one validated YAML file describes a whole run (configs/*.yaml).
 
-Relative paths in a config are resolved against the project root, the parent of the folder
-holding the config file (configs/apor.yaml -> ./catalogs, ./profiles, ...).
+Relative paths in a config are resolved against the project root: the parent of a `configs/`
+folder holding the config (configs/apor.yaml -> ./catalogs, ./profiles, ...), otherwise the
+folder of the config file itself (./my-run.yaml -> ./catalogs).
 """
 
 from __future__ import annotations
@@ -152,5 +153,6 @@ def load_config(path: Path) -> RunConfig:
         config = RunConfig.model_validate(raw)
     except ValidationError as exc:
         raise InputError(path, *format_validation_error(exc)) from None
-    root = path.resolve().parent.parent
+    folder = path.resolve().parent
+    root = folder.parent if folder.name == "configs" else folder
     return config.model_copy(update={"root": root, "llm": config.llm.with_environment()})

@@ -671,6 +671,7 @@ def export_dataset(
     by_variant = {RAW: raw, config.reduced_variant: reduced}
 
     dest.parent.mkdir(parents=True, exist_ok=True)
+    recover_interrupted_swap(dest)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.new-", dir=dest.parent))
     usual_permissions(tmp)
     try:
@@ -711,6 +712,17 @@ def export_dataset(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return ExportResult(path=dest, rows=rows, stats=stats)
+
+
+def recover_interrupted_swap(dest: Path) -> None:
+    """Clean up after a run killed during an export: a half-built `.<name>.new-*` folder is
+    deleted; if the kill fell between the two renames of the swap (the dataset folder is gone,
+    its previous version is in `.<name>.old-*`), the previous version is put back first."""
+    olds = sorted(dest.parent.glob(f".{dest.name}.old-*"))
+    if olds and not dest.exists():
+        os.rename(olds.pop(), dest)
+    for stale in [*olds, *dest.parent.glob(f".{dest.name}.new-*")]:
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def _swap_into_place(new: Path, dest: Path) -> None:
