@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 from eval_fixtures import demonstration_contents, fast_settings, fixture_dataset, scenarios_of, sent_request
-from fault_server import FaultConfig
 from scenario_fixtures import make_scenario
 
 from apor.config import LLMSettings

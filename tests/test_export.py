@@ -19,7 +19,8 @@ from apor.checks.dataset import validate_dataset
 from apor.dataset import DatasetLayout
 from apor.errors import AporError
 from apor.models import GenerationFailure
-from apor.stages.export import llm_record, run_reduce, run_scenarios
+from apor.runner import run_reduce, run_scenarios
+from apor.stages.export import llm_record
 
 EXPECTED_FILES = {
     "README.md", "manifest.json", "stats.json",

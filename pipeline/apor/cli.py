@@ -89,7 +89,7 @@ def generate(config: Path = ConfigOption, progress: bool = ProgressOption) -> No
 @app.command()
 def reduce(config: Path = ConfigOption) -> None:
     """Stage 4: the controlled-abstention variant (arrangements/reduced40.parquet)."""
-    from apor.stages.export import run_reduce
+    from apor.runner import run_reduce
 
     cfg = _config(config)
     _report(run_reduce(cfg), cfg.dataset_dir)
@@ -98,7 +98,7 @@ def reduce(config: Path = ConfigOption) -> None:
 @app.command()
 def scenarios(config: Path = ConfigOption) -> None:
     """Stage 5: scenarios of both variants (scenarios/<variant>/{clean,errors}.parquet)."""
-    from apor.stages.export import run_scenarios
+    from apor.runner import run_scenarios
 
     cfg = _config(config)
     _report(run_scenarios(cfg), cfg.dataset_dir)

@@ -14,19 +14,21 @@ import pyarrow as pa
 import yaml
 
 from apor.config import LLMSettings, RunConfig
-from apor.dataset import DatasetLayout
-from apor.errors import InputError
+from apor.dataset import RAW, DatasetLayout, read_arrangements, read_environments
+from apor.errors import AporError, InputError
 from apor.inputs import LLM_OBJECTS_FILE, Catalog, load_catalog, load_model, load_profiles
 from apor.io import records_table, write_parquet, write_text
 from apor.llm.cache import ResponseCache
 from apor.llm.client import LLMClient
 from apor.llm.server import endpoint_for
 from apor.llm.prompts import PromptLibrary
-from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, User
+from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, Scenario, User
 from apor.progress import progress_bar
 from apor.stages.catalogs import Expansion, catalog_tables, expand_catalog
 from apor.stages.environments import COMPLEXITY_DOC, build_environments, build_users
-from apor.stages.export import ExportResult, export_dataset
+from apor.stages.abstention import reduce_all
+from apor.stages.export import ExportResult, chunked_table, export_dataset, refresh_metadata
+from apor.stages.scenarios import build_scenarios, canonical_order
 from apor.stages.generate import ArrangementGenerator, EnvironmentTask, GenerationResult, generate_arrangements
 
 
@@ -139,6 +141,47 @@ def run_generate(config: RunConfig, progress: bool = True) -> dict[str, int]:
     write_parquet(records_table(generated.result.failures, GenerationFailure), layout.failures)
     write_generation_log(generated.result, layout.generation_log)
     return {"arrangements": len(generated.result.arrangements), "failures": len(generated.result.failures)}
+
+
+# ---------------------------------------------------------------- stages 4-5 on an existing dataset folder
+
+
+def _require(path: Path, hint: str) -> None:
+    if not path.exists():
+        raise AporError(f"{path} not found; {hint}")
+
+
+def run_reduce(config: RunConfig) -> dict[str, int]:
+    """`apor reduce`: arrangements/raw.parquet -> arrangements/<reduced>.parquet."""
+    layout = DatasetLayout.from_config(config)
+    _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
+    raw = canonical_order(read_arrangements(layout, RAW))
+    reduced = reduce_all(raw, config.abstention_ratio, config.seed)
+    write_parquet(records_table(reduced, Arrangement), layout.arrangements(config.reduced_variant))
+    refresh_metadata(layout, config)
+    return {
+        "arrangements": len(reduced),
+        "unplaced_raw": sum(a.n_unplaced for a in raw),
+        "unplaced_kept": sum(a.n_unplaced for a in reduced),
+    }
+
+
+def run_scenarios(config: RunConfig) -> dict[str, int]:
+    """`apor scenarios`: environments + arrangements of both variants -> scenarios/<variant>/{clean,errors}."""
+    layout = DatasetLayout.from_config(config)
+    _require(layout.environments, "build the environments first (`apor environments`)")
+    _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
+    _require(layout.arrangements(config.reduced_variant), "run `apor reduce` first")
+    envs = read_environments(layout)
+    counts: dict[str, int] = {}
+    for variant in layout.variants:
+        splits = build_scenarios(read_arrangements(layout, variant), envs, variant, config.seed)
+        write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
+        write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
+        counts[f"{variant}_clean"] = len(splits.clean)
+        counts[f"{variant}_errors"] = len(splits.errors)
+    refresh_metadata(layout, config)
+    return counts
 
 
 # ---------------------------------------------------------------- everything: `apor run`

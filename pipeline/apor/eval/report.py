@@ -73,13 +73,14 @@ from apor.eval.apollo import (
 )
 from apor.eval.cslm import CSLM, CSLMRun, CSLMSettings, PROMPTS_DIR, run_cslm
 from apor.eval.metrics import MODE_PAIRS, METRICS, TERCILES, ScenarioScore, score_scenario
-from apor.eval.score import PAPER_PROFILES, ScoreReport, build_report, load_scenarios
+from apor.eval.score import ScoreReport, build_report, load_scenarios
 from apor.io import write_json, write_parquet, write_text
 from apor.llm.cache import ResponseCache
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.llm.server import endpoint_for
 from apor.models import Scenario
+from apor.paper import PROFILE_NAMES
 from apor.progress import progress_bar
 
 MODELS: tuple[str, ...] = ("pem", "cslm", "apollo")
@@ -524,7 +525,7 @@ def _ordered(reports: Mapping[str, object]) -> list[str]:
 
 def _profiles(reports: Mapping[str, Mapping[int, ScoreReport]]) -> list[str]:
     present = {p for by_seed in reports.values() for r in by_seed.values() for p in r.by_profile}
-    return [p for p in PAPER_PROFILES if p in present] + sorted(present - set(PAPER_PROFILES))
+    return [p for p in PROFILE_NAMES if p in present] + sorted(present - set(PROFILE_NAMES))
 
 
 def _triplet_cells(by_seed: Mapping[int, ScoreReport], get: Callable[[ScoreReport], object]) -> str:
@@ -537,7 +538,7 @@ def _triplet_cells(by_seed: Mapping[int, ScoreReport], get: Callable[[ScoreRepor
 def table_iii(reports: Mapping[str, Mapping[int, ScoreReport]], names: Mapping[str, str]) -> str:
     """Per profile pa_mix, then the average triplet (profile-balanced), clean scenarios."""
     profiles = _profiles(reports)
-    shown = {**PAPER_PROFILES, **names}
+    shown = {**PROFILE_NAMES, **names}
     lines = _header(["Model", *(shown.get(p, p) for p in profiles), "Average (mix \\| place \\| abs)"])
     for m in _ordered(reports):
         by_seed = reports[m]
@@ -721,7 +722,7 @@ def profile_chart(reports: Mapping[str, Mapping[int, ScoreReport]], names: Mappi
         means = [v[0] if v[0] is not None else 0.0 for v in stats]
         errs = [v[1] or 0.0 for v in stats]
         ax.bar(x + (j - (len(models) - 1) / 2) * width, means, width, yerr=errs, capsize=3, label=LABELS[m])
-    shown = {**PAPER_PROFILES, **names}
+    shown = {**PROFILE_NAMES, **names}
     ax.set_xticks(x, [shown.get(p, p) for p in profiles], rotation=30, ha="right")
     ax.set_ylabel("pa_mix (clean scenarios)")
     ax.set_ylim(0, 1)

@@ -30,6 +30,7 @@ from pathlib import Path
 import pandas as pd
 import pyarrow.parquet as pq
 
+from apor.dataset import SPLITS
 from apor.errors import AporError, InputError
 from apor.eval.metrics import (
     MODE_PAIRS,
@@ -43,24 +44,11 @@ from apor.eval.metrics import (
 )
 from apor.io import write_text
 from apor.models import Scenario
+from apor.paper import PROFILE_NAMES
 
-SPLITS: tuple[str, ...] = ("clean", "errors")
 PREDICTION_COLUMNS: tuple[str, ...] = ("scenario_id", "instance_id", "surface_id")
 MAX_EXAMPLES = 5
 
-# Paper Table III's column order and names; other profiles follow, by id.
-PAPER_PROFILES: dict[str, str] = {
-    "room": "Room",
-    "frequency": "Frequency",
-    "exclusionist": "Exclusionist",
-    "cluttercore": "Cluttercore",
-    "taxonomic": "Taxonomic",
-    "efficient": "Efficient",
-    "thematic": "Thematic",
-    "ladybug": "Ladybug",
-    "lowreach": "LowReach",
-    "highreach": "HighReach",
-}
 
 
 @dataclass(frozen=True)
@@ -317,13 +305,13 @@ def _header(cells: Sequence[str], left: int = 1) -> list[str]:
 
 
 def _profile_order(profiles: set[str]) -> list[str]:
-    return [p for p in PAPER_PROFILES if p in profiles] + sorted(profiles - set(PAPER_PROFILES))
+    return [p for p in PROFILE_NAMES if p in profiles] + sorted(profiles - set(PROFILE_NAMES))
 
 
 def table_by_profile(reports: Mapping[str, ScoreReport]) -> str:
     """Paper Table III: one row per model, pa_mix per profile, then the average triplet."""
     profiles = _profile_order({p for r in reports.values() for p in r.by_profile})
-    names = {**PAPER_PROFILES, **{k: v for r in reports.values() for k, v in r.profile_names.items()}}
+    names = {**PROFILE_NAMES, **{k: v for r in reports.values() for k, v in r.profile_names.items()}}
     lines = _header(["Model", *(names.get(p, p) for p in profiles), "Average (mix \\| place \\| abs)"])
     for label, r in reports.items():
         cells = [_fmt(r.by_profile[p].pa_mix) if p in r.by_profile else "–" for p in profiles]
@@ -332,7 +320,7 @@ def table_by_profile(reports: Mapping[str, ScoreReport]) -> str:
 
 
 def profile_detail(report: ScoreReport) -> str:
-    names = {**PAPER_PROFILES, **report.profile_names}
+    names = {**PROFILE_NAMES, **report.profile_names}
     lines = _header(["Profile", "scenarios", "pa_mix", "pa_place", "pa_abs"])
     for p in _profile_order(set(report.by_profile)):
         t = report.by_profile[p]

@@ -39,10 +39,11 @@ from jinja2 import PackageLoader, StrictUndefined
 from pydantic import BaseModel
 
 
-from apor.dataset import RAW, SPLITS, DatasetLayout, read_arrangements, read_environments, read_table
+from apor.dataset import RAW, SPLITS, DatasetLayout, read_table
 from apor.errors import AporError
 from apor.io import records_table, sha256_file, usual_permissions, write_json, write_parquet, write_text
 from apor.models import UNPLACED, Arrangement, Environment, GenerationFailure, Profile, Scenario, User, display_model
+from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
 from apor.stages.abstention import reduce_all
 from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODES, build_scenarios, canonical_order, cyclic_gc_paused
 
@@ -52,40 +53,6 @@ DEFAULT_LICENSE = "mit"
 #: Top-level entries of an existing dataset folder that a re-export carries over (not data files).
 DEFAULT_PRESERVE: tuple[str, ...] = ("logs",)
 VERSIONED_PACKAGES: tuple[str, ...] = ("apor", "pyarrow", "pandas", "pydantic", "numpy")
-
-# ------------------------------------------------------------------ the paper's Table I
-
-PAPER_GLOBAL: dict[str, str] = {
-    "profiles": "10",
-    "room_types": "5",
-    "users_per_profile": "3",
-    "users": "30",
-    "furniture_catalog": "60",
-    "furniture_per_env": "3–6",
-    "environments": "150",
-    "arrangements_per_env": "6",
-    "arrangements": "900",
-    "complexity": "[0, 1]",
-    "object_vocabulary": "581",
-    "objects_per_arrangement": "up to 20",
-    "scenarios_clean": "3792",
-    "scenarios_errors": "1992",
-    "scenarios_total": "5784",
-    "gt_unplaced_ratio": "0.17",
-}
-#: profile id -> (name, #clean scenarios, unp_ratio) in the paper's Table I
-PAPER_PROFILES: dict[str, tuple[str, int, float]] = {
-    "room": ("Room", 345, 0.41),
-    "frequency": ("Frequency", 418, 0.19),
-    "exclusionist": ("Exclusionist", 228, 0.72),
-    "cluttercore": ("Cluttercore", 450, 0.03),
-    "taxonomic": ("Taxonomic", 356, 0.35),
-    "thematic": ("Thematic", 391, 0.27),
-    "ladybug": ("Ladybug", 420, 0.21),
-    "lowreach": ("LowReach", 400, 0.25),
-    "highreach": ("HighReach", 399, 0.25),
-    "efficient": ("Efficient", 385, 0.30),
-}
 
 # ------------------------------------------------------------------ column documentation
 
@@ -742,12 +709,7 @@ def _swap_into_place(new: Path, dest: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-# ------------------------------------------------------------------ standalone stages
-
-
-def _require(path: Path, hint: str) -> None:
-    if not path.exists():
-        raise AporError(f"{path} not found; {hint}")
+# ------------------------------------------------------------------ after a standalone stage
 
 
 def refresh_metadata(layout: DatasetLayout, config) -> bool:
@@ -786,36 +748,3 @@ def refresh_metadata(layout: DatasetLayout, config) -> bool:
         complexity_doc=complexity_doc,
     )
     return True
-
-
-def run_reduce(config) -> dict[str, int]:
-    """`apor reduce`: arrangements/raw.parquet -> arrangements/<reduced>.parquet."""
-    layout = DatasetLayout.from_config(config)
-    _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
-    raw = canonical_order(read_arrangements(layout, RAW))
-    reduced = reduce_all(raw, config.abstention_ratio, config.seed)
-    write_parquet(records_table(reduced, Arrangement), layout.arrangements(config.reduced_variant))
-    refresh_metadata(layout, config)
-    return {
-        "arrangements": len(reduced),
-        "unplaced_raw": sum(a.n_unplaced for a in raw),
-        "unplaced_kept": sum(a.n_unplaced for a in reduced),
-    }
-
-
-def run_scenarios(config) -> dict[str, int]:
-    """`apor scenarios`: environments + arrangements of both variants -> scenarios/<variant>/{clean,errors}."""
-    layout = DatasetLayout.from_config(config)
-    _require(layout.environments, "build the environments first (`apor environments`)")
-    _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
-    _require(layout.arrangements(config.reduced_variant), "run `apor reduce` first")
-    envs = read_environments(layout)
-    counts: dict[str, int] = {}
-    for variant in layout.variants:
-        splits = build_scenarios(read_arrangements(layout, variant), envs, variant, config.seed)
-        write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
-        write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
-        counts[f"{variant}_clean"] = len(splits.clean)
-        counts[f"{variant}_errors"] = len(splits.errors)
-    refresh_metadata(layout, config)
-    return counts
