@@ -140,13 +140,15 @@ def validate(dataset: Path = typer.Argument(..., help="A dataset folder (dataset
 def score(
     predictions: Path = typer.Argument(..., help="Parquet or CSV with scenario_id, instance_id, surface_id."),
     dataset: Path = typer.Option(..., "--dataset", "-d", help="A dataset folder."),
-    variant: str = typer.Option("reduced40", help="Scenario variant."),
+    variant: str | None = typer.Option(None, help="Scenario variant (default: the dataset's reduced one)."),
     json_path: Path | None = typer.Option(None, "--json", help="Also write the summary as JSON here."),
     allow_missing: bool = typer.Option(False, "--allow-missing", help="Count missing actionable objects as wrong."),
 ) -> None:
     """Score anyone's predictions with the reference metrics (pa_mix, pa_place, pa_abs)."""
+    from apor.dataset import DatasetLayout
     from apor.eval.score import run_score_command
 
+    variant = variant or DatasetLayout.discover(dataset).reduced_variant
     typer.echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
 
 

@@ -27,7 +27,7 @@ def eval_command(
     tau: float = typer.Option(DEFAULT_TAU, "--tau", min=0.0, help="APOLLO routes objects whose PEM margin is below tau."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default: <dataset>.eval beside the dataset)."),
     config: Path = typer.Option(Path("configs/apor.yaml"), "--config", "-c", help="Run preset: LLM settings, cache, prompts."),
-    variant: str = typer.Option("reduced40", "--variant", help="Scenario variant."),
+    variant: str | None = typer.Option(None, "--variant", help="Scenario variant (default: the dataset's reduced one)."),
     sweep: bool = typer.Option(False, "--sweep", help="Only the offline tau sweep from --out's PEM and CSLM predictions (no LLM call)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the live progress bars."),
 ) -> None:
@@ -35,6 +35,9 @@ def eval_command(
     from apor.config import load_config
     from apor.eval.report import default_out_dir, parse_models, parse_seeds, profile_names, run_eval, run_sweep, table_iii
 
+    from apor.dataset import DatasetLayout
+
+    variant = variant or DatasetLayout.discover(dataset).reduced_variant
     out_dir = out if out is not None else default_out_dir(dataset)
     if sweep:
         result = run_sweep(dataset, out_dir, variant=variant, tau=tau)

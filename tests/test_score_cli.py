@@ -1,0 +1,48 @@
+"""`apor score` as a user runs it: a perfect predictions file scores 1, a bad one is refused."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+
+from dataset_fixtures import write_dataset
+
+
+def _goal_predictions(dataset) -> pd.DataFrame:
+    rows = []
+    for split in ("clean", "errors"):
+        frame = pd.read_parquet(dataset / f"scenarios/reduced40/{split}.parquet")
+        for scenario in frame.itertuples():
+            goal = {g["instance_id"]: g["surface_id"] for g in scenario.goal}
+            rows += [(scenario.scenario_id, a["instance_id"], goal[a["instance_id"]]) for a in scenario.actionable]
+    return pd.DataFrame(rows, columns=["scenario_id", "instance_id", "surface_id"])
+
+
+def _score(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "apor", "score", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_perfect_predictions_score_one(tmp_path):
+    dataset = write_dataset(tmp_path).path
+    predictions = tmp_path / "perfect.csv"
+    _goal_predictions(dataset).to_csv(predictions, index=False)
+    run = _score(str(predictions), "--dataset", str(dataset), "--json", str(tmp_path / "summary.json"))
+    assert run.returncode == 0, run.stderr
+    assert "Table III" in run.stdout or "pa_mix" in run.stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["overall"]["pa_mix"] == 1.0
+
+
+def test_a_surface_outside_the_scenario_is_refused(tmp_path):
+    dataset = write_dataset(tmp_path).path
+    frame = _goal_predictions(dataset)
+    frame.loc[0, "surface_id"] = "no_such_furniture.top"
+    predictions = tmp_path / "bad.parquet"
+    frame.to_parquet(predictions)
+    run = _score(str(predictions), "--dataset", str(dataset))
+    assert run.returncode == 2
+    assert "bad.parquet" in run.stderr and "no_such_furniture.top" in run.stderr
+    assert "Traceback" not in run.stderr
