@@ -20,7 +20,7 @@ from apor.dataset import DatasetLayout
 from apor.errors import AporError
 from apor.models import GenerationFailure
 from apor.runner import run_reduce, run_scenarios
-from apor.stages.export import llm_record
+from apor.stages.card import llm_record
 
 EXPECTED_FILES = {
     "README.md", "manifest.json", "stats.json",

@@ -55,6 +55,13 @@ from apor.models import (
     canonical_object_id,
 )
 from apor.stages.abstention import round_half_up
+from apor.stages.card import (
+    compute_stats,
+    llm_record,
+    parquet_columns,
+    render_card,
+    undocumented_columns,
+)
 from apor.stages.scenarios import (
     CLEAN_MODES,
     ERROR_MODES,
@@ -654,7 +661,6 @@ class _Validator:
     # -------------------------------------------------------------- stats and card
 
     def check_stats_and_card(self) -> None:
-        from apor.stages.export import compute_stats, llm_record, render_card, undocumented_columns, parquet_columns
 
         lay = self.layout
         if not all(p.exists() for p in lay.data_files()):

@@ -1,0 +1,474 @@
+"""The dataset card, stats.json and the column documentation, derived from a dataset folder's
+files alone: the exporter writes them with these functions, and the validator recomputes them
+with the same functions to check that what is on disk agrees (no import cycle between the two).
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from collections.abc import Mapping, Sequence
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+from jinja2 import Environment as JinjaEnvironment
+from jinja2 import PackageLoader, StrictUndefined
+
+from apor.dataset import RAW, SPLITS, DatasetLayout, read_table
+from apor.models import UNPLACED, display_model
+from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
+from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODES
+
+#: Version of the file contract (column names and meanings). Bump it with any schema change.
+SCHEMA_VERSION = "1.0"
+
+# ------------------------------------------------------------------ column documentation
+
+COLUMN_DOCS: dict[str, dict[str, str]] = {
+    "catalog/objects": {
+        "object_id": "Snake_case slug of the object's unique name (coffee_mug); the canonical object id.",
+        "name": "Unique human-readable name.",
+        "category": "Taxonomic category (kitchenware, produce, stationery, ...).",
+        "color": "Main color.",
+        "rooms": "Room hints: room types where the object is commonly found.",
+        "profiles": "Profiles the object was added to serve (curated objects).",
+        "source": "ithor (an AI2-THOR pickupable type), curated, or llm (added by `apor catalog expand`).",
+        "ithor_type": "AI2-THOR object type for source ithor, else null.",
+        "provenance": "How an llm-sourced object was obtained (model, prompt hash), else null.",
+    },
+    "catalog/furniture": {
+        "furniture_id": "`<type>_<variant>` (bookshelf_b).",
+        "type": "Furniture type (bookshelf).",
+        "variant": "Variant letter of the type (a, b or c).",
+        "description": "Neutral description, without functional bias.",
+        "surface_ids": "The piece's surfaces, `<furniture_id>.<surface>`.",
+        "rooms": "Room types whose rules allow this furniture type.",
+    },
+    "catalog/surfaces": {
+        "surface_id": "`<furniture_id>.<surface>` (bookshelf_b.shelf_3).",
+        "furniture_id": "The piece the surface belongs to.",
+        "name": "Neutral surface name, unique within the piece.",
+        "kind": "top, open_shelf, closed_shelf, drawer, door_shelf, rack, inside, hook, ledge, seat or floor.",
+        "level": "Height band: low (below knee), mid (waist to shoulder), high (above shoulder).",
+        "enclosed": "True when the surface is behind a door or inside a drawer.",
+    },
+    "profiles": {
+        "id": "Profile id, used in user ids (lowreach).",
+        "name": "Display name (LowReach).",
+        "summary": "One-line summary of the organisational strategy.",
+        "description": "Full description given to the LLM.",
+        "traits": "Behavioural traits.",
+        "principles": "Organising principles.",
+        "abstention": "When this user leaves an object unplaced.",
+        "constraints": "Machine-checkable soft constraints (forbidden surface levels, no enclosed surfaces, "
+        "allowed unplaced ratio), checked on every generated arrangement.",
+        "users": "Optional personas (name, description), one per synthetic user.",
+    },
+    "users": {
+        "user_id": "`<profile_id>-<n>` (lowreach-2).",
+        "profile_id": "The profile the user embodies.",
+        "index": "n in the user id (1-based).",
+        "persona_name": "Name of the user's persona, null when the profile defines none.",
+        "persona_description": "Description of the user's persona, null when the profile defines none.",
+    },
+    "environments": {
+        "env_id": "`<user_id>-<room>` (lowreach-2-kitchen): one environment per (user, room type).",
+        "user_id": "Owner of the environment.",
+        "profile_id": "Profile of the user.",
+        "room": "kitchen, bathroom, living_room, bedroom or office.",
+        "furniture_ids": "The 3-6 furniture pieces of the room.",
+        "surface_ids": "Real surfaces of the environment, without UNPLACED.",
+        "complexity": "Structural complexity score in [0, 1] (formula below).",
+        "complexity_tercile": "low / mid / high tercile of the complexity score.",
+    },
+    "arrangements": {
+        "arrangement_id": "`<env_id>-a<index>`.",
+        "env_id": "The environment arranged.",
+        "user_id": "The user whose preferences the arrangement simulates.",
+        "profile_id": "Profile of the user.",
+        "room": "Room type of the environment.",
+        "index": "Order of generation within the environment (0-based).",
+        "placements": "Every object instance of the arrangement and its surface "
+        "(a surface id of the environment, or UNPLACED).",
+        "provenance": "The model and server dialect that produced the answer, the sha256 of the kept request, the "
+        "number of attempts, the soft-constraint misses kept after retries (flags) and token usage.",
+        "n_objects": "Number of object instances.",
+        "n_unplaced": "Number of instances on UNPLACED.",
+    },
+    "failures": {
+        "arrangement_id": "The arrangement that could not be generated.",
+        "env_id": "Its environment.",
+        "user_id": "Its user.",
+        "profile_id": "Its profile.",
+        "room": "Its room type.",
+        "index": "Its index within the environment.",
+        "attempts": "Number of attempts made.",
+        "reasons": "One reason per failed attempt, in order.",
+    },
+    "scenarios": {
+        "scenario_id": "`<target_arrangement_id>-<mode>`, unique within a variant.",
+        "variant": "raw or the reduced variant (abstention kept at the configured ratio).",
+        "mode": "empty, missing1, placed{5,10,15}_correct (clean) or placed5_err1, placed10_err2, "
+        "placed15_err3 (errors).",
+        "k": "Number of objects in the partial scene for placed{k}_* modes; null for empty and missing1.",
+        "n_errors": "Number of in-scene objects shown on a wrong surface (0 in clean scenarios).",
+        "user_id": "The user.",
+        "profile_id": "The user's profile.",
+        "env_id": "The environment.",
+        "room": "Its room type.",
+        "complexity": "The environment's complexity score.",
+        "complexity_tercile": "Its tercile (low / mid / high).",
+        "target_arrangement_id": "The target arrangement A*_G.",
+        "surfaces": "S+: the environment's surfaces followed by UNPLACED, the action space.",
+        "history_ids": "The other arrangements of the environment in this variant, by index (H).",
+        "history": "Their placements, in the order of history_ids.",
+        "partial": "What lies on real surfaces in the partial scene, injected errors included (at their "
+        "shown surface).",
+        "actionable": "The objects to place or leave unplaced; the scorer scores these only.",
+        "goal": "The whole target arrangement (ground truth).",
+        "injected_errors": "In-scene objects shown on a wrong real surface (context only, not actionable).",
+    },
+}
+
+
+def file_kind(relpath: str) -> str:
+    """`scenarios/raw/clean.parquet` -> `scenarios`; `catalog/objects.parquet` -> `catalog/objects`."""
+    parts = relpath.removesuffix(".parquet").split("/")
+    if parts[0] in ("arrangements", "scenarios"):
+        return parts[0]
+    return "/".join(parts)
+
+
+def type_name(dtype: pa.DataType) -> str:
+    """Compact Arrow type: list<struct<instance_id, object_id, surface_id>>."""
+    if pa.types.is_list(dtype) or pa.types.is_large_list(dtype):
+        return f"list<{type_name(dtype.value_type)}>"
+    if pa.types.is_struct(dtype):
+        fields = [dtype.field(i) for i in range(dtype.num_fields)]
+        nested = lambda t: pa.types.is_struct(t) or pa.types.is_list(t) or pa.types.is_large_list(t)  # noqa: E731
+        return "struct<" + ", ".join(f"{f.name}: {type_name(f.type)}" if nested(f.type) else f.name for f in fields) + ">"
+    return str(dtype)
+
+
+def undocumented_columns(columns: Mapping[str, Sequence[Mapping[str, str]]]) -> list[tuple[str, str]]:
+    return [(f, c["name"]) for f, cols in columns.items() for c in cols if c["description"] is None]
+
+
+# ------------------------------------------------------------------ small helpers
+
+
+def llm_record(llm: Mapping[str, object] | None) -> dict[str, str]:
+    """Only the generating model and the endpoint's dialect, never a URL or a key. A model given
+    as a file path (llama-cpp-python names models by their path) keeps its file name only."""
+    llm = llm or {}
+    model = str(llm.get("model") or "unknown")
+    dialect = str(llm.get("dialect") or "unknown")
+    for value in (model, dialect):
+        if "://" in value:
+            raise ValueError("the LLM record must not hold a URL")
+    return {"model": display_model(model), "dialect": dialect}
+
+
+def _ratio(num: int, den: int) -> float | None:
+    return round(num / den, 6) if den else None
+
+
+def _span(values: Sequence[int | float]) -> dict[str, int | float | None]:
+    return {"min": min(values) if values else None, "max": max(values) if values else None}
+
+
+# ------------------------------------------------------------------ stats (from the files alone)
+
+
+def _profile_ids(table: pa.Table) -> list[str]:
+    column = "id" if "id" in table.column_names else "profile_id"
+    return table.column(column).to_pylist()
+
+
+def _variant_stats(layout: DatasetLayout, variant: str) -> dict:
+    arrangements = read_table(layout.arrangements(variant), ["placements"]).column("placements").to_pylist()
+    n_objects = sum(len(p) for p in arrangements)
+    n_unplaced = sum(x["surface_id"] == UNPLACED for p in arrangements for x in p)
+    modes: Counter[str] = Counter()
+    per_profile: dict[str, dict[str, int]] = defaultdict(lambda: {"clean": 0, "errors": 0, "actionable": 0, "unplaced": 0})
+    totals = {"actionable": 0, "unplaced": 0}
+    for split in SPLITS:
+        table = read_table(layout.scenarios(variant, split), ["mode", "profile_id", "actionable", "goal"])
+        for mode, profile, actionable, goal in zip(
+            table.column("mode").to_pylist(),
+            table.column("profile_id").to_pylist(),
+            table.column("actionable").to_pylist(),
+            table.column("goal").to_pylist(),
+        ):
+            modes[mode] += 1
+            counts = per_profile[profile]
+            counts[split] += 1
+            if split == "clean":
+                target = {g["instance_id"]: g["surface_id"] for g in goal}
+                unplaced = sum(target.get(a["instance_id"]) == UNPLACED for a in actionable)
+                counts["actionable"] += len(actionable)
+                counts["unplaced"] += unplaced
+                totals["actionable"] += len(actionable)
+                totals["unplaced"] += unplaced
+    clean = sum(modes[m] for m in CLEAN_MODES)
+    errors = sum(modes[m] for m in ERROR_MODES)
+    return {
+        "arrangements": len(arrangements),
+        "objects": n_objects,
+        "unplaced": n_unplaced,
+        "unplaced_ratio": _ratio(n_unplaced, n_objects),
+        "scenarios": {"clean": clean, "errors": errors, "total": clean + errors},
+        "modes": {m: modes[m] for m in MODES},
+        "other_modes": {m: n for m, n in sorted(modes.items()) if m not in MODES},
+        "gt_unplaced_ratio": _ratio(totals["unplaced"], totals["actionable"]),
+        "profiles": {
+            p: {"clean": c["clean"], "errors": c["errors"], "unp_ratio": _ratio(c["unplaced"], c["actionable"])}
+            for p, c in sorted(per_profile.items())
+        },
+    }
+
+
+def compute_stats(layout: DatasetLayout) -> dict:
+    """Every figure of stats.json and the card, recomputed from the Parquet files of `layout`."""
+    envs = read_table(layout.environments).to_pylist()
+    users = read_table(layout.users, ["user_id", "profile_id"]).to_pylist()
+    profiles = _profile_ids(read_table(layout.profiles))
+    raw = read_table(layout.arrangements(RAW), ["env_id", "placements"]).to_pylist()
+    failures = read_table(layout.failures, ["env_id"]).column("env_id").to_pylist()
+    catalog = {n: pq.read_metadata(layout.catalog(n)).num_rows for n in layout.catalog_names()}
+
+    users_per_profile = Counter(u["profile_id"] for u in users)
+    per_env = Counter(a["env_id"] for a in raw)
+    arrangement_counts = [per_env.get(e["env_id"], 0) for e in envs]
+    objects_used = {x["object_id"] for a in raw for x in a["placements"]}
+    furniture_used = {f for e in envs for f in e["furniture_ids"]}
+    complexity = [e["complexity"] for e in envs]
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "variants": list(layout.variants),
+        "evaluation_variant": layout.reduced_variant,
+        "global": {
+            "profiles": len(profiles),
+            "room_types": len({e["room"] for e in envs}),
+            "users": len(users),
+            "users_per_profile": _span([users_per_profile.get(p, 0) for p in profiles]),
+            "furniture_catalog": catalog.get("furniture"),
+            "furniture_in_environments": len(furniture_used),
+            "furniture_per_env": _span([len(e["furniture_ids"]) for e in envs]),
+            "surfaces_per_env": _span([len(e["surface_ids"]) for e in envs]),
+            "environments": len(envs),
+            "complexity": _span(complexity),
+            "complexity_terciles": dict(sorted(Counter(e["complexity_tercile"] for e in envs).items())),
+            "arrangements_per_env": _span(arrangement_counts),
+            "arrangements": len(raw),
+            "object_vocabulary": catalog.get("objects"),
+            "objects_in_arrangements": len(objects_used),
+            "objects_per_arrangement": _span([len(a["placements"]) for a in raw]),
+        },
+        "generation": {
+            "failed_arrangements": len(failures),
+            "environments_with_failures": len(set(failures)),
+            "environments_with_scenarios": sum(n >= 2 for n in arrangement_counts),
+            "environments_with_one_arrangement": sum(n == 1 for n in arrangement_counts),
+            "environments_without_arrangements": sum(n == 0 for n in arrangement_counts),
+        },
+        "by_variant": {v: _variant_stats(layout, v) for v in layout.variants},
+    }
+
+
+# ------------------------------------------------------------------ the dataset card
+
+
+def _fmt(value: object, digits: int = 2) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def _fmt_span(span: Mapping[str, object], digits: int = 2) -> str:
+    lo, hi = span.get("min"), span.get("max")
+    if lo is None:
+        return "–"
+    return _fmt(lo, digits) if lo == hi else f"{_fmt(lo, digits)}–{_fmt(hi, digits)}"
+
+
+def _size_category(n: int) -> str:
+    for limit, name in ((1_000, "n<1K"), (10_000, "1K<n<10K"), (100_000, "10K<n<100K"), (1_000_000, "100K<n<1M")):
+        if n < limit:
+            return name
+    return "1M<n<10M"
+
+
+def empty_files(layout: DatasetLayout) -> list[str]:
+    """Scenario and arrangement files with no row (left out of the card's configs)."""
+    files = [layout.scenarios(v, s) for v in layout.variants for s in SPLITS]
+    files += [layout.arrangements(v) for v in (RAW, layout.reduced_variant)]
+    return [layout.relative(p) for p in files if pq.read_metadata(p).num_rows == 0]
+
+
+def front_matter(layout: DatasetLayout, stats: Mapping, license: str, pretty_name: str) -> str:
+    """Hugging Face card metadata: one config per variant with splits clean/errors, plus the
+    arrangements of both variants; the evaluation variant is the default config. A file without
+    rows is left out (Hugging Face `datasets` cannot load an empty split: "Instruction ...
+    corresponds to no data"), and so is a config left without any split."""
+    candidates = [
+        (v, [(s, layout.scenarios(v, s)) for s in SPLITS]) for v in layout.variants
+    ] + [("arrangements", [(v, layout.arrangements(v)) for v in (RAW, layout.reduced_variant)])]
+    empty = set(empty_files(layout))
+    configs = []
+    for name, splits in candidates:
+        files = [{"split": s, "path": layout.relative(p)} for s, p in splits if layout.relative(p) not in empty]
+        if files:
+            configs.append({"config_name": name, "data_files": files})
+    if configs and configs[0]["config_name"] == layout.reduced_variant:
+        configs[0]["default"] = True
+    meta = {
+        "license": license,
+        "pretty_name": pretty_name,
+        "language": ["en"],
+        "tags": ["robotics", "object-rearrangement", "personalization", "abstention", "synthetic"],
+        "size_categories": [_size_category(stats["by_variant"][layout.reduced_variant]["scenarios"]["total"])],
+        "configs": configs,
+    }
+    return yaml.safe_dump(meta, sort_keys=False, allow_unicode=True, width=1000)
+
+
+def parquet_columns(layout: DatasetLayout) -> dict[str, list[dict[str, str | None]]]:
+    """relpath -> [{name, type, description}] from the files' own schemas."""
+    out: dict[str, list[dict[str, str | None]]] = {}
+    for path in layout.data_files():
+        rel = layout.relative(path)
+        docs = COLUMN_DOCS.get(file_kind(rel), {})
+        schema = pq.read_schema(path)
+        out[rel] = [{"name": f.name, "type": type_name(f.type), "description": docs.get(f.name)} for f in schema]
+    return out
+
+
+def parquet_rows(layout: DatasetLayout) -> dict[str, int]:
+    return {layout.relative(p): pq.read_metadata(p).num_rows for p in layout.data_files()}
+
+
+def _card_environment() -> JinjaEnvironment:
+    return JinjaEnvironment(
+        loader=PackageLoader("apor.stages", "templates"),
+        undefined=StrictUndefined,
+        keep_trailing_newline=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        autoescape=False,
+    )
+
+
+def render_card(
+    layout: DatasetLayout,
+    *,
+    stats: Mapping,
+    config: Mapping,
+    config_hash: str,
+    llm: Mapping[str, str],
+    license: str,
+    complexity_doc: str,
+) -> str:
+    """The README.md of the dataset: everything comes from stats (computed from the files), the
+    files' schemas and row counts, and the facts the manifest records; so the validator can
+    render it again from the folder alone and compare."""
+    reduced = layout.reduced_variant
+    g = stats["global"]
+    rv = stats["by_variant"][reduced]
+    profile_names = {}
+    try:
+        table = read_table(layout.profiles)
+        if "name" in table.column_names:
+            profile_names = dict(zip(_profile_ids(table), table.column("name").to_pylist()))
+    except (OSError, pa.ArrowException):
+        pass
+    global_rows = [
+        ("Profiles", _fmt(g["profiles"]), PAPER_GLOBAL["profiles"]),
+        ("Room types", _fmt(g["room_types"]), PAPER_GLOBAL["room_types"]),
+        ("Users per profile", _fmt_span(g["users_per_profile"]), PAPER_GLOBAL["users_per_profile"]),
+        ("Users total", _fmt(g["users"]), PAPER_GLOBAL["users"]),
+        ("Furniture total (catalog)", _fmt(g["furniture_catalog"]), PAPER_GLOBAL["furniture_catalog"]),
+        ("Furniture per environment", _fmt_span(g["furniture_per_env"]), PAPER_GLOBAL["furniture_per_env"]),
+        ("Environments", _fmt(g["environments"]), PAPER_GLOBAL["environments"]),
+        ("Arrangements per (u, e)", _fmt_span(g["arrangements_per_env"]), PAPER_GLOBAL["arrangements_per_env"]),
+        ("Arrangements total", _fmt(g["arrangements"]), PAPER_GLOBAL["arrangements"]),
+        ("Env. complexity score (observed range)", _fmt_span(g["complexity"]), PAPER_GLOBAL["complexity"]),
+        ("Object vocabulary (catalog)", _fmt(g["object_vocabulary"]), PAPER_GLOBAL["object_vocabulary"]),
+        (
+            "Objects per arrangement",
+            f"up to {_fmt(g['objects_per_arrangement']['max'])}",
+            PAPER_GLOBAL["objects_per_arrangement"],
+        ),
+        ("Scenarios (w/out errors)", _fmt(rv["scenarios"]["clean"]), PAPER_GLOBAL["scenarios_clean"]),
+        ("Scenarios (w/ errors)", _fmt(rv["scenarios"]["errors"]), PAPER_GLOBAL["scenarios_errors"]),
+        ("Total scenarios", _fmt(rv["scenarios"]["total"]), PAPER_GLOBAL["scenarios_total"]),
+        ("Overall GT-unplaced ratio", _fmt(rv["gt_unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
+    ]
+    profile_rows = []
+    for pid in sorted(set(rv["profiles"]) | set(profile_names)):
+        ours = rv["profiles"].get(pid, {"clean": 0, "unp_ratio": None})
+        paper = PAPER_PROFILES.get(pid.lower())
+        profile_rows.append(
+            (
+                profile_names.get(pid) or pid,
+                pid,
+                _fmt(ours["clean"]),
+                _fmt(ours["unp_ratio"]),
+                str(paper[1]) if paper else "–",
+                f"{paper[2]:.2f}" if paper else "–",
+            )
+        )
+    mode_rows = [
+        (m, *(_fmt(stats["by_variant"][v]["modes"][m]) for v in layout.variants)) for m in MODES
+    ]
+    variant_rows = [
+        (
+            v,
+            _fmt(stats["by_variant"][v]["arrangements"]),
+            _fmt(stats["by_variant"][v]["objects"]),
+            _fmt(stats["by_variant"][v]["unplaced"]),
+            _fmt(stats["by_variant"][v]["unplaced_ratio"], 3),
+            _fmt(stats["by_variant"][v]["scenarios"]["clean"]),
+            _fmt(stats["by_variant"][v]["scenarios"]["errors"]),
+            _fmt(stats["by_variant"][v]["gt_unplaced_ratio"], 3),
+        )
+        for v in layout.variants
+    ]
+    columns = parquet_columns(layout)
+    column_groups: list[tuple[list[str], list]] = []  # files of one schema share one table
+    for rel, cols in columns.items():
+        if column_groups and file_kind(column_groups[-1][0][0]) == file_kind(rel) and column_groups[-1][1] == cols:
+            column_groups[-1][0].append(rel)
+        else:
+            column_groups.append(([rel], cols))
+    rows = parquet_rows(layout)
+    pretty_name = f"APOR ({config.get('name', layout.root.name)})"
+    return _card_environment().get_template("dataset_card.md.j2").render(
+        front_matter=front_matter(layout, stats, license, pretty_name),
+        pretty_name=pretty_name,
+        name=config.get("name", layout.root.name),
+        reduced=reduced,
+        ratio=config.get("abstention_ratio"),
+        seed=config.get("seed"),
+        config=config,
+        config_hash=config_hash,
+        llm=llm,
+        license=license,
+        schema_version=stats["schema_version"],
+        stats=stats,
+        generation=stats["generation"],
+        global_rows=global_rows,
+        profile_rows=profile_rows,
+        mode_rows=mode_rows,
+        variant_rows=variant_rows,
+        variants=list(layout.variants),
+        files=[(rel, rows[rel]) for rel in rows],
+        column_groups=column_groups,
+        complexity_doc=complexity_doc.strip("\n"),
+        scenario_files={v: {s: layout.relative(layout.scenarios(v, s)) for s in SPLITS} for v in layout.variants},
+        empty_files=empty_files(layout),
+    )
+
+
