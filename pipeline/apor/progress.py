@@ -12,10 +12,12 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 
 @contextmanager
-def progress_bar(description: str, total: int, stats: Callable[[], dict], enabled: bool = True) -> Iterator[Callable[[bool], None]]:
+def progress_bar(
+    description: str, total: int, stats: Callable[[], dict], enabled: bool = True, console: Console | None = None
+) -> Iterator[Callable[[bool], None]]:
     """Yields `advance(failed)`; `stats()` returns the client's counters (cache_hits, retries,
-    completion_tokens, busy_s) shown beside the bar. Disabled (no output) when not enabled."""
-    console = Console(stderr=True)
+    completion_tokens) shown beside the bar. Disabled (no output) when not enabled."""
+    console = console or Console(stderr=True)
     progress = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
