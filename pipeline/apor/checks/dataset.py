@@ -47,9 +47,11 @@ from apor.io import arrow_schema, sha256_file
 from apor.models import (
     ROOMS,
     UNPLACED,
+    ActionableObject,
     Arrangement,
     Environment,
     GenerationFailure,
+    InjectedError,
     Placement,
     Scenario,
     canonical_object_id,
@@ -97,46 +99,17 @@ def _placements(items: Iterable[Placement]) -> list[tuple[str, str, str]]:
     return [(p.instance_id, p.object_id, p.surface_id) for p in items]
 
 
-class _P(NamedTuple):
-    instance_id: str
-    object_id: str
-    surface_id: str
+def _light(model: type[BaseModel]) -> type:
+    """A NamedTuple with the fields of a record, in its order: rows are checked by the thousand,
+    and a tuple is far cheaper to build than a validated pydantic model. Deriving the fields
+    from the record keeps the two from drifting apart."""
+    return NamedTuple(f"_{model.__name__}Row", [(name, object) for name in model.model_fields])
 
 
-class _A(NamedTuple):
-    instance_id: str
-    object_id: str
-
-
-class _E(NamedTuple):
-    instance_id: str
-    object_id: str
-    true_surface_id: str
-    shown_surface_id: str
-
-
-class _Row(NamedTuple):
-    """A scenario row as read (history kept as the dicts Arrow gives)."""
-
-    scenario_id: str
-    variant: str
-    mode: str
-    k: int | None
-    n_errors: int
-    user_id: str
-    profile_id: str
-    env_id: str
-    room: str
-    complexity: float
-    complexity_tercile: str
-    target_arrangement_id: str
-    surfaces: list[str]
-    history_ids: list[str]
-    history: list[list[dict]]
-    partial: list[_P]
-    actionable: list[_A]
-    goal: list[_P]
-    injected_errors: list[_E]
+_P = _light(Placement)
+_A = _light(ActionableObject)
+_E = _light(InjectedError)
+_Row = _light(Scenario)  # a scenario row as read (history kept as the dicts Arrow gives)
 
 
 _NESTED = {"partial": _P, "actionable": _A, "goal": _P, "injected_errors": _E}
