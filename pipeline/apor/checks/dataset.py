@@ -58,8 +58,8 @@ from apor.models import (
 )
 from apor.stages.abstention import round_half_up
 from apor.stages.card import (
+    CardFacts,
     compute_stats,
-    llm_record,
     parquet_columns,
     render_card,
     undocumented_columns,
@@ -270,7 +270,7 @@ class _Validator:
     def check_manifest(self) -> None:
         lay = self.layout
         try:
-            self.manifest = json.loads(lay.manifest.read_text())
+            self.manifest = json.loads(lay.manifest.read_text(encoding="utf-8"))
         except OSError:
             self.bad(lay.manifest, None, "file is missing")
             return
@@ -644,7 +644,7 @@ class _Validator:
             self.bad(lay.stats, None, f"cannot recompute the statistics from the files ({exc})")
             return
         try:
-            written = json.loads(lay.stats.read_text())
+            written = json.loads(lay.stats.read_text(encoding="utf-8"))
         except OSError:
             self.bad(lay.stats, None, "file is missing")
             written = None
@@ -657,7 +657,7 @@ class _Validator:
         for rel, column in undocumented_columns(parquet_columns(lay)):
             self.bad(lay.readme, rel, f"column {column} is not described in the card")
         try:
-            card = lay.readme.read_text()
+            card = lay.readme.read_text(encoding="utf-8")
         except OSError:
             self.bad(lay.readme, None, "file is missing")
             return
@@ -665,15 +665,7 @@ class _Validator:
         m = self.manifest
         if not isinstance(m.get("config"), dict) or not isinstance(m.get("llm"), dict):
             return
-        expected = render_card(
-            lay,
-            stats=stats,
-            config=m["config"],
-            config_hash=str(m.get("config_hash")),
-            llm=llm_record(m["llm"]),
-            license=str(m.get("license")),
-            complexity_doc=str(m.get("complexity_formula")),
-        )
+        expected = render_card(lay, stats=stats, facts=CardFacts.from_manifest(m))
         if card != expected:
             diff = [
                 line for line in difflib.unified_diff(card.splitlines(), expected.splitlines(), lineterm="", n=0)

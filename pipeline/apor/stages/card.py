@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -361,19 +362,36 @@ def _card_environment() -> JinjaEnvironment:
     )
 
 
-def render_card(
-    layout: DatasetLayout,
-    *,
-    stats: Mapping,
-    config: Mapping,
-    config_hash: str,
-    llm: Mapping[str, str],
-    license: str,
-    complexity_doc: str,
-) -> str:
+@dataclass(frozen=True)
+class CardFacts:
+    """What the card and the manifest say beyond the files: the run's canonical config and hash,
+    the generating model and dialect, the license and the complexity formula. The manifest
+    stores them under the same names (complexity_doc as `complexity_formula`), so a validator
+    reads them back with `from_manifest` and renders the card again."""
+
+    config: Mapping
+    config_hash: str
+    llm: Mapping[str, str]
+    license: str
+    complexity_doc: str
+
+    @classmethod
+    def from_manifest(cls, manifest: Mapping) -> CardFacts:
+        return cls(
+            config=manifest["config"],
+            config_hash=str(manifest.get("config_hash")),
+            llm=llm_record(manifest["llm"]),
+            license=str(manifest.get("license")),
+            complexity_doc=str(manifest.get("complexity_formula")),
+        )
+
+
+def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> str:
     """The README.md of the dataset: everything comes from stats (computed from the files), the
     files' schemas and row counts, and the facts the manifest records; so the validator can
     render it again from the folder alone and compare."""
+    config, config_hash, llm, license = facts.config, facts.config_hash, facts.llm, facts.license
+    complexity_doc = facts.complexity_doc
     reduced = layout.reduced_variant
     g = stats["global"]
     rv = stats["by_variant"][reduced]

@@ -57,6 +57,7 @@ from apor.models import (
 from apor.stages.abstention import reduce_all
 from apor.stages.card import (
     SCHEMA_VERSION,
+    CardFacts,
     compute_stats,
     llm_record,
     parquet_rows,
@@ -100,16 +101,7 @@ def chunked_table(records: Sequence[BaseModel], model: type[BaseModel]) -> pa.Ta
 # ------------------------------------------------------------------ manifest and metadata
 
 
-def build_manifest(
-    layout: DatasetLayout,
-    *,
-    config: Mapping,
-    config_hash: str,
-    llm: Mapping[str, str],
-    license: str,
-    complexity_doc: str,
-    versions: Mapping[str, str] | None = None,
-) -> dict:
+def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[str, str] | None = None) -> dict:
     """Written last: lists every other file (Parquet, stats.json, README.md) with rows and sha256."""
     files: dict[str, dict] = {}
     for path in layout.data_files():
@@ -122,39 +114,25 @@ def build_manifest(
         files[layout.relative(path)] = {"rows": None, "bytes": path.stat().st_size, "sha256": sha256_file(path)}
     return {
         "schema_version": SCHEMA_VERSION,
-        "name": config.get("name", layout.root.name),
+        "name": facts.config.get("name", layout.root.name),
         "variants": list(layout.variants),
         "evaluation_variant": layout.reduced_variant,
-        "config": dict(config),
-        "config_hash": config_hash,
-        "llm": dict(llm),
-        "license": license,
-        "complexity_formula": complexity_doc,
+        "config": dict(facts.config),
+        "config_hash": facts.config_hash,
+        "llm": dict(facts.llm),
+        "license": facts.license,
+        "complexity_formula": facts.complexity_doc,
         "versions": dict(versions) if versions is not None else package_versions(),
         "files": files,
     }
 
 
-def write_metadata(
-    layout: DatasetLayout,
-    *,
-    config: Mapping,
-    config_hash: str,
-    llm: Mapping[str, str],
-    license: str,
-    complexity_doc: str,
-) -> dict:
+def write_metadata(layout: DatasetLayout, facts: CardFacts) -> dict:
     """stats.json, README.md and manifest.json of the Parquet files already in `layout`."""
     stats = compute_stats(layout)
     write_json(stats, layout.stats)
-    card = render_card(
-        layout, stats=stats, config=config, config_hash=config_hash, llm=llm, license=license, complexity_doc=complexity_doc
-    )
-    write_text(card, layout.readme)
-    manifest = build_manifest(
-        layout, config=config, config_hash=config_hash, llm=llm, license=license, complexity_doc=complexity_doc
-    )
-    write_json(manifest, layout.manifest)
+    write_text(render_card(layout, stats=stats, facts=facts), layout.readme)
+    write_json(build_manifest(layout, facts), layout.manifest)
     return stats
 
 
@@ -221,9 +199,8 @@ def export_dataset(
             write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
             write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
             del splits
-        stats = write_metadata(
-            layout, config=config_json, config_hash=config_hash, llm=llm_info, license=license, complexity_doc=complexity_doc
-        )
+        facts = CardFacts(config_json, config_hash, llm_info, license, complexity_doc)
+        stats = write_metadata(layout, facts)
         if validate:
             violations = validate_dataset(tmp)
             if violations:
@@ -302,12 +279,12 @@ def refresh_metadata(layout: DatasetLayout, config) -> bool:
         from apor.stages.environments import COMPLEXITY_DOC
 
         complexity_doc = COMPLEXITY_DOC
-    write_metadata(
-        layout,
+    facts = CardFacts(
         config=json.loads(config.canonical_json()),
         config_hash=config.config_hash(),
         llm=llm_record(llm),
         license=str(previous.get("license") or DEFAULT_LICENSE),
         complexity_doc=complexity_doc,
     )
+    write_metadata(layout, facts)
     return True
