@@ -19,7 +19,7 @@ from apor.checks.arrangement import answer_schema, check_answer
 from apor.config import RunConfig
 from apor.errors import AporError
 from apor.inputs import Catalog
-from apor.llm.client import ChatRequest, LLMClient
+from apor.llm.client import ChatRequest, ChatResult, LLMClient
 from apor.llm.errors import TransportError
 from apor.llm.prompts import PromptLibrary
 from apor.models import (
@@ -118,9 +118,8 @@ class ArrangementGenerator:
         room_surfaces = {s: self.surfaces[s] for s in env.surface_ids}
         first_turn = [{"role": "user", "content": self.prompt(task, pool, history)}]
         reasons: list[str] = []
-        flagged: tuple[dict[str, str], list[str], object] | None = None
-        usage = [0, 0]
-        latency, cached, total = 0.0, 0, 0
+        results: list[ChatResult] = []  # every answer of this arrangement: tokens and timing add up
+        flagged: tuple[dict[str, str], list[str], ChatResult] | None = None
         attempt = 0
         for restart in range(g.max_restarts + 1):
             messages = list(first_turn)
@@ -143,18 +142,13 @@ class ArrangementGenerator:
                     # EndpointDown (server gone, wrong model) is not caught: it stops the run.
                     reasons.append(f"attempt {attempt}: request failed: {exc}")
                     break
-                usage[0] += result.prompt_tokens
-                usage[1] += result.completion_tokens
-                latency += result.latency_s
-                cached += result.cached
-                total += 1
+                results.append(result)
                 verdict = check_answer(
                     result.content, result.truncated, pool, room_surfaces, task.profile.constraints, schema
                 )
                 if verdict.ok:
-                    return self._arrangement(task, index, pool, verdict.placements, result, attempt, [], usage), Timing(
-                        arrangement_id, latency, cached, total
-                    )
+                    arrangement = self._arrangement(task, index, pool, verdict.placements, result, attempt, [], results)
+                    return arrangement, _timing(arrangement_id, results)
                 reasons.append(f"attempt {attempt}: {verdict.feedback()}")
                 if not verdict.hard:
                     flagged = (verdict.placements, verdict.soft, result)
@@ -166,9 +160,8 @@ class ArrangementGenerator:
             if flagged is not None:
                 # Soft misses only: the answer is usable; keep it and say what it misses.
                 placements, misses, kept = flagged
-                return self._arrangement(task, index, pool, placements, kept, attempt, misses, usage), Timing(
-                    arrangement_id, latency, cached, total
-                )
+                arrangement = self._arrangement(task, index, pool, placements, kept, attempt, misses, results)
+                return arrangement, _timing(arrangement_id, results)
         failure = GenerationFailure(
             arrangement_id=arrangement_id,
             env_id=env.env_id,
@@ -179,9 +172,20 @@ class ArrangementGenerator:
             attempts=attempt,
             reasons=reasons,
         )
-        return failure, Timing(arrangement_id, latency, cached, total)
+        return failure, _timing(arrangement_id, results)
 
-    def _arrangement(self, task, index, pool, placements, result, attempts, flags, usage) -> Arrangement:
+    def _arrangement(
+        self,
+        task: EnvironmentTask,
+        index: int,
+        pool: Sequence[ObjectInstance],
+        placements: dict[str, str],
+        kept: ChatResult,
+        attempts: int,
+        flags: list[str],
+        results: Sequence[ChatResult],
+    ) -> Arrangement:
+        """The arrangement of the kept answer; token usage counts every answer it took."""
         env = task.environment
         return Arrangement(
             arrangement_id=f"{env.env_id}-a{index}",
@@ -195,13 +199,13 @@ class ArrangementGenerator:
                 for x in pool
             ],
             provenance=Provenance(
-                model=display_model(result.model),
-                dialect=result.dialect,
-                request_hash=result.request_hash,
+                model=display_model(kept.model),
+                dialect=kept.dialect,
+                request_hash=kept.request_hash,
                 attempts=attempts,
                 flags=flags,
-                prompt_tokens=usage[0],
-                completion_tokens=usage[1],
+                prompt_tokens=sum(r.prompt_tokens for r in results),
+                completion_tokens=sum(r.completion_tokens for r in results),
             ),
         )
 
@@ -216,6 +220,15 @@ class ArrangementGenerator:
             outcomes.append((outcome, timing))
             on_done(outcome)
         return outcomes
+
+
+def _timing(arrangement_id: str, results: Sequence[ChatResult]) -> Timing:
+    return Timing(
+        arrangement_id,
+        latency_s=sum(r.latency_s for r in results),
+        requests_cached=sum(r.cached for r in results),
+        requests_total=len(results),
+    )
 
 
 def _first_leaf(group: BaseExceptionGroup) -> BaseException:
