@@ -195,16 +195,20 @@ def test_an_invalid_new_dataset_is_not_swapped_in(tmp_path):
     assert leftovers(folder.parent) == []
 
 
-def test_a_new_export_replaces_the_old_folder_and_keeps_logs(tmp_path):
+def test_a_new_export_replaces_the_old_folder_and_keeps_logs_and_reviews(tmp_path):
     folder = write_dataset(tmp_path).path
     (folder / "logs").mkdir()
     (folder / "logs" / "run.log").write_text("timing\n")
+    (folder / "reviews").mkdir()
+    (folder / "reviews" / "reviews.sqlite").write_bytes(b"someone's reviews")
+    (folder / "reviews" / "export.parquet").write_bytes(b"not listed, not data")
     (folder / "scenarios" / "reduced30").mkdir()
     (folder / "scenarios" / "reduced30" / "clean.parquet").write_bytes(b"stale")
     old = snapshot(folder)
     write_dataset(tmp_path, world=build_world(seed=9))
     new = snapshot(folder)
     assert new["logs/run.log"] == old["logs/run.log"]
+    assert new["reviews/reviews.sqlite"] == old["reviews/reviews.sqlite"]
     assert "scenarios/reduced30/clean.parquet" not in new
     assert new["arrangements/raw.parquet"] != old["arrangements/raw.parquet"]
     assert validate_dataset(folder) == []

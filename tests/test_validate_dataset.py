@@ -373,6 +373,14 @@ def test_unlisted_parquet_file(ds):
     assert found(validate_dataset(ds), "manifest.json", "not listed", "scenarios/extra.parquet")
 
 
+def test_reviews_and_logs_folders_are_not_data(ds):
+    for folder in ("reviews", "logs"):
+        (ds / folder).mkdir(exist_ok=True)
+        shutil.copy(ds / RED_CLEAN, ds / folder / "export.parquet")
+    (ds / "reviews" / "reviews.sqlite").write_bytes(b"reviews")
+    assert validate_dataset(ds) == []
+
+
 def test_count_in_stats_off(ds):
     stats = json.loads((ds / "stats.json").read_text())
     stats["by_variant"]["reduced40"]["scenarios"]["total"] += 1

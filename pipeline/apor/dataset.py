@@ -6,6 +6,8 @@
       profiles.parquet  users.parquet  environments.parquet  failures.parquet
       arrangements/{raw,<reduced>}.parquet
       scenarios/{<reduced>,raw}/{clean,errors}.parquet
+      logs/     run logs (wall-clock timing)          } not data: neither in the manifest nor
+      reviews/  human reviews (reviews.sqlite, WAL)   } validated; a re-export carries them over
 
 The exporter, the stage runners, the validator and the loader all go through `DatasetLayout`.
 """
@@ -26,6 +28,9 @@ from apor.models import Arrangement, Environment, GenerationFailure
 RAW = "raw"
 SPLITS: tuple[str, ...] = ("clean", "errors")
 DEFAULT_REDUCED = "reduced40"
+#: Top-level folders of a dataset that hold no data files: not checksummed, not validated, and
+#: carried over when a re-export replaces the folder (a rerun must not lose anyone's reviews).
+NON_DATA_DIRS: tuple[str, ...] = ("logs", "reviews")
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -117,6 +122,19 @@ class DatasetLayout:
     @property
     def generation_log(self) -> Path:
         return self.logs_dir / "generation.parquet"
+
+    @property
+    def reviews_dir(self) -> Path:
+        """Human reviews of the arrangements (`apor view`): not data, never checksummed."""
+        return self.root / "reviews"
+
+    @property
+    def reviews_db(self) -> Path:
+        return self.reviews_dir / "reviews.sqlite"
+
+    def is_non_data(self, path: Path) -> bool:
+        """True for a file under one of the NON_DATA_DIRS (logs/, reviews/)."""
+        return any(Path(path).is_relative_to(self.root / name) for name in NON_DATA_DIRS)
 
     def arrangements(self, variant: str) -> Path:
         self._check_variant(variant)

@@ -310,7 +310,7 @@ class _Validator:
                 self.bad(lay.manifest, rel, "file is not listed")
         for path in sorted(self.root.rglob("*.parquet")):
             rel = path.relative_to(self.root).as_posix()
-            if path.is_relative_to(lay.logs_dir):  # run logs (wall-clock timing) are not data
+            if lay.is_non_data(path):  # run logs, reviews: not data
                 continue
             if rel not in files and rel not in required:
                 self.bad(lay.manifest, rel, "Parquet file in the folder is not listed (stale?)")

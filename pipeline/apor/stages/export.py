@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel
 
 from apor.checks.dataset import validate_dataset
-from apor.dataset import RAW, DatasetLayout, read_table
+from apor.dataset import NON_DATA_DIRS, RAW, DatasetLayout, read_table
 from apor.errors import AporError
 from apor.io import (
     records_table,
@@ -67,7 +67,7 @@ from apor.stages.scenarios import build_scenarios, canonical_order, cyclic_gc_pa
 
 DEFAULT_LICENSE = "mit"
 #: Top-level entries of an existing dataset folder that a re-export carries over (not data files).
-DEFAULT_PRESERVE: tuple[str, ...] = ("logs",)
+DEFAULT_PRESERVE: tuple[str, ...] = NON_DATA_DIRS
 VERSIONED_PACKAGES: tuple[str, ...] = ("apor", "pyarrow", "pandas", "pydantic", "numpy")
 
 def package_versions() -> dict[str, str]:
