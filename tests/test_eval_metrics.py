@@ -15,6 +15,7 @@ from apor.eval.metrics import (
     aggregate,
     by_mode,
     by_tercile,
+    matched_instances,
     profile_means,
     score_objects,
     score_scenario,
@@ -71,6 +72,29 @@ def test_counts_of_duplicates_three_ways():
     )
     # shelf: min(2 targets, 1 predicted) = 1; drawer: min(1, 2) = 1
     assert (s.correct_place, s.n_place) == (2, 3)
+
+
+# (targets, predictions, the instances coloured right): what the viewer shows must be what is counted.
+MATCHES = [
+    ({"mug": "shelf", "mug#2": "drawer"}, {"mug": "drawer", "mug#2": "shelf"}, {"mug", "mug#2"}),
+    ({"mug": "shelf", "mug#2": "shelf"}, {"mug": "shelf", "mug#2": "drawer"}, {"mug"}),
+    # one of two guesses on shelf can be right: the instance whose own target is shelf
+    ({"mug": "drawer", "mug#2": "shelf"}, {"mug": "shelf", "mug#2": "shelf"}, {"mug#2"}),
+    ({"mug": "shelf", "mug#2": U}, {"mug": U, "mug#2": U}, {"mug#2"}),
+    ({"pen": "top", "cup": "shelf"}, {"pen": "shelf", "cup": "top"}, set()),
+    ({"pen": "top", "cup": U}, {"pen": "top"}, {"pen"}),
+]
+
+
+@pytest.mark.parametrize(("targets", "predicted", "right"), MATCHES)
+def test_matched_instances(targets, predicted, right):
+    assert matched_instances(_objs(targets), predicted) == right
+
+
+@pytest.mark.parametrize(("targets", "predicted", "expected"), CASES)
+def test_matched_instances_are_what_the_scores_count(targets, predicted, expected):
+    s = score_objects(_objs(targets), predicted)
+    assert len(matched_instances(_objs(targets), predicted)) == s.correct_place + s.correct_abs
 
 
 def test_empty_actionable_is_an_error():

@@ -150,6 +150,27 @@ class ScenarioScore(_Counts):
         }
 
 
+def matched_instances(
+    actionable: Sequence[tuple[str, str, str]], predicted: Mapping[str, str | None]
+) -> set[str]:
+    """The actionable instances `(instance_id, object_id, target_surface_id)` whose prediction
+    counts as correct: for each object and surface t, min(#instances whose target is t,
+    #instances predicted t) of the instances predicted t (those whose own target is t first), so
+    swapped twins are both right. What the viewer colours; `score_objects` counts it."""
+    targets: Counter[tuple[str, str]] = Counter((object_id, target) for _, object_id, target in actionable)
+    own_target = {instance_id: target for instance_id, _, target in actionable}
+    guessed: dict[tuple[str, str], list[str]] = defaultdict(list)
+    for instance_id, object_id, _ in actionable:
+        guess = predicted.get(instance_id)
+        if guess is not None:
+            guessed[(object_id, guess)].append(instance_id)
+    right: set[str] = set()
+    for key, instances in guessed.items():
+        ordered = sorted(instances, key=lambda i: own_target[i] != key[1])  # stable: own target first
+        right.update(ordered[: min(targets[key], len(instances))])
+    return right
+
+
 def score_objects(
     actionable: Sequence[tuple[str, str, str]], predicted: Mapping[str, str | None]
 ) -> ObjectScore:
@@ -160,22 +181,10 @@ def score_objects(
     """
     if not actionable:
         raise ScoringError("no actionable object: pa_mix is undefined (scenarios always have at least one)")
-    targets: Counter[tuple[str, str]] = Counter()
-    guesses: Counter[tuple[str, str]] = Counter()
-    for instance_id, object_id, target in actionable:
-        targets[(object_id, target)] += 1
-        guess = predicted.get(instance_id)
-        if guess is not None:
-            guesses[(object_id, guess)] += 1
-    correct_place = correct_abs = 0
-    for key, n_target in targets.items():
-        hit = min(n_target, guesses[key])
-        if key[1] == UNPLACED:
-            correct_abs += hit
-        else:
-            correct_place += hit
-    n_abs = sum(n for (_, t), n in targets.items() if t == UNPLACED)
-    return ObjectScore(len(actionable) - n_abs, n_abs, correct_place, correct_abs)
+    right = matched_instances(actionable, predicted)
+    correct_abs = sum(predicted[i] == UNPLACED for i in right)  # a right guess equals some twin's target
+    n_abs = sum(target == UNPLACED for _, _, target in actionable)
+    return ObjectScore(len(actionable) - n_abs, n_abs, len(right) - correct_abs, correct_abs)
 
 
 def actionable_targets(scenario: Scenario) -> list[tuple[str, str, str]]:
