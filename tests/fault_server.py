@@ -30,6 +30,9 @@ Dialect modes:
 - "ignore_format": ignores response_format entirely.
 Without a usable response_format the server answers from a JSON Schema written in the last
 user turn when there is one (as a capable model would), else with prose.
+
+Answers are instant unless `latency_s` is set, or a `pacer` decides how long each takes from its
+completion tokens (len(content) // 4), as the simulated GPU server of tests/batching_server.py does.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ import threading
 from collections import Counter
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Literal
+from typing import Literal, Protocol
 
 ANSWER_FAULTS = ("truncated", "malformed_json", "schema_violation", "unknown_surface", "missing_object")
 TRANSPORT_FAULTS = ("http_500", "http_429", "hang", "drop")
@@ -351,16 +354,21 @@ class _Handler(BaseHTTPRequestHandler):
         if config.dialect == "llama_cpp_python" and fmt.get("type") not in ("text", "json_object"):
             self._error(500, LLAMA_CPP_PYTHON_DETAIL)
             return
+        content, finish_reason, applied = self._answer(body, messages, fmt, digest)
+        prompt_tokens = sum(len(str(m.get("content", "")).split()) for m in messages if isinstance(m, dict))
+        completion_tokens = max(1, len(content) // 4)
         if config.latency_s:
             server.stopping.wait(config.latency_s)
-        content, finish_reason, applied = self._answer(body, messages, fmt, digest)
+        if server.pacer is not None and not server.pacer.decode(completion_tokens):
+            with server.lock:
+                server.stats.faults["overloaded"] += 1
+            self._error(429, "server overloaded", {"Retry-After": server.pacer.retry_after})
+            return
         with server.lock:
             server.stats.answered += 1
             server.stats.answered_per_body[digest] += 1
             if applied:
                 server.stats.faults[applied] += 1
-        prompt_tokens = sum(len(str(m.get("content", "")).split()) for m in messages if isinstance(m, dict))
-        completion_tokens = max(1, len(content) // 4)
         self._send_json(
             200,
             {
@@ -445,13 +453,28 @@ class _Handler(BaseHTTPRequestHandler):
         return False
 
 
+class Pacer(Protocol):
+    """How long answers take (tests/batching_server.py): `decode(tokens)` blocks while the answer
+    is generated, or returns False at once when the server is overloaded (HTTP 429 with
+    `retry_after`)."""
+
+    retry_after: str
+
+    def decode(self, tokens: int) -> bool: ...
+
+    def close(self) -> None:
+        """Release every request still decoding (the server is stopping)."""
+
+
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
+    request_queue_size = 512  # a simulated GPU server takes hundreds of connections at once
 
-    def __init__(self, config: FaultConfig):
+    def __init__(self, config: FaultConfig, pacer: Pacer | None):
         super().__init__(("127.0.0.1", 0), _Handler)
         self.config = config
+        self.pacer = pacer
         self.lock = threading.Lock()
         self.stats = ServerStats()
         self.current = 0
@@ -485,13 +508,14 @@ class _Server(ThreadingHTTPServer):
 class FaultServer:
     """Start with `start()` or `with`; `url` is the OpenAI base URL (ending in /v1)."""
 
-    def __init__(self, config: FaultConfig | None = None):
+    def __init__(self, config: FaultConfig | None = None, pacer: Pacer | None = None):
         self.config = config or FaultConfig()
+        self.pacer = pacer
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None
 
     def start(self) -> FaultServer:
-        self._server = _Server(self.config)
+        self._server = _Server(self.config, self.pacer)
         self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
         self._thread.start()
         return self
@@ -500,6 +524,8 @@ class FaultServer:
         if self._server is None:
             return
         self._server.stopping.set()
+        if self.pacer is not None:
+            self.pacer.close()
         self._server.shutdown()
         self._server.server_close()
         self._server.close_connections()

@@ -1,0 +1,198 @@
+"""How many requests one URL may have in flight: a pure controller, fed with observations.
+
+    limit = ConcurrencyLimit(LimitPolicy.adaptive(maximum=256))   # or LimitPolicy.fixed(4)
+    if limit.has_room():
+        ticket = limit.start()
+        ...                                             # send the request, measure its latency
+        limit.answered(ticket, latency_s, completion_tokens)   # or overloaded(ticket), ended(ticket)
+
+It reads no clock and does no I/O: the caller measures latencies and reports outcomes, so tests
+script them. A fixed limit is the same machine with minimum = maximum (observations change
+nothing). Small packages implementing AIMD exist, but none is established enough to depend
+on; this is the usual pattern (slow start, AIMD, a latency guard), kept to what APOR needs.
+
+Samples: every answer gives its latency per completion token. A window is the answers of
+requests started since the last decision, closed after max(min_samples, limit / 2) of them;
+its concurrency is the most requests in flight since that decision. Its throughput estimate is
+concurrency / latency per token (n requests, each decoding at 1 / latency per token), which
+needs no clock and is what a continuous-batching server makes of n requests.
+
+Decisions when a window closes, in this order:
+- latency per token above `latency_tolerance` x the best window's: "shrink" to
+  `latency_back_off` x the concurrency the window actually had, which becomes the ceiling; the
+  best latency is raised by the same factor, so a server slowed down by other users' load
+  settles at a lower limit instead of pushing it to the minimum;
+- after a multiplicative growth ("double" in slow start, or a "probe") that did not raise the
+  throughput by `min_gain`: "revert" to the limit before it, which becomes the ceiling, and
+  leave slow start;
+- the window reached the limit (its concurrency is the limit): "double" in
+  slow start; after it "step" (+1) up to the ceiling, and at the ceiling, every `probe_every`
+  windows, "probe" `probe_growth` x above it;
+- otherwise "hold" (the demand, not the server, was the bound).
+
+Overload (HTTP 429 or 503, a timeout, a reset connection) of a request started after the last
+back-off: "back off" to `back_off` x min(limit, its in-flight count at start), with the ceiling
+just below that count, and leave slow start. Requests that were already in flight together at
+the first signal back off once, not once each.
+
+A fixed policy (minimum = maximum) learns nothing and decides nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class LimitPolicy:
+    initial: int = 8
+    minimum: int = 1
+    maximum: int = 256
+    min_samples: int = 8  # answers per window at the least (fewer are noise)
+    min_gain: float = 0.1  # a doubling must raise the throughput by 10 % to be kept
+    latency_tolerance: float = 2.0  # latency per token at most 2 x the best window's
+    latency_back_off: float = 0.9
+    back_off: float = 0.75  # on overload signals
+    probe_every: int = 16  # windows at the ceiling before trying above it
+    probe_growth: float = 1.25
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.minimum <= self.initial <= self.maximum:
+            raise ValueError(f"need 1 <= minimum <= initial <= maximum, got {self}")
+
+    @classmethod
+    def fixed(cls, limit: int) -> LimitPolicy:
+        return cls(initial=limit, minimum=limit, maximum=limit)
+
+    @classmethod
+    def adaptive(cls, maximum: int) -> LimitPolicy:
+        return cls(initial=min(cls.initial, maximum), maximum=maximum)
+
+
+@dataclass(frozen=True)
+class Ticket:
+    """One started request: the window it belongs to and the requests in flight at its start."""
+
+    epoch: int
+    in_flight: int
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: str  # "double" | "step" | "probe" | "hold" | "revert" | "shrink" | "back off"
+    limit: int  # the limit after it
+
+
+class ConcurrencyLimit:
+    """The in-flight limit of one URL. See the module docstring for the rules."""
+
+    def __init__(self, policy: LimitPolicy):
+        self.policy = policy
+        self.limit = policy.initial
+        self.in_flight = 0
+        self.decisions: Counter[str] = Counter()  # how often each action was taken
+        self._fixed = policy.minimum == policy.maximum
+        self._epoch = 0  # increases with every decision: a window's samples share it
+        self._backoff_epoch = 0  # first epoch started after the last back-off
+        self._peak = 0  # most requests in flight since the last decision
+        self._slow_start = True
+        self._ceiling: int | None = None  # the limit known to be enough (None: not yet)
+        self._held_at_ceiling = 0
+        self._best_latency: float | None = None  # best window's latency per token
+        self._last_throughput: float | None = None
+        self._before_growth: int | None = None  # the limit before a double or probe, to revert to
+        self._window: list[tuple[float, int]] = []  # (latency_s, completion tokens)
+
+    def __repr__(self) -> str:
+        return f"ConcurrencyLimit(limit={self.limit}, in_flight={self.in_flight}, policy={self.policy})"
+
+    def has_room(self) -> bool:
+        return self.in_flight < self.limit
+
+    def start(self) -> Ticket:
+        """A request goes out (the caller checked `has_room`)."""
+        self.in_flight += 1
+        self._peak = max(self._peak, self.in_flight)
+        return Ticket(self._epoch, self.in_flight)
+
+    def ended(self, ticket: Ticket) -> None:
+        """A request ended in a way that says nothing about load (an HTTP 400 or 500, a cancel)."""
+        self.in_flight -= 1
+
+    def answered(self, ticket: Ticket, latency_s: float, completion_tokens: int) -> Decision | None:
+        """A request was answered (HTTP 200); the decision when this answer closed a window."""
+        self.in_flight -= 1
+        if self._fixed or ticket.epoch != self._epoch:
+            return None  # an older epoch: the request started under another limit
+        self._window.append((latency_s, max(1, completion_tokens)))
+        if len(self._window) < max(self.policy.min_samples, math.ceil(self.limit / 2)):
+            return None
+        return self._close_window()
+
+    def overloaded(self, ticket: Ticket) -> Decision | None:
+        """A request met an overload signal (429, 503, timeout, reset); the back-off, if any."""
+        self.in_flight -= 1
+        if self._fixed or ticket.epoch < self._backoff_epoch:
+            return None  # in flight before the last back-off: that episode was answered already
+        concurrency = min(self.limit, ticket.in_flight)
+        self._slow_start = False
+        self._ceiling = self._clamp(concurrency - 1)
+        decision = self._decide("back off", math.floor(concurrency * self.policy.back_off))
+        self._backoff_epoch = self._epoch
+        return decision
+
+    # ------------------------------------------------------------------ internals
+
+    def _close_window(self) -> Decision:
+        p = self.policy
+        latencies, tokens = zip(*self._window)
+        latency_per_token = sum(latencies) / sum(tokens)
+        concurrency = self._peak
+        throughput = concurrency / latency_per_token if latency_per_token > 0 else math.inf
+        last_throughput, before_growth = self._last_throughput, self._before_growth
+        self._last_throughput = throughput
+        if self._best_latency is None or latency_per_token < self._best_latency:
+            self._best_latency = latency_per_token
+        if latency_per_token > p.latency_tolerance * self._best_latency:
+            self._slow_start = False
+            self._best_latency /= p.latency_back_off
+            decision = self._decide("shrink", math.floor(min(self.limit, concurrency) * p.latency_back_off))
+            self._ceiling = decision.limit
+            return decision
+        if before_growth is not None and last_throughput is not None and throughput < last_throughput * (1 + p.min_gain):
+            self._slow_start = False
+            self._ceiling = before_growth
+            return self._decide("revert", before_growth)
+        if self._peak < self.limit or self.limit >= p.maximum:
+            return self._decide("hold", self.limit)
+        if self._slow_start:
+            return self._grow("double", self.limit * 2)
+        if self._ceiling is None or self.limit < self._ceiling:
+            return self._decide("step", self.limit + 1)
+        self._held_at_ceiling += 1
+        if self._held_at_ceiling < p.probe_every:
+            return self._decide("hold", self.limit)
+        self._ceiling = None
+        return self._grow("probe", math.ceil(self.limit * p.probe_growth))
+
+    def _grow(self, action: str, limit: int) -> Decision:
+        before = self.limit
+        decision = self._decide(action, limit)
+        self._before_growth = before if decision.limit > before else None
+        return decision
+
+    def _decide(self, action: str, limit: int) -> Decision:
+        self.limit = self._clamp(limit)
+        self._epoch += 1
+        self._window = []
+        self._peak = self.in_flight
+        self._before_growth = None
+        if action != "hold":
+            self._held_at_ceiling = 0
+        self.decisions[action] += 1
+        return Decision(action, self.limit)
+
+    def _clamp(self, limit: int) -> int:
+        return max(self.policy.minimum, min(self.policy.maximum, limit))

@@ -1,0 +1,134 @@
+"""A simulated continuous-batching GPU server (vLLM, SGLang): a real HTTP server on 127.0.0.1.
+
+    from batching_server import ContinuousBatch, batching_server
+    with batching_server(capacity_tps=20_000, per_request_tps=200) as server:   # a FaultServer
+        settings = LLMSettings(base_urls=[server.url], model=server.model)
+        ...
+        server.pacer.tokens, server.pacer.peak_in_flight, server.pacer.rejected
+
+It is tests/fault_server.py (same endpoints, same answers: valid JSON for the request's schema,
+decided by the body's hash; any of its faults can be added) whose answers take the time a
+continuous-batching server would take:
+
+- the server decodes at most `capacity_tps` completion tokens per second in all, and one
+  request at most `per_request_tps`: with n requests decoding, each advances at
+  min(per_request_tps, capacity_tps / n) tokens/s (fluid processor sharing, recomputed at every
+  arrival and departure), so an answer of T tokens alone takes T / per_request_tps seconds and,
+  with n steady, T / min(S, C / n);
+- with `overload_above=N`, a request arriving while N are decoding is answered at once with
+  HTTP 429 and `Retry-After: retry_after` (a server whose queue is full, or a rate limit);
+- a request's completion tokens are len(content) // 4, as the fault server reports them
+  (about 175 for a 20-object arrangement).
+
+One scheduler thread keeps the shared "virtual time" (tokens decoded per request so far) and
+wakes each request when its own tokens are done: O(log n) per request, so hundreds of requests
+in flight cost the machine little. Prompt processing is free (only completion tokens count).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import threading
+import time
+
+from fault_server import FaultConfig, FaultServer
+
+
+class ContinuousBatch:
+    """The pacer of a FaultServer: fluid processor sharing of `capacity_tps` among requests."""
+
+    def __init__(
+        self,
+        capacity_tps: float,
+        per_request_tps: float,
+        *,
+        overload_above: int | None = None,
+        retry_after: str = "1",
+    ):
+        if capacity_tps <= 0 or per_request_tps <= 0:
+            raise ValueError("capacities must be positive")
+        self.capacity_tps = capacity_tps
+        self.per_request_tps = per_request_tps
+        self.overload_above = overload_above
+        self.retry_after = retry_after
+        self.tokens = 0  # completion tokens decoded (answers sent)
+        self.answered = 0
+        self.rejected = 0  # 429s of the overload mode
+        self.peak_in_flight = 0
+        self._lock = threading.Condition()
+        self._decoding: list[tuple[float, int, threading.Event]] = []  # heap of (virtual finish, seq, done)
+        self._virtual = 0.0  # tokens each decoding request has received so far
+        self._updated = time.monotonic()
+        self._seq = itertools.count()
+        self._closed = False
+        self._scheduler = threading.Thread(target=self._schedule, daemon=True, name="continuous-batch")
+        self._scheduler.start()
+
+    def __repr__(self) -> str:
+        return (
+            f"ContinuousBatch(C={self.capacity_tps:g} tok/s, S={self.per_request_tps:g} tok/s, "
+            f"overload_above={self.overload_above})"
+        )
+
+    def decode(self, tokens: int) -> bool:
+        """Block until `tokens` are decoded; False at once when overloaded (or closed)."""
+        done = threading.Event()
+        with self._lock:
+            if self._closed or (self.overload_above is not None and len(self._decoding) >= self.overload_above):
+                self.rejected += 1
+                return False
+            self._advance()
+            heapq.heappush(self._decoding, (self._virtual + tokens, next(self._seq), done))
+            self.peak_in_flight = max(self.peak_in_flight, len(self._decoding))
+            self._lock.notify()  # every request's speed changed: the scheduler recomputes
+        done.wait()
+        with self._lock:
+            if self._closed:
+                return False
+            self.tokens += tokens
+            self.answered += 1
+        return True
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            for _, _, done in self._decoding:
+                done.set()
+            self._decoding.clear()
+            self._lock.notify()
+        self._scheduler.join(timeout=5)
+
+    def _rate(self) -> float:
+        """Tokens/s of each request decoding now."""
+        return min(self.per_request_tps, self.capacity_tps / max(1, len(self._decoding)))
+
+    def _advance(self) -> None:
+        """Move virtual time to now (called under the lock before the number decoding changes)."""
+        now = time.monotonic()
+        if self._decoding:
+            self._virtual += self._rate() * (now - self._updated)
+        self._updated = now
+
+    def _schedule(self) -> None:
+        with self._lock:
+            while not self._closed:
+                self._advance()
+                while self._decoding and self._decoding[0][0] <= self._virtual + 1e-9:
+                    _, _, done = heapq.heappop(self._decoding)
+                    done.set()
+                timeout = (self._decoding[0][0] - self._virtual) / self._rate() if self._decoding else None
+                self._lock.wait(timeout)
+
+
+def batching_server(
+    capacity_tps: float,
+    per_request_tps: float,
+    *,
+    overload_above: int | None = None,
+    retry_after: str = "1",
+    faults: FaultConfig | None = None,
+) -> FaultServer:
+    """A FaultServer (not started: use `with` or `.start()`) paced by a ContinuousBatch."""
+    pacer = ContinuousBatch(capacity_tps, per_request_tps, overload_above=overload_above, retry_after=retry_after)
+    return FaultServer(faults or FaultConfig(), pacer=pacer)

@@ -1,0 +1,198 @@
+"""The in-flight limit's decisions on scripted latencies and overload signals (no clock, no timing)."""
+
+from __future__ import annotations
+
+import collections
+import math
+from collections.abc import Callable
+
+import pytest
+
+from apor.llm.limiter import ConcurrencyLimit, Decision, LimitPolicy, Ticket
+
+TOKENS = 100
+
+
+class Clients:
+    """`demand` requests kept in flight across windows (each answer is replaced at once, as the
+    limit allows), answered oldest first after latency_per_token(requests in flight) x TOKENS."""
+
+    def __init__(self, limit: ConcurrencyLimit, demand: int = 10_000):
+        self.limit, self.demand = limit, demand
+        self.out: collections.deque[Ticket] = collections.deque()
+
+    def window(self, latency_per_token: float | Callable[[int], float]) -> Decision:
+        """Answers until one closes a window; its decision."""
+        per_token = latency_per_token if callable(latency_per_token) else lambda _: latency_per_token
+        while True:
+            while self.limit.has_room() and len(self.out) < self.demand:
+                self.out.append(self.limit.start())
+            latency = per_token(len(self.out)) * TOKENS
+            if decision := self.limit.answered(self.out.popleft(), latency, TOKENS):
+                return decision
+
+    def windows(self, n: int, latency_per_token: float | Callable[[int], float]) -> list[tuple[str, int]]:
+        return [(d.action, d.limit) for d in (self.window(latency_per_token) for _ in range(n))]
+
+
+def knee(at: int) -> Callable[[int], float]:
+    """A server whose latency per token grows past `at` in flight (its throughput flat beyond)."""
+    return lambda in_flight: 0.01 * max(1.0, in_flight / at)
+
+
+def test_slow_start_doubles_while_the_throughput_rises():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=4, maximum=256)))
+    assert clients.windows(7, 0.01) == [
+        ("double", 8), ("double", 16), ("double", 32), ("double", 64), ("double", 128), ("double", 256), ("hold", 256)
+    ]
+
+
+def test_a_doubling_that_brings_no_throughput_is_reverted_and_held():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, maximum=256)))
+    assert clients.windows(5, knee(at=32)) == [
+        ("double", 16), ("double", 32), ("double", 64), ("revert", 32), ("hold", 32)
+    ]
+
+
+def test_at_the_ceiling_it_probes_higher_now_and_then_and_keeps_what_helps():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, maximum=256, probe_every=3)))
+    while clients.window(knee(at=32)).action != "revert":
+        pass
+    assert clients.windows(4, knee(at=32)) == [("hold", 32), ("hold", 32), ("probe", 40), ("revert", 32)]
+    # The server got faster (its knee moved to 64): the next probe is kept, then it climbs.
+    assert clients.windows(5, knee(at=64)) == [("hold", 32), ("hold", 32), ("probe", 40), ("step", 41), ("step", 42)]
+
+
+def test_demand_below_the_limit_holds_it():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=16)), demand=5)
+    assert clients.windows(3, 0.01) == [("hold", 16)] * 3
+
+
+def test_latency_per_token_beyond_the_tolerance_shrinks_the_limit():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=16, latency_tolerance=2.0, latency_back_off=0.9)))
+    assert clients.windows(2, 0.01) == [("double", 32), ("double", 64)]
+    assert clients.window(0.015) == Decision("double", 128)  # 1.5 x the best: still sane, and throughput rose
+    assert clients.window(0.05) == Decision("shrink", math.floor(128 * 0.9))  # 5 x the best
+    # The shrunk limit is the new ceiling: no more growth while the latency stays there.
+    assert clients.windows(2, 0.02) == [("hold", 115)] * 2
+
+
+def test_an_overload_signal_backs_off_once_per_episode():
+    limit = ConcurrencyLimit(LimitPolicy(initial=40, back_off=0.75))
+    in_flight = [limit.start() for _ in range(40)]
+    assert limit.overloaded(in_flight[39]) == Decision("back off", 30)  # 0.75 x 40
+    # The other requests of the same burst report the same overload: no further back-off.
+    assert [limit.overloaded(t) for t in in_flight[30:39]] == [None] * 9
+    for t in in_flight[:30]:
+        limit.answered(t, 1.0, TOKENS)
+    # A request sent after the back-off still meets it: back off again, from what was in flight.
+    later = [limit.start() for _ in range(20)]
+    assert limit.overloaded(later[-1]) == Decision("back off", 15)  # 0.75 x 20 in flight
+    assert limit.decisions["back off"] == 2
+
+
+def test_after_a_back_off_it_steps_up_to_just_below_where_the_overload_began():
+    limit = ConcurrencyLimit(LimitPolicy(initial=32, back_off=0.5))
+    tickets = [limit.start() for _ in range(32)]
+    assert limit.overloaded(tickets[-1]) == Decision("back off", 16)  # refused with 32 in flight
+    for t in tickets[:-1]:
+        assert limit.answered(t, 1.0, TOKENS) is None  # sent under the old limit: ignored
+    steps = Clients(limit).windows(20, 0.01)
+    assert [n for _, n in steps[:15]] == list(range(17, 32))  # +1 a window, up to 31
+    assert set(steps[15:]) == {("hold", 31)}
+
+
+def test_answers_to_requests_sent_under_an_older_limit_do_not_count():
+    limit = ConcurrencyLimit(LimitPolicy(initial=8, min_samples=8))
+    old = [limit.start() for _ in range(8)]
+    assert limit.overloaded(limit.start()) == Decision("back off", 6)
+    assert [limit.answered(t, 99.0, TOKENS) for t in old] == [None] * 8  # awful latencies, ignored
+    assert limit.in_flight == 0
+    assert Clients(limit).window(0.01) == Decision("step", 7)
+
+
+def test_a_fixed_limit_never_moves():
+    limit = ConcurrencyLimit(LimitPolicy.fixed(4))
+    tickets = [limit.start() for _ in range(4)]
+    assert not limit.has_room()
+    assert [limit.overloaded(t) for t in tickets] == [None] * 4
+    for latency in (0.01, 5.0, 0.01):
+        assert [limit.answered(t, latency, TOKENS) for t in [limit.start() for _ in range(4)]] == [None] * 4
+    assert limit.limit == 4 and sum(limit.decisions.values()) == 0
+
+
+def test_the_limit_stays_within_minimum_and_maximum():
+    limit = ConcurrencyLimit(LimitPolicy(initial=2, minimum=2, maximum=6))
+    assert Clients(limit).windows(3, 0.01) == [("double", 4), ("double", 6), ("hold", 6)]
+    while limit.in_flight:
+        limit.ended(Ticket(0, 0))
+    tickets = [limit.start() for _ in range(3)]
+    assert limit.overloaded(tickets[-1]) == Decision("back off", 2)
+    assert limit.overloaded(limit.start()) == Decision("back off", 2)  # never below the minimum
+
+
+def test_policies_are_checked():
+    with pytest.raises(ValueError):
+        LimitPolicy(initial=300, maximum=256)
+    assert LimitPolicy.adaptive(maximum=4).initial == 4
+
+
+# ------------------------------------------------------------------ a closed loop in virtual time
+
+
+def closed_loop(
+    limit: ConcurrencyLimit,
+    *,
+    capacity: float,
+    per_request: float,
+    demand: int,
+    requests: int,
+    overload_above: int | None = None,
+    retry_after: float = 1.0,
+) -> float:
+    """`demand` clients, each sending its next request when the last is answered, against a
+    fluid continuous-batching server (n decoding requests advance at min(S, C / n) tokens/s),
+    in virtual time; completion tokens per second over the run. Above `overload_above` decoding,
+    a request is refused at once and its client retries `retry_after` later."""
+    now, ready, done = 0.0, demand, 0
+    decoding: list[list] = []  # [tokens left, sent at, ticket]
+    retrying: list[float] = []
+    while done < requests:
+        while ready and limit.has_room():
+            ready -= 1
+            ticket = limit.start()
+            if overload_above is not None and len(decoding) >= overload_above:
+                limit.overloaded(ticket)
+                retrying.append(now + retry_after)
+            else:
+                decoding.append([float(TOKENS), now, ticket])
+        rate = min(per_request, capacity / len(decoding)) if decoding else 0.0
+        next_answer = now + min(d[0] for d in decoding) / rate if decoding else math.inf
+        step_to = min(next_answer, min(retrying, default=math.inf))
+        for d in decoding:
+            d[0] -= rate * (step_to - now)
+        now = step_to
+        ready += sum(1 for t in retrying if t <= now)
+        retrying = [t for t in retrying if t > now]
+        for d in [d for d in decoding if d[0] <= 1e-6]:
+            decoding.remove(d)
+            limit.answered(d[2], now - d[1], TOKENS)
+            ready += 1
+            done += 1
+    return done * TOKENS / now
+
+
+def test_against_a_batching_server_it_finds_most_of_the_capacity():
+    limit = ConcurrencyLimit(LimitPolicy.adaptive(maximum=256))
+    throughput = closed_loop(limit, capacity=20_000, per_request=200, demand=150, requests=5000)
+    assert throughput >= 0.8 * 20_000
+    assert 100 <= limit.limit <= 256  # at least the server's knee (C / S = 100)
+
+
+def test_against_an_overloaded_server_it_keeps_most_of_a_well_chosen_fixed_limit():
+    server = dict(capacity=20_000, per_request=200, demand=150, requests=5000, overload_above=32)
+    fixed = closed_loop(ConcurrencyLimit(LimitPolicy.fixed(32)), **server)
+    limit = ConcurrencyLimit(LimitPolicy.adaptive(maximum=256))
+    adaptive = closed_loop(limit, **server)
+    assert adaptive >= 0.8 * fixed
+    assert limit.limit <= 32 and limit.decisions["back off"] >= 1
