@@ -20,7 +20,7 @@ from apor.dataset import DatasetLayout
 from apor.errors import AporError
 from apor.models import GenerationFailure
 from apor.runner import run_reduce, run_scenarios
-from apor.stages.card import llm_record
+from apor.card import llm_record
 
 EXPECTED_FILES = {
     "README.md", "manifest.json", "stats.json",
@@ -143,7 +143,7 @@ def test_card_front_matter_and_contents(tmp_path):
 
 
 def test_card_template_is_a_package_resource():
-    template = importlib.resources.files("apor.stages").joinpath("templates", "dataset_card.md.j2")
+    template = importlib.resources.files("apor").joinpath("templates", "dataset_card.md.j2")
     assert template.is_file()
 
 

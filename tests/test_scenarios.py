@@ -10,12 +10,8 @@ from hypothesis import strategies as st
 
 from apor.models import UNPLACED, Arrangement, Environment, Placement, Provenance, Scenario
 from apor.stages.abstention import reduce_all
-from apor.stages.scenarios import (
-    CLEAN_MODES,
-    ERROR_MODES,
-    build_scenarios,
-    scenario_coverage,
-)
+from apor.schema import CLEAN_MODES, ERROR_MODES
+from apor.stages.scenarios import build_scenarios, scenario_coverage
 
 PROV = Provenance(model="m", dialect="json_schema", request_hash="0" * 64, attempts=1)
 SEED = 20260101
@@ -326,7 +322,7 @@ def test_bad_inputs_are_refused():
 def test_the_cyclic_gc_pause_is_restored():
     import gc
 
-    from apor.stages.scenarios import cyclic_gc_paused
+    from apor.models import cyclic_gc_paused
 
     e = env()
     arrangements = [with_placed(e, 0, 6), with_placed(e, 1, 6)]

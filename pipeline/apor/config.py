@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from decimal import Decimal
 from pathlib import Path
 from typing import Literal
 
@@ -19,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from apor.errors import InputError, format_validation_error
 from apor.models import ROOMS, Room, display_model
+from apor.schema import DEFAULT_ABSTENTION_RATIO, DEFAULT_REDUCED, reduced_variant_name
 
 
 class Settings(BaseModel):
@@ -96,7 +96,9 @@ class RunConfig(Settings):
     profiles: list[str] | None = Field(None, description="Profile ids to use; None = every file in profiles/.")
     users_per_profile: int = Field(3, ge=1)
     rooms: list[Room] = Field(default_factory=lambda: list(ROOMS))
-    abstention_ratio: float = Field(0.4, ge=0.0, le=1.0, description="Share of UNPLACED objects kept (reduced40).")
+    abstention_ratio: float = Field(
+        DEFAULT_ABSTENTION_RATIO, ge=0.0, le=1.0, description=f"Share of UNPLACED objects kept ({DEFAULT_REDUCED})."
+    )
     generation: GenerationSettings = Field(default_factory=GenerationSettings)
     llm: LLMSettings = Field(default_factory=LLMSettings)
     paths: PathSettings = Field(default_factory=PathSettings)
@@ -119,9 +121,7 @@ class RunConfig(Settings):
 
     @property
     def reduced_variant(self) -> str:
-        """`reduced40` for 0.4; exact decimals, so 0.405 is `reduced40.5`, never a twin of 0.4."""
-        percent = (Decimal(str(self.abstention_ratio)) * 100).normalize()
-        return f"reduced{percent:f}"
+        return reduced_variant_name(self.abstention_ratio)
 
     def canonical_json(self) -> str:
         """What determines the data: the config without where things live (root, paths) and

@@ -24,10 +24,8 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel
 
 from apor.models import Arrangement, Environment, GenerationFailure
+from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
 
-RAW = "raw"
-SPLITS: tuple[str, ...] = ("clean", "errors")
-DEFAULT_REDUCED = "reduced40"
 #: Top-level folders of a dataset that hold no data files: not checksummed, not validated, and
 #: carried over when a re-export replaces the folder (a rerun must not lose anyone's reviews).
 NON_DATA_DIRS: tuple[str, ...] = ("logs", "reviews")

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from apor.dataset import RAW, SPLITS, DatasetLayout
+from apor.dataset import DatasetLayout
+from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
 
 LOADABLE_SPLITS: tuple[str, ...] = (*SPLITS, "arrangements")
 
 
-def load(path: str | Path, variant: str = "reduced40", split: str = "clean"):
+def load(path: str | Path, variant: str = DEFAULT_REDUCED, split: str = "clean"):
     """The scenarios (split "clean" or "errors") or the arrangements (split "arrangements") of one
     variant ("raw" or the reduced variant) of the dataset folder `path`, as a pandas.DataFrame."""
     import pandas as pd

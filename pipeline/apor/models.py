@@ -12,7 +12,10 @@ Identifiers (DESIGN.md, "Identifiers and determinism"):
 
 from __future__ import annotations
 
+import gc
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path, PureWindowsPath
 from typing import Literal
 
@@ -306,3 +309,21 @@ class Scenario(Record):
     actionable: list[ActionableObject]
     goal: list[Placement]
     injected_errors: list[InjectedError]
+
+
+@contextmanager
+def cyclic_gc_paused() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector while building or reading many records.
+
+    Records and their lists hold no reference cycles (reference counting frees them), but the
+    collector still walks every live container each time a generation fills up; with hundreds of
+    thousands of placements alive that made scenario building grow faster than linearly (4x the
+    arrangements took ~7x the time, ~3.3x with the collector paused). Process-wide, restored on
+    exit, and nesting-safe; usable as a decorator."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()

@@ -14,7 +14,7 @@ import pyarrow as pa
 import yaml
 
 from apor.config import LLMSettings, RunConfig
-from apor.dataset import RAW, DatasetLayout, read_arrangements, read_environments
+from apor.dataset import DatasetLayout, read_arrangements, read_environments
 from apor.errors import AporError, InputError
 from apor.inputs import LLM_OBJECTS_FILE, Catalog, load_catalog, load_model, load_profiles
 from apor.io import records_table, write_parquet, write_text
@@ -24,6 +24,7 @@ from apor.llm.server import endpoint_for
 from apor.llm.prompts import PromptLibrary
 from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, Scenario, User
 from apor.progress import progress_bar
+from apor.schema import RAW
 from apor.stages.catalogs import Expansion, catalog_tables, expand_catalog
 from apor.stages.environments import COMPLEXITY_DOC, build_environments, build_users
 from apor.stages.abstention import reduce_all

@@ -42,7 +42,14 @@ import pyarrow.parquet as pq
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from apor.dataset import RAW, SPLITS, DatasetLayout
+from apor.card import (
+    CardFacts,
+    compute_stats,
+    parquet_columns,
+    render_card,
+    undocumented_columns,
+)
+from apor.dataset import DatasetLayout
 from apor.io import arrow_schema, sha256_file
 from apor.models import (
     ROOMS,
@@ -55,24 +62,20 @@ from apor.models import (
     Placement,
     Scenario,
     canonical_object_id,
+    cyclic_gc_paused,
 )
-from apor.stages.abstention import round_half_up
-from apor.stages.card import (
-    CardFacts,
-    compute_stats,
-    parquet_columns,
-    render_card,
-    undocumented_columns,
-)
-from apor.stages.scenarios import (
+from apor.schema import (
     CLEAN_MODES,
     ERROR_MODES,
     MODE_SHAPE,
     PAIRED_MODE,
     PLACED_KS,
+    RAW,
+    SPLITS,
+    TERCILES,
     correct_mode,
-    cyclic_gc_paused,
     error_mode,
+    round_half_up,
 )
 
 
@@ -113,7 +116,6 @@ _Row = _light(Scenario)  # a scenario row as read (history kept as the dicts Arr
 
 
 _NESTED = {"partial": _P, "actionable": _A, "goal": _P, "injected_errors": _E}
-_TERCILES = ("low", "mid", "high")
 
 
 def _scenario_row(row: dict) -> _Row:
@@ -123,7 +125,7 @@ def _scenario_row(row: dict) -> _Row:
             raise ValueError(f"{name} is null")
     if row["room"] not in ROOMS:
         raise ValueError(f"room {row['room']!r} is not one of {', '.join(ROOMS)}")
-    if row["complexity_tercile"] not in _TERCILES:
+    if row["complexity_tercile"] not in TERCILES:
         raise ValueError(f"complexity_tercile {row['complexity_tercile']!r} is not low, mid or high")
     for name in ("surfaces", "history_ids"):
         if None in row[name]:

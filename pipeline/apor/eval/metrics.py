@@ -59,15 +59,10 @@ from dataclasses import asdict, dataclass
 
 from apor.errors import AporError
 from apor.models import UNPLACED, Scenario
+from apor.schema import TERCILES
 
 METRICS: tuple[str, ...] = ("pa_mix", "pa_place", "pa_abs")
 
-# Paper Table V: clean partial scenes next to their corrupted pairs (same k objects, e errors).
-MODE_PAIRS: tuple[tuple[int, str, str], ...] = (
-    (5, "placed5_correct", "placed5_err1"),
-    (10, "placed10_correct", "placed10_err2"),
-)
-TERCILES: tuple[str, ...] = ("low", "mid", "high")
 
 
 class ScoringError(AporError):

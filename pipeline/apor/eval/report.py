@@ -72,7 +72,7 @@ from apor.eval.apollo import (
     sweep_summary,
 )
 from apor.eval.cslm import CSLM, CSLMRun, CSLMSettings, PROMPTS_DIR, run_cslm
-from apor.eval.metrics import MODE_PAIRS, METRICS, TERCILES, ScenarioScore, score_scenario
+from apor.eval.metrics import METRICS, ScenarioScore, score_scenario
 from apor.eval.score import ScoreReport, build_report, load_scenarios
 from apor.io import write_json, write_parquet, write_text
 from apor.llm.cache import ResponseCache
@@ -82,6 +82,7 @@ from apor.llm.server import endpoint_for
 from apor.models import Scenario
 from apor.paper import PROFILE_NAMES
 from apor.progress import progress_bar
+from apor.schema import DEFAULT_REDUCED, MODE_PAIRS, TERCILES
 
 MODELS: tuple[str, ...] = ("pem", "cslm", "apollo")
 LABELS: dict[str, str] = {"cslm": "CSLM", "pem": "PEM", "apollo": "APOLLO"}
@@ -225,7 +226,7 @@ def score_model(
     *,
     label: str,
     dataset: str = "",
-    variant: str = "reduced40",
+    variant: str = DEFAULT_REDUCED,
     names: Mapping[str, str] | None = None,
 ) -> ScoreReport:
     """Every scenario scored (a missing or None prediction is wrong), as a ScoreReport."""
@@ -334,7 +335,7 @@ def run_eval(
     dataset_dir: Path | str,
     models: Sequence[str] | str = MODELS,
     seeds: Sequence[int] | str = DEFAULT_SEEDS,
-    variant: str = "reduced40",
+    variant: str = DEFAULT_REDUCED,
     limit: int | None = None,
     tau: float = DEFAULT_TAU,
     llm_settings: LLMSettings | None = None,
@@ -839,7 +840,7 @@ class SweepResult:
 def run_sweep(
     dataset_dir: Path | str,
     out_dir: Path | str,
-    variant: str = "reduced40",
+    variant: str = DEFAULT_REDUCED,
     tau: float = DEFAULT_TAU,
     taus: Iterable[float] | None = None,
 ) -> SweepResult:

@@ -30,10 +30,8 @@ from pathlib import Path
 import pandas as pd
 import pyarrow.parquet as pq
 
-from apor.dataset import SPLITS
 from apor.errors import AporError, InputError
 from apor.eval.metrics import (
-    MODE_PAIRS,
     ScenarioScore,
     Triplet,
     aggregate,
@@ -45,6 +43,7 @@ from apor.eval.metrics import (
 from apor.io import write_text
 from apor.models import Scenario
 from apor.paper import PROFILE_NAMES
+from apor.schema import DEFAULT_REDUCED, MODE_PAIRS, SPLITS
 
 PREDICTION_COLUMNS: tuple[str, ...] = ("scenario_id", "instance_id", "surface_id")
 MAX_EXAMPLES = 5
@@ -75,7 +74,7 @@ class InvalidPredictionsError(AporError):
 # ---------------------------------------------------------------- loading
 
 
-def load_scenarios(dataset_dir: Path | str, variant: str = "reduced40") -> dict[str, list[Scenario]]:
+def load_scenarios(dataset_dir: Path | str, variant: str = DEFAULT_REDUCED) -> dict[str, list[Scenario]]:
     """{"clean": [...], "errors": [...]} from `dataset_dir/scenarios/<variant>/`."""
     folder = Path(dataset_dir) / "scenarios" / variant
     out: dict[str, list[Scenario]] = {}
@@ -407,7 +406,7 @@ def score_frame(
     *,
     source: Path | str = "<predictions>",
     dataset: str = "",
-    variant: str = "reduced40",
+    variant: str = DEFAULT_REDUCED,
     allow_missing: bool = False,
     profile_names: Mapping[str, str] | None = None,
 ) -> ScoreReport:
@@ -449,7 +448,7 @@ def _profile_names(dataset_dir: Path) -> dict[str, str]:
 def score_predictions(
     dataset_dir: Path | str,
     predictions_path: Path | str,
-    variant: str = "reduced40",
+    variant: str = DEFAULT_REDUCED,
     allow_missing: bool = False,
 ) -> ScoreReport:
     """Score a predictions file (Parquet or CSV) on `dataset_dir/scenarios/<variant>/`."""
@@ -470,7 +469,7 @@ def score_predictions(
 def run_score_command(
     predictions: Path,
     dataset: Path,
-    variant: str = "reduced40",
+    variant: str = DEFAULT_REDUCED,
     json_path: Path | None = None,
     allow_missing: bool = False,
 ) -> str:

@@ -1,4 +1,4 @@
-"""Stage 4: controlled abstention (the `reduced40` variant).
+"""Stage 4: controlled abstention (the reduced variant, `reduced40` at the paper's ratio 0.4).
 
 Of the n objects the model left UNPLACED in an arrangement, keep round_half_up(ratio * n) chosen at
 random and drop the others from the arrangement (paper, "Controlled Abstention"). Placed objects
@@ -13,31 +13,13 @@ from __future__ import annotations
 
 import random
 from collections.abc import Sequence
-from decimal import ROUND_HALF_UP, Decimal
+from decimal import Decimal
 
 from apor.models import UNPLACED, Arrangement
+from apor.schema import round_half_up
 from apor.seeding import derive_rng
 
 REDUCE_PURPOSE = "reduce"
-
-
-def _exact(ratio: float | int | Decimal) -> Decimal:
-    """The decimal the user wrote: 0.4 -> Decimal('0.4'), not 0.40000000000000002220446..."""
-    if isinstance(ratio, Decimal):
-        return ratio
-    if isinstance(ratio, bool) or not isinstance(ratio, (int, float)):
-        raise TypeError(f"ratio must be a number, got {type(ratio).__name__}")
-    return Decimal(repr(ratio)) if isinstance(ratio, float) else Decimal(ratio)
-
-
-def round_half_up(ratio: float | int | Decimal, n: int) -> int:
-    """round(ratio * n) with halves rounded up, in exact decimal arithmetic (no float surprises)."""
-    r = _exact(ratio)
-    if not Decimal(0) <= r <= Decimal(1):
-        raise ValueError(f"ratio must be in [0, 1], got {ratio}")
-    if n < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
-    return int((r * n).to_integral_value(rounding=ROUND_HALF_UP))
 
 
 def reduce_unplaced(arrangement: Arrangement, ratio: float | Decimal, rng: random.Random) -> Arrangement:

@@ -14,7 +14,7 @@ previous complete dataset untouched. Nothing written holds a timestamp or an abs
 the same inputs give byte-identical files.
 
 The card, stats.json and the column documentation are computed from the files by
-stages/card.py (the validator uses the same functions). After a standalone stage (`apor reduce`,
+apor/card.py (the validator uses the same functions). After a standalone stage (`apor reduce`,
 `apor scenarios` in runner.py) `refresh_metadata` rewrites stats.json, README.md and manifest.json.
 """
 
@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel
 
 from apor.checks.dataset import validate_dataset
-from apor.dataset import NON_DATA_DIRS, RAW, DatasetLayout, read_table
+from apor.dataset import NON_DATA_DIRS, DatasetLayout, read_table
 from apor.errors import AporError
 from apor.io import (
     records_table,
@@ -53,9 +53,11 @@ from apor.models import (
     Profile,
     Scenario,
     User,
+    cyclic_gc_paused,
 )
+from apor.schema import RAW
 from apor.stages.abstention import reduce_all
-from apor.stages.card import (
+from apor.card import (
     SCHEMA_VERSION,
     CardFacts,
     compute_stats,
@@ -63,7 +65,7 @@ from apor.stages.card import (
     parquet_rows,
     render_card,
 )
-from apor.stages.scenarios import build_scenarios, canonical_order, cyclic_gc_paused
+from apor.stages.scenarios import build_scenarios, canonical_order
 
 DEFAULT_LICENSE = "mit"
 #: Top-level entries of an existing dataset folder that a re-export carries over (not data files).

@@ -30,63 +30,28 @@ the same placed objects, so they get the same choices; nothing depends on proces
 
 from __future__ import annotations
 
-import gc
 import random
 from collections import defaultdict
-from collections.abc import Iterable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Iterable, Sequence
 from typing import NamedTuple
 
-from apor.models import UNPLACED, ActionableObject, Arrangement, Environment, InjectedError, Placement, Scenario
+from apor.models import (
+    UNPLACED,
+    ActionableObject,
+    Arrangement,
+    Environment,
+    InjectedError,
+    Placement,
+    Scenario,
+    cyclic_gc_paused,
+)
+from apor.schema import ERRORS_PER_K, MODE_SHAPE, PLACED_KS, correct_mode, error_mode
 from apor.seeding import derive_rng
-
-PLACED_KS: tuple[int, ...] = (5, 10, 15)
-ERRORS_PER_K: dict[int, int] = {5: 1, 10: 2, 15: 3}
-
-
-def correct_mode(k: int) -> str:
-    return f"placed{k}_correct"
-
-
-def error_mode(k: int) -> str:
-    return f"placed{k}_err{ERRORS_PER_K[k]}"
-
-
-CLEAN_MODES: tuple[str, ...] = ("empty", "missing1", *(correct_mode(k) for k in PLACED_KS))
-ERROR_MODES: tuple[str, ...] = tuple(error_mode(k) for k in PLACED_KS)
-MODES: tuple[str, ...] = CLEAN_MODES + ERROR_MODES
-#: error mode -> the clean mode that shares its k in-scene objects
-PAIRED_MODE: dict[str, str] = {error_mode(k): correct_mode(k) for k in PLACED_KS}
-#: mode -> (k, n_errors)
-MODE_SHAPE: dict[str, tuple[int | None, int]] = {
-    "empty": (None, 0),
-    "missing1": (None, 0),
-    **{correct_mode(k): (k, 0) for k in PLACED_KS},
-    **{error_mode(k): (k, ERRORS_PER_K[k]) for k in PLACED_KS},
-}
 
 
 class ScenarioSplits(NamedTuple):
     clean: list[Scenario]
     errors: list[Scenario]
-
-
-@contextmanager
-def cyclic_gc_paused() -> Iterator[None]:
-    """Pause Python's cyclic garbage collector while building or reading many records.
-
-    Records and their lists hold no reference cycles (reference counting frees them), but the
-    collector still walks every live container each time a generation fills up; with hundreds of
-    thousands of placements alive that made scenario building grow faster than linearly (4x the
-    arrangements took ~7x the time, ~3.3x with the collector paused). Process-wide, restored on
-    exit, and nesting-safe; usable as a decorator."""
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 def scenario_id(arrangement_id: str, mode: str) -> str:

@@ -15,10 +15,10 @@ import yaml
 from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 
-from apor.dataset import RAW, SPLITS, DatasetLayout, read_table
+from apor.dataset import DatasetLayout, read_table
 from apor.models import UNPLACED, display_model
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
-from apor.stages.scenarios import CLEAN_MODES, ERROR_MODES, MODES
+from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, RAW, SPLITS
 
 #: Version of the file contract (column names and meanings). Bump it with any schema change.
 SCHEMA_VERSION = "1.0"
@@ -353,7 +353,7 @@ def parquet_rows(layout: DatasetLayout) -> dict[str, int]:
 
 def _card_environment() -> JinjaEnvironment:
     return JinjaEnvironment(
-        loader=PackageLoader("apor.stages", "templates"),
+        loader=PackageLoader("apor", "templates"),
         undefined=StrictUndefined,
         keep_trailing_newline=True,
         trim_blocks=True,
