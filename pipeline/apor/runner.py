@@ -18,9 +18,7 @@ from apor.dataset import DatasetLayout, read_arrangements, read_environments
 from apor.errors import AporError, InputError
 from apor.inputs import LLM_OBJECTS_FILE, Catalog, load_catalog, load_model, load_profiles
 from apor.io import records_table, write_parquet, write_text
-from apor.llm.cache import ResponseCache
 from apor.llm.client import LLMClient
-from apor.llm.server import endpoint_for
 from apor.llm.prompts import PromptLibrary
 from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, Scenario, User
 from apor.progress import progress_bar
@@ -105,8 +103,7 @@ async def _generate(config: RunConfig, world: World, progress: bool) -> Generati
     profiles = {p.id: p for p in world.inputs.profiles}
     users = {u.user_id: u for u in world.users}
     tasks = [EnvironmentTask(e, users[e.user_id], profiles[e.profile_id]) for e in world.environments]
-    cache = ResponseCache(config.path("cache"))
-    async with LLMClient(config.llm, cache, endpoint_for(config.llm)) as client:
+    async with LLMClient.open(config.llm, config.path("cache")) as client:
         generator = ArrangementGenerator(config, world.inputs.catalog, client)
         total = len(tasks) * config.generation.arrangements_per_env
         with progress_bar("arrangements", total, client.stats.as_dict, progress) as advance:
@@ -216,7 +213,7 @@ async def _expand(config: RunConfig, profile_id: str, count: int) -> Expansion:
     profile = next((p for p in inputs.profiles if p.id == profile_id), None)
     if profile is None:
         raise InputError(config.path("profiles"), "profile", f"no profile {profile_id!r}")
-    async with LLMClient(config.llm, ResponseCache(config.path("cache")), endpoint_for(config.llm)) as client:
+    async with LLMClient.open(config.llm, config.path("cache")) as client:
         return await expand_catalog(
             client, PromptLibrary(config.path("prompts")), inputs.catalog, profile, count, config.seed
         )

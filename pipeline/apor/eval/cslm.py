@@ -51,9 +51,10 @@ from pathlib import Path
 from apor.checks.arrangement import answer_schema
 from apor.config import LLMSettings
 from apor.errors import AporError
-from apor.llm.client import ChatRequest, LLMClient
+from apor.llm.client import ChatRequest, ChatResult, LLMClient
+from apor.llm.conversation import Verdict, converse, user_turn
 from apor.llm.dialects import parse_json_answer
-from apor.llm.errors import AnswerError, TransportError
+from apor.llm.errors import AnswerError
 from apor.llm.prompts import PromptLibrary
 from apor.models import UNPLACED, ObjectInstance, Placement, Scenario
 from apor.seeding import derive_seed
@@ -441,46 +442,17 @@ class CSLM:
         max_tokens: int | None,
     ) -> tuple[object | None, StepRecord]:
         """One step: ask, read, re-prompt with the problems up to max_reprompts times."""
-        messages = [{"role": "user", "content": prompt}]
-        hashes: list[str] = []
-        problems: list[str] = []
-        latency, cached = 0.0, 0
-        value: object | None = None
-        for attempt in range(self.cslm.max_reprompts + 1):
-            request = ChatRequest.from_settings(
-                self.settings,
-                messages,
-                schema,
-                derive_seed(self.cslm.seed, step, attempt) % (2**31),
-                purpose=step,
-                temperature=temperature,
-                max_tokens=max_tokens,
-            )
-            try:
-                result = await self.client.complete(request)
-            except TransportError as exc:  # RequestRejected included; EndpointDown propagates
-                problems.append(f"attempt {attempt + 1}: request failed: {exc}")
-                break
-            hashes.append(result.request_hash)
-            latency += result.latency_s
-            cached += result.cached
-            try:
-                if result.truncated:
-                    raise ValueError("the answer was cut off (token limit); answer with a shorter JSON object")
-                value = read(read_json(result.content))
-                break
-            except (AnswerError, ValueError) as exc:
-                problems.append(f"attempt {attempt + 1}: {exc}")
-                messages = [
-                    *messages,
-                    {"role": "assistant", "content": result.content},
-                    {"role": "user", "content": self.prompts.render("cslm_repair.md.j2", problems=str(exc), expected=expected)},
-                ]
-        record = StepRecord(step, key, len(hashes), cached, latency, value is not None, tuple(hashes), tuple(problems))
+        outcome = await converse(
+            self.client, _Step(self, step, prompt, schema, read, expected, temperature=temperature, max_tokens=max_tokens)
+        )
+        record = StepRecord(
+            step, key, len(outcome.results), outcome.cached, outcome.latency_s, outcome.ok,
+            outcome.request_hashes, tuple(outcome.reasons),
+        )
         self.records[key] = record
         if self.on_step is not None:
             self.on_step(record)
-        return value, record
+        return outcome.value, record
 
     async def _rules_of(self, key: str, prompt: str) -> tuple[str, ...]:
         c = self.cslm
@@ -561,6 +533,46 @@ class CSLM:
     def latency(self) -> dict[str, float]:
         """key -> latency of every step run so far."""
         return {k: r.latency_s for k, r in self.records.items()}
+
+
+class _Step:
+    """One CSLM step as a conversation: re-prompted, never restarted (its seeds name the step
+    and the attempt only, so a request is determined by its content)."""
+
+    max_restarts = 0
+
+    def __init__(
+        self, cslm: CSLM, step: str, prompt: str, schema: dict, read: Callable[[object], object], expected: str,
+        *, temperature: float, max_tokens: int | None,
+    ):
+        self.cslm, self.step, self.prompt, self.schema, self.read, self.expected = cslm, step, prompt, schema, read, expected
+        self.temperature, self.max_tokens = temperature, max_tokens
+        self.max_repairs = cslm.cslm.max_reprompts
+
+    def opening(self, restart: int) -> list[dict]:
+        return user_turn(self.prompt)
+
+    def request(self, messages: list[dict], restart: int, repair: int) -> ChatRequest:
+        return ChatRequest.from_settings(
+            self.cslm.settings,
+            messages,
+            self.schema,
+            derive_seed(self.cslm.cslm.seed, self.step, repair) % (2**31),
+            purpose=self.step,
+            temperature=self.temperature,
+            max_tokens=self.max_tokens,
+        )
+
+    def check(self, result: ChatResult) -> Verdict[object]:
+        try:
+            if result.truncated:
+                raise ValueError("the answer was cut off (token limit); answer with a shorter JSON object")
+            return Verdict.accept(self.read(read_json(result.content)))
+        except (AnswerError, ValueError) as exc:
+            return Verdict.reject(str(exc))
+
+    def repair_turn(self, verdict: Verdict) -> str:
+        return self.cslm.prompts.render("cslm_repair.md.j2", problems=verdict.problems, expected=self.expected)
 
 
 @dataclass

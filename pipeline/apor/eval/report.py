@@ -75,10 +75,8 @@ from apor.eval.cslm import CSLM, CSLMRun, CSLMSettings, PROMPTS_DIR, run_cslm
 from apor.eval.metrics import METRICS, ScenarioScore, score_scenario
 from apor.eval.score import ScoreReport, build_report, load_scenarios
 from apor.io import write_json, write_parquet, write_text
-from apor.llm.cache import ResponseCache
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
-from apor.llm.server import endpoint_for
 from apor.models import Scenario
 from apor.paper import PROFILE_NAMES
 from apor.progress import progress_bar
@@ -283,43 +281,39 @@ async def _llm_runs(
     object_info: Mapping[str, str],
     progress: bool,
 ) -> tuple[CSLMRun | None, dict[int, ApolloRun], dict[str, object]]:
-    cache = ResponseCache(cache_path)
-    try:
-        async with LLMClient(settings, cache, endpoint_for(settings)) as client:
-            cslm = CSLM(client, settings, cslm_settings, prompts, surface_info, object_info)
-            cslm_run = None
-            if "cslm" in models:
-                plan = cslm.plan(all_scenarios)
-                with progress_bar("CSLM", sum(plan.values()), client.stats.as_dict, progress) as advance:
-                    cslm.on_step = lambda record: advance(not record.ok)
-                    cslm_run = await run_cslm(cslm, all_scenarios)
-                cslm.on_step = None
-            apollo: dict[int, ApolloRun] = {}
-            if "apollo" in models:
-                assert pem is not None
-                for seed in seeds:
-                    decisions = pem_decisions(pem.frame, seed)
-                    n_routed = sum(bool(routed_objects(s, decisions.get(s.scenario_id, {}), tau)) for s in all_scenarios)
-                    with progress_bar(f"APOLLO seed {seed}", n_routed, client.stats.as_dict, progress) as advance:
+    async with LLMClient.open(settings, cache_path) as client:
+        cslm = CSLM(client, settings, cslm_settings, prompts, surface_info, object_info)
+        cslm_run = None
+        if "cslm" in models:
+            plan = cslm.plan(all_scenarios)
+            with progress_bar("CSLM", sum(plan.values()), client.stats.as_dict, progress) as advance:
+                cslm.on_step = lambda record: advance(not record.ok)
+                cslm_run = await run_cslm(cslm, all_scenarios)
+            cslm.on_step = None
+        apollo: dict[int, ApolloRun] = {}
+        if "apollo" in models:
+            assert pem is not None
+            for seed in seeds:
+                decisions = pem_decisions(pem.frame, seed)
+                n_routed = sum(bool(routed_objects(s, decisions.get(s.scenario_id, {}), tau)) for s in all_scenarios)
+                with progress_bar(f"APOLLO seed {seed}", n_routed, client.stats.as_dict, progress) as advance:
 
-                        def done(r: ApolloScenario, advance=advance) -> None:
-                            if r.routed:  # the bar counts the scenarios that ask the LLM
-                                advance(r.placement is not None and not r.placement.ok)
+                    def done(r: ApolloScenario, advance=advance) -> None:
+                        if r.routed:  # the bar counts the scenarios that ask the LLM
+                            advance(r.placement is not None and not r.placement.ok)
 
-                        apollo[seed] = await run_apollo(cslm, all_scenarios, decisions, seed=seed, tau=tau, on_scenario=done)
-            info = {
-                "model": client.endpoint.model or settings.model,
-                "endpoint": client.endpoint.describe(),
-                "client": client.stats.as_dict(),
-                "steps": cslm.stats.as_dict(),  # CSLM and APOLLO together
-                "temperature": {"rules": 0.0, "merge": 0.0, "place": settings.temperature
-                                if cslm_settings.place_temperature is None else cslm_settings.place_temperature},
-            }
-            if cslm_run is not None:
-                info["cslm"] = cslm_run.stats
-            return cslm_run, apollo, info
-    finally:
-        cache.close()
+                    apollo[seed] = await run_apollo(cslm, all_scenarios, decisions, seed=seed, tau=tau, on_scenario=done)
+        info = {
+            "model": client.endpoint.model or settings.model,
+            "endpoint": client.endpoint.describe(),
+            "client": client.stats.as_dict(),
+            "steps": cslm.stats.as_dict(),  # CSLM and APOLLO together
+            "temperature": {"rules": 0.0, "merge": 0.0, "place": settings.temperature
+                            if cslm_settings.place_temperature is None else cslm_settings.place_temperature},
+        }
+        if cslm_run is not None:
+            info["cslm"] = cslm_run.stats
+        return cslm_run, apollo, info
 
 
 # ---------------------------------------------------------------- entry point

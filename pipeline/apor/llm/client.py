@@ -1,6 +1,6 @@
 """The one LLM client of a run: cache first, then OpenAI-compatible HTTP with retries.
 
-    async with LLMClient(settings, ResponseCache(path), endpoint_for(settings)) as client:
+    async with LLMClient.open(settings, cache_path) as client:
         result = await client.complete(ChatRequest.from_settings(settings, messages, schema, seed))
         if result.truncated: ...            # a failed answer: re-prompt
         value = result.parsed_json()        # AnswerError when not JSON; validate it yourself
@@ -35,6 +35,7 @@ import random
 import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
+from pathlib import Path
 
 import httpx
 
@@ -259,6 +260,15 @@ class LLMClient:
         self._busy_since = 0.0
         self._jitter = random.Random()
         self._sleep = asyncio.sleep  # the one place the client waits between attempts (tests record it)
+        self._owns_cache = False
+
+    @classmethod
+    def open(cls, settings: LLMSettings, cache_path: Path) -> LLMClient:
+        """The client of a run: the response cache at `cache_path` and the endpoint `settings`
+        name (the embedded server when no URL is set); closing the client closes both."""
+        client = cls(settings, ResponseCache(cache_path), endpoint_for(settings))
+        client._owns_cache = True
+        return client
 
     def __repr__(self) -> str:
         return f"LLMClient(endpoint={self.endpoint!r}, model={self.endpoint.model!r}, ready={self._ready})"
@@ -278,6 +288,8 @@ class LLMClient:
         finally:
             await self.endpoint.close()
             self._started = self._ready = False
+            if self._owns_cache and self.cache is not None:
+                self.cache.close()
 
     # ------------------------------------------------------------------ public
 

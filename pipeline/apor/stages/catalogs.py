@@ -9,7 +9,8 @@ from pydantic import ValidationError
 
 from apor.errors import AporError
 from apor.inputs import Catalog
-from apor.llm.client import ChatRequest, LLMClient
+from apor.llm.client import ChatRequest, ChatResult, LLMClient
+from apor.llm.conversation import Verdict, converse, user_turn
 from apor.llm.prompts import PromptLibrary
 from apor.models import ROOMS, CatalogObject, Profile, display_model
 from apor.seeding import derive_seed
@@ -82,7 +83,7 @@ def catalog_tables(catalog: Catalog) -> dict[str, pa.Table]:
 @dataclass(frozen=True)
 class Expansion:
     added: list[CatalogObject]
-    rejected: list[str]  # one reason per proposal that was not kept
+    rejected: list[str]  # one reason per proposal that was not kept, and per round that failed
     requests: int
 
 
@@ -121,52 +122,80 @@ def _proposal(raw: object, profile: Profile, provenance: str) -> CatalogObject:
     )
 
 
+class _ExpansionTask:
+    """Catalog expansion as a conversation: each round (a restart, new seed) asks for the objects
+    still wanted, avoiding every name known so far; the valid new proposals of every answer are
+    kept, so an answer is accepted once the count is reached."""
+
+    max_repairs = 0
+
+    def __init__(
+        self, client: LLMClient, prompts: PromptLibrary, catalog: Catalog, profile: Profile, count: int,
+        master_seed: int, max_rounds: int, temperature: float, max_tokens: int,
+    ):
+        self.settings, self.prompts, self.profile, self.count, self.master_seed = (
+            client.settings, prompts, profile, count, master_seed
+        )
+        self.max_restarts = max_rounds - 1
+        self.temperature, self.max_tokens = temperature, max_tokens
+        self.categories = sorted({o.category for o in catalog.objects})
+        self.known = {o.object_id for o in catalog.objects}
+        self.examples = [o.name for o in catalog.objects if profile.id in o.profiles][:60]
+        self.added: list[CatalogObject] = []
+        self.rejected: list[str] = []  # proposals refused, with why
+
+    @property
+    def wanted(self) -> int:
+        return self.count - len(self.added)
+
+    def opening(self, restart: int) -> list[dict]:
+        return user_turn(self.prompts.render(
+            "catalog_expansion.md.j2", profile=self.profile, count=self.wanted, categories=self.categories,
+            avoid=self.examples + [o.name for o in self.added],
+        ))
+
+    def request(self, messages: list[dict], restart: int, repair: int) -> ChatRequest:
+        return ChatRequest.from_settings(
+            self.settings, messages, expansion_schema(self.wanted, self.categories),
+            derive_seed(self.master_seed, self.profile.id, "catalog-expand", self.count, restart) % (2**31),
+            purpose="catalog-expand", temperature=self.temperature, top_p=0.95, max_tokens=self.max_tokens,
+        )
+
+    def check(self, result: ChatResult) -> Verdict[list[CatalogObject]]:
+        if result.truncated:
+            return Verdict.reject("answer cut off at the token limit")
+        try:
+            proposals = result.parsed_json()["objects"]
+        except (AporError, KeyError, TypeError) as exc:
+            return Verdict.reject(f"unusable answer ({exc})")
+        provenance = f"model={display_model(result.model)}; request={result.request_hash[:16]}"
+        for raw in proposals:
+            try:
+                obj = _proposal(raw, self.profile, provenance)
+            except (ValueError, ValidationError) as exc:
+                self.rejected.append(f"{raw!r}: {str(exc).splitlines()[0]}")
+                continue
+            if obj.object_id in self.known:
+                self.rejected.append(f"{obj.name!r}: already in the catalog or proposed twice")
+                continue
+            self.known.add(obj.object_id)
+            self.added.append(obj)
+        if self.wanted > 0:
+            return Verdict.reject(f"{self.wanted} of {self.count} objects still wanted")
+        return Verdict.accept(self.added[: self.count])
+
+    def repair_turn(self, verdict: Verdict) -> str:
+        raise AssertionError("catalog expansion restarts, it never re-prompts (max_repairs = 0)")
+
+
 async def expand_catalog(
     client: LLMClient, prompts: PromptLibrary, catalog: Catalog, profile: Profile, count: int, master_seed: int, max_rounds: int = 3,
     temperature: float = 0.9, max_tokens: int = 2048,
 ) -> Expansion:
     """Ask the LLM for `count` new objects serving `profile`: schema-validated, de-duplicated by
-    normalised name against the catalog and each other, tagged `source: llm` with provenance."""
-    categories = sorted({o.category for o in catalog.objects})
-    known = {o.object_id for o in catalog.objects}
-    examples = [o.name for o in catalog.objects if profile.id in o.profiles][:60]
-    added: list[CatalogObject] = []
-    rejected: list[str] = []
-    requests = 0
-    for round_ in range(max_rounds):
-        wanted = count - len(added)
-        if wanted <= 0:
-            break
-        prompt = prompts.render(
-            "catalog_expansion.md.j2", profile=profile, count=wanted, categories=categories,
-            avoid=examples + [o.name for o in added],
-        )
-        request = ChatRequest(
-            messages=[{"role": "user", "content": prompt}],
-            schema=expansion_schema(wanted, categories),
-            seed=derive_seed(master_seed, profile.id, "catalog-expand", count, round_) % (2**31),
-            temperature=temperature, top_p=0.95, max_tokens=max_tokens, purpose="catalog-expand",
-        )
-        result = await client.complete(request)
-        requests += 1
-        if result.truncated:
-            rejected.append(f"round {round_ + 1}: answer cut off at the token limit")
-            continue
-        try:
-            proposals = result.parsed_json()["objects"]
-        except (AporError, KeyError, TypeError) as exc:
-            rejected.append(f"round {round_ + 1}: unusable answer ({exc})")
-            continue
-        provenance = f"model={display_model(result.model)}; request={result.request_hash[:16]}"
-        for raw in proposals:
-            try:
-                obj = _proposal(raw, profile, provenance)
-            except (ValueError, ValidationError) as exc:
-                rejected.append(f"{raw!r}: {str(exc).splitlines()[0]}")
-                continue
-            if obj.object_id in known:
-                rejected.append(f"{obj.name!r}: already in the catalog or proposed twice")
-                continue
-            known.add(obj.object_id)
-            added.append(obj)
-    return Expansion(added=added[:count], rejected=rejected, requests=requests)
+    normalised name against the catalog and each other, tagged `source: llm` with provenance.
+    Up to `max_rounds` requests; a round that fails (cut off, not JSON, no answer) is one reason
+    in `rejected`."""
+    task = _ExpansionTask(client, prompts, catalog, profile, count, master_seed, max_rounds, temperature, max_tokens)
+    outcome = await converse(client, task)
+    return Expansion(added=task.added[:count], rejected=[*task.rejected, *outcome.reasons], requests=len(outcome.results))

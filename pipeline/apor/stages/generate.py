@@ -20,7 +20,7 @@ from apor.config import RunConfig
 from apor.errors import AporError
 from apor.inputs import Catalog
 from apor.llm.client import ChatRequest, ChatResult, LLMClient
-from apor.llm.errors import TransportError
+from apor.llm.conversation import Verdict, converse, user_turn
 from apor.llm.prompts import PromptLibrary
 from apor.models import (
     UNPLACED,
@@ -111,57 +111,16 @@ class ArrangementGenerator:
     async def arrangement(
         self, task: EnvironmentTask, index: int, history: Sequence[Arrangement]
     ) -> tuple[Arrangement | GenerationFailure, Timing]:
-        env, llm, g = task.environment, self.config.llm, self.config.generation
+        env = task.environment
         arrangement_id = f"{env.env_id}-a{index}"
         pool = self.pool(arrangement_id, env.room)
-        schema = answer_schema(pool, env.surface_ids, llm.rationale_max_chars if llm.rationale else None)
-        room_surfaces = {s: self.surfaces[s] for s in env.surface_ids}
-        first_turn = [{"role": "user", "content": self.prompt(task, pool, history)}]
-        reasons: list[str] = []
-        results: list[ChatResult] = []  # every answer of this arrangement: tokens and timing add up
-        flagged: tuple[dict[str, str], list[str], ChatResult] | None = None
-        attempt = 0
-        for restart in range(g.max_restarts + 1):
-            messages = list(first_turn)
-            for repair in range(g.max_repairs + 1):
-                attempt += 1
-                request = ChatRequest(
-                    messages=messages,
-                    schema=schema,
-                    seed=derive_seed(self.config.seed, arrangement_id, "llm", restart, repair) % (2**31),
-                    temperature=llm.temperature,
-                    top_p=llm.top_p,
-                    max_tokens=llm.max_tokens,
-                    purpose="arrangement",
-                )
-                try:
-                    result = await self.client.complete(request)
-                except TransportError as exc:
-                    # This request got no answer within its retry budget (or was refused): the
-                    # arrangement tries a restart, then becomes a failure record; the run goes on.
-                    # EndpointDown (server gone, wrong model) is not caught: it stops the run.
-                    reasons.append(f"attempt {attempt}: request failed: {exc}")
-                    break
-                results.append(result)
-                verdict = check_answer(
-                    result.content, result.truncated, pool, room_surfaces, task.profile.constraints, schema
-                )
-                if verdict.ok:
-                    arrangement = self._arrangement(task, index, pool, verdict.placements, result, attempt, [], results)
-                    return arrangement, _timing(arrangement_id, results)
-                reasons.append(f"attempt {attempt}: {verdict.feedback()}")
-                if not verdict.hard:
-                    flagged = (verdict.placements, verdict.soft, result)
-                messages = [
-                    *messages,
-                    {"role": "assistant", "content": result.content},
-                    {"role": "user", "content": self.prompts.render("repair.md.j2", problems=verdict.feedback())},
-                ]
-            if flagged is not None:
-                # Soft misses only: the answer is usable; keep it and say what it misses.
-                placements, misses, kept = flagged
-                arrangement = self._arrangement(task, index, pool, placements, kept, attempt, misses, results)
-                return arrangement, _timing(arrangement_id, results)
+        asked = _ArrangementTask(self, task, arrangement_id, pool, self.prompt(task, pool, history))
+        outcome = await converse(self.client, asked)
+        timing = _timing(arrangement_id, outcome.results)
+        if outcome.ok:
+            placements, misses = outcome.value
+            kept, attempts = outcome.kept, outcome.attempts
+            return self._arrangement(task, index, pool, placements, kept, attempts, misses, outcome.results), timing
         failure = GenerationFailure(
             arrangement_id=arrangement_id,
             env_id=env.env_id,
@@ -169,10 +128,10 @@ class ArrangementGenerator:
             profile_id=env.profile_id,
             room=env.room,
             index=index,
-            attempts=attempt,
-            reasons=reasons,
+            attempts=outcome.attempts,
+            reasons=outcome.reasons,
         )
-        return failure, _timing(arrangement_id, results)
+        return failure, timing
 
     def _arrangement(
         self,
@@ -220,6 +179,42 @@ class ArrangementGenerator:
             outcomes.append((outcome, timing))
             on_done(outcome)
         return outcomes
+
+
+class _ArrangementTask:
+    """One arrangement as a conversation: hard problems re-prompt and restart; an answer with
+    soft misses only is usable (kept, flagged, when the re-prompts do not fix it)."""
+
+    def __init__(
+        self, generator: ArrangementGenerator, task: EnvironmentTask, arrangement_id: str,
+        pool: Sequence[ObjectInstance], prompt: str,
+    ):
+        env, llm, g = task.environment, generator.config.llm, generator.config.generation
+        self.generator, self.profile, self.arrangement_id, self.pool, self.prompt = (
+            generator, task.profile, arrangement_id, pool, prompt
+        )
+        self.max_repairs, self.max_restarts = g.max_repairs, g.max_restarts
+        self.schema = answer_schema(pool, env.surface_ids, llm.rationale_max_chars if llm.rationale else None)
+        self.room_surfaces = {s: generator.surfaces[s] for s in env.surface_ids}
+
+    def opening(self, restart: int) -> list[dict]:
+        return user_turn(self.prompt)
+
+    def request(self, messages: list[dict], restart: int, repair: int) -> ChatRequest:
+        config = self.generator.config
+        seed = derive_seed(config.seed, self.arrangement_id, "llm", restart, repair) % (2**31)
+        return ChatRequest.from_settings(config.llm, messages, self.schema, seed, purpose="arrangement")
+
+    def check(self, result: ChatResult) -> Verdict[tuple[dict[str, str], list[str]]]:
+        verdict = check_answer(
+            result.content, result.truncated, self.pool, self.room_surfaces, self.profile.constraints, self.schema
+        )
+        if verdict.ok:
+            return Verdict.accept((verdict.placements, []))
+        return Verdict.reject(verdict.feedback(), None if verdict.hard else (verdict.placements, verdict.soft))
+
+    def repair_turn(self, verdict: Verdict) -> str:
+        return self.generator.prompts.render("repair.md.j2", problems=verdict.problems)
 
 
 def _timing(arrangement_id: str, results: Sequence[ChatResult]) -> Timing:
