@@ -1,9 +1,11 @@
-"""Fixtures for the LLM layer's tests: a real fault-injecting OpenAI-compatible server."""
+"""Fixtures shared by the tests: a real fault-injecting OpenAI-compatible server, and a mini dataset
+generated against it once per session."""
 
 from __future__ import annotations
 
 import socket
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 from fault_server import FaultConfig, FaultServer
@@ -41,3 +43,12 @@ def no_llm_env(monkeypatch: pytest.MonkeyPatch) -> None:
     """The LLM environment variables of the machine running the tests must not leak in."""
     for name in ("APOR_LLM_API_KEY", "APOR_LLM_URL", "APOR_LLM_MODEL"):
         monkeypatch.delenv(name, raising=False)
+
+
+@pytest.fixture(scope="session")
+def mini_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A mini dataset generated once per session against the test server. Read-only: tests that
+    write (reviews) copy it first."""
+    from view_fixtures import build_mini_dataset
+
+    return build_mini_dataset(tmp_path_factory.mktemp("mini") / "project")

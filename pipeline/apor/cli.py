@@ -154,6 +154,35 @@ def score(
 
 app.command("eval")(eval_command)
 
+
+@app.command()
+def view(
+    dataset: Path = typer.Argument(..., help="A dataset folder (datasets/<name>)."),
+    port: int = typer.Option(8765, help="Port (0: any free one)."),
+    host: str = typer.Option("127.0.0.1", help="Address to bind; anything but 127.0.0.1 exposes the reviews API."),
+    predictions: Path | None = typer.Option(None, "--predictions", help="Predictions to colour and score (as `apor score`)."),
+    variant: str | None = typer.Option(None, help="Scenario variant of --predictions (default: the dataset's reduced one)."),
+) -> None:
+    """Browse the dataset and review its arrangements in a local web page (prints its URL)."""
+    from apor.view.app import create_app, serve
+
+    serve(create_app(dataset, predictions, variant), host=host, port=port, echo=lambda url: typer.echo(url))
+
+
+reviews_app = typer.Typer(help="Human reviews of the arrangements (made with `apor view`).", no_args_is_help=True)
+app.add_typer(reviews_app, name="reviews")
+
+
+@reviews_app.command("export")
+def reviews_export(
+    dataset: Path = typer.Argument(..., help="A dataset folder (datasets/<name>)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Parquet file to write."),
+) -> None:
+    """Every review as Parquet: arrangement_id, profile_id, reviewer, verdict, note, created_at."""
+    from apor.reviews import export_reviews
+
+    typer.echo(f"{export_reviews(dataset, out)} review(s)  ->  {out}")
+
 llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
 app.add_typer(llm_app, name="llm")
 

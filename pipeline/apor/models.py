@@ -16,10 +16,19 @@ import gc
 import re
 from collections.abc import Iterator
 from contextlib import contextmanager
+from datetime import datetime
 from pathlib import Path, PureWindowsPath
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, computed_field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    computed_field,
+    field_validator,
+    model_validator,
+)
 
 UNPLACED = "UNPLACED"
 
@@ -309,6 +318,42 @@ class Scenario(Record):
     actionable: list[ActionableObject]
     goal: list[Placement]
     injected_errors: list[InjectedError]
+
+
+# ---------------------------------------------------------------- human reviews (apor view)
+
+
+Verdict = Literal["plausible", "implausible", "unsure"]
+VERDICTS: tuple[str, ...] = ("plausible", "implausible", "unsure")
+ReviewerName = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=80)]
+
+
+class ReviewRequest(Record):
+    """What a reviewer sends (`POST /api/reviews`): is this arrangement plausible for its profile?"""
+
+    arrangement_id: str = Field(min_length=1, max_length=200)
+    reviewer: ReviewerName
+    verdict: Verdict
+    note: str = Field("", max_length=2000)
+
+
+class Review(Record):
+    """One stored verdict (reviews/reviews.sqlite, `apor reviews export`). Reviews are append-only:
+    a reviewer who changes their mind adds a row, and the latest row of (arrangement, reviewer) counts."""
+
+    arrangement_id: str
+    profile_id: str
+    reviewer: str
+    verdict: Verdict
+    note: str
+    created_at: datetime = Field(description="When the review was stored (UTC).")
+
+    @field_validator("created_at")
+    @classmethod
+    def _utc(cls, value: datetime) -> datetime:
+        if value.tzinfo is None:
+            raise ValueError("needs a time zone")
+        return value
 
 
 @contextmanager

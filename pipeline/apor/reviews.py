@@ -1,0 +1,193 @@
+"""Human reviews of the arrangements: the append-only store, its Parquet export and the per-profile summary.
+
+A reviewer marks an arrangement plausible / implausible / unsure for its profile (`apor view`,
+review mode). Reviews live in `DATASET/reviews/reviews.sqlite`, beside the data and never in it:
+reviews/ is one of the layout's non-data folders, so the manifest, the checksums and
+`apor validate` ignore it and a re-export carries it over.
+
+The store is append-only (no UPDATE or DELETE: triggers refuse them), in WAL mode, one
+connection per call with a 30 s busy timeout and one committed INSERT per review, so several
+reviewers (threads of one server or several processes) write at once and lose nothing. A
+reviewer who changes their mind adds a row; the summary counts the latest row of each
+(arrangement, reviewer).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+from collections import Counter, defaultdict
+from collections.abc import Iterable, Iterator
+from contextlib import closing, contextmanager
+from dataclasses import asdict, dataclass
+from datetime import datetime
+from itertools import combinations
+from pathlib import Path
+
+from apor.dataset import DatasetLayout
+from apor.errors import InputError
+from apor.io import records_table, write_parquet
+from apor.models import VERDICTS, Review
+
+_VERDICT_LIST = ", ".join(f"'{v}'" for v in VERDICTS)
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS reviews (
+    id             INTEGER PRIMARY KEY AUTOINCREMENT,
+    arrangement_id TEXT NOT NULL,
+    profile_id     TEXT NOT NULL,
+    reviewer       TEXT NOT NULL,
+    verdict        TEXT NOT NULL CHECK (verdict IN ({_VERDICT_LIST})),
+    note           TEXT NOT NULL,
+    created_at     TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS reviews_reviewer ON reviews (reviewer);
+CREATE TRIGGER IF NOT EXISTS reviews_no_update BEFORE UPDATE ON reviews
+    BEGIN SELECT RAISE(ABORT, 'reviews are append-only'); END;
+CREATE TRIGGER IF NOT EXISTS reviews_no_delete BEFORE DELETE ON reviews
+    BEGIN SELECT RAISE(ABORT, 'reviews are append-only'); END;
+"""
+_COLUMNS = ("arrangement_id", "profile_id", "reviewer", "verdict", "note", "created_at")
+
+
+class ReviewStore:
+    """The reviews of one dataset folder. Reading never creates anything (a dataset that nobody
+    reviewed stays as exported, and a read-only one can still be browsed); the first `add`
+    creates reviews/reviews.sqlite."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self._ready = False
+
+    @classmethod
+    def of(cls, layout: DatasetLayout) -> ReviewStore:
+        return cls(layout.reviews_db)
+
+    @contextmanager
+    def _connection(self) -> Iterator[sqlite3.Connection]:
+        with closing(sqlite3.connect(self.path, timeout=30, isolation_level=None)) as db:
+            db.execute("PRAGMA synchronous=NORMAL")
+            yield db
+
+    def _ensure_schema(self) -> None:
+        """Create the file and table once per store; idempotent, so processes may race to it."""
+        if self._ready:
+            return
+        with self._lock:
+            if not self._ready:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                with self._connection() as db:
+                    db.execute("PRAGMA journal_mode=WAL")
+                    db.executescript(_SCHEMA)
+                self._ready = True
+
+    def add(self, review: Review) -> None:
+        """Append one review (committed when this returns)."""
+        self._ensure_schema()
+        row = review.model_dump()
+        row["created_at"] = review.created_at.isoformat()
+        with self._connection() as db:
+            db.execute(
+                f"INSERT INTO reviews ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})",
+                [row[c] for c in _COLUMNS],
+            )
+
+    def reviews(self) -> list[Review]:
+        """Every review, in the order stored ([] before the first)."""
+        if not self.path.is_file():
+            return []
+        self._ensure_schema()  # the file may be another process's, created a moment ago
+        with self._connection() as db:
+            rows = db.execute(f"SELECT {', '.join(_COLUMNS)} FROM reviews ORDER BY id").fetchall()
+        return [
+            Review(**dict(zip(_COLUMNS[:-1], row[:-1])), created_at=datetime.fromisoformat(row[-1])) for row in rows
+        ]
+
+    def reviewed_by(self, reviewer: str) -> set[str]:
+        """The arrangement ids this reviewer has already reviewed."""
+        if not self.path.is_file():
+            return set()
+        self._ensure_schema()
+        with self._connection() as db:
+            rows = db.execute("SELECT DISTINCT arrangement_id FROM reviews WHERE reviewer = ?", (reviewer,)).fetchall()
+        return {r[0] for r in rows}
+
+
+def export_reviews(dataset: Path | str, out: Path | str) -> int:
+    """`apor reviews export`: every stored review as Parquet (columns arrangement_id, profile_id,
+    reviewer, verdict, note, created_at); returns the number of rows. Raises InputError when the
+    dataset has no reviews yet."""
+    if not Path(dataset).is_dir():
+        raise InputError(dataset, None, "dataset folder not found")
+    layout = DatasetLayout.discover(dataset)
+    if not layout.reviews_db.is_file():
+        raise InputError(layout.reviews_db, None, "no reviews yet (review arrangements with `apor view` first)")
+    reviews = ReviewStore.of(layout).reviews()
+    write_parquet(records_table(reviews, Review), Path(out))
+    return len(reviews)
+
+
+# ------------------------------------------------------------------ summary per profile
+
+
+@dataclass(frozen=True)
+class ProfileReviews:
+    """The reviews of one profile's arrangements, counting the latest verdict of each reviewer on
+    each arrangement. `agreement` is the mean, over arrangements with at least two reviewers, of
+    the share of reviewer pairs that gave the same verdict (None when no arrangement has two)."""
+
+    profile_id: str
+    verdicts: int
+    arrangements: int
+    reviewers: int
+    plausible: int
+    implausible: int
+    unsure: int
+    multi_reviewed: int
+    agreement: float | None
+
+    @property
+    def share_plausible(self) -> float:
+        return self.plausible / self.verdicts
+
+    def to_dict(self) -> dict[str, object]:
+        return {**asdict(self), "share_plausible": self.share_plausible}
+
+
+def latest_verdicts(reviews: Iterable[Review]) -> dict[tuple[str, str], Review]:
+    """{(arrangement_id, reviewer): that reviewer's latest review of it}; `reviews` in stored order."""
+    latest: dict[tuple[str, str], Review] = {}
+    for review in reviews:
+        latest[(review.arrangement_id, review.reviewer)] = review
+    return latest
+
+
+def _pair_agreement(verdicts: list[str]) -> float:
+    pairs = list(combinations(verdicts, 2))
+    return sum(a == b for a, b in pairs) / len(pairs)
+
+
+def summarize_reviews(reviews: Iterable[Review]) -> dict[str, ProfileReviews]:
+    """Per profile (sorted by id): share plausible, reviewers, agreement between reviewers."""
+    by_profile: dict[str, list[Review]] = defaultdict(list)
+    for review in latest_verdicts(reviews).values():
+        by_profile[review.profile_id].append(review)
+    out = {}
+    for profile_id, rows in sorted(by_profile.items()):
+        per_arrangement: dict[str, list[str]] = defaultdict(list)
+        for r in rows:
+            per_arrangement[r.arrangement_id].append(r.verdict)
+        several = [v for v in per_arrangement.values() if len(v) >= 2]
+        counts = Counter(r.verdict for r in rows)
+        out[profile_id] = ProfileReviews(
+            profile_id=profile_id,
+            verdicts=len(rows),
+            arrangements=len(per_arrangement),
+            reviewers=len({r.reviewer for r in rows}),
+            plausible=counts["plausible"],
+            implausible=counts["implausible"],
+            unsure=counts["unsure"],
+            multi_reviewed=len(several),
+            agreement=sum(map(_pair_agreement, several)) / len(several) if several else None,
+        )
+    return out

@@ -1,0 +1,98 @@
+"""For the viewer's tests: a mini dataset generated against the test server (no LLM), `apor view`
+run as a real server process, and the room drawing read back from the HTML."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from collections import defaultdict
+from html.parser import HTMLParser
+from pathlib import Path
+
+from fault_server import FaultConfig, FaultServer
+from project_copy import copy_project
+
+
+def build_mini_dataset(dest: Path) -> Path:
+    """`apor run` of the mini preset against the fault-free test server; the dataset folder."""
+    project = copy_project(dest)
+    mini = project / "configs/mini.yaml"
+    mini.write_text(mini.read_text().replace("llm:\n", "llm:\n  dialect: json_schema\n"))
+    with FaultServer(FaultConfig()) as server:
+        env = dict(os.environ, APOR_LLM_URL=server.url, APOR_LLM_MODEL=server.model)
+        env.pop("APOR_LLM_API_KEY", None)
+        run = subprocess.run(
+            [sys.executable, "-m", "apor", "run", "--config", str(mini), "--no-progress"],
+            env=env, capture_output=True, text=True, timeout=600,
+        )
+    assert run.returncode == 0, run.stderr[-3000:]
+    return project / "datasets" / "apor-mini"
+
+
+def copy_dataset(dataset: Path, dest: Path) -> Path:
+    shutil.copytree(dataset, dest)
+    return dest
+
+
+class Viewer:
+    """`apor view DATASET --port 0 ...` in a child process; `url` is what it printed. Stops itself
+    at the end of the `with` block."""
+
+    def __init__(self, dataset: Path, *args: str):
+        self.cmd = [sys.executable, "-m", "apor", "view", str(dataset), "--port", "0", *args]
+        self.proc: subprocess.Popen | None = None
+        self.url = ""
+
+    def __enter__(self) -> Viewer:
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.url = self.proc.stdout.readline().strip()
+        if not self.url:
+            self.proc.wait(timeout=60)
+            raise AssertionError(f"apor view did not start: {self.proc.stderr.read()[-3000:]}")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=30)
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+class _Drawing(HTMLParser):
+    """Collects, per `data-surface` element, the `data-instance` chips inside it (with their classes)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stack: list[tuple[str, str | None]] = []
+        self.on: dict[str, dict[str, set[str]]] = defaultdict(dict)
+
+    def handle_starttag(self, tag: str, attrs: list) -> None:
+        a = dict(attrs)
+        surface = a.get("data-surface")
+        if surface is None and self.stack:
+            surface = self.stack[-1][1]
+        if tag not in ("input", "br", "img", "meta", "link"):
+            self.stack.append((tag, surface))
+        if "data-instance" in a and surface is not None and "obj" in (a.get("class") or "").split():
+            self.on[surface][a["data-instance"]] = set((a.get("class") or "").split())
+
+    def handle_endtag(self, tag: str) -> None:
+        while self.stack:
+            if self.stack.pop()[0] == tag:
+                break
+
+
+def drawn(html: str) -> dict[str, dict[str, set[str]]]:
+    """{surface_id or "UNPLACED": {instance_id: CSS classes}} of every room drawing in `html`."""
+    parser = _Drawing()
+    parser.feed(html)
+    return dict(parser.on)
+
+
+def section(html: str, heading: str) -> str:
+    """The HTML from the <h2> starting with `heading` to the next <h2>."""
+    start = html.index(f"<h2>{heading}")
+    end = html.find("<h2>", start + 4)
+    return html[start : end if end >= 0 else len(html)]
