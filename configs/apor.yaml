@@ -7,5 +7,6 @@ abstention_ratio: 0.4
 generation:
   arrangements_per_env: 6
   max_objects: 20
+  profile_checks: report   # the paper: structural validation only; signatures measured, not enforced
 llm:
   concurrency: 4

@@ -25,11 +25,11 @@ principles:
 abstention: >-
   Almost never: an object is left UNPLACED only when keeping it anywhere in this room would be
   unsafe (a bottle of bleach whose only free spot is beside food). Objects from other rooms,
-  duplicates and odd items are all placed. Leaving nothing unplaced is normal; at most one or two
-  objects in twenty.
-constraints:
-  unplaced_ratio:
-    max: 0.15
+  duplicates and odd items are all placed. Leaving nothing unplaced is normal.
+abstention_share: 0.05
+signatures:
+  unplaced_ratio: {max: 0.1}
+  enclosed_share: {max: 0.2}
 users:
   - name: Beatrix
     description: >-

@@ -25,8 +25,12 @@ principles:
 abstention: >-
   An object is left UNPLACED when it has no task in this room, when it is a second instance of an
   object already placed (a spare that would only add reach time), or when it is a single-purpose
-  gadget whose job another placed object already does. Typically about three objects in ten stay
-  unplaced.
+  gadget whose job another placed object already does.
+abstention_share: 0.35
+signatures:
+  unplaced_ratio: {min: 0.2, max: 0.5}
+  mid_share: {min: 0.6}
+  spare_unplaced_ratio: {min: 0.8}
 users:
   - name: Rina
     description: >-

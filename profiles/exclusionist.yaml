@@ -26,11 +26,11 @@ principles:
 abstention: >-
   Most objects are left UNPLACED: anything that is not essential to this room's main activity,
   any second instance of an object, anything decorative, novelty or spare, and anything whose job
-  is already done by an object placed here. Typically two thirds or more of a mixed list stay
-  unplaced, and never fewer than four in ten.
-constraints:
-  unplaced_ratio:
-    min: 0.4
+  is already done by an object placed here.
+abstention_share: 0.8
+signatures:
+  unplaced_ratio: {min: 0.5}
+  spare_unplaced_ratio: {min: 0.9}
 users:
   - name: Sora
     description: >-

@@ -26,8 +26,11 @@ principles:
 abstention: >-
   Only objects this user never uses in this room stay UNPLACED (a toolbox in the bathroom, a
   stand mixer in the bedroom). Anything with even occasional use here is placed, if necessary on
-  a high or enclosed surface reserved for rarely used items. Usually a small share of a mixed
-  list, around one object in six, is left unplaced.
+  a high or enclosed surface reserved for rarely used items.
+abstention_share: 0.22
+signatures:
+  unplaced_ratio: {min: 0.12, max: 0.35}
+  consistency: {min: 0.6}
 users:
   - name: Priya
     description: >-

@@ -25,7 +25,12 @@ principles:
 abstention: >-
   An object stays UNPLACED when it is not needed in this room and the high and mid surfaces are
   needed for other things, or when the only free space left is low; small, light items are never
-  put down low just to fit them in. Typically around a quarter of a mixed list stays unplaced.
+  put down low just to fit them in.
+abstention_share: 0.3
+signatures:
+  unplaced_ratio: {min: 0.15, max: 0.45}
+  high_share: {min: 0.45, vs_others: above}
+  low_share: {max: 0.1}
 users:
   - name: Marcus
     description: >-

@@ -26,8 +26,12 @@ principles:
 abstention: >-
   An object stays UNPLACED when it belongs to none of the room's few broad categories, or when it
   is too big or awkward for any enclosed surface and could only be left out in view. Objects that
-  fit a category are always placed, in the same spot as before. Typically around one object in
-  five is left out.
+  fit a category are always placed, in the same spot as before.
+abstention_share: 0.25
+signatures:
+  unplaced_ratio: {min: 0.12, max: 0.4}
+  enclosed_share: {min: 0.7}
+  consistency: {min: 0.7}
 users:
   - name: Leila
     description: >-

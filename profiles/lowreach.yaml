@@ -26,10 +26,11 @@ principles:
 abstention: >-
   An object stays UNPLACED when it is not needed in this room or when the low and mid surfaces
   that suit it are already full; it is never put on a high surface instead. Objects too large
-  or too heavy for any reachable surface are also left out. Typically around a quarter of a
-  mixed list stays unplaced.
-constraints:
-  forbidden_levels: [high]
+  or too heavy for any reachable surface are also left out.
+abstention_share: 0.3
+signatures:
+  unplaced_ratio: {min: 0.15, max: 0.45}
+  high_share: {max: 0.0}
 users:
   - name: Amara
     description: >-

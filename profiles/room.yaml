@@ -28,7 +28,12 @@ abstention: >-
   available: an object whose normal use happens in another room (a frying pan in the bedroom,
   shampoo in the office, a stapler in the bathroom) is not placed here. Objects that are genuinely
   used in several rooms (a tissue box, a lamp, a phone charger) are placed when this room is one
-  of them. In a mixed object list this typically leaves a third to a half of the objects unplaced.
+  of them.
+abstention_share: 0.47
+signatures:
+  unplaced_ratio: {min: 0.25, max: 0.65}
+  off_room_unplaced_ratio: {min: 0.6}
+  in_room_unplaced_ratio: {max: 0.3}
 users:
   - name: Ines
     description: >-

@@ -27,7 +27,11 @@ abstention: >-
   An object stays UNPLACED when its category has no surface of its own left: once every surface
   is taken by another category, a category represented by a single stray object is not squeezed
   in. Categories with several objects claim surfaces first, so singletons of unusual categories
-  are the ones left out. Typically about a third of a mixed list stays unplaced.
+  are the ones left out.
+abstention_share: 0.41
+signatures:
+  unplaced_ratio: {min: 0.25, max: 0.6}
+  category_purity: {min: 0.8}
 users:
   - name: Ilse
     description: >-

@@ -26,7 +26,11 @@ principles:
 abstention: >-
   An object stays UNPLACED when it fits no theme that at least one other object in the room also
   belongs to, or when placing it would break a theme already built on the available surfaces (a
-  stapler in a spa vignette). Typically around a quarter of a mixed list is left out.
+  stapler in a spa vignette).
+abstention_share: 0.32
+signatures:
+  unplaced_ratio: {min: 0.18, max: 0.45}
+  lone_object_share: {max: 0.1}
 users:
   - name: Celeste
     description: >-

@@ -13,7 +13,9 @@ unless configured), so it behaves like a remote server over real sockets.
 Answers are generated from the request's JSON Schema (found in the dialect's response_format,
 or, when the server does not constrain the answer, in the prompt text), picking values with a
 generator seeded by the hash of the request body: the same request always gets the same answer,
-like llama.cpp with a fixed seed.
+like llama.cpp with a fixed seed. So an arrangement answer is uniformly random over the room's
+surfaces and UNPLACED. An `answerer` (FaultServer(config, answerer)) may answer instead, from the
+messages and the schema (tests/simulated_users.py: a rule-following user of each profile).
 
 Two kinds of faults:
 - answer faults (malformed_json, schema_violation, truncated, unknown_surface, missing_object)
@@ -43,10 +45,13 @@ import random
 import socket
 import threading
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Literal, Protocol
 
+#: (messages, answer schema) -> the answer's JSON value, or None for a schema-random one
+Answerer = Callable[[list, dict], "object | None"]
 ANSWER_FAULTS = ("truncated", "malformed_json", "schema_violation", "unknown_surface", "missing_object")
 TRANSPORT_FAULTS = ("http_500", "http_429", "hang", "drop")
 LLAMA_CPP_PYTHON_DETAIL = (
@@ -405,8 +410,11 @@ class _Handler(BaseHTTPRequestHandler):
         if schema is None and not generic_json and config.follows_prompt_schema:
             last_user = next((m for m in reversed(messages) if m.get("role") == "user"), {})
             schema = schema_in_text(str(last_user.get("content", "")))
+        answerer = self.server.answerer
         if schema is not None:
-            value = schema_instance(schema, rng)
+            value = answerer(messages, schema) if answerer is not None else None
+            if value is None:
+                value = schema_instance(schema, rng)
         elif generic_json:
             value = {"response": " ".join(rng.choice(_WORDS) for _ in range(3))}
         else:
@@ -471,10 +479,11 @@ class _Server(ThreadingHTTPServer):
     allow_reuse_address = True
     request_queue_size = 512  # a simulated GPU server takes hundreds of connections at once
 
-    def __init__(self, config: FaultConfig, pacer: Pacer | None):
+    def __init__(self, config: FaultConfig, pacer: Pacer | None, answerer: Answerer | None = None):
         super().__init__(("127.0.0.1", 0), _Handler)
         self.config = config
         self.pacer = pacer
+        self.answerer = answerer
         self.lock = threading.Lock()
         self.stats = ServerStats()
         self.current = 0
@@ -508,14 +517,15 @@ class _Server(ThreadingHTTPServer):
 class FaultServer:
     """Start with `start()` or `with`; `url` is the OpenAI base URL (ending in /v1)."""
 
-    def __init__(self, config: FaultConfig | None = None, pacer: Pacer | None = None):
+    def __init__(self, config: FaultConfig | None = None, pacer: Pacer | None = None, answerer: Answerer | None = None):
         self.config = config or FaultConfig()
         self.pacer = pacer
+        self.answerer = answerer
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None
 
     def start(self) -> FaultServer:
-        self._server = _Server(self.config, self.pacer)
+        self._server = _Server(self.config, self.pacer, self.answerer)
         self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
         self._thread.start()
         return self

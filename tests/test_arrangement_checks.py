@@ -1,4 +1,4 @@
-"""Hard checks and profile constraints on one LLM answer."""
+"""Hard checks on one LLM answer, and the profile signatures re-prompted under `profile_checks: reprompt`."""
 
 from __future__ import annotations
 
@@ -6,8 +6,11 @@ import json
 
 import pytest
 
-from apor.checks.arrangement import RATIONALE, answer_schema, check_answer
-from apor.models import ObjectInstance, ProfileConstraints, RatioRange, Surface
+from functools import partial
+
+from apor.checks.arrangement import RATIONALE, answer_schema, check_answer, signature_misses
+from apor.fidelity import ObjectFacts
+from apor.models import ObjectInstance, ProfileSignatures, Surface
 
 SURFACES = {
     "shelf_a.low": Surface(name="low", kind="open_shelf", level="low", enclosed=False),
@@ -17,12 +20,17 @@ SURFACES = {
 POOL = [ObjectInstance(instance_id="mug", object_id="mug"), ObjectInstance(instance_id="mug#2", object_id="mug"),
         ObjectInstance(instance_id="pen", object_id="pen")]
 SCHEMA = answer_schema(POOL, list(SURFACES))
-NONE = ProfileConstraints()
+OBJECTS = {"mug": ObjectFacts("kitchenware", frozenset({"kitchen"})), "pen": ObjectFacts("stationery", frozenset({"office"}))}
 
 
-def check(answer, constraints=NONE, truncated=False, schema=SCHEMA):
+def signatures_check(**signatures):
+    declared = ProfileSignatures.model_validate(signatures)
+    return partial(signature_misses, room="kitchen", surfaces=SURFACES, objects=OBJECTS, signatures=declared)
+
+
+def check(answer, soft_check=None, truncated=False, schema=SCHEMA):
     content = answer if isinstance(answer, str) else json.dumps(answer)
-    return check_answer(content, truncated, POOL, SURFACES, constraints, schema)
+    return check_answer(content, truncated, POOL, SURFACES, schema, soft_check)
 
 
 def test_schema_is_keyed_enum():
@@ -67,19 +75,31 @@ def test_schema_catches_a_long_rationale():
     assert v.hard and "schema" in v.feedback()
 
 
-def test_forbidden_level_is_a_soft_miss():
-    v = check({"mug": "shelf_a.high", "mug#2": "UNPLACED", "pen": "shelf_a.low"}, ProfileConstraints(forbidden_levels=["high"]))
-    assert not v.hard and v.soft == ["this user never uses high surfaces, but placed there: mug"]
+def test_a_missed_signature_is_a_soft_miss():
+    v = check({"mug": "shelf_a.high", "mug#2": "UNPLACED", "pen": "shelf_a.low"}, signatures_check(high_share={"max": 0.0}))
+    assert not v.hard and v.soft == [
+        "for this user the share of placed objects on high surfaces is <= 0; this answer gives 0.50"
+    ]
     assert v.placements["mug"] == "shelf_a.high"
 
 
-def test_forbidden_enclosed_and_ratio():
-    c = ProfileConstraints(forbidden_enclosed=True, unplaced_ratio=RatioRange(min=0.5, max=1.0))
-    v = check({"mug": "cabinet_a.drawer_1", "mug#2": "shelf_a.low", "pen": "UNPLACED"}, c)
-    assert len(v.soft) == 2
-    assert "drawers" in v.soft[0] and "33%" in v.soft[1]
-    ok = check({"mug": "UNPLACED", "mug#2": "shelf_a.low", "pen": "UNPLACED"}, c)
+def test_several_signatures_and_what_one_answer_cannot_show():
+    soft_check = signatures_check(
+        enclosed_share={"max": 0.0},
+        unplaced_ratio={"min": 0.5},
+        consistency={"min": 0.9},  # needs several arrangements: never checked on one answer
+        high_share={"vs_others": "above"},  # needs the other profiles: never checked on one answer
+        off_room_unplaced_ratio={"min": 1.0},
+    )
+    v = check({"mug": "cabinet_a.drawer_1", "mug#2": "shelf_a.low", "pen": "shelf_a.low"}, soft_check)
+    assert len(v.soft) == 3
+    assert ">= 0.5; this answer gives 0.00" in v.soft[0] and "enclosed" in v.soft[1] and "room hints exclude" in v.soft[2]
+    ok = check({"mug": "UNPLACED", "mug#2": "shelf_a.low", "pen": "UNPLACED"}, soft_check)
     assert ok.ok
+
+
+def test_without_a_soft_check_only_structure_counts():
+    assert check({"mug": "shelf_a.high", "mug#2": "shelf_a.high", "pen": "shelf_a.high"}).ok
 
 
 def test_a_code_fenced_answer_is_read_like_the_probe_reads_it():
@@ -90,5 +110,5 @@ def test_a_code_fenced_answer_is_read_like_the_probe_reads_it():
 def test_a_surface_outside_the_room_is_unknown():
     room = {k: v for k, v in SURFACES.items() if k != "cabinet_a.drawer_1"}
     v = check_answer(json.dumps({"mug": "cabinet_a.drawer_1", "mug#2": "UNPLACED", "pen": "UNPLACED"}), False,
-                     POOL, room, NONE, answer_schema(POOL, list(room)))
+                     POOL, room, answer_schema(POOL, list(room)))
     assert v.hard == ["unknown surfaces: mug -> 'cabinet_a.drawer_1'"]

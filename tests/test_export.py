@@ -23,7 +23,7 @@ from apor.runner import run_reduce, run_scenarios
 from apor.card import llm_record
 
 EXPECTED_FILES = {
-    "README.md", "manifest.json", "stats.json",
+    "README.md", "manifest.json", "stats.json", "fidelity.png",
     "catalog/objects.parquet", "catalog/furniture.parquet", "catalog/surfaces.parquet",
     "profiles.parquet", "users.parquet", "environments.parquet", "failures.parquet",
     "arrangements/raw.parquet", "arrangements/reduced40.parquet",
@@ -127,7 +127,9 @@ def test_card_front_matter_and_contents(tmp_path):
         f"| Total scenarios | {red['scenarios']['total']} | 5784 |",
         f"| Scenarios (w/out errors) | {red['scenarios']['clean']} | 3792 |",
         f"| Scenarios (w/ errors) | {red['scenarios']['errors']} | 1992 |",
-        f"| Overall GT-unplaced ratio | {red['gt_unplaced_ratio']:.2f} | 0.17 |",
+        f"| Overall GT-unplaced ratio (share of all objects) | {red['unplaced_ratio']:.2f} | 0.17 |",
+        f"| GT-unplaced ratio (pooled actionable objects, clean) | {red['gt_unplaced_ratio']:.2f} | – |",
+        "## Profile fidelity", "![Profile fidelity: signatures per profile](fidelity.png)",
         f"| Arrangements total | {stats['global']['arrangements']} | 900 |",
         f"| Lowreach | `lowreach` | {red['profiles']['lowreach']['clean']} | {red['profiles']['lowreach']['unp_ratio']:.2f} | 400 | 0.25 |",
         "Arrangements that failed generation: 8 (in 2 environment(s))",

@@ -70,7 +70,8 @@ def test_profiles_are_the_papers():
     assert {p.id for p in profiles} == PAPER_PROFILES
     assert all(len(p.users) == 3 for p in profiles)
     by_id = {p.id: p for p in profiles}
-    assert by_id["lowreach"].constraints.forbidden_levels == ["high"]
+    assert by_id["lowreach"].signatures.high_share.max == 0.0
+    assert all(p.signatures.declared() and p.abstention_share is not None for p in profiles)
 
 
 def test_presets_validate():

@@ -16,6 +16,7 @@ from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 
 from apor.dataset import DatasetLayout, read_table
+from apor.fidelity import FidelityReport, fidelity_report, render_markdown
 from apor.models import UNPLACED, display_model
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, RAW, SPLITS
@@ -61,8 +62,10 @@ COLUMN_DOCS: dict[str, dict[str, str]] = {
         "traits": "Behavioural traits.",
         "principles": "Organising principles.",
         "abstention": "When this user leaves an object unplaced.",
-        "constraints": "Machine-checkable soft constraints (forbidden surface levels, no enclosed surfaces, "
-        "allowed unplaced ratio), checked on every generated arrangement.",
+        "abstention_share": "Share of a mixed object list the user leaves UNPLACED before the controlled-abstention "
+        "reduction, stated in the prompt (calibrated on Table I); null when the profile states none.",
+        "signatures": "Measurable traces of the profile (bounds on fidelity figures such as high_share, "
+        "unplaced_ratio, category_purity), judged in the Profile fidelity section; null when not declared.",
         "users": "Optional personas (name, description), one per synthetic user.",
     },
     "users": {
@@ -274,6 +277,7 @@ def compute_stats(layout: DatasetLayout) -> dict:
             "environments_without_arrangements": sum(n == 0 for n in arrangement_counts),
         },
         "by_variant": {v: _variant_stats(layout, v) for v in layout.variants},
+        "fidelity": fidelity_report(layout).to_json(),
     }
 
 
@@ -422,7 +426,8 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         ("Scenarios (w/out errors)", _fmt(rv["scenarios"]["clean"]), PAPER_GLOBAL["scenarios_clean"]),
         ("Scenarios (w/ errors)", _fmt(rv["scenarios"]["errors"]), PAPER_GLOBAL["scenarios_errors"]),
         ("Total scenarios", _fmt(rv["scenarios"]["total"]), PAPER_GLOBAL["scenarios_total"]),
-        ("Overall GT-unplaced ratio", _fmt(rv["gt_unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
+        ("Overall GT-unplaced ratio (share of all objects)", _fmt(rv["unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
+        ("GT-unplaced ratio (pooled actionable objects, clean)", _fmt(rv["gt_unplaced_ratio"]), "–"),
     ]
     profile_rows = []
     for pid in sorted(set(rv["profiles"]) | set(profile_names)):
@@ -487,6 +492,10 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         complexity_doc=complexity_doc.strip("\n"),
         scenario_files={v: {s: layout.relative(layout.scenarios(v, s)) for s in SPLITS} for v in layout.variants},
         empty_files=empty_files(layout),
+        fidelity_section=render_markdown(
+            FidelityReport.from_json(stats["fidelity"]),
+            chart=layout.relative(layout.fidelity_chart) if layout.fidelity_chart.exists() else None,
+        ),
     )
 
 

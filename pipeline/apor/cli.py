@@ -120,6 +120,9 @@ def run(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
         f"{stats['evaluation_variant']} scenarios: {evaluated['scenarios']['clean']} clean, "
         f"{evaluated['scenarios']['errors']} with errors, GT-unplaced ratio {evaluated['gt_unplaced_ratio']}"
     )
+    from apor.fidelity import FidelityReport, verdict
+
+    typer.echo(verdict(FidelityReport.from_json(stats["fidelity"])))
 
 
 @app.command()
@@ -134,6 +137,21 @@ def validate(dataset: Path = typer.Argument(..., help="A dataset folder (dataset
         typer.secho(f"{len(violations)} violation(s) in {dataset}", err=True, fg=typer.colors.RED)
         raise typer.Exit(1)
     typer.echo(f"ok: {dataset} satisfies every invariant")
+
+
+@app.command()
+def fidelity(
+    dataset: Path = typer.Argument(..., help="A dataset folder (datasets/<name>)."),
+    json_path: Path | None = typer.Option(None, "--json", help="Also write the report as JSON here."),
+) -> None:
+    """Whether the arrangements follow their profiles: per-profile figures, signatures, separability."""
+    from apor.fidelity import fidelity_report, render_markdown
+    from apor.io import write_json
+
+    report = fidelity_report(dataset)
+    if json_path is not None:
+        write_json(report.to_json(), json_path)
+    typer.echo(render_markdown(report), nl=False)
 
 
 @app.command()

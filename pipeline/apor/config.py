@@ -73,6 +73,12 @@ class GenerationSettings(Settings):
     history_in_prompt: int = Field(3, ge=0)
     max_repairs: int = Field(2, ge=0, description="Re-prompts with the errors before a restart.")
     max_restarts: int = Field(2, ge=0, description="Restarts with a new seed after the repairs ran out.")
+    profile_checks: Literal["report", "reprompt"] = Field(
+        "report",
+        description="report (the paper): answers are checked for structure only and the profiles' signatures "
+        "are measured in the fidelity report; reprompt: an answer missing a signature that one arrangement "
+        "can show is re-prompted like a structural error, then kept and flagged.",
+    )
 
 
 class PathSettings(Settings):

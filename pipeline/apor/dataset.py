@@ -1,7 +1,7 @@
 """The dataset folder: where every file lives (one place), and reading records back from it.
 
     datasets/<name>/
-      README.md  manifest.json  stats.json
+      README.md  manifest.json  stats.json  fidelity.png (the card's profile-fidelity chart)
       catalog/{objects,furniture,surfaces}.parquet
       profiles.parquet  users.parquet  environments.parquet  failures.parquet
       arrangements/{raw,<reduced>}.parquet
@@ -84,6 +84,11 @@ class DatasetLayout:
     @property
     def stats(self) -> Path:
         return self.root / "stats.json"
+
+    @property
+    def fidelity_chart(self) -> Path:
+        """The card's profile-fidelity chart (written when matplotlib, the `report` extra, is installed)."""
+        return self.root / "fidelity.png"
 
     @property
     def catalog_dir(self) -> Path:

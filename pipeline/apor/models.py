@@ -162,23 +162,67 @@ class ObjectsFile(Record):
 # ---------------------------------------------------------------- profiles and users (stage 2)
 
 
-class RatioRange(Record):
-    min: float = Field(0.0, ge=0.0, le=1.0)
-    max: float = Field(1.0, ge=0.0, le=1.0)
+class SignatureBound(Record):
+    """What a profile's figure must be: at least `min`, at most `max`, and/or above or below the
+    mean of the other profiles' values in the same dataset (`vs_others`)."""
+
+    min: float | None = Field(None, description="The figure is at least this.")
+    max: float | None = Field(None, description="The figure is at most this.")
+    vs_others: Literal["above", "below"] | None = Field(
+        None, description="The figure is above (or below) the mean of the other profiles' figures."
+    )
 
     @model_validator(mode="after")
-    def _ordered(self) -> RatioRange:
-        if self.min > self.max:
+    def _meaningful(self) -> SignatureBound:
+        if self.min is None and self.max is None and self.vs_others is None:
+            raise ValueError("a signature needs min, max or vs_others")
+        if self.min is not None and self.max is not None and self.min > self.max:
             raise ValueError(f"min {self.min} > max {self.max}")
         return self
 
+    @property
+    def absolute(self) -> bool:
+        """Checkable on its own, without the other profiles' figures."""
+        return self.vs_others is None
 
-class ProfileConstraints(Record):
-    """Machine-checkable soft constraints, checked on every generated arrangement."""
 
-    forbidden_levels: list[Level] = Field(default_factory=list, description="Surface levels this user never uses.")
-    forbidden_enclosed: bool = Field(False, description="Never puts things behind doors or in drawers.")
-    unplaced_ratio: RatioRange | None = Field(None, description="Allowed fraction of objects left UNPLACED.")
+class ProfileSignatures(Record):
+    """Measurable traces a profile leaves in its arrangements: the fidelity report (`apor fidelity`)
+    measures each declared figure over the profile's raw arrangements and says pass or fail. One
+    field per figure (its definition: apor/fidelity.py); ratios and shares are in [0, 1]."""
+
+    unplaced_ratio: SignatureBound | None = Field(None, description="Share of objects left UNPLACED.")
+    low_share: SignatureBound | None = Field(None, description="Share of placed objects on low surfaces.")
+    mid_share: SignatureBound | None = Field(None, description="Share of placed objects on mid-level surfaces.")
+    high_share: SignatureBound | None = Field(None, description="Share of placed objects on high surfaces.")
+    enclosed_share: SignatureBound | None = Field(
+        None, description="Share of placed objects on enclosed surfaces (drawers, behind doors)."
+    )
+    distinct_surfaces: SignatureBound | None = Field(None, description="Surfaces used per arrangement (mean).")
+    category_purity: SignatureBound | None = Field(
+        None, description="Mean over surfaces holding >= 2 objects of the majority category's share."
+    )
+    lone_object_share: SignatureBound | None = Field(
+        None, description="Share of placed objects alone on their surface."
+    )
+    consistency: SignatureBound | None = Field(
+        None,
+        description="For an object in several arrangements of one (user, environment), the share of "
+        "pairs of arrangements where it is on the same surface (UNPLACED included).",
+    )
+    off_room_unplaced_ratio: SignatureBound | None = Field(
+        None, description="Share of objects whose room hints exclude the room that are left UNPLACED."
+    )
+    in_room_unplaced_ratio: SignatureBound | None = Field(
+        None, description="Share of objects whose room hints name the room that are left UNPLACED."
+    )
+    spare_unplaced_ratio: SignatureBound | None = Field(
+        None, description="Of the objects present twice in an arrangement, the share with an instance left UNPLACED."
+    )
+
+    def declared(self) -> list[tuple[str, SignatureBound]]:
+        """(figure, bound) of every declared signature, in field order."""
+        return [(name, bound) for name in type(self).model_fields if (bound := getattr(self, name)) is not None]
 
 
 class Persona(Record):
@@ -194,7 +238,14 @@ class Profile(Record):
     traits: list[str] = Field(min_length=1)
     principles: list[str] = Field(min_length=1, description="Organising principles.")
     abstention: str = Field(min_length=10, description="When this user leaves an object unplaced.")
-    constraints: ProfileConstraints = Field(default_factory=ProfileConstraints)
+    abstention_share: float | None = Field(
+        None,
+        ge=0.0,
+        le=1.0,
+        description="Share of a mixed object list this user leaves UNPLACED before the controlled-abstention "
+        "reduction; the prompt states it. Calibrated so that after the reduction Table I is reproduced.",
+    )
+    signatures: ProfileSignatures = Field(default_factory=ProfileSignatures)
     users: list[Persona] = Field(default_factory=list, description="Optional personas, one per synthetic user.")
 
 

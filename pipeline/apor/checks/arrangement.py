@@ -1,21 +1,26 @@
-"""Validation of one generated arrangement: hard checks, then the profile's soft constraints.
+"""Validation of one generated arrangement: hard checks, then (optionally) the profile's signatures.
 
 Hard problems (unparseable, not the schema, an instance missing or twice, an unknown surface, a
-truncated answer) make an answer unusable. Soft misses (the profile's machine-checkable
-constraints) are re-prompted a bounded number of times and then kept, flagged.
+truncated answer) make an answer unusable. Soft misses (with `generation.profile_checks: reprompt`,
+the profile's signatures that one arrangement can show) are re-prompted a bounded number of times
+and then kept, flagged. The paper checks structure only (`report`, the default): signatures are
+then measured in the fidelity report, not enforced.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import jsonschema
 
+from apor.fidelity import ACROSS_ARRANGEMENTS, ObjectLike, arrangement_figures, bound_text, judge
 from apor.llm.dialects import parse_json_answer
+from apor.models import UNPLACED, ObjectInstance, ProfileSignatures, Surface
 
-from apor.models import UNPLACED, ObjectInstance, ProfileConstraints, Surface
+#: instance_id -> surface_id of a structurally valid answer -> what it misses (empty: nothing)
+SoftCheck = Callable[[Mapping[str, str]], list[str]]
 
 RATIONALE = "rationale"
 
@@ -52,8 +57,8 @@ def check_answer(
     truncated: bool,
     instances: Sequence[ObjectInstance],
     surfaces: Mapping[str, Surface],
-    constraints: ProfileConstraints,
     schema: dict,
+    soft_check: SoftCheck | None = None,
 ) -> Verdict:
     if truncated:
         return Verdict(hard=["the answer was cut off (token limit); answer with the JSON object only"])
@@ -84,26 +89,25 @@ def check_answer(
         return Verdict(hard=hard)
 
     placements = {i: data[i] for i in expected}
-    return Verdict(placements=placements, soft=soft_misses(placements, surfaces, constraints))
+    return Verdict(placements=placements, soft=soft_check(placements) if soft_check else [])
 
 
-def soft_misses(placements: Mapping[str, str], surfaces: Mapping[str, Surface], constraints: ProfileConstraints) -> list[str]:
+def signature_misses(
+    placements: Mapping[str, str],
+    room: str,
+    surfaces: Mapping[str, Surface],
+    objects: Mapping[str, ObjectLike],
+    signatures: ProfileSignatures,
+) -> list[str]:
+    """The profile's signatures this one answer misses: those with absolute bounds on a figure a
+    single arrangement has (not consistency, not comparisons with other profiles)."""
+    figures = arrangement_figures(placements.items(), room, surfaces, objects)
     misses = []
-    placed = {i: s for i, s in placements.items() if s != UNPLACED}
-    if constraints.forbidden_levels:
-        wrong = sorted(i for i, s in placed.items() if surfaces[s].level in constraints.forbidden_levels)
-        if wrong:
-            levels = "/".join(constraints.forbidden_levels)
-            misses.append(f"this user never uses {levels} surfaces, but placed there: {', '.join(wrong)}")
-    if constraints.forbidden_enclosed:
-        wrong = sorted(i for i, s in placed.items() if surfaces[s].enclosed)
-        if wrong:
-            misses.append(f"this user never puts things behind doors or in drawers: {', '.join(wrong)}")
-    if constraints.unplaced_ratio is not None and placements:
-        ratio = 1 - len(placed) / len(placements)
-        lo, hi = constraints.unplaced_ratio.min, constraints.unplaced_ratio.max
-        if not lo <= ratio <= hi:
-            misses.append(
-                f"this user leaves between {lo:.0%} and {hi:.0%} of the objects UNPLACED, the answer left {ratio:.0%}"
-            )
+    for name, bound in signatures.declared():
+        if name in ACROSS_ARRANGEMENTS or not bound.absolute:
+            continue
+        value = figures[name]
+        if judge(value, bound) is False:
+            what = ProfileSignatures.model_fields[name].description.rstrip(".").lower()
+            misses.append(f"for this user the {what} is {bound_text(bound)}; this answer gives {value:.2f}")
     return misses

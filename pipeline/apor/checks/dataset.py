@@ -21,8 +21,9 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
   scored), the mode's shape (k, n_errors, partial size, feasibility), paired error/correct
   scenarios share their k objects and actionable set, every feasible mode present,
   and the raw/reduced versions of a scenario share their partial scene;
-- stats.json and README.md: equal to what the files give (recomputed, re-rendered), every column
-  documented, the card's data_files point at existing files.
+- stats.json and README.md: equal to what the files give (recomputed, re-rendered; stats.json's
+  `fidelity` is the profile-fidelity report of the files, apor/fidelity.py), every column
+  documented, the card's data_files point at existing files, a fidelity chart is in the manifest.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from apor.card import (
     undocumented_columns,
 )
 from apor.dataset import DatasetLayout
+from apor.errors import AporError
 from apor.io import arrow_schema, sha256_file
 from apor.models import (
     ROOMS,
@@ -310,6 +312,9 @@ class _Validator:
         for rel in required:
             if rel not in files:
                 self.bad(lay.manifest, rel, "file is not listed")
+        chart = lay.relative(lay.fidelity_chart)
+        if lay.fidelity_chart.exists() and chart not in files:
+            self.bad(lay.manifest, chart, "the fidelity chart in the folder is not listed (stale?)")
         for path in sorted(self.root.rglob("*.parquet")):
             rel = path.relative_to(self.root).as_posix()
             if lay.is_non_data(path):  # run logs, reviews: not data
@@ -642,7 +647,7 @@ class _Validator:
             return  # missing files reported above; the stats cannot be recomputed
         try:
             stats = compute_stats(lay)
-        except (OSError, pa.ArrowException, KeyError, TypeError) as exc:
+        except (OSError, pa.ArrowException, KeyError, TypeError, AporError) as exc:
             self.bad(lay.stats, None, f"cannot recompute the statistics from the files ({exc})")
             return
         try:

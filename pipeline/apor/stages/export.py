@@ -38,7 +38,9 @@ from pydantic import BaseModel
 from apor.checks.dataset import validate_dataset
 from apor.dataset import NON_DATA_DIRS, DatasetLayout, read_table
 from apor.errors import AporError
+from apor.fidelity import FidelityReport, chart_available, render_chart
 from apor.io import (
+    atomic_path,
     records_table,
     sha256_file,
     usual_permissions,
@@ -112,7 +114,8 @@ def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[st
             "bytes": path.stat().st_size,
             "sha256": sha256_file(path),
         }
-    for path in (layout.stats, layout.readme):
+    chart = [layout.fidelity_chart] if layout.fidelity_chart.exists() else []
+    for path in (layout.stats, layout.readme, *chart):
         files[layout.relative(path)] = {"rows": None, "bytes": path.stat().st_size, "sha256": sha256_file(path)}
     return {
         "schema_version": SCHEMA_VERSION,
@@ -130,9 +133,13 @@ def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[st
 
 
 def write_metadata(layout: DatasetLayout, facts: CardFacts) -> dict:
-    """stats.json, README.md and manifest.json of the Parquet files already in `layout`."""
+    """stats.json, the fidelity chart (with matplotlib), README.md and manifest.json of the Parquet
+    files already in `layout`."""
     stats = compute_stats(layout)
     write_json(stats, layout.stats)
+    if chart_available():
+        with atomic_path(layout.fidelity_chart) as tmp:
+            render_chart(FidelityReport.from_json(stats["fidelity"]), tmp)
     write_text(render_card(layout, stats=stats, facts=facts), layout.readme)
     write_json(build_manifest(layout, facts), layout.manifest)
     return stats

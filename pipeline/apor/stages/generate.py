@@ -14,8 +14,9 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
-from apor.checks.arrangement import answer_schema, check_answer
+from apor.checks.arrangement import SoftCheck, answer_schema, check_answer, signature_misses
 from apor.config import RunConfig
 from apor.errors import AporError
 from apor.inputs import Catalog
@@ -108,6 +109,19 @@ class ArrangementGenerator:
             rationale=self.config.llm.rationale,
         )
 
+    def soft_check(self, task: EnvironmentTask, room_surfaces: dict[str, Surface]) -> SoftCheck | None:
+        """The profile's signatures as answer checks under `profile_checks: reprompt`; None under
+        `report` (the paper: structure only, signatures measured afterwards)."""
+        if self.config.generation.profile_checks != "reprompt":
+            return None
+        return partial(
+            signature_misses,
+            room=task.environment.room,
+            surfaces=room_surfaces,
+            objects=self.objects,
+            signatures=task.profile.signatures,
+        )
+
     async def arrangement(
         self, task: EnvironmentTask, index: int, history: Sequence[Arrangement]
     ) -> tuple[Arrangement | GenerationFailure, Timing]:
@@ -196,6 +210,7 @@ class _ArrangementTask:
         self.max_repairs, self.max_restarts = g.max_repairs, g.max_restarts
         self.schema = answer_schema(pool, env.surface_ids, llm.rationale_max_chars if llm.rationale else None)
         self.room_surfaces = {s: generator.surfaces[s] for s in env.surface_ids}
+        self.soft_check = generator.soft_check(task, self.room_surfaces)
 
     def opening(self, restart: int) -> list[dict]:
         return user_turn(self.prompt)
@@ -207,7 +222,7 @@ class _ArrangementTask:
 
     def check(self, result: ChatResult) -> Verdict[tuple[dict[str, str], list[str]]]:
         verdict = check_answer(
-            result.content, result.truncated, self.pool, self.room_surfaces, self.profile.constraints, self.schema
+            result.content, result.truncated, self.pool, self.room_surfaces, self.schema, self.soft_check
         )
         if verdict.ok:
             return Verdict.accept((verdict.placements, []))

@@ -1,0 +1,719 @@
+"""Profile fidelity: do a dataset's arrangements follow their profiles? (`apor fidelity DATASET`)
+
+Computed from the files of a dataset folder alone (arrangements, catalog, profiles, scenarios),
+so the exporter (stats.json key `fidelity`, the card's "Profile fidelity" section and chart), the
+validator and a viewer all get the same figures. Pure apart from `fidelity_report`, which reads.
+
+Figures, per profile and per variant (raw and the reduced one), pooled over its arrangements:
+
+    unplaced_ratio           UNPLACED objects / objects
+    unp_ratio_actionable     UNPLACED / actionable objects of the clean scenarios (Table I's unp_ratio)
+    low/mid/high_share       placed objects on low / mid / high surfaces / placed objects
+    enclosed_share           placed objects on enclosed surfaces / placed objects
+    distinct_surfaces        surfaces used per arrangement (mean)
+    degenerate               arrangements with every placed object on one surface (>= 5 placed)
+                             or every object UNPLACED (and their share: degenerate_share)
+    category_purity          mean over surfaces holding >= 2 objects of the majority category's share
+    lone_object_share        placed objects alone on their surface / placed objects
+    consistency              for an instance in several arrangements of one environment, the share
+                             of pairs of arrangements where it is on the same surface (UNPLACED too)
+    off_room_unplaced_ratio  objects whose room hints exclude the room: share left UNPLACED
+    in_room_unplaced_ratio   objects whose room hints name the room: share left UNPLACED
+    spare_unplaced_ratio     objects present twice in an arrangement: share with an instance UNPLACED
+
+A figure without anything to measure is None. Each profile's declared signatures (Profile.signatures)
+are judged on its raw figures (the model's behaviour before the controlled abstention); a signature
+whose figure is None has `pass` None (not measurable here). Separability: nearest-centroid
+classification of raw arrangements into profiles from per-arrangement features (SEPARABILITY_FEATURES,
+z-scored on the training fold), leave-one-user-out when every profile has >= 2 users, else
+leave-one-arrangement-out; accuracy against chance = 1 / number of profiles.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from collections.abc import Collection, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from pydantic import ValidationError
+
+from apor.dataset import DatasetLayout, read_table
+from apor.errors import InputError, format_validation_error
+from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound, canonical_object_id
+from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
+from apor.schema import RAW
+
+#: placed objects on one surface from which "all on one surface" counts as a degenerate answer
+DEGENERATE_MIN_PLACED = 5
+#: per-arrangement features of the separability classifier
+SEPARABILITY_FEATURES: tuple[str, ...] = (
+    "low_share", "mid_share", "high_share", "enclosed_share", "unplaced_ratio", "distinct_surfaces", "category_purity",
+)
+#: figures that one arrangement cannot show (they compare arrangements)
+ACROSS_ARRANGEMENTS: frozenset[str] = frozenset({"consistency"})
+
+
+class SurfaceLike(Protocol):
+    level: str
+    enclosed: bool
+
+
+class ObjectLike(Protocol):
+    category: str
+    rooms: Collection[str]
+
+
+@dataclass(frozen=True)
+class SurfaceFacts:
+    level: str
+    enclosed: bool
+
+
+@dataclass(frozen=True)
+class ObjectFacts:
+    category: str
+    rooms: frozenset[str]
+
+
+# ------------------------------------------------------------------ counting one arrangement
+
+
+@dataclass
+class Tally:
+    """Numerators and denominators of the figures; tallies of arrangements add up to a pool's."""
+
+    arrangements: int = 0
+    objects: int = 0
+    unplaced: int = 0
+    placed: int = 0
+    low: int = 0
+    mid: int = 0
+    high: int = 0
+    enclosed: int = 0
+    surfaces_used: int = 0
+    degenerate: int = 0
+    groups: int = 0  # surfaces holding >= 2 objects
+    purity_sum: float = 0.0
+    lone: int = 0
+    off_room: int = 0
+    off_room_unplaced: int = 0
+    in_room: int = 0
+    in_room_unplaced: int = 0
+    spares: int = 0
+    spares_unplaced: int = 0
+    pairs: int = 0  # consistency: pairs of arrangements sharing an instance
+    same_pairs: int = 0
+
+    def add(self, other: Tally) -> Tally:
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+        return self
+
+    def __add__(self, other: Tally) -> Tally:
+        return Tally().add(self).add(other)
+
+    def figures(self) -> dict[str, float | int | None]:
+        placed = self.placed
+        return {
+            "arrangements": self.arrangements,
+            "objects": self.objects,
+            "unplaced_ratio": _ratio(self.unplaced, self.objects),
+            "low_share": _ratio(self.low, placed),
+            "mid_share": _ratio(self.mid, placed),
+            "high_share": _ratio(self.high, placed),
+            "enclosed_share": _ratio(self.enclosed, placed),
+            "distinct_surfaces": _ratio(self.surfaces_used, self.arrangements),
+            "degenerate": self.degenerate,
+            "degenerate_share": _ratio(self.degenerate, self.arrangements),
+            "category_purity": _ratio(self.purity_sum, self.groups),
+            "lone_object_share": _ratio(self.lone, placed),
+            "consistency": _ratio(self.same_pairs, self.pairs),
+            "off_room_unplaced_ratio": _ratio(self.off_room_unplaced, self.off_room),
+            "in_room_unplaced_ratio": _ratio(self.in_room_unplaced, self.in_room),
+            "spare_unplaced_ratio": _ratio(self.spares_unplaced, self.spares),
+        }
+
+
+def _ratio(num: float, den: float) -> float | None:
+    return round(num / den, 6) if den else None
+
+
+def tally_arrangement(
+    placements: Iterable[tuple[str, str]],
+    room: str,
+    surfaces: Mapping[str, SurfaceLike],
+    objects: Mapping[str, ObjectLike],
+) -> Tally:
+    """The counts of one arrangement: `placements` are (instance_id, surface_id) pairs, `surfaces`
+    and `objects` give level/enclosed and category/room hints (an object or surface missing from
+    them counts as placed but is left out of the level, enclosed, category and room figures)."""
+    t = Tally(arrangements=1)
+    by_surface: dict[str, list[str]] = defaultdict(list)
+    per_object: dict[str, list[bool]] = defaultdict(list)  # object_id -> unplaced flag per instance
+    for instance_id, surface_id in placements:
+        object_id = canonical_object_id(instance_id)
+        unplaced = surface_id == UNPLACED
+        t.objects += 1
+        per_object[object_id].append(unplaced)
+        facts = objects.get(object_id)
+        if facts is not None:
+            if room in facts.rooms:
+                t.in_room += 1
+                t.in_room_unplaced += unplaced
+            else:
+                t.off_room += 1
+                t.off_room_unplaced += unplaced
+        if unplaced:
+            t.unplaced += 1
+            continue
+        t.placed += 1
+        by_surface[surface_id].append(object_id)
+        surface = surfaces.get(surface_id)
+        if surface is not None:
+            t.low += surface.level == "low"
+            t.mid += surface.level == "mid"
+            t.high += surface.level == "high"
+            t.enclosed += bool(surface.enclosed)
+    t.surfaces_used = len(by_surface)
+    for held in by_surface.values():
+        if len(held) == 1:
+            t.lone += 1
+            continue
+        categories = Counter(objects[o].category for o in held if o in objects)
+        if categories:
+            t.groups += 1
+            t.purity_sum += categories.most_common(1)[0][1] / sum(categories.values())
+    for flags in per_object.values():
+        if len(flags) >= 2:
+            t.spares += 1
+            t.spares_unplaced += any(flags)
+    all_unplaced = t.objects > 0 and t.placed == 0
+    one_surface = t.placed >= DEGENERATE_MIN_PLACED and t.surfaces_used == 1
+    t.degenerate = int(all_unplaced or one_surface)
+    return t
+
+
+def arrangement_figures(
+    placements: Iterable[tuple[str, str]],
+    room: str,
+    surfaces: Mapping[str, SurfaceLike],
+    objects: Mapping[str, ObjectLike],
+) -> dict[str, float | int | None]:
+    """The figures of a single arrangement (consistency is None: it needs several)."""
+    return tally_arrangement(placements, room, surfaces, objects).figures()
+
+
+def consistency_pairs(arrangements: Sequence[Sequence[tuple[str, str]]]) -> tuple[int, int]:
+    """(pairs, same): over the arrangements of one environment, every pair of arrangements
+    holding the same instance id, and how many of them put it on the same surface."""
+    seen: dict[str, list[str]] = defaultdict(list)
+    for placements in arrangements:
+        for instance_id, surface_id in placements:
+            seen[instance_id].append(surface_id)
+    pairs = same = 0
+    for surfaces in seen.values():
+        n = len(surfaces)
+        pairs += n * (n - 1) // 2
+        same += sum(c * (c - 1) // 2 for c in Counter(surfaces).values())
+    return pairs, same
+
+
+# ------------------------------------------------------------------ signatures
+
+
+def bound_text(bound: SignatureBound) -> str:
+    """`>= 0.45, above the other profiles' mean`: what the signature asks, for tables."""
+    parts = []
+    if bound.min is not None and bound.max is not None and bound.min == bound.max:
+        parts.append(f"= {bound.min:g}")
+    else:
+        if bound.min is not None:
+            parts.append(f">= {bound.min:g}")
+        if bound.max is not None:
+            parts.append(f"<= {bound.max:g}")
+    if bound.vs_others is not None:
+        parts.append(f"{bound.vs_others} the other profiles' mean")
+    return ", ".join(parts)
+
+
+def judge(value: float | None, bound: SignatureBound, others_mean: float | None = None) -> bool | None:
+    """Whether `value` meets `bound`; None when there is nothing to judge (no value, or a
+    comparison with other profiles that have no value)."""
+    if value is None:
+        return None
+    ok = True
+    if bound.min is not None:
+        ok &= value >= bound.min - 1e-9
+    if bound.max is not None:
+        ok &= value <= bound.max + 1e-9
+    if bound.vs_others is not None:
+        if others_mean is None:
+            return None
+        ok &= value > others_mean if bound.vs_others == "above" else value < others_mean
+    return bool(ok)
+
+
+@dataclass(frozen=True)
+class SignatureResult:
+    name: str  # a field of ProfileSignatures
+    value: float | None
+    passed: bool | None  # None: not measurable in this dataset
+    expected: str
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "value": self.value, "pass": self.passed, "expected": self.expected}
+
+    @classmethod
+    def from_json(cls, data: Mapping) -> SignatureResult:
+        return cls(data["name"], data["value"], data["pass"], data["expected"])
+
+
+def judge_signatures(
+    signatures: ProfileSignatures, figures: Mapping[str, float | int | None], others: Sequence[Mapping[str, float | int | None]]
+) -> list[SignatureResult]:
+    """Every declared signature against the profile's `figures`; `others` are the other
+    profiles' figures (for `vs_others`)."""
+    results = []
+    for name, bound in signatures.declared():
+        values = [o[name] for o in others if o.get(name) is not None]
+        others_mean = round(sum(values) / len(values), 6) if values else None
+        expected = bound_text(bound) + (f" ({others_mean:g})" if bound.vs_others and others_mean is not None else "")
+        value = figures.get(name)
+        results.append(SignatureResult(name, value, judge(value, bound, others_mean), expected))
+    return results
+
+
+# ------------------------------------------------------------------ the report
+
+
+@dataclass(frozen=True)
+class ProfileFidelity:
+    profile_id: str
+    name: str
+    paper_unp_ratio: float | None  # Table I
+    by_variant: dict[str, dict[str, float | int | None]]  # variant -> figures
+    signatures: list[SignatureResult]
+
+    @property
+    def signatures_passed(self) -> int:
+        return sum(s.passed is True for s in self.signatures)
+
+    @property
+    def signatures_total(self) -> int:
+        return len(self.signatures)
+
+    def to_json(self) -> dict:
+        return {
+            "name": self.name,
+            "paper_unp_ratio": self.paper_unp_ratio,
+            **self.by_variant,
+            "signatures": [s.to_json() for s in self.signatures],
+            "signatures_passed": self.signatures_passed,
+            "signatures_total": self.signatures_total,
+        }
+
+
+@dataclass(frozen=True)
+class Separability:
+    accuracy: float | None
+    chance: float | None
+    scheme: str  # leave-one-user-out | leave-one-arrangement-out | none
+    arrangements: int
+    features: tuple[str, ...] = SEPARABILITY_FEATURES
+
+    def to_json(self) -> dict:
+        return {
+            "accuracy": self.accuracy,
+            "chance": self.chance,
+            "scheme": self.scheme,
+            "variant": RAW,
+            "arrangements": self.arrangements,
+            "features": list(self.features),
+        }
+
+
+@dataclass(frozen=True)
+class FidelityReport:
+    """What `fidelity_report` measures; `to_json` is the stats.json contract:
+
+    {"profiles": {id: {"name", "paper_unp_ratio", "raw": {...}, "<reduced>": {...},
+                       "signatures": [{"name", "value", "pass", "expected"}],
+                       "signatures_passed", "signatures_total"}},
+     "separability": {"accuracy", "chance", "scheme", "variant", "arrangements", "features"},
+     "overall": {...}, "variants": [reduced, raw]}
+    """
+
+    variants: tuple[str, str]  # (reduced, raw)
+    profiles: dict[str, ProfileFidelity]
+    separability: Separability
+    overall: dict[str, float | int | None] = field(default_factory=dict)
+
+    @property
+    def reduced_variant(self) -> str:
+        return self.variants[0]
+
+    def to_json(self) -> dict:
+        return {
+            "variants": list(self.variants),
+            "profiles": {pid: p.to_json() for pid, p in self.profiles.items()},
+            "separability": self.separability.to_json(),
+            "overall": dict(self.overall),
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping) -> FidelityReport:
+        """Read back what `to_json` wrote (stats.json's `fidelity`), e.g. to render it again."""
+        variants = tuple(data["variants"])
+        profiles = {
+            pid: ProfileFidelity(
+                profile_id=pid,
+                name=p["name"],
+                paper_unp_ratio=p["paper_unp_ratio"],
+                by_variant={v: dict(p[v]) for v in variants},
+                signatures=[SignatureResult.from_json(s) for s in p["signatures"]],
+            )
+            for pid, p in data["profiles"].items()
+        }
+        s = data["separability"]
+        separability = Separability(s["accuracy"], s["chance"], s["scheme"], s["arrangements"], tuple(s["features"]))
+        return cls(variants, profiles, separability, dict(data["overall"]))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class ArrangementRow:
+    """What the figures need of one arrangement."""
+
+    arrangement_id: str
+    env_id: str
+    user_id: str
+    profile_id: str
+    room: str
+    placements: tuple[tuple[str, str], ...]  # (instance_id, surface_id)
+
+
+def compute_fidelity(
+    arrangements: Mapping[str, Sequence[ArrangementRow]],
+    profiles: Sequence[Profile],
+    surfaces: Mapping[str, SurfaceLike],
+    objects: Mapping[str, ObjectLike],
+    actionable: Mapping[str, Mapping[str, tuple[int, int]]],
+    variants: tuple[str, str],
+) -> FidelityReport:
+    """The report from records: `arrangements` and `actionable` by variant (actionable: profile ->
+    (UNPLACED actionable objects, actionable objects) over the clean scenarios), `variants` =
+    (reduced, raw). Pure."""
+    reduced, _ = variants
+    names = {p.id: p.name for p in profiles}
+    profile_ids = sorted(set(names) | {a.profile_id for rows in arrangements.values() for a in rows})
+    figures: dict[str, dict[str, dict]] = {pid: {} for pid in profile_ids}
+    tallied: dict[str, list[tuple[ArrangementRow, Tally]]] = {}
+    for variant in variants:
+        tallied[variant] = [(a, tally_arrangement(a.placements, a.room, surfaces, objects)) for a in arrangements.get(variant, ())]
+        per_profile = {pid: Tally() for pid in profile_ids}
+        per_env: dict[str, list[ArrangementRow]] = defaultdict(list)
+        for a, t in tallied[variant]:
+            per_profile[a.profile_id].add(t)
+            per_env[a.env_id].append(a)
+        for group in per_env.values():
+            pairs, same = consistency_pairs([a.placements for a in group])
+            per_profile[group[0].profile_id].add(Tally(pairs=pairs, same_pairs=same))
+        for pid in profile_ids:
+            f = per_profile[pid].figures()
+            unp, act = actionable.get(variant, {}).get(pid, (0, 0))
+            head = {k: f.pop(k) for k in ("arrangements", "objects", "unplaced_ratio")}
+            figures[pid][variant] = {**head, "unp_ratio_actionable": _ratio(unp, act), **f}
+    declared = {p.id: p.signatures for p in profiles}
+    results = {}
+    for pid in profile_ids:
+        others = [figures[o][RAW] for o in profile_ids if o != pid]
+        paper = PAPER_PROFILES.get(pid)
+        results[pid] = ProfileFidelity(
+            profile_id=pid,
+            name=names.get(pid, pid),
+            paper_unp_ratio=paper[2] if paper else None,
+            by_variant={v: figures[pid][v] for v in variants},
+            signatures=judge_signatures(declared.get(pid, ProfileSignatures()), figures[pid][RAW], others),
+        )
+    totals = {v: sum((t for _, t in tallied[v]), Tally()) for v in variants}
+    unp = sum(u for u, _ in actionable.get(reduced, {}).values())
+    act = sum(n for _, n in actionable.get(reduced, {}).values())
+    signatures = [s for p in results.values() for s in p.signatures]
+    overall = {
+        "gt_unplaced_ratio_all_objects": _ratio(totals[reduced].unplaced, totals[reduced].objects),
+        "gt_unplaced_ratio_actionable": _ratio(unp, act),
+        "paper_gt_unplaced_ratio": float(PAPER_GLOBAL["gt_unplaced_ratio"]),
+        "raw_unplaced_ratio": _ratio(totals[RAW].unplaced, totals[RAW].objects),
+        "arrangements": totals[RAW].arrangements,
+        "degenerate_arrangements": totals[RAW].degenerate,
+        "signatures_passed": sum(s.passed is True for s in signatures),
+        "signatures_total": len(signatures),
+        "signatures_unmeasured": sum(s.passed is None for s in signatures),
+        "profiles_passing_all": sum(
+            p.signatures_total > 0 and p.signatures_passed == p.signatures_total for p in results.values()
+        ),
+        "profiles": len(results),
+    }
+    separability = separate(tallied[RAW])
+    return FidelityReport(variants, results, separability, overall)
+
+
+# ------------------------------------------------------------------ separability
+
+
+def _features(t: Tally) -> list[float]:
+    f = t.figures()
+    values = []
+    for name in SEPARABILITY_FEATURES:
+        v = f[name]
+        # No placed object: the shares are 0; no surface holding two objects: nothing is mixed.
+        values.append(float(v) if v is not None else (1.0 if name == "category_purity" else 0.0))
+    return values
+
+
+def separate(rows: Sequence[tuple[ArrangementRow, Tally]]) -> Separability:
+    """Nearest-centroid accuracy of telling arrangements' profiles apart, held out by user (or by
+    arrangement when a profile has a single user), features z-scored on each training fold."""
+    profiles = sorted({a.profile_id for a, _ in rows})
+    if len(profiles) < 2:
+        return Separability(None, None, "none", len(rows))
+    x = np.array([_features(t) for _, t in rows], dtype=float)
+    y = np.array([profiles.index(a.profile_id) for a, _ in rows])
+    users_per_profile = Counter(p for p, _ in {(a.profile_id, a.user_id) for a, _ in rows})
+    by_user = min(users_per_profile[p] for p in profiles) >= 2
+    folds = [a.user_id for a, _ in rows] if by_user else [a.arrangement_id for a, _ in rows]
+    correct = 0
+    for fold in sorted(set(folds)):
+        test = np.array([f == fold for f in folds])
+        train = ~test
+        mean, std = x[train].mean(axis=0), x[train].std(axis=0)
+        std[std == 0] = 1.0
+        z = (x - mean) / std
+        present = [k for k in range(len(profiles)) if (train & (y == k)).any()]
+        centroids = np.array([z[train & (y == k)].mean(axis=0) for k in present])
+        distances = ((z[test][:, None, :] - centroids[None, :, :]) ** 2).sum(axis=2)
+        predicted = np.array(present)[distances.argmin(axis=1)]
+        correct += int((predicted == y[test]).sum())
+    scheme = "leave-one-user-out" if by_user else "leave-one-arrangement-out"
+    return Separability(round(correct / len(rows), 6), round(1 / len(profiles), 6), scheme, len(rows))
+
+
+# ------------------------------------------------------------------ from a dataset folder
+
+
+def _profiles(layout: DatasetLayout) -> list[Profile]:
+    table = read_table(layout.profiles)
+    profiles = []
+    for i, row in enumerate(table.to_pylist()):
+        try:
+            profiles.append(Profile.model_validate(row))
+        except ValidationError as exc:
+            where, message = format_validation_error(exc)
+            raise InputError(layout.profiles, where, f"row {i} ({row.get('id')}): {message}") from None
+    return profiles
+
+
+def _required(layout: DatasetLayout, paths: Iterable[Path]) -> None:
+    for path in paths:
+        if not path.is_file():
+            raise InputError(path, None, f"not found: {layout.root} is not a complete dataset folder (run `apor run`)")
+
+
+def _actionable(layout: DatasetLayout, variant: str, unplaced_of: Mapping[str, int]) -> dict[str, tuple[int, int]]:
+    """profile -> (UNPLACED actionable, actionable) over the clean scenarios. Every UNPLACED object of
+    a target is actionable (a validated invariant), so a scenario's UNPLACED actionable objects are
+    its target's UNPLACED count and only the list lengths need reading."""
+    table = read_table(layout.scenarios(variant, "clean"), ["profile_id", "target_arrangement_id", "actionable"])
+    lengths = pc.list_value_length(table.column("actionable")).to_pylist()
+    out: dict[str, list[int]] = defaultdict(lambda: [0, 0])
+    for pid, target, n in zip(table.column("profile_id").to_pylist(), table.column("target_arrangement_id").to_pylist(), lengths):
+        out[pid][0] += unplaced_of.get(target, 0)
+        out[pid][1] += n or 0
+    return {pid: (u, n) for pid, (u, n) in out.items()}
+
+
+def _arrangement_rows(table: pa.Table) -> list[ArrangementRow]:
+    rows = []
+    for r in table.to_pylist():
+        rows.append(
+            ArrangementRow(
+                r["arrangement_id"], r["env_id"], r["user_id"], r["profile_id"], r["room"],
+                tuple((p["instance_id"], p["surface_id"]) for p in r["placements"]),
+            )
+        )
+    return rows
+
+
+def fidelity_report(path: Path | str | DatasetLayout) -> FidelityReport:
+    """The fidelity report of the dataset folder `path`, from its files alone. Raises InputError
+    naming the file (and field) when a file it needs is missing or a profile row is malformed."""
+    layout = path if isinstance(path, DatasetLayout) else DatasetLayout.discover(path)
+    if not layout.root.is_dir():
+        raise InputError(layout.root, None, "dataset folder not found")
+    variants = layout.variants
+    needed = [layout.arrangements(v) for v in (RAW, layout.reduced_variant)]
+    needed += [layout.scenarios(v, "clean") for v in variants]
+    needed += [layout.profiles, layout.catalog("objects"), layout.catalog("surfaces")]
+    _required(layout, needed)
+    columns = ["arrangement_id", "env_id", "user_id", "profile_id", "room", "placements"]
+    arrangements = {}
+    for v in variants:
+        try:
+            arrangements[v] = _arrangement_rows(read_table(layout.arrangements(v), columns))
+        except (KeyError, pa.ArrowInvalid) as exc:
+            raise InputError(layout.arrangements(v), None, f"not an arrangements file ({exc})") from None
+    objects_table = read_table(layout.catalog("objects"), ["object_id", "category", "rooms"]).to_pylist()
+    objects = {o["object_id"]: ObjectFacts(o["category"], frozenset(o["rooms"] or ())) for o in objects_table}
+    surfaces_table = read_table(layout.catalog("surfaces"), ["surface_id", "level", "enclosed"]).to_pylist()
+    surfaces = {s["surface_id"]: SurfaceFacts(s["level"], bool(s["enclosed"])) for s in surfaces_table}
+    actionable = {}
+    for v in variants:
+        unplaced_of = {a.arrangement_id: sum(s == UNPLACED for _, s in a.placements) for a in arrangements[v]}
+        actionable[v] = _actionable(layout, v, unplaced_of)
+    return compute_fidelity(arrangements, _profiles(layout), surfaces, objects, actionable, variants)
+
+
+# ------------------------------------------------------------------ rendering
+
+#: the per-variant figures shown in the card's table, with their column titles
+TABLE_FIGURES: tuple[tuple[str, str], ...] = (
+    ("unplaced_ratio", "unplaced"),
+    ("low_share", "low"),
+    ("mid_share", "mid"),
+    ("high_share", "high"),
+    ("enclosed_share", "enclosed"),
+    ("distinct_surfaces", "surfaces/arr."),
+    ("degenerate", "degenerate"),
+    ("category_purity", "purity"),
+    ("lone_object_share", "lone"),
+    ("consistency", "consistency"),
+)
+
+
+def _fmt(value: object) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.2f}"
+    return str(value)
+
+
+def _mark(passed: bool | None) -> str:
+    return {True: "pass", False: "FAIL", None: "n/a"}[passed]
+
+
+def verdict(report: FidelityReport) -> str:
+    """One line: how faithful the dataset is to its profiles (printed at the end of `apor run`)."""
+    o, s = report.overall, report.separability
+    sep = f"separability {_fmt(s.accuracy)} (chance {_fmt(s.chance)})" if s.accuracy is not None else "separability n/a"
+    return (
+        f"profile fidelity: {o['signatures_passed']}/{o['signatures_total']} signatures pass"
+        f" ({o['profiles_passing_all']} of {o['profiles']} profiles pass all), {sep},"
+        f" {o['degenerate_arrangements']} of {o['arrangements']} arrangements degenerate,"
+        f" GT-unplaced {_fmt(o['gt_unplaced_ratio_all_objects'])} of all objects (paper {o['paper_gt_unplaced_ratio']:.2f})"
+    )
+
+
+def render_markdown(report: FidelityReport, chart: str | None = None) -> str:
+    """The "Profile fidelity" section of the dataset card (heading included); `chart` is the
+    relative path of the PNG to show, if there is one."""
+    reduced = report.reduced_variant
+    o, s = report.overall, report.separability
+    lines = [
+        "## Profile fidelity",
+        "",
+        "Whether the arrangements follow their profiles, measured from the files (`apor fidelity`; every",
+        "figure is in `stats.json` under `fidelity`). Each profile declares signatures (`signatures:` in",
+        "its YAML), judged on its `raw` arrangements: n/a means nothing to measure in this dataset.",
+        "",
+        f"**{verdict(report)}.**",
+        "",
+    ]
+    if chart:
+        lines += [f"![Profile fidelity: signatures per profile]({chart})", ""]
+    lines += ["| Profile | Signatures passed | Signatures |", "|---|---:|---|"]
+    for p in report.profiles.values():
+        sigs = "; ".join(f"{x.name} {_fmt(x.value)} {x.expected}: {_mark(x.passed)}" for x in p.signatures) or "none declared"
+        lines.append(f"| {p.name} | {p.signatures_passed}/{p.signatures_total} | {sigs} |")
+    lines += [
+        "",
+        f"Table I's unp_ratio (UNPLACED share of the actionable objects of the clean scenarios, `{reduced}`)",
+        "beside the paper's:",
+        "",
+        f"| Profile | unp_ratio ({reduced}) | Paper | unp_ratio (raw) | unplaced share of objects (raw) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for p in report.profiles.values():
+        r, w = p.by_variant[reduced], p.by_variant[RAW]
+        lines.append(
+            f"| {p.name} | {_fmt(r['unp_ratio_actionable'])} | {_fmt(p.paper_unp_ratio)} | "
+            f"{_fmt(w['unp_ratio_actionable'])} | {_fmt(w['unplaced_ratio'])} |"
+        )
+    for variant in (RAW, reduced):
+        lines += [
+            "",
+            f"Figures of the `{variant}` arrangements (shares of placed objects; degenerate: every placed object on one",
+            f"surface with >= {DEGENERATE_MIN_PLACED} placed, or every object UNPLACED):",
+            "",
+            "| Profile | " + " | ".join(title for _, title in TABLE_FIGURES) + " |",
+            "|---|" + "---:|" * len(TABLE_FIGURES),
+        ]
+        for p in report.profiles.values():
+            f = p.by_variant[variant]
+            lines.append(f"| {p.name} | " + " | ".join(_fmt(f[name]) for name, _ in TABLE_FIGURES) + " |")
+    lines += [
+        "",
+        "Overall:",
+        "",
+        f"- GT-unplaced ratio, share of all objects of the `{reduced}` arrangements (the paper's 0.17 fits this"
+        f" definition): {_fmt(o['gt_unplaced_ratio_all_objects'])} (paper {o['paper_gt_unplaced_ratio']:.2f})",
+        f"- GT-unplaced ratio, pooled actionable objects of the `{reduced}` clean scenarios:"
+        f" {_fmt(o['gt_unplaced_ratio_actionable'])}",
+        f"- Unplaced share of all objects of the `raw` arrangements: {_fmt(o['raw_unplaced_ratio'])}",
+        f"- Degenerate `raw` arrangements: {o['degenerate_arrangements']} of {o['arrangements']}",
+        f"- Profile separability ({s.scheme}, nearest centroid over {', '.join(s.features)}):"
+        f" accuracy {_fmt(s.accuracy)} against chance {_fmt(s.chance)}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def render_chart(report: FidelityReport, path: Path) -> None:
+    """One PNG: profiles x signature figures, each cell the raw value coloured pass / fail / n/a
+    (blank: not declared). Needs matplotlib (the `report` extra). Same report, same bytes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    names = [n for n in ProfileSignatures.model_fields if any(s.name == n for p in report.profiles.values() for s in p.signatures)]
+    profiles = list(report.profiles.values())
+    codes = np.full((len(profiles), max(1, len(names))), 0.0)
+    fig, ax = plt.subplots(figsize=(1.1 * max(4, len(names)) + 2, 0.45 * len(profiles) + 1.6), dpi=100)
+    for i, p in enumerate(profiles):
+        for s in p.signatures:
+            j = names.index(s.name)
+            codes[i, j] = {True: 1, False: 2, None: 3}[s.passed]
+            ax.text(j, i, _fmt(s.value), ha="center", va="center", fontsize=8)
+    colours = ListedColormap(["#ffffff", "#9fd89f", "#f2a0a0", "#d9d9d9"])
+    ax.imshow(codes, cmap=colours, vmin=0, vmax=3, aspect="auto")
+    ax.set_xticks(range(len(names)), [n.replace("_", " ") for n in names], rotation=35, ha="right", fontsize=8)
+    ax.set_yticks(range(len(profiles)), [f"{p.name} {p.signatures_passed}/{p.signatures_total}" for p in profiles], fontsize=8)
+    ax.set_title("Profile signatures on raw arrangements (green pass, red fail, grey n/a)", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png", metadata={"Software": None})
+    plt.close(fig)
+
+
+def chart_available() -> bool:
+    """matplotlib (the `report` extra) is installed."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
