@@ -63,7 +63,8 @@ def test_index_lists_every_profile_with_its_summary_and_users(http, mini_dataset
     for u in pq.read_table(mini_dataset / "users.parquet").column("user_id").to_pylist():
         assert f'href="/arrangements?user={u}"' in page.text
     assert "No reviews yet" in page.text
-    assert "has no fidelity report" in page.text  # this dataset's stats.json has none
+    # every export carries the fidelity report (stats.json) and its chart
+    assert "Profile separability: accuracy" in page.text and 'src="/fidelity/fidelity.png"' in page.text
 
 
 def test_environment_page_draws_every_surface_by_level(http, records, mini_dataset):
