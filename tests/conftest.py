@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 from fault_server import FaultConfig, FaultServer
+from hostile_server import HostileServer, Hostility
 
 
 @pytest.fixture
@@ -21,6 +22,24 @@ def fault_server() -> Iterator[Callable[..., FaultServer]]:
         if config is None:
             config = FaultConfig(**overrides)  # type: ignore[arg-type]
         server = FaultServer(config).start()
+        servers.append(server)
+        return server
+
+    yield start
+    for server in servers:
+        server.stop()
+
+
+@pytest.fixture
+def hostile_server() -> Iterator[Callable[..., HostileServer]]:
+    """A factory: `hostile_server("trickle", trickle_s=0.05)` (Hostility fields) or
+    `hostile_server(Hostility(...), FaultConfig(...))`; every server is stopped at the end."""
+    servers: list[HostileServer] = []
+
+    def start(hostility: Hostility | str, config: FaultConfig | None = None, **fields: object) -> HostileServer:
+        if isinstance(hostility, str):
+            hostility = Hostility(hostility, **fields)  # type: ignore[arg-type]
+        server = HostileServer(hostility, config).start()
         servers.append(server)
         return server
 

@@ -479,8 +479,14 @@ class _Server(ThreadingHTTPServer):
     allow_reuse_address = True
     request_queue_size = 512  # a simulated GPU server takes hundreds of connections at once
 
-    def __init__(self, config: FaultConfig, pacer: Pacer | None, answerer: Answerer | None = None):
-        super().__init__(("127.0.0.1", 0), _Handler)
+    def __init__(
+        self,
+        config: FaultConfig,
+        pacer: Pacer | None,
+        answerer: Answerer | None = None,
+        handler: type[_Handler] = _Handler,
+    ):
+        super().__init__(("127.0.0.1", 0), handler)
         self.config = config
         self.pacer = pacer
         self.answerer = answerer
@@ -524,8 +530,12 @@ class FaultServer:
         self._server: _Server | None = None
         self._thread: threading.Thread | None = None
 
+    def _make_server(self) -> _Server:
+        """The socket server (tests/hostile_server.py makes one with its own handler)."""
+        return _Server(self.config, self.pacer, self.answerer)
+
     def start(self) -> FaultServer:
-        self._server = _Server(self.config, self.pacer, self.answerer)
+        self._server = self._make_server()
         self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
         self._thread.start()
         return self

@@ -9,7 +9,11 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+from project_copy import copy_project
+
 from apor.llm.cache import ResponseCache, StoredAnswer
+from apor.llm.errors import CacheUnreadable
 
 
 def answer(content: str = '{"mug": "UNPLACED"}', finish_reason: str = "stop") -> StoredAnswer:
@@ -86,3 +90,39 @@ def test_committed_answers_survive_sigkill(tmp_path):
         assert cache.get("k49").content == "answer 49"
         assert len(cache.failures("k50")) == 1
     assert os.path.getsize(path) > 0
+
+
+def damaged_cache(path, how: str) -> None:
+    """A cache of 60 answers, then truncated to 40 % of its pages, or overwritten with text."""
+    with ResponseCache(path) as cache:
+        for i in range(60):
+            cache.put(f"k{i}", answer(content="x" * 1000))
+    if how == "truncated":
+        os.truncate(path, os.path.getsize(path) * 2 // 5)
+    else:
+        path.write_bytes(b"these are not the pages you are looking for\n" * 100)
+
+
+@pytest.mark.parametrize("how", ["truncated", "overwritten"])
+def test_a_damaged_cache_is_one_error_naming_the_file_and_what_to_do(tmp_path, how):
+    path = tmp_path / "responses.sqlite"
+    damaged_cache(path, how)
+    with pytest.raises(CacheUnreadable) as info:
+        with ResponseCache(path) as cache:
+            [cache.get(f"k{i}") for i in range(60)]
+    message = str(info.value)
+    assert str(path) in message and "move it away" in message and "\n" not in message
+
+
+def test_a_damaged_cache_stops_the_cli_in_one_line_with_exit_2(tmp_path):
+    project = copy_project(tmp_path / "project")
+    cache = project / "datasets/.cache/responses.sqlite"
+    cache.parent.mkdir(parents=True)
+    damaged_cache(cache, "truncated")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("APOR_LLM_")} | {"APOR_LLM_URL": "http://127.0.0.1:9/v1", "APOR_LLM_MODEL": "m"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "apor", "generate", "--no-progress", "--config", str(project / "configs/mini.yaml")],
+        env=env, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.count("\n") == 1 and str(cache) in proc.stderr and "move it away" in proc.stderr

@@ -252,5 +252,8 @@ def main() -> None:
     try:
         app()
     except AporError as exc:
-        typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
+        from apor.llm.untrusted import escape_controls
+
+        # A message may quote a server or a file: it must not drive the terminal.
+        typer.secho(f"error: {escape_controls(str(exc), keep=chr(10))}", err=True, fg=typer.colors.RED)
         sys.exit(2)

@@ -16,7 +16,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from apor.errors import InputError, format_validation_error
+from apor.errors import InputError, SettingError, format_validation_error
 from apor.models import ROOMS, Room, display_model
 from apor.schema import DEFAULT_ABSTENTION_RATIO, DEFAULT_REDUCED, reduced_variant_name
 
@@ -39,7 +39,10 @@ class LLMSettings(Settings):
     max_tokens: int = Field(1024, ge=16)
     rationale: bool = Field(False, description="Add a short leading `rationale` property to the answer schema.")
     rationale_max_chars: int = Field(300, ge=20)
-    request_timeout_s: float = Field(300.0, gt=0)
+    request_timeout_s: float = Field(300.0, gt=0, description="Bound on one whole HTTP exchange, body included.")
+    max_response_bytes: int = Field(
+        4_000_000, ge=1024, description="Largest response body read, raw or decompressed; a larger one is a failed attempt."
+    )
     concurrency: int = Field(4, ge=1, description="Requests in flight per remote URL (the embedded server takes one).")
     max_attempts_per_request: int = Field(6, ge=1, description="Transport attempts of one request (errors, 5xx).")
     backoff_base_s: float = Field(0.5, ge=0)
@@ -50,8 +53,17 @@ class LLMSettings(Settings):
 
     @property
     def api_key(self) -> str | None:
-        """Read from the environment only, never from a file, never stored."""
-        return os.environ.get("APOR_LLM_API_KEY") or None
+        """Read from the environment only, never from a file, never stored; surrounding
+        whitespace (a pasted newline) is dropped. SettingError, without the key, when what is
+        left cannot travel in an HTTP header (visible ASCII only)."""
+        key = os.environ.get("APOR_LLM_API_KEY", "").strip()
+        bad = next((i for i, c in enumerate(key) if not "!" <= c <= "~"), None)
+        if bad is not None:
+            kind = "a character that is not ASCII" if not key[bad].isascii() else "a space or control character"
+            raise SettingError(
+                "APOR_LLM_API_KEY", f"holds {kind} at position {bad + 1}; an HTTP header carries visible ASCII only"
+            )
+        return key or None
 
     def with_environment(self) -> LLMSettings:
         updates: dict[str, object] = {}
@@ -91,7 +103,7 @@ class PathSettings(Settings):
 
 # LLM settings that change how requests travel, never what is answered.
 TRANSPORT_SETTINGS = (
-    "base_urls", "concurrency", "request_timeout_s", "max_attempts_per_request",
+    "base_urls", "concurrency", "request_timeout_s", "max_response_bytes", "max_attempts_per_request",
     "backoff_base_s", "backoff_max_s", "early_stop_failures",
 )
 

@@ -20,6 +20,14 @@ class InputError(AporError):
         super().__init__(f"{where}: {message}")
 
 
+class SettingError(AporError):
+    """A bad setting from the environment: names the variable (never repeats a secret value)."""
+
+    def __init__(self, variable: str, message: str):
+        self.variable = variable
+        super().__init__(f"{variable}: {message}")
+
+
 def format_validation_error(exc: ValidationError, prefix: str = "") -> tuple[str, str]:
     """The first error of a pydantic ValidationError as (dotted field path, message)."""
     first = exc.errors()[0]

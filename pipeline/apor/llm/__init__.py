@@ -6,6 +6,7 @@ from apor.llm.client import ChatRequest, ChatResult, ClientStats, LLMClient, pro
 from apor.llm.dialects import DIALECTS, ProbeReport, parse_json_answer, schema_errors
 from apor.llm.errors import (
     AnswerError,
+    CacheUnreadable,
     EmbeddedServerError,
     EndpointDown,
     LLMError,
@@ -21,6 +22,7 @@ __all__ = [
     "EMBEDDED_MODELS",
     "AnswerError",
     "CacheCounts",
+    "CacheUnreadable",
     "ChatRequest",
     "ChatResult",
     "ClientStats",

@@ -25,11 +25,15 @@ processes may share a file (busy timeout 30 s).
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+
+from apor.llm.errors import CacheUnreadable
 
 SCHEMA_VERSION = "1"
 
@@ -92,12 +96,14 @@ def _now() -> str:
 
 
 class ResponseCache:
+    """Every method raises CacheUnreadable (one line: the file, what to do) when the file is damaged."""
+
     def __init__(self, path: Path | str):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None, check_same_thread=False)
-        with self._lock:
+        with self._lock, self._readable():
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.execute("PRAGMA busy_timeout=30000")
@@ -106,10 +112,26 @@ class ResponseCache:
             if row is None:
                 self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
             elif row[0] != SCHEMA_VERSION:
-                raise RuntimeError(f"{self.path}: cache schema version {row[0]}, this code reads {SCHEMA_VERSION}")
+                raise CacheUnreadable(
+                    f"{self.path}: cache schema version {row[0]}, this code reads {SCHEMA_VERSION}; move it away and rerun"
+                )
 
     def __repr__(self) -> str:
         return f"ResponseCache({str(self.path)!r})"
+
+    @contextlib.contextmanager
+    def _readable(self) -> Iterator[None]:
+        try:
+            yield
+        except (sqlite3.ProgrammingError, sqlite3.InterfaceError):
+            raise  # misuse (a closed cache), not damage
+        except sqlite3.DatabaseError as exc:
+            if isinstance(exc, sqlite3.OperationalError) and "locked" in str(exc):
+                raise CacheUnreadable(f"{self.path}: another process kept the response cache locked for 30 s") from None
+            raise CacheUnreadable(
+                f"{self.path}: the response cache is damaged ({exc}); move it away "
+                f"(mv {self.path} {self.path}.damaged) and rerun: its answers will be asked for again"
+            ) from None
 
     def __enter__(self) -> ResponseCache:
         return self
@@ -122,7 +144,7 @@ class ResponseCache:
             self._db.close()
 
     def get(self, key: str) -> StoredAnswer | None:
-        with self._lock:
+        with self._lock, self._readable():
             row = self._db.execute(
                 "SELECT content, finish_reason, prompt_tokens, completion_tokens, model, dialect, latency_s, request"
                 " FROM answers WHERE key = ?",
@@ -132,7 +154,7 @@ class ResponseCache:
 
     def put(self, key: str, answer: StoredAnswer) -> None:
         """Store an answer (committed on return). An existing answer under `key` is kept."""
-        with self._lock:
+        with self._lock, self._readable():
             self._db.execute(
                 "INSERT OR IGNORE INTO answers (key, model, dialect, content, finish_reason, prompt_tokens,"
                 " completion_tokens, latency_s, request, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -152,20 +174,20 @@ class ResponseCache:
 
     def record_failure(self, key: str, error: str) -> None:
         """Record one failed transport attempt of the request `key` (kept apart from answers)."""
-        with self._lock:
+        with self._lock, self._readable():
             self._db.execute(
                 "INSERT INTO failed_attempts (key, error, created_at) VALUES (?, ?, ?)", (key, error, _now())
             )
 
     def failures(self, key: str) -> list[FailedAttempt]:
-        with self._lock:
+        with self._lock, self._readable():
             rows = self._db.execute(
                 "SELECT error, created_at FROM failed_attempts WHERE key = ? ORDER BY id", (key,)
             ).fetchall()
         return [FailedAttempt(*r) for r in rows]
 
     def counts(self) -> CacheCounts:
-        with self._lock:
+        with self._lock, self._readable():
             answers, truncated = self._db.execute(
                 "SELECT count(*), coalesce(sum(finish_reason = 'length'), 0) FROM answers"
             ).fetchone()

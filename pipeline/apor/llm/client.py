@@ -38,8 +38,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import httpx
+from pydantic import BaseModel, Field, NonNegativeInt, ValidationError
 
 from apor.config import LLMSettings
+from apor.errors import format_validation_error
 from apor.llm.cache import ResponseCache, StoredAnswer
 from apor.llm.dialects import (
     DIALECTS,
@@ -53,11 +55,13 @@ from apor.llm.dialects import (
 from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
 from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
 from apor.llm.server import Endpoint, display_url, endpoint_for
+from apor.llm.untrusted import DeadlineExceeded, Reply, ResponseTooLarge, fetch, redact, safe_to_show
 
 log = logging.getLogger("apor.llm")
 
 RETRYABLE_STATUS = frozenset({408, 409, 425, 429})
 _DETAIL_CHARS = 300
+_NAME_CHARS = 200  # a model name or finish reason from a server, as stored
 
 
 @dataclass(frozen=True)
@@ -229,6 +233,39 @@ class _Flight:
         self.error: BaseException | None = None
 
 
+class _Usage(BaseModel):
+    prompt_tokens: NonNegativeInt | None = None
+    completion_tokens: NonNegativeInt | None = None
+
+
+class _Message(BaseModel):
+    content: str | None = None
+
+
+class _Choice(BaseModel):
+    message: _Message | None = None
+    finish_reason: str | None = None
+
+
+class _Completion(BaseModel):
+    """What the client reads of an OpenAI chat-completion body (other fields are ignored)."""
+
+    choices: list[_Choice] = Field(min_length=1)
+    usage: _Usage | None = None
+    model: str | None = None
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """An HTTP 200 chat completion, the API key removed from its texts."""
+
+    content: str
+    finish_reason: str
+    prompt_tokens: int
+    completion_tokens: int
+    served_model: str | None  # the model the server says answered (None: it did not say)
+
+
 @dataclass(frozen=True)
 class _Failure:
     detail: str
@@ -383,10 +420,8 @@ class LLMClient:
         assert self._down is not None
         return type(self._down)(str(self._down))
 
-    def _redact(self, text: str) -> str:
-        if self._secret and self._secret in text:
-            text = text.replace(self._secret, "***")
-        return text
+    def _untrusted(self, text: str) -> str:
+        return safe_to_show(text, self._secret)
 
     def _hit(self, key: str, stored: StoredAnswer, per_purpose: PurposeStats) -> ChatResult:
         self.stats.cache_hits += 1
@@ -425,7 +460,7 @@ class LLMClient:
         try:
             await self.endpoint.start()
         except EndpointDown as exc:
-            raise type(exc)(self._redact(str(exc))) from None
+            raise type(exc)(self._untrusted(str(exc))) from None
         if not self.endpoint.base_urls or not self.endpoint.model:
             raise EndpointDown(f"{self.endpoint.describe()} started without a URL or a model. {self.endpoint.hint()}")
         self._started = True
@@ -464,7 +499,7 @@ class LLMClient:
                 if probed.dialect is None:
                     tried = "; ".join(f"{o.dialect}: {o.outcome} ({o.detail})" for o in probed.outcomes)
                     raise EndpointDown(
-                        self._redact(
+                        self._untrusted(
                             f"{self.endpoint.describe()}: no structured-output dialect works at {display_url(url)} "
                             f"({tried}). {self.endpoint.hint()}"
                         )
@@ -486,9 +521,8 @@ class LLMClient:
             start = time.perf_counter()
             outcome = await self._post(url, body)
             latency = time.perf_counter() - start
-            if isinstance(outcome, dict):
-                content, _, _, _ = self._read_answer(outcome)
-                return ProbeAnswer(200, content=content, latency_s=latency)
+            if isinstance(outcome, _Answer):
+                return ProbeAnswer(200, content=outcome.content, latency_s=latency)
             if outcome.kind == "down":
                 raise EndpointDown(f"{self.endpoint.describe()} cannot serve this run: {outcome.detail}")
             last = outcome
@@ -514,27 +548,31 @@ class LLMClient:
         if delta < 0 and self._busy_count == 0:
             self.stats.busy_seconds += now - self._busy_since
 
-    async def _post(self, url: str, body: dict) -> dict | _Failure:
-        """One HTTP attempt: the decoded 200 body, or what went wrong."""
-        headers = self.endpoint.auth_headers()
+    async def _post(self, url: str, body: dict) -> _Answer | _Failure:
+        """One HTTP attempt, bounded as a whole (`request_timeout_s` for the entire exchange,
+        `max_response_bytes` raw and decompressed): the answer, or what went wrong."""
+        settings = self.settings
         try:
-            response = await self._client().post(f"{url}/chat/completions", json=body, headers=headers)
-        except httpx.TimeoutException as exc:
-            return _Failure(f"timed out after {self.settings.request_timeout_s:g} s ({type(exc).__name__})", "retry")
+            response = await fetch(
+                self._client(),
+                "POST",
+                f"{url}/chat/completions",
+                json=body,
+                headers=self.endpoint.auth_headers(),
+                deadline_s=settings.request_timeout_s,
+                max_bytes=settings.max_response_bytes,
+            )
+        except (httpx.TimeoutException, DeadlineExceeded) as exc:
+            return _Failure(f"timed out after {settings.request_timeout_s:g} s ({type(exc).__name__})", "retry")
+        except ResponseTooLarge as exc:
+            return _Failure(f"{self._untrusted(str(exc))} (llm.max_response_bytes)", "retry")
         except httpx.TransportError as exc:
             text = str(exc)
-            return _Failure(self._redact(f"{type(exc).__name__}: {text}" if text else type(exc).__name__), "retry")
+            return _Failure(self._untrusted(f"{type(exc).__name__}: {text}" if text else type(exc).__name__), "retry")
         status = response.status_code
         if status == 200:
-            try:
-                data = response.json()
-                if not isinstance(data, dict) or not data.get("choices"):
-                    raise ValueError("no choices")
-                return data
-            except ValueError:
-                snippet = self._redact(response.text[:120])
-                return _Failure(f"HTTP 200 with an unreadable body: {snippet!r}", "retry", 200)
-        detail = self._redact(_error_detail(response))
+            return self._read_answer(response)
+        detail = self._untrusted(_error_detail(response))
         where = display_url(url)
         if status in (401, 403):
             key_state = "was refused" if self._secret else "is not set"
@@ -555,17 +593,26 @@ class LLMClient:
             return _Failure(f"HTTP {status}: {detail}", "retry", status, _retry_after(response))
         return _Failure(f"HTTP {status}: {detail}", "reject", status)
 
-    @staticmethod
-    def _read_answer(data: dict) -> tuple[str, str, int, int]:
-        choice = data["choices"][0] if isinstance(data["choices"], list) else {}
-        message = choice.get("message") or {}
-        content = message.get("content")
-        usage = data.get("usage") or {}
-        return (
-            content if isinstance(content, str) else "",
-            str(choice.get("finish_reason") or "unknown"),
-            int(usage.get("prompt_tokens") or 0),
-            int(usage.get("completion_tokens") or 0),
+    def _read_answer(self, response: Reply) -> _Answer | _Failure:
+        """A 200 body read as a chat completion, with the API key removed from every text in it
+        (a server may echo it; the cache must never hold it); a failed attempt when the body is
+        not JSON or not shaped like a chat completion."""
+        try:
+            data = _Completion.model_validate(response.json())
+        except ValueError as exc:  # not JSON, not UTF-8, or (ValidationError) the wrong shape
+            if isinstance(exc, ValidationError):
+                where, what = format_validation_error(exc)
+                return _Failure(f"HTTP 200 with an answer of the wrong shape ({where}: {what})", "retry", 200)
+            return _Failure(f"HTTP 200 with an unreadable body: {redact(response.text[:120], self._secret)!r}", "retry", 200)
+        choice = data.choices[0]
+        content = choice.message.content if choice.message is not None else None
+        usage = data.usage or _Usage()
+        return _Answer(
+            content=redact(content or "", self._secret),
+            finish_reason=self._untrusted(choice.finish_reason or "unknown")[:_NAME_CHARS],
+            prompt_tokens=usage.prompt_tokens or 0,
+            completion_tokens=usage.completion_tokens or 0,
+            served_model=self._untrusted(data.model)[:_NAME_CHARS] if data.model else None,
         )
 
     async def _fetch(self, key: str, identity: dict, request: ChatRequest) -> ChatResult:
@@ -602,13 +649,12 @@ class LLMClient:
                 latency = time.perf_counter() - start
                 self._busy(-1)
                 self._slots.release(url)
-            if isinstance(outcome, dict):
-                content, finish_reason, prompt_tokens, completion_tokens = self._read_answer(outcome)
+            if isinstance(outcome, _Answer):
                 stored = StoredAnswer(
-                    content=content,
-                    finish_reason=finish_reason,
-                    prompt_tokens=prompt_tokens,
-                    completion_tokens=completion_tokens,
+                    content=outcome.content,
+                    finish_reason=outcome.finish_reason,
+                    prompt_tokens=outcome.prompt_tokens,
+                    completion_tokens=outcome.completion_tokens,
                     model=str(identity["model"]),
                     dialect=dialect,
                     latency_s=round(latency, 6),
@@ -620,8 +666,8 @@ class LLMClient:
                 stored = self.cache.get(key) or stored
                 self._consecutive_failures = 0
                 self.stats.answers += 1
-                self.stats.prompt_tokens += prompt_tokens
-                self.stats.completion_tokens += completion_tokens
+                self.stats.prompt_tokens += outcome.prompt_tokens
+                self.stats.completion_tokens += outcome.completion_tokens
                 self.stats.latency_s += latency
                 return _result(key, stored, cached=False)
             failure = _refuses_dialect(outcome, dialect, url) or outcome

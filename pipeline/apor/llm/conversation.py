@@ -25,6 +25,7 @@ from typing import Generic, Protocol, TypeVar
 
 from apor.llm.client import ChatRequest, ChatResult, LLMClient
 from apor.llm.errors import TransportError
+from apor.llm.untrusted import escape_controls
 
 T = TypeVar("T")
 
@@ -109,7 +110,8 @@ async def converse(client: LLMClient, task: Task[T]) -> Outcome[T]:
             if verdict.ok:
                 outcome.value, outcome.kept = verdict.value, result
                 return outcome
-            outcome.reasons.append(f"attempt {outcome.attempts}: {verdict.problems}")
+            # The problems quote the answer: escaped, a server's control characters stay inert in failures.parquet.
+            outcome.reasons.append(f"attempt {outcome.attempts}: {escape_controls(verdict.problems)}")
             if verdict.value is not None:
                 usable = (verdict, result)
             if repair == task.max_repairs:

@@ -8,7 +8,8 @@ Two of them matter to a caller:
   or too many requests in a row failed). The caller aborts the run; every answer obtained so far
   stays in the response cache, so a rerun resumes from there.
 
-`AnswerError` is raised when an answer that did arrive cannot be read (not JSON).
+`AnswerError` is raised when an answer that did arrive cannot be read (not JSON);
+`CacheUnreadable` when the response cache file is damaged (the message says to move it away).
 No message of any of them ever contains the API key.
 """
 
@@ -44,6 +45,10 @@ class EndpointDown(LLMError):
 
 class EmbeddedServerError(EndpointDown):
     """The embedded llama-cpp-python server could not be started (or died)."""
+
+
+class CacheUnreadable(LLMError):
+    """The response cache file is not a readable SQLite database (truncated, overwritten)."""
 
 
 class AnswerError(LLMError):

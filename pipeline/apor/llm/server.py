@@ -21,6 +21,7 @@ import asyncio
 import atexit
 import importlib.util
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -37,14 +38,21 @@ import httpx
 
 from apor.config import LLMSettings
 from apor.llm.errors import EmbeddedServerError, EndpointDown
+from apor.llm.untrusted import DeadlineExceeded, ResponseTooLarge, escape_controls, fetch, safe_to_show
 
 # ------------------------------------------------------------------------------- URLs
 
 
 def normalize_base_url(url: str) -> str:
-    """`http://host:8000` -> `http://host:8000/v1`; a URL that already has a path is kept."""
+    """`http://host:8000` -> `http://host:8000/v1`; a URL that already has a path is kept.
+    EndpointDown, naming APOR_LLM_URL, for anything that is not a valid http(s) URL."""
     url = url.strip().rstrip("/")
-    parts = urlsplit(url)
+    try:
+        parts = urlsplit(url)
+        parts.port  # noqa: B018 - raises ValueError for a port that is not a number in range
+        httpx.URL(url)
+    except (ValueError, httpx.InvalidURL) as exc:
+        raise EndpointDown(f"APOR_LLM_URL entry {display_url(url)!r} is not a valid URL ({exc})") from None
     if parts.scheme not in ("http", "https") or not parts.netloc:
         raise EndpointDown(
             f"APOR_LLM_URL entry {display_url(url)!r} is not an http(s) URL (example: http://gpu-box:8000/v1)"
@@ -55,8 +63,11 @@ def normalize_base_url(url: str) -> str:
 
 
 def display_url(url: str) -> str:
-    """The URL without any user:password part, for messages and logs."""
-    parts = urlsplit(url)
+    """The URL without any user:password part, for messages and logs (even when it is malformed)."""
+    try:
+        parts = urlsplit(url)
+    except ValueError:
+        return escape_controls(re.sub(r"//[^/?#]*@", "//", url))
     if "@" not in parts.netloc:
         return url
     return urlunsplit((parts.scheme, parts.netloc.rsplit("@", 1)[1], parts.path, parts.query, parts.fragment))
@@ -104,28 +115,42 @@ class ListedModels:
 
 
 async def list_models(
-    http: httpx.AsyncClient, base_url: str, headers: dict[str, str], attempts: int = 3, backoff_s: float = 0.5
+    http: httpx.AsyncClient,
+    base_url: str,
+    headers: dict[str, str],
+    *,
+    deadline_s: float,
+    max_bytes: int,
+    attempts: int = 3,
+    backoff_s: float = 0.5,
 ) -> ListedModels:
-    """GET {base_url}/models, with a few quick retries on connection errors and 5xx."""
+    """GET {base_url}/models, each attempt bounded as a whole (see untrusted.fetch), with a few
+    quick retries on connection errors and 5xx. `detail` is the server's text as it came."""
     last = ListedModels(None, detail="not tried")
     for attempt in range(attempts):
         if attempt:
             await asyncio.sleep(backoff_s * 2 ** (attempt - 1))
         try:
-            response = await http.get(f"{base_url}/models", headers=headers)
-        except httpx.TimeoutException:
+            response = await fetch(
+                http, "GET", f"{base_url}/models", headers=headers, deadline_s=deadline_s, max_bytes=max_bytes
+            )
+        except (httpx.TimeoutException, DeadlineExceeded):
             last = ListedModels(None, detail="timed out")
             continue
+        except ResponseTooLarge as exc:
+            return ListedModels(200, detail=f"GET /models: {exc}")
         except httpx.TransportError as exc:
             last = ListedModels(None, detail=f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__)
             continue
         if response.status_code == 200:
             try:
-                data = response.json().get("data") or []
-                ids = tuple(str(m["id"]) for m in data if isinstance(m, dict) and "id" in m)
-            except (ValueError, AttributeError):
+                data = response.json()
+                listed = data.get("data") or [] if isinstance(data, dict) else None
+                if not isinstance(listed, list):
+                    raise ValueError("not a list")
+            except ValueError:
                 return ListedModels(200, detail="GET /models answered something that is not a model list")
-            return ListedModels(200, ids)
+            return ListedModels(200, tuple(str(m["id"]) for m in listed if isinstance(m, dict) and "id" in m))
         last = ListedModels(response.status_code, detail=response.text[:200])
         if response.status_code < 500:
             break
@@ -170,6 +195,9 @@ class RemoteEndpoint:
         key = self._settings.api_key
         return {"Authorization": f"Bearer {key}"} if key else {}
 
+    def _untrusted(self, text: str) -> str:
+        return safe_to_show(text, self._settings.api_key)
+
     def describe(self) -> str:
         urls = ", ".join(display_url(u) for u in self._urls)
         return f"the LLM endpoint {urls}"
@@ -184,25 +212,31 @@ class RemoteEndpoint:
     async def start(self) -> None:
         if self._started:
             return
-        timeout = httpx.Timeout(min(30.0, self._settings.request_timeout_s))
+        settings = self._settings
+        timeout = httpx.Timeout(min(30.0, settings.request_timeout_s))
         async with httpx.AsyncClient(timeout=timeout) as http:
             for url in self._urls:
-                backoff_s = min(0.5, self._settings.backoff_base_s)
-                listed = await list_models(http, url, self.auth_headers(), backoff_s=backoff_s)
+                listed = await list_models(
+                    http,
+                    url,
+                    self.auth_headers(),
+                    deadline_s=min(30.0, settings.request_timeout_s),
+                    max_bytes=settings.max_response_bytes,
+                    backoff_s=min(0.5, settings.backoff_base_s),
+                )
+                said = f" ({self._untrusted(listed.detail)})" if listed.detail else ""
                 if listed.status is None:
-                    raise EndpointDown(
-                        f"The LLM endpoint {display_url(url)} cannot be reached ({listed.detail}). {self.hint()}"
-                    )
+                    raise EndpointDown(f"The LLM endpoint {display_url(url)} cannot be reached{said}. {self.hint()}")
                 if listed.status in (401, 403):
                     raise EndpointDown(
                         f"The LLM endpoint {display_url(url)} refused GET /models with HTTP {listed.status} "
-                        f"(unauthorized). Set APOR_LLM_API_KEY to the server's key. {self.hint()}"
+                        f"(unauthorized){said}. Set APOR_LLM_API_KEY to the server's key. {self.hint()}"
                     )
                 if listed.status != 200:
-                    self.notes.append(f"{display_url(url)}: GET /models answered HTTP {listed.status}")
+                    self.notes.append(f"{display_url(url)}: GET /models answered HTTP {listed.status}{said}")
                     if self._model is None:
                         raise EndpointDown(
-                            f"The LLM endpoint {display_url(url)} answered HTTP {listed.status} to GET /models, "
+                            f"The LLM endpoint {display_url(url)} answered HTTP {listed.status} to GET /models{said}, "
                             f"so its model is unknown: set APOR_LLM_MODEL. {self.hint()}"
                         )
                     continue
@@ -210,12 +244,14 @@ class RemoteEndpoint:
                 if self._model is None:
                     if not listed.ids:
                         raise EndpointDown(
-                            f"The LLM endpoint {display_url(url)} lists no models: set APOR_LLM_MODEL. {self.hint()}"
+                            f"The LLM endpoint {display_url(url)} lists no models{said}: set APOR_LLM_MODEL. {self.hint()}"
                         )
                     self._model = listed.ids[0]
                 elif listed.ids and self._model not in listed.ids:
                     self.notes.append(
-                        f"{display_url(url)} does not list model {self._model!r} (it lists {', '.join(listed.ids)})"
+                        self._untrusted(
+                            f"{display_url(url)} does not list model {self._model!r} (it lists {', '.join(listed.ids)})"
+                        )
                     )
         self._started = True
 

@@ -1,0 +1,147 @@
+"""What a server sends is untrusted: read it within bounds, and make its text safe to show.
+
+- `fetch` is one HTTP exchange bounded as a whole: the deadline covers connecting, sending and
+  reading the entire body (httpx's own timeouts apply to each read, so a server trickling one
+  byte a second would otherwise hold a request forever), and the body may not exceed a byte
+  limit, raw or decompressed. Only gzip is accepted as a content encoding, and it is inflated
+  here with a bounded output, so a decompression bomb never grows past the limit in memory.
+- `escape_controls` writes control and invisible formatting characters (ANSI and OSC escape
+  sequences, bidi overrides) as visible escapes, so a server's text cannot drive a terminal or
+  hide inside failures.parquet.
+- `redact` removes a secret in every form a message may carry it: as is, inside the repr of a
+  str or of bytes, JSON-escaped, or percent-encoded.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+import zlib
+from dataclasses import dataclass
+from urllib.parse import quote
+
+import httpx
+
+ACCEPTED_ENCODING = "gzip"
+
+# C0 and C1 controls, DEL, zero-width and bidi formatting marks, line/paragraph separators, BOM.
+_CONTROLS = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u2028-\u202e\u2060-\u2069\ufeff]")
+
+
+class DeadlineExceeded(Exception):
+    """The whole exchange took longer than its deadline."""
+
+
+class ResponseTooLarge(Exception):
+    """The response body is larger than the byte limit (raw or decompressed), or undecodable."""
+
+
+@dataclass(frozen=True)
+class Reply:
+    """A complete HTTP response whose body was read within the limits."""
+
+    status_code: int
+    headers: httpx.Headers
+    content: bytes
+
+    @property
+    def text(self) -> str:
+        return self.content.decode("utf-8", errors="replace")
+
+    def json(self) -> object:
+        """The body as JSON; ValueError (json.JSONDecodeError, UnicodeDecodeError) if it is not."""
+        return json.loads(self.content)
+
+
+async def fetch(
+    http: httpx.AsyncClient, method: str, url: str, *, deadline_s: float, max_bytes: int, **kwargs: object
+) -> Reply:
+    """One request, its whole response read within `deadline_s` seconds and `max_bytes` bytes.
+
+    Raises DeadlineExceeded, ResponseTooLarge, or httpx.TransportError (connection errors and
+    httpx's per-read timeouts)."""
+    headers = httpx.Headers(kwargs.pop("headers", None) or {})  # type: ignore[arg-type]
+    headers["Accept-Encoding"] = ACCEPTED_ENCODING
+    try:
+        async with asyncio.timeout(deadline_s):
+            async with http.stream(method, url, headers=headers, **kwargs) as response:  # type: ignore[arg-type]
+                content = await _read_body(response, max_bytes)
+    except TimeoutError:
+        raise DeadlineExceeded(f"no complete answer within {deadline_s:g} s") from None
+    return Reply(response.status_code, response.headers, content)
+
+
+async def _read_body(response: httpx.Response, max_bytes: int) -> bytes:
+    declared = response.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > max_bytes:
+        raise ResponseTooLarge(f"the answer announces {int(declared):,} bytes, more than the limit of {max_bytes:,} bytes")
+    encoding = response.headers.get("content-encoding", "identity").strip().lower()
+    if encoding not in ("identity", ACCEPTED_ENCODING, "x-gzip"):
+        raise ResponseTooLarge(f"the answer uses Content-Encoding {escape_controls(encoding)[:40]!r}, not gzip")
+    inflater = zlib.decompressobj(16 + zlib.MAX_WBITS) if encoding != "identity" else None
+    parts: list[bytes] = []
+    raw = decoded = 0
+    async for chunk in response.aiter_raw():
+        raw += len(chunk)
+        if raw > max_bytes:
+            raise ResponseTooLarge(f"the answer is larger than the limit of {max_bytes:,} bytes")
+        if inflater is not None:
+            try:
+                # At most one byte more than the room left: the bomb stops inflating right there.
+                chunk = inflater.decompress(chunk, max_bytes - decoded + 1)
+            except zlib.error as exc:
+                raise ResponseTooLarge(f"the gzip body is corrupt ({exc})") from None
+        decoded += len(chunk)
+        if decoded > max_bytes:
+            raise ResponseTooLarge(f"the answer inflates past the limit of {max_bytes:,} bytes")
+        parts.append(chunk)
+    if inflater is not None:
+        tail = inflater.flush(max_bytes - decoded + 1)
+        if decoded + len(tail) > max_bytes:
+            raise ResponseTooLarge(f"the answer inflates past the limit of {max_bytes:,} bytes")
+        parts.append(tail)
+    return b"".join(parts)
+
+
+def escape_controls(text: str, keep: str = "") -> str:
+    """`text` with every control or invisible formatting character (except those in `keep`)
+    written as a visible escape: ESC becomes `\\x1b`, U+202E becomes `\\u202e`."""
+
+    def visible(match: re.Match[str]) -> str:
+        char = match.group()
+        if char in keep:
+            return char
+        code = ord(char)
+        return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+
+    return _CONTROLS.sub(visible, text)
+
+
+def secret_forms(secret: str) -> list[str]:
+    """The forms `secret` takes in messages, longest first: as is, in a str or bytes repr,
+    JSON-escaped, percent-encoded."""
+    forms = {
+        secret,
+        repr(secret)[1:-1],
+        repr(secret.encode("utf-8", "surrogateescape"))[2:-1],
+        json.dumps(secret)[1:-1],
+        quote(secret, safe=""),
+    }
+    return sorted((f for f in forms if f), key=len, reverse=True)
+
+
+def safe_to_show(text: str, secret: str | None) -> str:
+    """A server's text made fit for a message, a log line or a data file: `secret` redacted in
+    every form, control characters escaped."""
+    return escape_controls(redact(text, secret))
+
+
+def redact(text: str, secret: str | None) -> str:
+    """`text` with every form of `secret` (see `secret_forms`) replaced by ***."""
+    if not secret:
+        return text
+    for form in secret_forms(secret):
+        if form in text:
+            text = text.replace(form, "***")
+    return text
