@@ -15,7 +15,7 @@ import yaml
 from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 
-from apor.dataset import DatasetLayout, read_table
+from apor.dataset import CATALOG_NAMES, DatasetLayout, read_table
 from apor.fidelity import FidelityReport, fidelity_report, render_markdown
 from apor.models import UNPLACED, display_model
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
@@ -239,7 +239,7 @@ def compute_stats(layout: DatasetLayout) -> dict:
     profiles = _profile_ids(read_table(layout.profiles))
     raw = read_table(layout.arrangements(RAW), ["env_id", "placements"]).to_pylist()
     failures = read_table(layout.failures, ["env_id"]).column("env_id").to_pylist()
-    catalog = {n: pq.read_metadata(layout.catalog(n)).num_rows for n in layout.catalog_names()}
+    catalog = {n: pq.read_metadata(layout.catalog(n)).num_rows for n in CATALOG_NAMES}
 
     users_per_profile = Counter(u["profile_id"] for u in users)
     per_env = Counter(a["env_id"] for a in raw)

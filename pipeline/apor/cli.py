@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from pathlib import Path
 
@@ -247,8 +248,20 @@ def catalog_expand(
     typer.echo(f"{len(expansion.added)} of {count} added in {expansion.requests} request(s)")
 
 
+def _interrupt_on_sigterm() -> None:
+    """SIGTERM unwinds like Ctrl-C (KeyboardInterrupt), so the same clean-up runs: half-written
+    `.tmp` files and `.<name>.new-*` folders are removed, the embedded server is stopped."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the clean-up short
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def main() -> None:
     """Entry point: expected failures (AporError) become one red line and exit code 2, no traceback."""
+    _interrupt_on_sigterm()
     try:
         app()
     except AporError as exc:

@@ -10,15 +10,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from pathlib import Path
 from typing import Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from apor.errors import InputError, SettingError, format_validation_error
 from apor.models import ROOMS, Room, display_model
 from apor.schema import DEFAULT_ABSTENTION_RATIO, DEFAULT_REDUCED, reduced_variant_name
+from apor.yamlfile import read_yaml
 
 
 class Settings(BaseModel):
@@ -108,8 +109,16 @@ TRANSPORT_SETTINGS = (
 )
 
 
+DATASET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+#: Far below the 255 bytes of a file name, leaving room for `.<name>.new-12345678` and `<name>.eval`.
+MAX_NAME_LENGTH = 64
+
+
 class RunConfig(Settings):
-    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="Dataset folder name under datasets/.")
+    name: str = Field(
+        description=f"Dataset folder name under datasets/: a letter or digit first, then letters, digits, "
+        f"'_', '.' or '-', at most {MAX_NAME_LENGTH} characters."
+    )
     seed: int = 20260101
     profiles: list[str] | None = Field(None, description="Profile ids to use; None = every file in profiles/.")
     users_per_profile: int = Field(3, ge=1)
@@ -121,6 +130,20 @@ class RunConfig(Settings):
     llm: LLMSettings = Field(default_factory=LLMSettings)
     paths: PathSettings = Field(default_factory=PathSettings)
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_config.")
+
+    @field_validator("name")
+    @classmethod
+    def _folder_name(cls, name: str) -> str:
+        # The export replaces datasets/<name> wholesale: `.`, `..`, `.cache` or `a/b` would point
+        # it at the datasets folder itself, the response cache or somewhere else entirely.
+        if not DATASET_NAME.fullmatch(name):
+            raise ValueError(
+                f"{name!r} is not a dataset folder name: start with a letter or digit, then use only "
+                "letters, digits, '_', '.' and '-'"
+            )
+        if len(name) > MAX_NAME_LENGTH:
+            raise ValueError(f"a dataset name has at most {MAX_NAME_LENGTH} characters, this one {len(name)}")
+        return name
 
     @field_validator("rooms")
     @classmethod
@@ -159,12 +182,7 @@ class RunConfig(Settings):
 def load_config(path: Path) -> RunConfig:
     """Read and validate a preset; an error names the file and the field."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, None, "config file not found") from None
-    except yaml.YAMLError as exc:
-        raise InputError(path, None, f"malformed YAML: {exc}") from None
+    raw = read_yaml(path)
     if not isinstance(raw, dict):
         raise InputError(path, None, "a config is a YAML mapping")
     try:
@@ -173,4 +191,7 @@ def load_config(path: Path) -> RunConfig:
         raise InputError(path, *format_validation_error(exc)) from None
     folder = path.resolve().parent
     root = folder.parent if folder.name == "configs" else folder
-    return config.model_copy(update={"root": root, "llm": config.llm.with_environment()})
+    config = config.model_copy(update={"root": root, "llm": config.llm.with_environment()})
+    if config.path("cache").resolve().is_relative_to(config.dataset_dir.resolve()):
+        raise InputError(path, "paths.cache", f"the response cache must not live inside the dataset folder {config.dataset_dir}, which every run replaces")
+    return config

@@ -15,7 +15,7 @@ The exporter, the stage runners, the validator and the loader all go through `Da
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TypeVar
 
@@ -26,6 +26,9 @@ from pydantic import BaseModel
 from apor.models import Arrangement, Environment, GenerationFailure
 from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
 
+#: The catalog files every dataset holds (stage 1 writes exactly these). Fixed, not globbed from
+#: the disk: a deleted catalog/ must be missing files, not a smaller dataset.
+CATALOG_NAMES: tuple[str, ...] = ("furniture", "objects", "surfaces")
 #: Top-level folders of a dataset that hold no data files: not checksummed, not validated, and
 #: carried over when a re-export replaces the folder (a rerun must not lose anyone's reviews).
 NON_DATA_DIRS: tuple[str, ...] = ("logs", "reviews")
@@ -97,10 +100,6 @@ class DatasetLayout:
     def catalog(self, name: str) -> Path:
         return self.catalog_dir / f"{name}.parquet"
 
-    def catalog_names(self) -> list[str]:
-        """Stems of the catalog files present on disk, sorted."""
-        return sorted(p.stem for p in self.catalog_dir.glob("*.parquet"))
-
     @property
     def profiles(self) -> Path:
         return self.root / "profiles.parquet"
@@ -149,14 +148,22 @@ class DatasetLayout:
             raise ValueError(f"unknown split {split!r}; splits are {', '.join(SPLITS)}")
         return self.root / "scenarios" / variant / f"{split}.parquet"
 
-    def data_files(self, catalog_names: Iterable[str] | None = None) -> list[Path]:
+    def data_files(self) -> list[Path]:
         """Every Parquet file of the layout, in the order they are written and listed."""
-        names = self.catalog_names() if catalog_names is None else sorted(catalog_names)
-        files = [self.catalog(n) for n in names]
+        files = [self.catalog(n) for n in CATALOG_NAMES]
         files += [self.profiles, self.users, self.environments, self.failures]
         files += [self.arrangements(v) for v in (RAW, self.reduced_variant)]
         files += [self.scenarios(v, s) for v in self.variants for s in SPLITS]
         return files
+
+    def holds_manifest(self) -> bool:
+        """Whether the folder holds an APOR manifest (what every export writes last): the only kind
+        of folder an export may replace."""
+        try:
+            manifest = json.loads(self.manifest.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return False
+        return isinstance(manifest, dict) and "schema_version" in manifest and isinstance(manifest.get("files"), dict)
 
     def relative(self, path: Path) -> str:
         """`scenarios/reduced40/clean.parquet`: how files are named in the manifest and the card."""

@@ -19,6 +19,16 @@ class InputError(AporError):
         where = f"{self.path}" + (f": field '{field}'" if field else "")
         super().__init__(f"{where}: {message}")
 
+    @classmethod
+    def not_utf8(cls, path: Path | str, exc: UnicodeDecodeError) -> InputError:
+        byte = exc.object[exc.start]
+        return cls(path, None, f"not UTF-8 text (byte 0x{byte:02x} at offset {exc.start}); save the file as UTF-8")
+
+
+class OutputError(AporError):
+    """The dataset folder cannot be written: another run holds it, it is not an APOR dataset (so
+    replacing it could destroy something else), or its disk refuses writes (read-only, full)."""
+
 
 class SettingError(AporError):
     """A bad setting from the environment: names the variable (never repeats a secret value)."""

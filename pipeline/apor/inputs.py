@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
-import yaml
 from pydantic import BaseModel, ValidationError
 
 from apor.errors import InputError, format_validation_error
@@ -25,6 +24,7 @@ from apor.models import (
     RoomRule,
     RoomsFile,
 )
+from apor.yamlfile import read_yaml
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -54,17 +54,6 @@ class Catalog:
     @property
     def piece_by_id(self) -> dict[str, FurniturePiece]:
         return {p.furniture_id: p for p in self.furniture}
-
-
-def read_yaml(path: Path) -> object:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, None, "file not found") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise InputError(path, None, f"malformed YAML: {exc}") from None
 
 
 def load_model(path: Path, model: type[M]) -> M:
@@ -132,6 +121,37 @@ def load_profiles(profiles_dir: Path, only: list[str] | None = None) -> list[Pro
             raise InputError(profiles_dir, "profiles", f"config names unknown profile(s) {missing}")
         profiles = [p for p in profiles if p.id in set(only)]
     return profiles
+
+
+def check_run_rules(
+    catalog: Catalog,
+    profiles: list[Profile],
+    *,
+    rooms: list[str],
+    max_objects: int,
+    catalogs_dir: Path,
+    profiles_dir: Path,
+) -> None:
+    """Rules that hold only for a given run, checked before anything is generated: every room of
+    the run has a rule in rooms.yaml, and every profile's constraints can be met in every room
+    (some surface of the room's furniture is allowed; some share of `max_objects` objects lies
+    in its unplaced_ratio range)."""
+    rooms_path = catalogs_dir / ROOMS_FILE
+    if missing := [r for r in rooms if r not in catalog.rooms]:
+        raise InputError(rooms_path, "rooms", f"no rule for room(s) {missing}, which the run config lists")
+    for profile in profiles:
+        path, constraints = profiles_dir / f"{profile.id}.yaml", profile.constraints
+        for room in rooms:
+            surfaces = [s for t in catalog.rooms[room].allowed for p in catalog.pieces_of_type(t) for s in p.surfaces]
+            if not any(constraints.allows(s) for s in surfaces):
+                raise InputError(path, "constraints", f"no surface of the furniture allowed in a {room} satisfies them")
+        ratio = constraints.unplaced_ratio
+        if ratio is not None and len(catalog.objects) >= max_objects:  # a pool then holds exactly max_objects
+            if not any(ratio.min - 1e-9 <= k / max_objects <= ratio.max + 1e-9 for k in range(max_objects + 1)):
+                raise InputError(
+                    path, "constraints.unplaced_ratio",
+                    f"no arrangement of {max_objects} objects leaves between {ratio.min:.0%} and {ratio.max:.0%} UNPLACED",
+                )
 
 
 def input_schemas() -> dict[str, str]:

@@ -35,6 +35,7 @@ UNPLACED = "UNPLACED"
 Room = Literal["kitchen", "bathroom", "living_room", "bedroom", "office"]
 ROOMS: tuple[str, ...] = ("kitchen", "bathroom", "living_room", "bedroom", "office")
 Level = Literal["low", "mid", "high"]
+LEVELS: tuple[str, ...] = ("low", "mid", "high")
 SurfaceKind = Literal[
     "top", "open_shelf", "closed_shelf", "drawer", "door_shelf", "rack", "inside", "hook", "ledge", "seat", "floor"
 ]
@@ -125,6 +126,13 @@ class RoomRule(Record):
                 raise ValueError(f"required types {outside} are not in allowed")
         if len(self.required) > self.max_pieces:
             raise ValueError("more required groups than max_pieces")
+        if dupes := sorted({t for t in self.allowed if self.allowed.count(t) > 1}):
+            raise ValueError(f"allowed lists {dupes} twice")
+        if self.min_pieces > len(self.allowed):
+            raise ValueError(
+                f"min_pieces {self.min_pieces} > the {len(self.allowed)} allowed furniture types "
+                "(an environment holds pieces of distinct types)"
+            )
         return self
 
 
@@ -223,6 +231,17 @@ class ProfileSignatures(Record):
     def declared(self) -> list[tuple[str, SignatureBound]]:
         """(figure, bound) of every declared signature, in field order."""
         return [(name, bound) for name in type(self).model_fields if (bound := getattr(self, name)) is not None]
+
+    @model_validator(mode="after")
+    def _satisfiable(self) -> ProfileConstraints:
+        # What a room's surfaces and the pool size allow is checked against the run (inputs.py).
+        if set(self.forbidden_levels) >= set(LEVELS):
+            raise ValueError("forbidden_levels forbids every level (low, mid, high): no object could ever be placed")
+        return self
+
+    def allows(self, surface: Surface) -> bool:
+        """Whether this user may ever use `surface`."""
+        return surface.level not in self.forbidden_levels and not (self.forbidden_enclosed and surface.enclosed)
 
 
 class Persona(Record):

@@ -16,8 +16,9 @@ import yaml
 from apor.config import LLMSettings, RunConfig
 from apor.dataset import DatasetLayout, read_arrangements, read_environments
 from apor.errors import AporError, InputError
-from apor.inputs import LLM_OBJECTS_FILE, Catalog, load_catalog, load_model, load_profiles
-from apor.io import records_table, write_parquet, write_text
+from apor.inputs import LLM_OBJECTS_FILE, Catalog, check_run_rules, load_catalog, load_model, load_profiles
+from apor.io import check_writable, records_table, write_parquet, write_text
+from apor.locking import dataset_lock
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, Scenario, User
@@ -26,7 +27,7 @@ from apor.schema import RAW
 from apor.stages.catalogs import Expansion, catalog_tables, expand_catalog
 from apor.stages.environments import COMPLEXITY_DOC, build_environments, build_users
 from apor.stages.abstention import reduce_all
-from apor.stages.export import ExportResult, chunked_table, export_dataset, refresh_metadata
+from apor.stages.export import ExportResult, chunked_table, ensure_replaceable, export_dataset, refresh_metadata
 from apor.stages.scenarios import build_scenarios, canonical_order
 from apor.stages.generate import ArrangementGenerator, EnvironmentTask, GenerationResult, generate_arrangements
 
@@ -41,6 +42,10 @@ def load_inputs(config: RunConfig) -> Inputs:
     """The validated catalogs and the run's profiles (raises InputError naming file and field)."""
     catalog = load_catalog(config.path("catalogs"))
     profiles = load_profiles(config.path("profiles"), config.profiles)
+    check_run_rules(
+        catalog, profiles, rooms=config.rooms, max_objects=config.generation.max_objects,
+        catalogs_dir=config.path("catalogs"), profiles_dir=config.path("profiles"),
+    )
     return Inputs(catalog=catalog, profiles=profiles)
 
 
@@ -48,8 +53,9 @@ def run_catalogs(config: RunConfig) -> dict[str, int]:
     inputs = load_inputs(config)
     tables = catalog_tables(inputs.catalog)
     layout = DatasetLayout.from_config(config)
-    for name, table in tables.items():
-        write_parquet(table, layout.catalog(name))
+    with dataset_lock(config.dataset_dir):
+        for name, table in tables.items():
+            write_parquet(table, layout.catalog(name))
     return {name: table.num_rows for name, table in tables.items()}
 
 
@@ -72,9 +78,10 @@ def build_world(config: RunConfig) -> World:
 def run_environments(config: RunConfig) -> dict[str, int]:
     world = build_world(config)
     layout = DatasetLayout.from_config(config)
-    write_parquet(records_table(world.inputs.profiles, Profile), layout.profiles)
-    write_parquet(records_table(world.users, User), layout.users)
-    write_parquet(records_table(world.environments, Environment), layout.environments)
+    with dataset_lock(config.dataset_dir):
+        write_parquet(records_table(world.inputs.profiles, Profile), layout.profiles)
+        write_parquet(records_table(world.users, User), layout.users)
+        write_parquet(records_table(world.environments, Environment), layout.environments)
     return {"profiles": len(world.inputs.profiles), "users": len(world.users), "environments": len(world.environments)}
 
 
@@ -112,8 +119,13 @@ async def _generate(config: RunConfig, world: World, progress: bool) -> Generati
             )
 
 
-def generate(config: RunConfig, progress: bool = True) -> Generated:
-    world = build_world(config)
+def generate(config: RunConfig, progress: bool = True, world: World | None = None) -> Generated:
+    """Stage 3 for the run's world (built here unless given); the caller holds the dataset's lock.
+    The output and cache folders are checked writable first, so a read-only or full disk fails
+    before any request."""
+    world = world or build_world(config)
+    check_writable(config.dataset_dir.parent)
+    check_writable(config.path("cache").parent)
     result = asyncio.run(_generate(config, world, progress))
     return Generated(world=world, result=result, llm_info=llm_info(result.arrangements, config.llm))
 
@@ -133,11 +145,13 @@ TIMING_SCHEMA = pa.schema(
 
 
 def run_generate(config: RunConfig, progress: bool = True) -> dict[str, int]:
-    generated = generate(config, progress)
-    layout = DatasetLayout.from_config(config)
-    write_parquet(records_table(generated.result.arrangements, Arrangement), layout.arrangements("raw"))
-    write_parquet(records_table(generated.result.failures, GenerationFailure), layout.failures)
-    write_generation_log(generated.result, layout.generation_log)
+    world = build_world(config)  # bad input is refused before the lock file is made
+    with dataset_lock(config.dataset_dir):
+        generated = generate(config, progress, world)
+        layout = DatasetLayout.from_config(config)
+        write_parquet(records_table(generated.result.arrangements, Arrangement), layout.arrangements("raw"))
+        write_parquet(records_table(generated.result.failures, GenerationFailure), layout.failures)
+        write_generation_log(generated.result, layout.generation_log)
     return {"arrangements": len(generated.result.arrangements), "failures": len(generated.result.failures)}
 
 
@@ -153,10 +167,11 @@ def run_reduce(config: RunConfig) -> dict[str, int]:
     """`apor reduce`: arrangements/raw.parquet -> arrangements/<reduced>.parquet."""
     layout = DatasetLayout.from_config(config)
     _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
-    raw = canonical_order(read_arrangements(layout, RAW))
-    reduced = reduce_all(raw, config.abstention_ratio, config.seed)
-    write_parquet(records_table(reduced, Arrangement), layout.arrangements(config.reduced_variant))
-    refresh_metadata(layout, config)
+    with dataset_lock(config.dataset_dir):
+        raw = canonical_order(read_arrangements(layout, RAW))
+        reduced = reduce_all(raw, config.abstention_ratio, config.seed)
+        write_parquet(records_table(reduced, Arrangement), layout.arrangements(config.reduced_variant))
+        refresh_metadata(layout, config)
     return {
         "arrangements": len(reduced),
         "unplaced_raw": sum(a.n_unplaced for a in raw),
@@ -170,15 +185,16 @@ def run_scenarios(config: RunConfig) -> dict[str, int]:
     _require(layout.environments, "build the environments first (`apor environments`)")
     _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
     _require(layout.arrangements(config.reduced_variant), "run `apor reduce` first")
-    envs = read_environments(layout)
     counts: dict[str, int] = {}
-    for variant in layout.variants:
-        splits = build_scenarios(read_arrangements(layout, variant), envs, variant, config.seed)
-        write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
-        write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
-        counts[f"{variant}_clean"] = len(splits.clean)
-        counts[f"{variant}_errors"] = len(splits.errors)
-    refresh_metadata(layout, config)
+    with dataset_lock(config.dataset_dir):
+        envs = read_environments(layout)
+        for variant in layout.variants:
+            splits = build_scenarios(read_arrangements(layout, variant), envs, variant, config.seed)
+            write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
+            write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
+            counts[f"{variant}_clean"] = len(splits.clean)
+            counts[f"{variant}_errors"] = len(splits.errors)
+        refresh_metadata(layout, config)
     return counts
 
 
@@ -186,8 +202,16 @@ def run_scenarios(config: RunConfig) -> dict[str, int]:
 
 
 def run_all(config: RunConfig, progress: bool = True) -> ExportResult:
-    """Every stage from the curated inputs to the exported dataset folder, swapped in atomically."""
-    generated = generate(config, progress)
+    """Every stage from the curated inputs to the exported dataset folder, swapped in atomically,
+    under the dataset's lock; a folder the export may not replace is refused before generation."""
+    world = build_world(config)  # bad input is refused before the lock file is made
+    with dataset_lock(config.dataset_dir):
+        ensure_replaceable(config.dataset_dir)
+        return _generate_and_export(config, world, progress)
+
+
+def _generate_and_export(config: RunConfig, world: World, progress: bool) -> ExportResult:
+    generated = generate(config, progress, world)
     world = generated.world
     result = export_dataset(
         config.dataset_dir,

@@ -3,8 +3,9 @@
 `validate_dataset(path)` returns one `Violation` per problem found (an empty list for a good
 dataset): the file, the row (an id where there is one) and what is wrong. What it checks:
 
-- manifest.json: every listed file exists with its row count, size and sha256; no Parquet file is
-  left unlisted; the config hash is the sha256 of the canonical config it records;
+- manifest.json: every file of the layout is listed, and every listed file exists with its row
+  count, size and sha256; no other file lies in the folder (logs/ aside); the config hash is the
+  sha256 of the canonical config it records, and its name is that config's;
 - schemas: environments, arrangements, failures and scenarios have the contract's columns;
 - identifiers: user `<profile_id>-<n>`, env `<user_id>-<room>`, arrangement `<env_id>-a<index>`,
   scenario `<target>-<mode>`; every reference (profile, user, environment, arrangement) exists and
@@ -50,7 +51,7 @@ from apor.card import (
     render_card,
     undocumented_columns,
 )
-from apor.dataset import DatasetLayout
+from apor.dataset import CATALOG_NAMES, DatasetLayout
 from apor.errors import AporError
 from apor.io import arrow_schema, sha256_file
 from apor.models import (
@@ -249,7 +250,7 @@ class _Validator:
         users_t = self.table(lay.users)
         env_t = self.table(lay.environments, Environment)
         fail_t = self.table(lay.failures, GenerationFailure)
-        catalog = {n: self.table(lay.catalog(n)) for n in lay.catalog_names()}
+        catalog = {n: self.table(lay.catalog(n)) for n in CATALOG_NAMES}
         self.envs = {e.env_id: e for e in self.records(lay.environments, env_t, Environment, "env_id")}
         self.check_ids(profiles_t, users_t, env_t, catalog)
         self.arrangements: dict[str, dict[str, Arrangement]] = {}
@@ -288,6 +289,8 @@ class _Validator:
             digest = hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
             if digest != self.manifest.get("config_hash"):
                 self.bad(lay.manifest, "config_hash", "is not the sha256 of the canonical config recorded beside it")
+            if self.manifest.get("name") != config.get("name"):
+                self.bad(lay.manifest, "name", f"is {self.manifest.get('name')!r}, the config recorded beside it names {config.get('name')!r}")
         files = self.manifest.get("files")
         if not isinstance(files, dict):
             self.bad(lay.manifest, "files", "no file list")
@@ -312,15 +315,12 @@ class _Validator:
         for rel in required:
             if rel not in files:
                 self.bad(lay.manifest, rel, "file is not listed")
-        chart = lay.relative(lay.fidelity_chart)
-        if lay.fidelity_chart.exists() and chart not in files:
-            self.bad(lay.manifest, chart, "the fidelity chart in the folder is not listed (stale?)")
-        for path in sorted(self.root.rglob("*.parquet")):
+        for path in sorted(self.root.rglob("*")):
             rel = path.relative_to(self.root).as_posix()
-            if lay.is_non_data(path):  # run logs, reviews: not data
+            if path.is_dir() or path == lay.manifest or lay.is_non_data(path):  # run logs, reviews: not data
                 continue
             if rel not in files and rel not in required:
-                self.bad(lay.manifest, rel, "Parquet file in the folder is not listed (stale?)")
+                self.bad(lay.manifest, rel, "file in the folder is not listed (stale or foreign?)")
 
     # -------------------------------------------------------------- identifiers
 

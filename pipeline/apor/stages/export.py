@@ -20,12 +20,13 @@ apor/card.py (the validator uses the same functions). After a standalone stage (
 
 from __future__ import annotations
 
+import glob
 import importlib.metadata
 import json
 import os
 import platform
+import secrets
 import shutil
-import tempfile
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -36,14 +37,13 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel
 
 from apor.checks.dataset import validate_dataset
-from apor.dataset import NON_DATA_DIRS, DatasetLayout, read_table
-from apor.errors import AporError
+from apor.dataset import CATALOG_NAMES, NON_DATA_DIRS, DatasetLayout, read_table
+from apor.errors import AporError, OutputError
 from apor.fidelity import FidelityReport, chart_available, render_chart
 from apor.io import (
     atomic_path,
     records_table,
     sha256_file,
-    usual_permissions,
     write_json,
     write_parquet,
     write_text,
@@ -191,11 +191,14 @@ def export_dataset(
 
     dest.parent.mkdir(parents=True, exist_ok=True)
     recover_interrupted_swap(dest)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.new-", dir=dest.parent))
-    usual_permissions(tmp)
+    ensure_replaceable(dest)
+    tmp = _sibling(dest, "new")
+    tmp.mkdir()
     try:
         layout = DatasetLayout(tmp, config.reduced_variant)
-        for name in sorted(catalog):
+        if sorted(catalog) != sorted(CATALOG_NAMES):
+            raise ValueError(f"catalog tables {sorted(catalog)} are not the layout's {list(CATALOG_NAMES)}")
+        for name in CATALOG_NAMES:
             write_parquet(catalog[name], layout.catalog(name))
         write_parquet(_as_table(profiles, Profile), layout.profiles)
         write_parquet(_as_table(users, User), layout.users)
@@ -230,14 +233,40 @@ def export_dataset(
     return ExportResult(path=dest, rows=rows, stats=stats)
 
 
+def ensure_replaceable(dest: Path) -> None:
+    """Raise OutputError unless `dest` is absent or an APOR dataset (a real folder holding a
+    manifest): the export replaces the whole folder and must never take anything else with it."""
+    if not dest.exists() and not dest.is_symlink():
+        return
+    if dest.is_symlink() or not dest.is_dir() or not DatasetLayout(dest).holds_manifest():
+        raise OutputError(
+            f"{dest} exists and is not an APOR dataset folder (no manifest.json); the export replaces "
+            "the whole folder, so move it away or choose another dataset name"
+        )
+
+
+_SUFFIX_CHARS = 8  # hex digits after `.<name>.new-`: a fixed length, so no other dataset's folder matches
+
+
+def _sibling(dest: Path, kind: str) -> Path:
+    """`.<name>.<kind>-1a2b3c4d` beside `dest`."""
+    return dest.parent / f".{dest.name}.{kind}-{secrets.token_hex(_SUFFIX_CHARS // 2)}"
+
+
+def _siblings(dest: Path, kind: str) -> list[Path]:
+    # `.a.new-*` would also match dataset `a.new-b`'s `.a.new-b.new-1a2b3c4d`.
+    return sorted(dest.parent.glob(f".{glob.escape(dest.name)}.{kind}-" + "[0-9a-f]" * _SUFFIX_CHARS))
+
+
 def recover_interrupted_swap(dest: Path) -> None:
     """Clean up after a run killed during an export: a half-built `.<name>.new-*` folder is
     deleted; if the kill fell between the two renames of the swap (the dataset folder is gone,
-    its previous version is in `.<name>.old-*`), the previous version is put back first."""
-    olds = sorted(dest.parent.glob(f".{dest.name}.old-*"))
+    its previous version is in `.<name>.old-*`), the previous version is put back first.
+    Only safe under the dataset's lock (locking.py): another live run's folder looks the same."""
+    olds = _siblings(dest, "old")
     if olds and not dest.exists():
         os.rename(olds.pop(), dest)
-    for stale in [*olds, *dest.parent.glob(f".{dest.name}.new-*")]:
+    for stale in [*olds, *_siblings(dest, "new")]:
         shutil.rmtree(stale, ignore_errors=True)
 
 
@@ -245,8 +274,7 @@ def _swap_into_place(new: Path, dest: Path) -> None:
     """Rename the old folder away, the new one in, then delete the old one."""
     old = None
     if dest.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=dest.parent))
-        os.rmdir(old)
+        old = _sibling(dest, "old")
         os.rename(dest, old)
     try:
         os.rename(new, dest)
