@@ -187,8 +187,10 @@ def test_a_file_the_manifest_does_not_list_is_flagged(tmp_path, rel):
     assert any(v.row == rel and "not listed" in v.message for v in violations), violations
 
 
-def test_run_logs_are_not_data(tmp_path):
+def test_run_logs_and_reviews_are_not_data(tmp_path):
     dataset = write_dataset(tmp_path).path
     (dataset / "logs").mkdir()
     (dataset / "logs/generation.parquet").write_bytes(b"timing")
+    (dataset / "reviews").mkdir()
+    (dataset / "reviews/reviews.sqlite").write_bytes(b"reviews")
     assert validate_dataset(dataset) == []
