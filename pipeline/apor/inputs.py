@@ -123,34 +123,20 @@ def load_profiles(profiles_dir: Path, only: list[str] | None = None) -> list[Pro
     return profiles
 
 
-def check_run_rules(
-    catalog: Catalog,
-    profiles: list[Profile],
-    *,
-    rooms: list[str],
-    max_objects: int,
-    catalogs_dir: Path,
-    profiles_dir: Path,
-) -> None:
+def check_run_rules(catalog: Catalog, profiles: list[Profile], *, rooms: list[str], catalogs_dir: Path, profiles_dir: Path) -> None:
     """Rules that hold only for a given run, checked before anything is generated: every room of
-    the run has a rule in rooms.yaml, and every profile's constraints can be met in every room
-    (some surface of the room's furniture is allowed; some share of `max_objects` objects lies
-    in its unplaced_ratio range)."""
+    the run has a rule in rooms.yaml, and in every room some surface of the furniture it allows is
+    one each profile's signatures let it use."""
     rooms_path = catalogs_dir / ROOMS_FILE
     if missing := [r for r in rooms if r not in catalog.rooms]:
         raise InputError(rooms_path, "rooms", f"no rule for room(s) {missing}, which the run config lists")
     for profile in profiles:
-        path, constraints = profiles_dir / f"{profile.id}.yaml", profile.constraints
         for room in rooms:
             surfaces = [s for t in catalog.rooms[room].allowed for p in catalog.pieces_of_type(t) for s in p.surfaces]
-            if not any(constraints.allows(s) for s in surfaces):
-                raise InputError(path, "constraints", f"no surface of the furniture allowed in a {room} satisfies them")
-        ratio = constraints.unplaced_ratio
-        if ratio is not None and len(catalog.objects) >= max_objects:  # a pool then holds exactly max_objects
-            if not any(ratio.min - 1e-9 <= k / max_objects <= ratio.max + 1e-9 for k in range(max_objects + 1)):
+            if not any(profile.signatures.allows(s) for s in surfaces):
                 raise InputError(
-                    path, "constraints.unplaced_ratio",
-                    f"no arrangement of {max_objects} objects leaves between {ratio.min:.0%} and {ratio.max:.0%} UNPLACED",
+                    profiles_dir / f"{profile.id}.yaml", "signatures",
+                    f"no surface of the furniture a {room} may hold is one these signatures let the user use",
                 )
 
 

@@ -194,6 +194,13 @@ class SignatureBound(Record):
         return self.vs_others is None
 
 
+#: Signature figures that are shares or ratios, so lie in [0, 1] (distinct_surfaces is a count).
+SHARE_FIGURES: frozenset[str] = frozenset({
+    "unplaced_ratio", "low_share", "mid_share", "high_share", "enclosed_share", "category_purity",
+    "lone_object_share", "consistency", "off_room_unplaced_ratio", "in_room_unplaced_ratio", "spare_unplaced_ratio",
+})
+
+
 class ProfileSignatures(Record):
     """Measurable traces a profile leaves in its arrangements: the fidelity report (`apor fidelity`)
     measures each declared figure over the profile's raw arrangements and says pass or fail. One
@@ -233,15 +240,27 @@ class ProfileSignatures(Record):
         return [(name, bound) for name in type(self).model_fields if (bound := getattr(self, name)) is not None]
 
     @model_validator(mode="after")
-    def _satisfiable(self) -> ProfileConstraints:
-        # What a room's surfaces and the pool size allow is checked against the run (inputs.py).
-        if set(self.forbidden_levels) >= set(LEVELS):
-            raise ValueError("forbidden_levels forbids every level (low, mid, high): no object could ever be placed")
+    def _satisfiable(self) -> ProfileSignatures:
+        # Bounds no arrangement can meet. What a room's surfaces allow is checked per run (inputs.py).
+        for name, bound in self.declared():
+            if name in SHARE_FIGURES and ((bound.min or 0.0) > 1.0 or (bound.max if bound.max is not None else 1.0) < 0.0):
+                raise ValueError(f"{name}: a share lies in [0, 1], no figure meets min {bound.min} / max {bound.max}")
+        levels = [getattr(self, f"{level}_share") for level in LEVELS]
+        low_sum = sum((b.min or 0.0) if b else 0.0 for b in levels)
+        high_sum = sum((b.max if b.max is not None else 1.0) if b else 1.0 for b in levels)
+        if low_sum > 1.0 + 1e-9:
+            raise ValueError(f"low_share, mid_share and high_share minimums add up to {low_sum:g} > 1: they cannot all hold")
+        if high_sum < 1.0 - 1e-9:
+            raise ValueError(
+                f"low_share, mid_share and high_share maximums add up to {high_sum:g} < 1: no object could be placed"
+            )
         return self
 
     def allows(self, surface: Surface) -> bool:
-        """Whether this user may ever use `surface`."""
-        return surface.level not in self.forbidden_levels and not (self.forbidden_enclosed and surface.enclosed)
+        """Whether this user may ever use `surface`: its level's share and, for an enclosed one,
+        the enclosed share are not capped at 0."""
+        capped = [getattr(self, f"{surface.level}_share")] + ([self.enclosed_share] if surface.enclosed else [])
+        return not any(b is not None and b.max is not None and b.max <= 0.0 for b in capped)
 
 
 class Persona(Record):

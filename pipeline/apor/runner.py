@@ -43,8 +43,7 @@ def load_inputs(config: RunConfig) -> Inputs:
     catalog = load_catalog(config.path("catalogs"))
     profiles = load_profiles(config.path("profiles"), config.profiles)
     check_run_rules(
-        catalog, profiles, rooms=config.rooms, max_objects=config.generation.max_objects,
-        catalogs_dir=config.path("catalogs"), profiles_dir=config.path("profiles"),
+        catalog, profiles, rooms=config.rooms, catalogs_dir=config.path("catalogs"), profiles_dir=config.path("profiles")
     )
     return Inputs(catalog=catalog, profiles=profiles)
 
