@@ -33,6 +33,7 @@ bench: install
 	$(BIN)/python bench/bench_generation.py utilisation
 	$(BIN)/python bench/bench_scenarios.py
 	$(BIN)/python bench/bench_pem.py
+	$(BIN)/python bench/bench_view.py
 
 llm-serve: install
 	$(BIN)/apor llm serve

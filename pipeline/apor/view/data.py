@@ -9,9 +9,10 @@ rows become `Scenario` records one page at a time, not all at once). Everything 
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from urllib.parse import quote
 
@@ -67,6 +68,17 @@ class ScenarioKey:
     env_id: str
     room: str
     target_arrangement_id: str
+
+
+@dataclass(frozen=True)
+class ProfileRow:
+    """One profile on the index: its users and how many arrangements, scenarios and failures."""
+
+    profile: Profile
+    users: list[str]
+    arrangements: dict[str, int]  # per variant
+    scenarios: int  # of the reduced variant
+    failures: int
 
 
 @dataclass(frozen=True)
@@ -187,6 +199,23 @@ class DatasetView:
 
     def environment_arrangements(self, env: Environment) -> dict[str, list[Arrangement]]:
         return {v: self.by_env[v].get(env.env_id, []) for v in self.variants}
+
+    @cached_property
+    def profile_rows(self) -> dict[str, ProfileRow]:
+        """The index's table, counted once (the files do not change under a running viewer)."""
+        users: dict[str, list[str]] = defaultdict(list)
+        for u in sorted(self.users.values(), key=lambda u: u.user_id):
+            users[u.profile_id].append(u.user_id)
+        def count(items: Iterable) -> Counter[str]:
+            return Counter(x.profile_id for x in items)
+
+        arrangements = {v: count(self.arrangements[v].values()) for v in self.variants}
+        scenarios = count(self.scenario_keys[self.reduced].values())
+        failures = count(self.failures)
+        return {
+            pid: ProfileRow(p, users[pid], {v: arrangements[v][pid] for v in self.variants}, scenarios[pid], failures[pid])
+            for pid, p in self.profiles.items()
+        }
 
     # -------------------------------------------------------------- filters
 

@@ -94,18 +94,9 @@ def _page(request: Request, rows: list) -> tuple[list, dict[str, object]]:
 
 async def index(request: Request) -> Response:
     data = _data(request)
-    per_profile: dict[str, dict[str, object]] = {}
-    for pid, profile in data.profiles.items():
-        per_profile[pid] = {
-            "profile": profile,
-            "users": sorted(u for u, rec in data.users.items() if rec.profile_id == pid),
-            "arrangements": {v: sum(a.profile_id == pid for a in data.arrangements[v].values()) for v in data.variants},
-            "scenarios": sum(k.profile_id == pid for k in data.scenario_keys[data.reduced].values()),
-            "failures": sum(f.profile_id == pid for f in data.failures),
-        }
     reviews = summarize_reviews(request.app.state.reviews.reviews())
     return _render(
-        request, "index.html", per_profile=per_profile, reviews=reviews,
+        request, "index.html", per_profile=data.profile_rows, reviews=reviews,
         fidelity=data.stats.get("fidelity"), fidelity_charts=request.app.state.fidelity_charts,
         predictions=request.app.state.predictions,
     )
