@@ -5,6 +5,8 @@ refuses them), the reviews API (422s naming the field, concurrent reviewers losi
 
 from __future__ import annotations
 
+import html
+import json
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -18,6 +20,7 @@ import pytest
 from apor.checks.dataset import validate_dataset
 from apor.dataset import RAW, DatasetLayout, read_arrangements, read_environments
 from apor.eval.score import load_scenarios, score_predictions
+from apor.fidelity import FidelityReport, verdict
 from apor.models import UNPLACED
 from view_fixtures import Viewer, copy_dataset, drawn, section
 
@@ -64,7 +67,12 @@ def test_index_lists_every_profile_with_its_summary_and_users(http, mini_dataset
         assert f'href="/arrangements?user={u}"' in page.text
     assert "No reviews yet" in page.text
     # every export carries the fidelity report (stats.json) and its chart
-    assert "Profile separability: accuracy" in page.text and 'src="/fidelity/fidelity.png"' in page.text
+    fidelity = FidelityReport.from_json(json.loads((mini_dataset / "stats.json").read_text())["fidelity"])
+    assert f"<b>{html.escape(verdict(fidelity))}</b>" in page.text and 'src="/fidelity/fidelity.png"' in page.text
+    for p in fidelity.profiles.values():
+        assert f"<td>{p.name}</td>" in page.text and f"{p.signatures_passed} / {p.signatures_total}" in page.text
+    chart = httpx.get(f"{http.base_url}fidelity/fidelity.png")
+    assert chart.status_code == 200 and chart.content == (mini_dataset / "fidelity.png").read_bytes()
 
 
 def test_environment_page_draws_every_surface_by_level(http, records, mini_dataset):
@@ -269,6 +277,12 @@ def test_two_reviewers_at_once_lose_nothing_and_the_dataset_stays_valid(mini_dat
     assert validate_dataset(dataset) == []
     checked = apor("validate", str(dataset))
     assert checked.returncode == 0, checked.stdout[-2000:]
+    # the fidelity report adds the reviews: both reviewers gave every arrangement the same verdict
+    report = apor("fidelity", str(dataset), "--json", str(tmp_path / "fidelity.json"))
+    assert report.returncode == 0, report.stderr
+    assert "## Human reviews" in report.stdout
+    reviews = json.loads((tmp_path / "fidelity.json").read_text())["reviews"]
+    assert len(reviews) == 10 and all(r["reviewers"] == 2 and r["agreement"] == 1.0 for r in reviews.values())
 
 
 def test_reviews_export_writes_the_stored_rows(mini_dataset, tmp_path):
@@ -276,6 +290,7 @@ def test_reviews_export_writes_the_stored_rows(mini_dataset, tmp_path):
     out = tmp_path / "reviews.parquet"
     refused = apor("reviews", "export", str(dataset), "--out", str(out))
     assert refused.returncode == 2 and "no reviews yet" in refused.stderr and not out.exists()
+    assert "Human reviews" not in apor("fidelity", str(dataset)).stdout
     with Viewer(dataset) as v:
         for verdict in ("implausible", "plausible"):
             body = {"arrangement_id": "exclusionist-1-kitchen-a1", "reviewer": "cy", "verdict": verdict, "note": "shelf"}

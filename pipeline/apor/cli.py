@@ -145,14 +145,20 @@ def fidelity(
     dataset: Path = typer.Argument(..., help="A dataset folder (datasets/<name>)."),
     json_path: Path | None = typer.Option(None, "--json", help="Also write the report as JSON here."),
 ) -> None:
-    """Whether the arrangements follow their profiles: per-profile figures, signatures, separability."""
+    """Whether the arrangements follow their profiles: per-profile figures, signatures, separability,
+    and the human reviews (`apor view`) when there are any."""
+    from apor.dataset import DatasetLayout
     from apor.fidelity import fidelity_report, render_markdown
     from apor.io import write_json
+    from apor.reviews import ReviewStore, render_reviews_markdown, summarize_reviews
 
     report = fidelity_report(dataset)
+    reviews = summarize_reviews(ReviewStore.of(DatasetLayout.discover(dataset)).reviews())
     if json_path is not None:
-        write_json(report.to_json(), json_path)
-    typer.echo(render_markdown(report), nl=False)
+        extra = {"reviews": {pid: r.to_dict() for pid, r in reviews.items()}} if reviews else {}
+        write_json({**report.to_json(), **extra}, json_path)
+    names = {pid: p.name for pid, p in report.profiles.items()}
+    typer.echo(render_markdown(report) + (render_reviews_markdown(reviews, names) if reviews else ""), nl=False)
 
 
 @app.command()

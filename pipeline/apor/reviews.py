@@ -17,7 +17,7 @@ from __future__ import annotations
 import sqlite3
 import threading
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass
 from datetime import datetime
@@ -191,3 +191,30 @@ def summarize_reviews(reviews: Iterable[Review]) -> dict[str, ProfileReviews]:
             agreement=sum(map(_pair_agreement, several)) / len(several) if several else None,
         )
     return out
+
+
+def _share(value: float | None) -> str:
+    return "–" if value is None else f"{value:.2f}"
+
+
+def render_reviews_markdown(summary: Mapping[str, ProfileReviews], names: Mapping[str, str] | None = None) -> str:
+    """The "Human reviews" section `apor fidelity` prints when the dataset has reviews (never part
+    of the card or stats.json: reviews are not data and change without a re-export)."""
+    names = names or {}
+    lines = [
+        "",
+        "## Human reviews",
+        "",
+        "Reviewers' verdicts on the raw arrangements (`apor view`, review mode; latest verdict of each reviewer",
+        "on each arrangement). Agreement: mean share of reviewer pairs giving the same verdict, over the",
+        "arrangements with at least two reviewers.",
+        "",
+        "| Profile | Verdicts | Arrangements | Reviewers | Plausible | Implausible | Unsure | Share plausible | Agreement (arrangements) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for pid, r in summary.items():
+        lines.append(
+            f"| {names.get(pid, pid)} | {r.verdicts} | {r.arrangements} | {r.reviewers} | {r.plausible} | {r.implausible} "
+            f"| {r.unsure} | {_share(r.share_plausible)} | {_share(r.agreement)} ({r.multi_reviewed}) |"
+        )
+    return "\n".join(lines) + "\n"

@@ -22,6 +22,7 @@ from starlette.requests import Request
 from starlette.responses import FileResponse, RedirectResponse, Response
 
 from apor.dataset import RAW
+from apor.fidelity import FidelityReport, verdict
 from apor.models import UNPLACED, Arrangement, Scenario
 from apor.reviews import summarize_reviews
 from apor.view.data import DatasetView
@@ -95,9 +96,11 @@ def _page(request: Request, rows: list) -> tuple[list, dict[str, object]]:
 async def index(request: Request) -> Response:
     data = _data(request)
     reviews = summarize_reviews(request.app.state.reviews.reviews())
+    fidelity = data.stats.get("fidelity")
     return _render(
-        request, "index.html", per_profile=data.profile_rows, reviews=reviews,
-        fidelity=data.stats.get("fidelity"), fidelity_charts=request.app.state.fidelity_charts,
+        request, "index.html", per_profile=data.profile_rows, reviews=reviews, fidelity=fidelity,
+        fidelity_verdict=verdict(FidelityReport.from_json(fidelity)) if fidelity else "",
+        fidelity_charts=request.app.state.fidelity_charts,
         predictions=request.app.state.predictions,
     )
 
