@@ -32,6 +32,7 @@ bench: install
 	$(BIN)/python bench/bench_generation.py overhead
 	$(BIN)/python bench/bench_generation.py utilisation
 	$(BIN)/python bench/bench_scenarios.py
+	$(BIN)/python bench/bench_fidelity.py
 	$(BIN)/python bench/bench_pem.py
 	$(BIN)/python bench/bench_view.py
 

@@ -63,10 +63,13 @@ def world(users_per_profile: int):
                 arrangements.append(Arrangement(arrangement_id=f"{env.env_id}-a{i}", env_id=env.env_id, user_id=u.user_id,
                                                 profile_id=u.profile_id, room=room, index=i, placements=placements,
                                                 provenance=prov))
-    catalog = {
-        "objects": pa.table({"object_id": objects}),
+    surface_ids = [f"{f}.{s}" for f in sorted(furniture) for s in furniture[f]]
+    catalog = {  # the columns the fidelity report reads (category, room hints, level, enclosed)
+        "objects": pa.table({"object_id": objects, "category": [f"category_{i % 36}" for i in range(N_OBJECTS)],
+                             "rooms": [[ROOMS[i % 5]] for i in range(N_OBJECTS)]}),
         "furniture": pa.table({"furniture_id": sorted(furniture)}),
-        "surfaces": pa.table({"surface_id": [f"{f}.{s}" for f in sorted(furniture) for s in furniture[f]]}),
+        "surfaces": pa.table({"surface_id": surface_ids, "level": [("low", "mid", "high")[i % 3] for i in range(len(surface_ids))],
+                              "enclosed": [i % 2 == 0 for i in range(len(surface_ids))]}),
     }
     return catalog, profiles, users, envs, arrangements
 

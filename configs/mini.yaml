@@ -7,7 +7,7 @@ abstention_ratio: 0.4
 generation:
   arrangements_per_env: 3
   max_objects: 10
-  max_repairs: 1     # one re-prompt, not two: tiny CPU models rarely fix a soft miss anyway
+  max_repairs: 1     # one re-prompt of a broken answer, not two: tiny CPU models rarely fix one anyway
   max_restarts: 1
 llm:
   concurrency: 2
