@@ -323,3 +323,13 @@ def test_browsing_writes_nothing_into_the_dataset(mini_dataset, tmp_path):
         for url in ("", "review?reviewer=ann", "arrangement/room-1-kitchen-a0"):
             assert httpx.get(v.url + url).status_code == 200
     assert sorted(p.relative_to(dataset) for p in dataset.rglob("*")) == before
+
+
+def test_a_review_that_cannot_be_stored_gets_503_naming_the_store(mini_dataset, tmp_path):
+    dataset = copy_dataset(mini_dataset, tmp_path / "dataset")
+    (dataset / "reviews").write_text("a file where the reviews folder should be")
+    with Viewer(dataset) as v:
+        body = {"arrangement_id": "room-1-kitchen-a0", "reviewer": "ann", "verdict": "plausible"}
+        answer = httpx.post(f"{v.url}api/reviews", json=body)
+        assert answer.status_code == 503 and "reviews/reviews.sqlite" in answer.json()["error"]
+        assert httpx.get(v.url).status_code == 200  # browsing goes on

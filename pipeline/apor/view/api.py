@@ -3,12 +3,13 @@
 A body that is not a JSON object, misses a field, has an unknown one or a bad value, or names an
 arrangement the dataset does not have gets 422 with `{"error": ..., "field": ...}`. A good one
 is appended to the store (reviews/reviews.sqlite) with the arrangement's profile and the time,
-and echoed back with 201.
+and echoed back with 201; a store that cannot be written (a read-only dataset) gives 503 naming it.
 """
 
 from __future__ import annotations
 
 import json
+import sqlite3
 from datetime import datetime, timezone
 
 from pydantic import ValidationError
@@ -40,7 +41,11 @@ async def post_review(request: Request) -> Response:
     if arrangement is None:
         return _refused("arrangement_id", f"unknown arrangement {asked.arrangement_id!r}")
     review = Review(**asked.model_dump(), profile_id=arrangement.profile_id, created_at=datetime.now(timezone.utc))
-    await run_in_threadpool(request.app.state.reviews.add, review)  # SQLite waits on a busy lock: off the loop
+    store = request.app.state.reviews
+    try:
+        await run_in_threadpool(store.add, review)  # SQLite waits on a busy lock: off the event loop
+    except (OSError, sqlite3.Error) as exc:
+        return JSONResponse({"error": f"cannot store the review in {store.path}: {exc}"}, status_code=503)
     return JSONResponse(review.model_dump(mode="json"), status_code=201)
 
 

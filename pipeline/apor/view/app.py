@@ -31,8 +31,9 @@ DEFAULT_HOST = "127.0.0.1"
 
 
 def fidelity_charts(data: DatasetView) -> dict[str, Path]:
-    """PNG charts of the fidelity report found in the dataset folder, by file name."""
-    return {p.name: p for p in sorted(data.layout.root.rglob("*fidelity*.png")) if not data.layout.is_non_data(p)}
+    """The fidelity report's chart by file name, when the dataset has one (it needs matplotlib)."""
+    chart = data.layout.fidelity_chart
+    return {chart.name: chart} if chart.is_file() else {}
 
 
 def _percent(value: float | None) -> str:
