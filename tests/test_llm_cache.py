@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import sqlite3
@@ -126,3 +127,21 @@ def test_a_damaged_cache_stops_the_cli_in_one_line_with_exit_2(tmp_path):
     )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr.count("\n") == 1 and str(cache) in proc.stderr and "move it away" in proc.stderr
+
+
+def test_a_cache_written_before_served_model_existed_is_read_and_extended(tmp_path):
+    path = tmp_path / "old.sqlite"
+    with sqlite3.connect(path) as db:  # the version 1 layout without the served_model column
+        db.executescript(
+            "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);"
+            "INSERT INTO meta VALUES ('schema_version', '1');"
+            "CREATE TABLE answers (key TEXT PRIMARY KEY, model TEXT NOT NULL, dialect TEXT NOT NULL,"
+            " content TEXT NOT NULL, finish_reason TEXT NOT NULL, prompt_tokens INTEGER NOT NULL,"
+            " completion_tokens INTEGER NOT NULL, latency_s REAL NOT NULL, request TEXT NOT NULL, created_at TEXT NOT NULL);"
+            "INSERT INTO answers VALUES ('old', 'm', 'json_object', '{}', 'stop', 1, 1, 0.5, '{}', '2026-01-01');"
+        )
+    db.close()
+    with ResponseCache(path) as cache:
+        assert cache.get("old") == StoredAnswer("{}", "stop", 1, 1, "m", "json_object", 0.5, "{}", None)
+        cache.put("new", dataclasses.replace(answer(), served_model="m-2024"))
+        assert cache.get("new").served_model == "m-2024"

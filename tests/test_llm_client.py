@@ -250,7 +250,7 @@ def test_answer_faults_do_not_depend_on_transport_faults(fault_server, tmp_path)
     [("500", "HTTP 500"), ("429", "HTTP 429"), ("drop", "RemoteProtocolError"), ("hang", "timed out")],
 )
 def test_each_transport_fault_is_retried_and_recorded(fault_server, tmp_path, fault, recorded):
-    server = fault_server(transport_script=(fault,), hang_s=3.0)
+    server = fault_server(transport_script=(fault,), hang_s=3.0, retry_after=None)  # a 429 without Retry-After
     settings = settings_for(server.url, dialect="json_schema", request_timeout_s=0.5)
     cache = tmp_path / "c.sqlite"
     run = Run(settings, cache)
@@ -263,11 +263,29 @@ def test_each_transport_fault_is_retried_and_recorded(fault_server, tmp_path, fa
         assert recorded in failure.error and "attempt 1/4" in failure.error
 
 
-def test_retry_after_is_honoured(fault_server, tmp_path):
-    server = fault_server(transport_script=("429", "429"), retry_after="1")
-    run = Run(settings_for(server.url, dialect="json_schema", backoff_base_s=0.2), tmp_path / "c.sqlite", record_sleeps=True)
-    run(complete_all([req(1)]))
-    assert run.sleeps == [1.0, 1.0]
+def test_a_429_with_retry_after_is_later_not_a_failed_attempt(fault_server, tmp_path):
+    server = fault_server(transport_script=("429",) * 6, retry_after="1")
+    settings = settings_for(server.url, dialect="json_schema", backoff_base_s=0.2, max_attempts_per_request=2)
+    run = Run(settings, tmp_path / "c.sqlite", record_sleeps=True)
+    [result] = run(complete_all([req(1)]))  # six 429s, two attempts allowed: none of them counted
+    assert isinstance(result, ChatResult) and server.stats.completions == 7
+    assert len(run.sleeps) == 6 and all(1.0 <= s <= 1.2 for s in run.sleeps), run.sleeps  # as told, plus jitter
+    assert (run.stats.rate_limited, run.stats.transport_failures) == (6, 0)
+    with ResponseCache(tmp_path / "c.sqlite") as c:
+        assert c.failures(result.request_hash) == []
+
+
+def test_waiting_on_429s_is_bounded_by_its_own_time_budget(fault_server, tmp_path):
+    server = fault_server(transport_script=("429",) * 10, retry_after="1")
+    settings = settings_for(
+        server.url, dialect="json_schema", backoff_base_s=0.001, max_attempts_per_request=3, rate_limit_wait_s=2.5
+    )
+    run = Run(settings, tmp_path / "c.sqlite", record_sleeps=True)
+    [error] = run(complete_all([req(1)], exceptions=True))
+    # Two waits of about 1 s fit in 2.5 s; from then on each 429 is a failed attempt (Retry-After still honoured).
+    assert isinstance(error, TransportError) and "after 3 attempts" in str(error) and "HTTP 429" in str(error)
+    assert server.stats.completions == 5 and (run.stats.rate_limited, run.stats.transport_failures) == (2, 3)
+    assert len(run.sleeps) == 4 and all(1.0 <= s <= 1.001 for s in run.sleeps), run.sleeps
 
 
 def test_backoff_is_capped_exponential_with_jitter(fault_server, tmp_path):

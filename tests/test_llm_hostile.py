@@ -3,7 +3,9 @@ server can cause, reproduced over real sockets, and what the client does instead
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import subprocess
 import sys
 import tracemalloc
@@ -17,6 +19,7 @@ from project_copy import copy_project
 from test_llm_client import SECRET, Run, cache_bytes, complete_all, req, settings_for
 from test_pipeline import with_fast_retries
 
+from apor.checks.dataset import validate_dataset
 from apor.config import LLMSettings, load_config
 from apor.errors import SettingError
 from apor.llm import ChatResult, EndpointDown, ResponseCache, TransportError
@@ -177,6 +180,64 @@ def test_escape_controls_makes_every_control_visible(char):
     assert escaped.startswith("a\\") and escaped.endswith("b") and char not in escaped
     assert escape_controls("tab\tand\nnewline", keep="\t\n") == "tab\tand\nnewline"
     assert escape_controls("plain ascii, ümlauts and 漢字") == "plain ascii, ümlauts and 漢字"
+
+
+# ------------------------------------------------------------------ 7: a busy but healthy server
+
+
+def test_a_server_busy_with_one_request_loses_nothing(hostile_server, tmp_path):
+    # HTTP 429 + Retry-After whenever another request is in flight; 4 in flight, 2 attempts each.
+    server = hostile_server("busy", FaultConfig(latency_s=0.02))
+    settings = settings_for(server.url, dialect="json_schema", concurrency=4, max_attempts_per_request=2, backoff_base_s=0.02)
+    run = Run(settings, tmp_path / "c.sqlite")
+    results = run(complete_all([req(i) for i in range(12)], exceptions=True))
+    assert all(isinstance(r, ChatResult) for r in results), results
+    assert server.hostile.refused_busy > 0 and run.stats.rate_limited == server.hostile.refused_busy
+    assert run.stats.transport_failures == 0
+    with ResponseCache(tmp_path / "c.sqlite") as c:
+        assert c.counts().failed_attempts == 0
+
+
+def test_a_busy_server_costs_no_arrangement(hostile_server, tmp_path):
+    project = copy_project(tmp_path / "project")
+    mini = project / "configs/mini.yaml"
+    mini.write_text(re.sub(r"(?m)^  concurrency: \d+$", "  concurrency: 4", mini.read_text()))
+    with_fast_retries(project, max_attempts_per_request=2)
+    server = hostile_server("busy", FaultConfig(latency_s=0.02))
+    proc = apor_cli(project, "generate", "--no-progress", APOR_LLM_URL=server.url, APOR_LLM_MODEL=server.model)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    dataset = load_config(project / "configs/mini.yaml").dataset_dir
+    assert server.hostile.refused_busy > 0
+    assert pq.read_metadata(dataset / "failures.parquet").num_rows == 0
+    assert pq.read_metadata(dataset / "arrangements/raw.parquet").num_rows == 30
+
+
+# ------------------------------------------------------------------ 17: the model the server says answered
+
+
+def test_the_model_a_server_says_answered_is_kept_and_replayed(hostile_server, tmp_path):
+    server = hostile_server("other_model", served_model="other-model-v2")
+    first, _ = one_request(server, tmp_path)
+    again, run = one_request(server, tmp_path)
+    for result in (first, again):
+        assert (result.model, result.served_model, result.answered_by) == ("fault-model", "other-model-v2", "other-model-v2")
+    assert again.cached and run.stats.requests_sent == 0
+
+
+def test_a_run_records_the_model_asked_for_and_the_one_that_answered(hostile_server, tmp_path):
+    project = copy_project(tmp_path / "project")
+    with_fast_retries(project)
+    server = hostile_server("other_model", served_model="other-model-v2")
+    proc = apor_cli(project, "run", "--no-progress", APOR_LLM_URL=server.url, APOR_LLM_MODEL=server.model)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    dataset = load_config(project / "configs/mini.yaml").dataset_dir
+    provenance = pq.read_table(dataset / "arrangements/raw.parquet").column("provenance").to_pylist()
+    assert {p["model"] for p in provenance} == {"other-model-v2"}
+    llm = json.loads((dataset / "manifest.json").read_text())["llm"]
+    assert (llm["model"], llm["served_model"]) == ("fault-model", "other-model-v2")
+    card = (dataset / "README.md").read_text()
+    assert "`fault-model` asked for; the server said `other-model-v2` answered" in card
+    assert validate_dataset(dataset) == []
 
 
 # ------------------------------------------------------------------ 11: one line and exit 2, no traceback

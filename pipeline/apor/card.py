@@ -162,15 +162,16 @@ def undocumented_columns(columns: Mapping[str, Sequence[Mapping[str, str]]]) -> 
 
 
 def llm_record(llm: Mapping[str, object] | None) -> dict[str, str]:
-    """Only the generating model and the endpoint's dialect, never a URL or a key. A model given
-    as a file path (llama-cpp-python names models by their path) keeps its file name only."""
+    """Only the generating model and the endpoint's dialect (and `served_model`, what the server
+    said answered, when that was another model), never a URL or a key. A model given as a file
+    path (llama-cpp-python names models by their path) keeps its file name only."""
     llm = llm or {}
-    model = str(llm.get("model") or "unknown")
-    dialect = str(llm.get("dialect") or "unknown")
-    for value in (model, dialect):
-        if "://" in value:
-            raise ValueError("the LLM record must not hold a URL")
-    return {"model": display_model(model), "dialect": dialect}
+    record = {"model": display_model(str(llm.get("model") or "unknown")), "dialect": str(llm.get("dialect") or "unknown")}
+    if any("://" in value for value in record.values()):
+        raise ValueError("the LLM record must not hold a URL")
+    if llm.get("served_model"):  # the server's own words (not our endpoint's URL, whatever they say)
+        record["served_model"] = str(llm["served_model"])
+    return record
 
 
 def _ratio(num: int, den: int) -> float | None:

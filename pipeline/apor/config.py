@@ -46,6 +46,12 @@ class LLMSettings(Settings):
     )
     concurrency: int = Field(4, ge=1, description="Requests in flight per remote URL (the embedded server takes one).")
     max_attempts_per_request: int = Field(6, ge=1, description="Transport attempts of one request (errors, 5xx).")
+    rate_limit_wait_s: float = Field(
+        600.0,
+        ge=0,
+        description="Time one request may spend on HTTP 429 answers with Retry-After (a busy server: 'later', "
+        "not a failed attempt) before they count as failed attempts.",
+    )
     backoff_base_s: float = Field(0.5, ge=0)
     backoff_max_s: float = Field(30.0, ge=0)
     early_stop_failures: int = Field(
@@ -105,7 +111,7 @@ class PathSettings(Settings):
 # LLM settings that change how requests travel, never what is answered.
 TRANSPORT_SETTINGS = (
     "base_urls", "concurrency", "request_timeout_s", "max_response_bytes", "max_attempts_per_request",
-    "backoff_base_s", "backoff_max_s", "early_stop_failures",
+    "rate_limit_wait_s", "backoff_base_s", "backoff_max_s", "early_stop_failures",
 )
 
 

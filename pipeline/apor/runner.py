@@ -21,7 +21,7 @@ from apor.io import check_writable, records_table, write_parquet, write_text
 from apor.locking import dataset_lock
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
-from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, Scenario, User
+from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, Scenario, User, display_model
 from apor.progress import progress_bar
 from apor.schema import RAW
 from apor.stages.catalogs import Expansion, catalog_tables, expand_catalog
@@ -94,15 +94,21 @@ class Generated:
     llm_info: dict[str, str]
 
 
-def llm_info(arrangements: list[Arrangement], settings: LLMSettings) -> dict[str, str]:
-    """Which model and dialect produced the data (from provenance, so a cached rerun reports the same)."""
-    models = sorted({a.provenance.model for a in arrangements})
-    dialects = sorted({a.provenance.dialect for a in arrangements})
-    return {
-        "model": ", ".join(models) or (settings.model or settings.embedded_model),
+def llm_info(result: GenerationResult, settings: LLMSettings) -> dict[str, str]:
+    """Which model and dialect produced the data (from provenance, so a cached rerun reports the
+    same): `model` is the one asked for; `served_model` is added when the server said it
+    answered with another (provenance holds what it said)."""
+    served = sorted({a.provenance.model for a in result.arrangements})
+    dialects = sorted({a.provenance.dialect for a in result.arrangements})
+    asked = result.requested_model or settings.model or settings.embedded_model
+    info = {
+        "model": display_model(asked),
         "dialect": ", ".join(dialects) or settings.dialect,
         "endpoint": "remote OpenAI-compatible server" if settings.base_urls else "embedded llama-cpp-python server",
     }
+    if served and served != [info["model"]]:
+        info["served_model"] = ", ".join(served)
+    return info
 
 
 async def _generate(config: RunConfig, world: World, progress: bool) -> GenerationResult:
@@ -126,7 +132,7 @@ def generate(config: RunConfig, progress: bool = True, world: World | None = Non
     check_writable(config.dataset_dir.parent)
     check_writable(config.path("cache").parent)
     result = asyncio.run(_generate(config, world, progress))
-    return Generated(world=world, result=result, llm_info=llm_info(result.arrangements, config.llm))
+    return Generated(world=world, result=result, llm_info=llm_info(result, config.llm))
 
 
 def write_generation_log(result: GenerationResult, path: Path) -> None:

@@ -5,6 +5,8 @@ Tables (schema version 1):
     answers          key TEXT PRIMARY KEY   sha256 of the canonical request (see messages.py)
                      model, dialect         who answered, in which structured-output dialect
                      content, finish_reason the answer as received ("length" = truncated)
+                     served_model           the model the answer says answered (NULL: it did not
+                                            say; added to older files on open)
                      prompt_tokens, completion_tokens, latency_s
                      request                the canonical request JSON (audit; no URL, no key)
                      created_at             UTC ISO timestamp
@@ -52,7 +54,8 @@ CREATE TABLE IF NOT EXISTS answers (
     completion_tokens INTEGER NOT NULL,
     latency_s         REAL NOT NULL,
     request           TEXT NOT NULL,
-    created_at        TEXT NOT NULL
+    created_at        TEXT NOT NULL,
+    served_model      TEXT
 );
 CREATE TABLE IF NOT EXISTS failed_attempts (
     id         INTEGER PRIMARY KEY AUTOINCREMENT,
@@ -74,6 +77,7 @@ class StoredAnswer:
     dialect: str
     latency_s: float
     request: str = ""  # canonical request JSON, for audits; never holds a URL or a key
+    served_model: str | None = None  # the model the server says answered (None: it did not say)
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,9 @@ class ResponseCache:
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.execute("PRAGMA busy_timeout=30000")
             self._db.executescript(_SCHEMA)
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(answers)")}
+            if "served_model" not in columns:  # a file written before the column existed
+                self._db.execute("ALTER TABLE answers ADD COLUMN served_model TEXT")
             row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
             if row is None:
                 self._db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
@@ -146,8 +153,8 @@ class ResponseCache:
     def get(self, key: str) -> StoredAnswer | None:
         with self._lock, self._readable():
             row = self._db.execute(
-                "SELECT content, finish_reason, prompt_tokens, completion_tokens, model, dialect, latency_s, request"
-                " FROM answers WHERE key = ?",
+                "SELECT content, finish_reason, prompt_tokens, completion_tokens, model, dialect, latency_s, request,"
+                " served_model FROM answers WHERE key = ?",
                 (key,),
             ).fetchone()
         return None if row is None else StoredAnswer(*row)
@@ -157,7 +164,7 @@ class ResponseCache:
         with self._lock, self._readable():
             self._db.execute(
                 "INSERT OR IGNORE INTO answers (key, model, dialect, content, finish_reason, prompt_tokens,"
-                " completion_tokens, latency_s, request, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                " completion_tokens, latency_s, request, created_at, served_model) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     key,
                     answer.model,
@@ -169,6 +176,7 @@ class ResponseCache:
                     float(answer.latency_s),
                     answer.request,
                     _now(),
+                    answer.served_model,
                 ),
             )
 

@@ -14,7 +14,9 @@
 3. otherwise, on the first miss, starts the endpoint and probes each URL's dialect, then sends
    the request to the least busy URL, retrying connection errors, timeouts, 408/409/425/429
    (Retry-After honoured) and 5xx with capped exponential backoff and jitter, within
-   `settings.max_attempts_per_request` attempts; every failed attempt is recorded in the cache;
+   `settings.max_attempts_per_request` attempts; every failed attempt is recorded in the cache.
+   A 429 with Retry-After is not a failed attempt but "later": the request waits as told (plus
+   jitter) and asks again, within its own budget of `settings.rate_limit_wait_s` seconds;
 4. stores every HTTP 200 answer (truncated or garbage included) and returns it.
 
 Identical requests in flight at once are sent once (the others wait for that answer).
@@ -110,6 +112,12 @@ class ChatResult:
     dialect: str
     cached: bool  # True when no request was sent for this call (cache hit or a twin request in flight)
     latency_s: float  # of the HTTP request that produced the answer (the original one when cached)
+    served_model: str | None = None  # the model the server says answered (None: it did not say)
+
+    @property
+    def answered_by(self) -> str:
+        """The model that answered, as the server named it in its answer; else the one asked for (`model`)."""
+        return self.served_model or self.model
 
     @property
     def truncated(self) -> bool:
@@ -137,6 +145,7 @@ def _result(key: str, stored: StoredAnswer, *, cached: bool) -> ChatResult:
         dialect=stored.dialect,
         cached=cached,
         latency_s=stored.latency_s,
+        served_model=stored.served_model,
     )
 
 
@@ -159,6 +168,7 @@ class ClientStats:
     truncated: int = 0  # results (sent or cached) with finish_reason "length"
     retries: int = 0  # attempts after the first one of a request
     transport_failures: int = 0  # failed attempts (connection errors, timeouts, 429, 5xx, ...)
+    rate_limited: int = 0  # 429 answers with Retry-After waited out: "later", not failed attempts
     failed_requests: int = 0  # calls that ended in TransportError
     probe_requests: int = 0
     prompt_tokens: int = 0
@@ -440,6 +450,7 @@ class LLMClient:
             model=result.model,
             dialect=result.dialect,
             latency_s=result.latency_s,
+            served_model=result.served_model,
         )
 
     def _client(self) -> httpx.AsyncClient:
@@ -540,6 +551,16 @@ class LLMClient:
         ceiling = min(self.settings.backoff_max_s, self.settings.backoff_base_s * 2 ** (attempt - 1))
         return ceiling / 2 + self._jitter.uniform(0, ceiling / 2)
 
+    def _later(self, failure: _Failure, spent_s: float) -> float | None:
+        """The wait before asking again when `failure` means "later" (HTTP 429 with Retry-After: the
+        server is busy, not broken) and the request's time on such answers (`spent_s` so far)
+        stays within `rate_limit_wait_s`; None when it is a failed attempt. Jitter spreads the
+        requests that were turned away together."""
+        if failure.status != 429 or failure.retry_after is None:
+            return None
+        wait = failure.retry_after + self._jitter.uniform(0, self.settings.backoff_base_s)
+        return wait if spent_s + wait <= self.settings.rate_limit_wait_s else None
+
     def _busy(self, delta: int) -> None:
         now = time.perf_counter()
         if delta > 0 and self._busy_count == 0:
@@ -622,11 +643,14 @@ class LLMClient:
         settings = self.settings
         budget = settings.max_attempts_per_request
         failure: _Failure | None = None
-        for attempt in range(1, budget + 1):
+        attempt = 0  # failed attempts so far; a 429 with Retry-After is "later", not failed (see _later)
+        later_s = 0.0  # time spent on "later" answers and their waits, bounded by rate_limit_wait_s
+        wait = 0.0
+        while attempt < budget:
             if self._down is not None:
                 raise self._down_error() from None
-            if attempt > 1:
-                await self._sleep(self._backoff(attempt - 1, failure.retry_after if failure else None))
+            if failure is not None:
+                await self._sleep(wait)
                 self.stats.retries += 1
             url = await self._slots.acquire()
             dialect = self._dialects[url]
@@ -659,6 +683,7 @@ class LLMClient:
                     dialect=dialect,
                     latency_s=round(latency, 6),
                     request=canonical_json(identity),
+                    served_model=outcome.served_model,
                 )
                 self.cache.put(key, stored)
                 # Another process sharing the cache may have stored this key first: its answer wins,
@@ -671,6 +696,14 @@ class LLMClient:
                 self.stats.latency_s += latency
                 return _result(key, stored, cached=False)
             failure = _refuses_dialect(outcome, dialect, url) or outcome
+            later = self._later(failure, later_s + latency)
+            if later is not None:
+                wait, later_s = later, later_s + latency + later
+                self.stats.rate_limited += 1
+                log.info("LLM request %s: %s at %s, again in %.2f s", key[:12], failure.detail, display_url(url), wait)
+                continue
+            attempt += 1
+            wait = self._backoff(attempt, failure.retry_after)
             self.stats.transport_failures += 1
             where = f"attempt {attempt}/{budget} at {display_url(url)}"
             self.cache.record_failure(key, f"{where}: {failure.detail}")

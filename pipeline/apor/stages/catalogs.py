@@ -168,7 +168,7 @@ class _ExpansionTask:
             proposals = result.parsed_json()["objects"]
         except (AporError, KeyError, TypeError) as exc:
             return Verdict.reject(f"unusable answer ({exc})")
-        provenance = f"model={display_model(result.model)}; request={result.request_hash[:16]}"
+        provenance = f"model={display_model(result.answered_by)}; request={result.request_hash[:16]}"
         for raw in proposals:
             try:
                 obj = _proposal(raw, self.profile, provenance)

@@ -55,6 +55,7 @@ class GenerationResult:
     arrangements: list[Arrangement] = field(default_factory=list)
     failures: list[GenerationFailure] = field(default_factory=list)
     timings: list[Timing] = field(default_factory=list)
+    requested_model: str | None = None  # the model every request named (None: nothing was asked)
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,7 @@ class ArrangementGenerator:
                 for x in pool
             ],
             provenance=Provenance(
-                model=display_model(kept.model),
+                model=display_model(kept.answered_by),
                 dialect=kept.dialect,
                 request_hash=kept.request_hash,
                 attempts=attempts,
@@ -269,7 +270,7 @@ async def generate_arrangements(
         async with gate:
             return await generator.environment(task, on_done)
 
-    result = GenerationResult()
+    result = GenerationResult(requested_model=generator.client.endpoint.model)
     try:
         async with asyncio.TaskGroup() as group:
             running = [group.create_task(one(t)) for t in tasks]
