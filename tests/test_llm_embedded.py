@@ -111,6 +111,7 @@ def test_gemma_answers_validate_repeat_with_the_seed_and_the_server_stops(tmp_pa
         assert not result.cached and not result.truncated
         assert schema_errors(result.parsed_json(), SCHEMA) == []
         assert (result.model, result.dialect) == ("gemma-3-270m-q4_k_m", "json_object")
+        assert result.served_model == result.model  # the server names the model asked for: provenance unchanged
     assert again.request_hash == first.request_hash and not again.cached
     assert again.content == first.content  # same seed, same answer
     assert wait_gone(pid), "the embedded server outlived its client"
