@@ -41,8 +41,8 @@ from apor.runner import run_all  # noqa: E402
 from apor.view.app import bind, create_app, url_of  # noqa: E402
 
 
-def paper_dataset() -> Path:
-    project = copy_project(Path(tempfile.mkdtemp(prefix="apor-bench-view-")))
+def paper_dataset(workdir: Path) -> Path:
+    project = copy_project(workdir / "project")
     with FaultServer(FaultConfig.instant()) as server:
         config = load_config(project / "configs" / "apor.yaml")
         config = config.model_copy(update={"llm": config.llm.model_copy(
@@ -74,9 +74,9 @@ def median_ms(n: int, fn) -> float:
     return statistics.median(times) * 1000
 
 
-def main(requests: int) -> None:
+def main(requests: int, workdir: Path) -> None:
     t0 = time.perf_counter()
-    dataset = paper_dataset()
+    dataset = paper_dataset(workdir)
     built = time.perf_counter() - t0
     predictions = goal_predictions(dataset, DatasetLayout.discover(dataset).reduced_variant)
 
@@ -142,4 +142,5 @@ def main(requests: int) -> None:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--requests", type=int, default=30, help="requests per page (the median is printed)")
-    main(parser.parse_args().requests)
+    with tempfile.TemporaryDirectory(prefix="apor-bench-view-") as workdir:
+        main(parser.parse_args().requests, Path(workdir))
