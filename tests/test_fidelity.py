@@ -122,7 +122,7 @@ def test_report_shape_signatures_and_round_trip():
     up = data["profiles"]["up"]
     assert {"raw", "reduced40", "signatures", "signatures_passed", "signatures_total"} <= set(up)
     assert up["signatures"] == [{"name": "high_share", "value": 1.0, "pass": True,
-                                 "expected": ">= 0.9, above the other profiles' mean (0)"}]
+                                 "expected": ">= 0.9, above the other profiles' mean (0.00)"}]
     down = data["profiles"]["down"]
     assert (down["signatures_passed"], down["signatures_total"]) == (2, 2)
     assert down["reduced40"]["unp_ratio_actionable"] == 0.5 and down["raw"]["consistency"] == 1.0
@@ -269,3 +269,29 @@ def test_a_dataset_profile_row_with_a_bad_signature_is_named(faithful: Path, tmp
     pq.write_table(pa.Table.from_pylist(rows, schema=pq.read_schema(layout.profiles)), layout.profiles)
     done = apor("fidelity", str(broken))
     assert done.returncode == 2 and "profiles.parquet" in done.stderr and "signatures.unplaced_ratio" in done.stderr
+
+
+@pytest.mark.parametrize("profile_checks", ["report", "reprompt"])
+def test_profile_checks_report_measures_and_reprompt_enforces(profile_checks, tmp_path: Path, monkeypatch):
+    """Random answers put LowReach objects on high surfaces: `report` keeps every first answer,
+    `reprompt` re-prompts each miss and flags what survives (random answers rarely fix it)."""
+    import pyarrow.parquet as pq
+
+    project = copy_project(tmp_path / "project")
+    (project / "configs/checks.yaml").write_text(
+        "name: checks\nprofiles: [lowreach]\nusers_per_profile: 1\nrooms: [kitchen, office]\n"
+        f"generation: {{arrangements_per_env: 3, max_objects: 12, max_repairs: 1, profile_checks: {profile_checks}}}\n"
+        "llm: {dialect: json_schema}\n"
+    )
+    with random_server() as server:
+        monkeypatch.setenv("APOR_LLM_URL", server.url)
+        monkeypatch.setenv("APOR_LLM_MODEL", server.model)
+        dataset = run_all(load_config(project / "configs/checks.yaml"), progress=False).path
+    provenance = pq.read_table(dataset / "arrangements/raw.parquet").column("provenance").to_pylist()
+    attempts = [p["attempts"] for p in provenance]
+    flags = [f for p in provenance for f in p["flags"]]
+    if profile_checks == "report":
+        assert attempts == [1] * 6 and flags == []
+    else:
+        assert max(attempts) > 1
+        assert flags and all("high surfaces is <= 0" in f or "left unplaced" in f for f in flags), flags

@@ -141,7 +141,7 @@ def test_an_eleventh_profile_generates_only_its_own_data(tmp_path: Path):
         sent = server.stats.completions
 
         new = project / "profiles/minimalist.yaml"
-        shutil.copy(project / "profiles/room.yaml", new)  # a profile without soft constraints: no re-prompts
+        shutil.copy(project / "profiles/room.yaml", new)  # profile_checks: report (default): no re-prompt for the profile
         new.write_text(new.read_text().replace("id: room", "id: minimalist", 1).replace("name: Room", "name: Minimalist", 1))
         again = apor_run(project, server)
         assert again.returncode == 0, again.stderr[-3000:]

@@ -283,7 +283,7 @@ def judge_signatures(
     for name, bound in signatures.declared():
         values = [o[name] for o in others if o.get(name) is not None]
         others_mean = round(sum(values) / len(values), 6) if values else None
-        expected = bound_text(bound) + (f" ({others_mean:g})" if bound.vs_others and others_mean is not None else "")
+        expected = bound_text(bound) + (f" ({others_mean:.2f})" if bound.vs_others and others_mean is not None else "")
         value = figures.get(name)
         results.append(SignatureResult(name, value, judge(value, bound, others_mean), expected))
     return results
