@@ -101,6 +101,14 @@ def test_valid_json_of_the_wrong_shape_is_a_failed_attempt(hostile_server, tmp_p
     assert run.stats.requests_sent == 2 and stored_answers(tmp_path) == 0
 
 
+def test_a_server_answering_only_wrong_shapes_is_endpoint_down_at_the_probe(hostile_server, tmp_path):
+    server = hostile_server("wrong_shape", shape="usage_a_list")
+    with pytest.raises(EndpointDown) as info:
+        Run(settings_for(server.url), tmp_path / "c.sqlite")(complete_all([req(1)]))
+    message = str(info.value)
+    assert "no structured-output dialect works" in message and "HTTP 200 with an answer of the wrong shape" in message
+
+
 # ------------------------------------------------------------------ 5, 19: the API key
 
 

@@ -541,7 +541,8 @@ class LLMClient:
                 break
         assert last is not None
         detail = last.detail.removeprefix(f"HTTP {last.status}: ") if last.status else last.detail
-        return ProbeAnswer(last.status, detail=detail, latency_s=latency)
+        # A 200 that is not a chat completion answered nothing: no dialect may be chosen on it.
+        return ProbeAnswer(None if last.status == 200 else last.status, detail=detail, latency_s=latency)
 
     def _backoff(self, attempt: int, retry_after: float | None) -> float:
         """Delay before attempt `attempt + 1` (attempt >= 1): Retry-After if given (at most the request
