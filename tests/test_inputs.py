@@ -92,6 +92,15 @@ def _edit_yaml(path: Path, edit) -> None:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
+def _append_bytes(path: Path, data: bytes) -> None:
+    path.write_bytes(path.read_bytes() + data)
+
+
+def _replace_by_folder(path: Path) -> None:
+    path.unlink()
+    path.mkdir()
+
+
 def _first_profile(project: Path) -> Path:
     return sorted((project / "profiles").glob("*.yaml"))[0]
 
@@ -138,6 +147,47 @@ BAD_INPUTS = {
         "furniture.yaml", "furniture.2.surfaces.0.level",
     ),
     "profile file is a list": (lambda p: _first_profile(p).write_text("- just\n- a list\n"), ".yaml", None),
+    # issue 8, item 9: rules the run depends on, checked up front
+    "config room without a rule": (
+        lambda p: _edit_yaml(p / "catalogs/rooms.yaml", lambda d: d.update(rooms=[r for r in d["rooms"] if r["room"] != "kitchen"])),
+        "rooms.yaml", "rooms",
+    ),
+    "min_pieces above the allowed types": (
+        lambda p: _edit_yaml(p / "catalogs/rooms.yaml", lambda d: d["rooms"][0].update(min_pieces=30, max_pieces=30)),
+        "rooms.yaml", "rooms.0",
+    ),
+    # item 11: unreadable inputs
+    "non-UTF-8 byte in a profile": (lambda p: _append_bytes(_first_profile(p), b"# caf\xe9\n"), ".yaml", None),
+    "non-UTF-8 byte in the config": (lambda p: _append_bytes(p / "configs/mini.yaml", b"# caf\xe9\n"), "mini.yaml", None),
+    "a folder where a catalog file goes": (lambda p: _replace_by_folder(p / "catalogs/rooms.yaml"), "rooms.yaml", None),
+    # item 13: duplicate keys
+    "duplicate key in a profile": (lambda p: _append_bytes(_first_profile(p), b"name: Someone Else\n"), ".yaml", "name"),
+    "duplicate key in the config": (lambda p: _append_bytes(p / "configs/mini.yaml", b"seed: 7\n"), "mini.yaml", "seed"),
+    "duplicate nested key": (
+        lambda p: (p / "catalogs/rooms.yaml").write_text(
+            (p / "catalogs/rooms.yaml").read_text().replace("min_pieces:", "max_pieces: 6\n    min_pieces:", 1)
+        ),
+        "rooms.yaml", "max_pieces",
+    ),
+    # item 14: signatures no arrangement can meet
+    "level shares whose minimums exceed 1": (
+        lambda p: _edit_yaml(_first_profile(p), lambda d: d.update(signatures={"low_share": {"min": 0.6}, "mid_share": {"min": 0.6}})),
+        ".yaml", "signatures",
+    ),
+    "every level capped at zero": (
+        lambda p: _edit_yaml(_first_profile(p), lambda d: d.update(
+            signatures={f"{level}_share": {"max": 0.0} for level in ("low", "mid", "high")})),
+        ".yaml", "signatures",
+    ),
+    "a share above 1": (
+        lambda p: _edit_yaml(_first_profile(p), lambda d: d.update(signatures={"unplaced_ratio": {"min": 1.5}})),
+        ".yaml", "signatures",
+    ),
+    "no surface of the room a profile may use": (
+        lambda p: _edit_yaml(p / "catalogs/furniture.yaml", lambda d: [
+            s.update(level="high") for piece in d["furniture"] for s in piece["surfaces"]]),
+        "lowreach.yaml", "signatures",  # lowreach caps high_share at 0
+    ),
     "config with unknown field": (
         lambda p: (p / "configs/mini.yaml").write_text((p / "configs/mini.yaml").read_text() + "colour: blue\n"),
         "mini.yaml", "colour",
@@ -180,6 +230,21 @@ def test_cli_reports_bad_input_in_one_line(tmp_path):
     assert proc.returncode == 2
     assert "field 'principles'" in proc.stderr and ".yaml" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("target", ["configs", "configs/missing.yaml"])
+def test_a_config_that_is_a_folder_or_missing_is_one_line(tmp_path, target):
+    import subprocess
+    import sys
+
+    project = copy_project(tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "apor", "validate-inputs", "--config", str(project / target)],
+        capture_output=True, text=True,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert str(project / target) in proc.stderr
 
 
 def test_committed_schemas_are_current():

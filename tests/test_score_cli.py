@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pandas as pd
+import pytest
 
 from dataset_fixtures import write_dataset
 
@@ -46,3 +47,31 @@ def test_a_surface_outside_the_scenario_is_refused(tmp_path):
     assert run.returncode == 2
     assert "bad.parquet" in run.stderr and "no_such_furniture.top" in run.stderr
     assert "Traceback" not in run.stderr
+
+
+HOSTILE_PREDICTIONS = {
+    # name: (file name, bytes builder from a good CSV's text)
+    "latin-1 CSV": ("latin1.csv", lambda good: (good + "caf\u00e9,x,y\n").encode("latin-1")),
+    "ragged CSV": ("ragged.csv", lambda good: (good + "a,b,c,d,e\n").encode()),
+    "binary junk named .csv": ("junk.csv", lambda good: bytes(range(256)) * 4),
+    "CSV named .parquet": ("fake.parquet", lambda good: good.encode()),
+    "truncated Parquet": ("cut.parquet", None),
+    "empty CSV": ("empty.csv", lambda good: b""),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_PREDICTIONS))
+def test_a_hostile_predictions_file_is_one_line_naming_it(tmp_path, case):
+    dataset = write_dataset(tmp_path).path
+    name, build = HOSTILE_PREDICTIONS[case]
+    good = _goal_predictions(dataset)
+    path = tmp_path / name
+    if build is None:
+        good.to_parquet(path)
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    else:
+        path.write_bytes(build(good.to_csv(index=False)))
+    run = _score(str(path), "--dataset", str(dataset))
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert name in run.stderr

@@ -171,8 +171,8 @@ def _require(path: Path, hint: str) -> None:
 def run_reduce(config: RunConfig) -> dict[str, int]:
     """`apor reduce`: arrangements/raw.parquet -> arrangements/<reduced>.parquet."""
     layout = DatasetLayout.from_config(config)
-    _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
-    with dataset_lock(config.dataset_dir):
+    with dataset_lock(config.dataset_dir):  # first: another run may be rewriting what is required
+        _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
         raw = canonical_order(read_arrangements(layout, RAW))
         reduced = reduce_all(raw, config.abstention_ratio, config.seed)
         write_parquet(records_table(reduced, Arrangement), layout.arrangements(config.reduced_variant))
@@ -187,11 +187,11 @@ def run_reduce(config: RunConfig) -> dict[str, int]:
 def run_scenarios(config: RunConfig) -> dict[str, int]:
     """`apor scenarios`: environments + arrangements of both variants -> scenarios/<variant>/{clean,errors}."""
     layout = DatasetLayout.from_config(config)
-    _require(layout.environments, "build the environments first (`apor environments`)")
-    _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
-    _require(layout.arrangements(config.reduced_variant), "run `apor reduce` first")
     counts: dict[str, int] = {}
-    with dataset_lock(config.dataset_dir):
+    with dataset_lock(config.dataset_dir):  # first: another run may be rewriting what is required
+        _require(layout.environments, "build the environments first (`apor environments`)")
+        _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
+        _require(layout.arrangements(config.reduced_variant), "run `apor reduce` first")
         envs = read_environments(layout)
         for variant in layout.variants:
             splits = build_scenarios(read_arrangements(layout, variant), envs, variant, config.seed)

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from apor.errors import AporError, InputError
@@ -106,12 +107,21 @@ def read_predictions(path: Path | str) -> pd.DataFrame:
     if not path.is_file():
         raise InputError(path, None, "predictions file not found")
     suffix = path.suffix.lower()
-    if suffix in (".parquet", ".pq"):
-        frame = pd.read_parquet(path)
-    elif suffix == ".csv":
-        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
-    else:
+    if suffix not in (".parquet", ".pq", ".csv"):
         raise InputError(path, None, f"unknown predictions format '{suffix}' (use .parquet or .csv)")
+    try:
+        if suffix == ".csv":
+            frame = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8")
+        else:
+            frame = pd.read_parquet(path)
+    except UnicodeDecodeError as exc:
+        raise InputError.not_utf8(path, exc) from None
+    except pd.errors.EmptyDataError:
+        raise InputError(path, None, "the file is empty") from None
+    except pd.errors.ParserError as exc:
+        raise InputError(path, None, f"not a well-formed CSV file ({' '.join(str(exc).split())})") from None
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(path, None, f"not a readable Parquet file ({' '.join(str(exc).split())})") from None
     absent = [c for c in PREDICTION_COLUMNS if c not in frame.columns]
     if absent:
         raise InputError(path, absent[0], f"column missing; predictions need columns {list(PREDICTION_COLUMNS)}")
