@@ -114,7 +114,7 @@ def test_sigterm_mid_write_cleans_up_like_sigint(project, server, tmp_path, comm
 
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=300)
-    assert proc.returncode != 0 and "Traceback" not in err, err[-3000:]
+    assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err, err[-3000:]
     assert _leftovers(datasets) == []
     if before is None:
         assert not config.dataset_dir.exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
@@ -254,22 +255,30 @@ def catalog_expand(
     typer.echo(f"{len(expansion.added)} of {count} added in {expansion.requests} request(s)")
 
 
-def _interrupt_on_sigterm() -> None:
+def _interrupt_on_sigterm() -> Callable[[], bool]:
     """SIGTERM unwinds like Ctrl-C (KeyboardInterrupt), so the same clean-up runs: half-written
-    `.tmp` files and `.<name>.new-*` folders are removed, the embedded server is stopped."""
+    `.tmp` files and `.<name>.new-*` folders are removed, the embedded server is stopped.
+    Returns whether a SIGTERM came."""
+    received: list[int] = []
 
     def interrupt(signum: int, frame: object) -> None:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the clean-up short
+        received.append(signum)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
+    return lambda: bool(received)
 
 
 def main() -> None:
     """Entry point: expected failures (AporError) become one red line and exit code 2, no traceback."""
-    _interrupt_on_sigterm()
+    terminated = _interrupt_on_sigterm()
     try:
         app()
+    except (SystemExit, KeyboardInterrupt):
+        if terminated():  # the shell's code for "ended by SIGTERM", not click's 1 for an abort
+            sys.exit(128 + signal.SIGTERM)
+        raise
     except AporError as exc:
         from apor.llm.untrusted import escape_controls
 
