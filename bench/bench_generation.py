@@ -2,6 +2,8 @@
 
     python bench/bench_generation.py overhead      # paper scale (900 arrangements), instant test server
     python bench/bench_generation.py utilisation   # a few arrangements on the embedded llama-cpp-python server
+    python bench/bench_generation.py gpu-sim       # paper scale, simulated GPU server: adaptive vs fixed limits
+    python bench/bench_generation.py answer-tokens # embedded server: answer tokens per object, spaced vs compact JSON
 
 overhead: the full stage 3 (prompts, schema, validation, cache writes, concurrency) for the
 paper-scale config against the fault-free instant test server on 127.0.0.1, versus a bare
@@ -10,6 +12,19 @@ times, their ratio, and our client-side time per request. Aim: paper scale under
 
 utilisation: completion tokens/s through the pipeline divided by completion tokens/s of a bare
 loop sending the same requests to the same embedded server. Aim: >= 0.95.
+
+gpu-sim: paper-scale stage 3 against a simulated continuous-batching GPU server on 127.0.0.1
+(tests/batching_server.py: C completion tokens/s in all, S per request), with the default
+settings (adaptive in-flight limit) and with each fixed concurrency of 4, 16, 64, 256. Prints
+the tokens/s of each, the defaults over the best fixed one (aim >= 0.8) and the share of the
+server's capacity used; then the same with the overload mode (HTTP 429 + Retry-After above
+N = 32 decoding): the defaults over a fixed 32 (aim >= 0.8), and their failed requests (aim 0).
+Every run must produce the same arrangements (answers do not depend on the concurrency).
+
+answer-tokens: the same arrangements (10 objects each) on the embedded server with the JSON
+grammar llama-cpp-python builds from the schema (an optional space after every separator)
+and with the compact one (no space): answer tokens per object and seconds per arrangement of
+both, and their ratios.
 """
 
 from __future__ import annotations
@@ -17,10 +32,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import sqlite3
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -28,6 +46,7 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from batching_server import batching_server_process  # noqa: E402
 from fault_server import FaultConfig, FaultServer  # noqa: E402
 from project_copy import copy_project  # noqa: E402
 
@@ -72,7 +91,9 @@ async def bare_loop(url: str, bodies: list[dict], concurrency: int) -> tuple[flo
 
 def overhead() -> None:
     with FaultServer(FaultConfig.instant()) as server:
-        config = fresh_config("apor.yaml", base_urls=[server.url], model=server.model, dialect="json_schema")
+        # A fixed 4 in flight, so the bare loop can replay the bodies at the same concurrency.
+        config = fresh_config("apor.yaml", base_urls=[server.url], model=server.model, dialect="json_schema",
+                              concurrency=4)
         start = time.perf_counter()
         result = generate(config, progress=False).result
         ours = time.perf_counter() - start
@@ -87,32 +108,44 @@ def overhead() -> None:
     print(f"  client-side time/request  {(ours - bare) / max(n_requests, 1) * 1000:8.2f} ms (pipeline minus bare, per request)")
 
 
+def embedded_config(server: EmbeddedServer, arrangements: int, seed_offset: int = 0) -> RunConfig:
+    """The mini preset on `server`, cut to one kitchen of the `room` profile: `arrangements` in a
+    row, no re-prompt or restart."""
+    config = fresh_config("mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object",
+                          concurrency=1)
+    return config.model_copy(update={"seed": config.seed + seed_offset, "profiles": ["room"], "generation":
+                             config.generation.model_copy(update={"arrangements_per_env": arrangements,
+                                                                  "max_repairs": 0, "max_restarts": 0})})
+
+
+def reset_prompt_cache(server: EmbeddedServer) -> None:
+    """One unrelated request: it warms the server (weights paged in) and clears llama.cpp's
+    prompt cache, so what follows does not start with an earlier prefix cached."""
+    reset = wire_body("json_object", model=server.model, messages=[{"role": "user", "content": "Say ok."}],
+                      schema=None, temperature=0.0, top_p=1.0, max_tokens=8, seed=1)
+    asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
+
+
+def warm_up(server: EmbeddedServer) -> None:
+    """Two full-size arrangements of another seed: the server's first large prompt is slower
+    (buffers grow), and that is start-up, not what a request costs."""
+    reset_prompt_cache(server)
+    generate(embedded_config(server, 2, seed_offset=1), progress=False)
+    reset_prompt_cache(server)
+
+
 def utilisation(arrangements: int) -> None:
     server = EmbeddedServer.from_settings(LLMSettings())
     asyncio.run(server.start())
     try:
-        # Before each side, one unrelated request: it warms the server (weights paged in) and
-        # clears llama.cpp's prompt cache, so neither side starts with the other's prefix cached.
-        reset = wire_body("json_object", model=server.model, messages=[{"role": "user", "content": "Say ok."}],
-                          schema=None, temperature=0.0, top_p=1.0, max_tokens=8, seed=1)
-        asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
-        config = fresh_config(
-            "mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object", concurrency=1,
-        )
-        config = config.model_copy(update={"profiles": ["room"], "generation": config.generation.model_copy(
-            update={"arrangements_per_env": arrangements, "max_repairs": 0, "max_restarts": 0})})
-        # One full-size arrangement of another seed first: the server's first large prompt is
-        # slower (buffers grow), and that is start-up, not what either side costs per request.
-        warm_up = fresh_config("mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object")
-        generate(warm_up.model_copy(update={"seed": config.seed + 1, "profiles": ["room"], "generation":
-                 config.generation.model_copy(update={"arrangements_per_env": 2})}), progress=False)
-        asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
+        warm_up(server)
+        config = embedded_config(server, arrangements)
         start = time.perf_counter()
         generated = generate(config, progress=False).result
         ours = time.perf_counter() - start
         ours_tokens = sum(a.provenance.completion_tokens for a in generated.arrangements)
         bodies = sent_bodies(config, "json_object")
-        asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
+        reset_prompt_cache(server)
         bare, bare_tokens = asyncio.run(bare_loop(server.base_urls[0], bodies, 1))
     finally:
         server.stop()
@@ -122,9 +155,127 @@ def utilisation(arrangements: int) -> None:
     print(f"  utilisation (pipeline tok/s / bare tok/s) = {(ours_tokens / ours) / (bare_tokens / bare):.3f}   (aim >= 0.95)")
 
 
+def answer_tokens(arrangements: int) -> None:
+    """The same arrangements on the embedded server with the JSON grammar llama-cpp-python builds
+    from a schema (an optional space at every separator) and with the compact one (none)."""
+    figures = {}
+    for compact in (False, True):
+        server = EmbeddedServer.from_settings(LLMSettings(), compact_json=compact)
+        asyncio.run(server.start())
+        try:
+            warm_up(server)
+            start = time.perf_counter()
+            result = generate(embedded_config(server, arrangements), progress=False).result
+            wall = time.perf_counter() - start
+        finally:
+            server.stop()
+        objects = sum(len(a.placements) for a in result.arrangements)
+        tokens = sum(a.provenance.completion_tokens for a in result.arrangements)
+        figures[compact] = tokens / max(objects, 1), wall / arrangements
+        print(f"  {'compact' if compact else 'spaced':<8} {tokens} answer tokens for {objects} objects = "
+              f"{tokens / max(objects, 1):5.2f} per object; {wall / arrangements:5.1f} s per arrangement; "
+              f"{len(result.failures)} failed, {sum(bool(a.provenance.flags) for a in result.arrangements)} "
+              f"with soft misses, of {arrangements}")
+    print(f"  compact / spaced: tokens per object {figures[True][0] / figures[False][0]:.2f}, "
+          f"time per arrangement {figures[True][1] / figures[False][1]:.2f}")
+
+
+def simulated_run(capacity: float, per_request: float, concurrency: int | None, overload_above: int | None) -> dict:
+    """Paper-scale generation against a fresh simulated GPU server; what it achieved."""
+    with batching_server_process(capacity, per_request, overload_above=overload_above) as server:
+        config = fresh_config("apor.yaml", base_urls=[server.url], model=server.model, dialect="json_schema",
+                              concurrency=concurrency)
+        limits = LimitLog()
+        start = time.perf_counter()
+        with limits.recording():
+            result = generate(config, progress=False).result
+        wall = time.perf_counter() - start
+        books = server.books()
+    failed = sum(any("request failed" in r for r in f.reasons) for f in result.failures)
+    return {
+        "tokens_per_s": books["tokens"] / wall, "wall_s": wall, "requests": books["answered"],
+        "peak": books["peak_in_flight"], "refused": books["rejected"], "failed": failed, "limits": limits.summary(),
+        "arrangements": [a.model_dump_json() for a in result.arrangements],
+    }
+
+
+class LimitLog(logging.Handler):
+    """The client's in-flight limit decisions (its log lines), and nothing else of its log."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.limits: list[int] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if "in-flight limit" in record.msg:
+            self.limits.append(int(record.args[-1]))
+
+    @contextmanager
+    def recording(self) -> Iterator[None]:
+        llm_log = logging.getLogger("apor.llm")
+        level, propagate = llm_log.level, llm_log.propagate
+        llm_log.addHandler(self)
+        llm_log.setLevel(logging.DEBUG)
+        llm_log.propagate = False  # the 429s the overload mode answers are expected: do not print them
+        try:
+            yield
+        finally:
+            llm_log.removeHandler(self)
+            llm_log.setLevel(level)
+            llm_log.propagate = propagate
+
+    def summary(self) -> str:
+        if not self.limits:
+            return "fixed"
+        path = " ".join(str(n) for n in self.limits[:12]) + (" ..." if len(self.limits) > 12 else "")
+        return f"limit {path}, last {self.limits[-1]}"
+
+
+def gpu_sim(capacity: float, per_request: float) -> None:
+    def line(label: str, run: dict) -> str:
+        return (f"  {label:<20} {run['tokens_per_s']:6.0f} tok/s {run['wall_s']:6.1f} s, {run['requests']} answers, "
+                f"peak {run['peak']} in flight, {run['refused']} refused (429), {run['failed']} failed requests; "
+                f"{run['limits']}")
+
+    print(f"gpu-sim: paper scale against a simulated continuous-batching server, C = {capacity:g} tok/s, "
+          f"S = {per_request:g} tok/s per request (its knee: {capacity / per_request:g} in flight)")
+    fixed = {n: simulated_run(capacity, per_request, n, None) for n in (4, 16, 64, 256)}
+    for n, run in fixed.items():
+        print(line(f"fixed {n}", run))
+    default = simulated_run(capacity, per_request, None, None)
+    print(line("defaults (adaptive)", default))
+    best = max(fixed, key=lambda n: fixed[n]["tokens_per_s"])
+    ratio = default["tokens_per_s"] / fixed[best]["tokens_per_s"]
+    print(f"  best fixed: {best}; defaults / best fixed = {ratio:.2f} (aim >= 0.8); "
+          f"share of the server's capacity used: defaults {default['tokens_per_s'] / capacity:.1%}, "
+          f"best fixed {fixed[best]['tokens_per_s'] / capacity:.1%}")
+
+    overload = 32
+    print(f"overload mode: HTTP 429 + Retry-After: 1 above {overload} decoding")
+    pinned = simulated_run(capacity, per_request, overload, overload)
+    adaptive = simulated_run(capacity, per_request, None, overload)
+    print(line(f"fixed {overload}", pinned))
+    print(line("defaults (adaptive)", adaptive))
+    print(f"  defaults / fixed {overload} = {adaptive['tokens_per_s'] / pinned['tokens_per_s']:.2f} (aim >= 0.8); "
+          f"failed requests: {adaptive['failed']} (aim 0)")
+    runs = [*fixed.values(), default, pinned, adaptive]
+    same = all(run["arrangements"] == default["arrangements"] for run in runs)
+    print(f"  every run produced the same {len(default['arrangements'])} arrangements: {same}")
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("what", choices=["overhead", "utilisation"], nargs="?", default="overhead")
-    parser.add_argument("--arrangements", type=int, default=4, help="utilisation: arrangements to generate")
+    parser.add_argument("what", choices=["overhead", "utilisation", "gpu-sim", "answer-tokens"], nargs="?",
+                        default="overhead")
+    parser.add_argument("--arrangements", type=int, default=4, help="utilisation, answer-tokens: arrangements")
+    parser.add_argument("--capacity", type=float, default=20_000, help="gpu-sim: server tokens/s in all")
+    parser.add_argument("--per-request", type=float, default=200, help="gpu-sim: tokens/s of one request at most")
     args = parser.parse_args()
-    overhead() if args.what == "overhead" else utilisation(args.arrangements)
+    if args.what == "overhead":
+        overhead()
+    elif args.what == "utilisation":
+        utilisation(args.arrangements)
+    elif args.what == "answer-tokens":
+        answer_tokens(args.arrangements)
+    else:
+        gpu_sim(args.capacity, args.per_request)

@@ -8,5 +8,3 @@ generation:
   arrangements_per_env: 6
   max_objects: 20
   profile_checks: report   # the paper: structural validation only; signatures measured, not enforced
-llm:
-  concurrency: 4

@@ -1,10 +1,13 @@
 """A simulated continuous-batching GPU server (vLLM, SGLang): a real HTTP server on 127.0.0.1.
 
-    from batching_server import ContinuousBatch, batching_server
+    from batching_server import ContinuousBatch, batching_server, batching_server_process
     with batching_server(capacity_tps=20_000, per_request_tps=200) as server:   # a FaultServer
         settings = LLMSettings(base_urls=[server.url], model=server.model)
         ...
         server.pacer.tokens, server.pacer.peak_in_flight, server.pacer.rejected
+
+    with batching_server_process(20_000, 200) as server:     # the same in a process of its own
+        ... server.url, server.model, server.books() ...     # books(): the pacer's counters
 
 It is tests/fault_server.py (same endpoints, same answers: valid JSON for the request's schema,
 decided by the body's hash; any of its faults can be added) whose answers take the time a
@@ -23,14 +26,21 @@ continuous-batching server would take:
 One scheduler thread keeps the shared "virtual time" (tokens decoded per request so far) and
 wakes each request when its own tokens are done: O(log n) per request, so hundreds of requests
 in flight cost the machine little. Prompt processing is free (only completion tokens count).
+Benchmarks run it in a process of its own (`batching_server_process`), as a GPU server is: in
+the client's process, its hundreds of handler threads would compete with the client for the GIL.
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
+import multiprocessing
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
 
 from fault_server import FaultConfig, FaultServer
 
@@ -132,3 +142,43 @@ def batching_server(
     """A FaultServer (not started: use `with` or `.start()`) paced by a ContinuousBatch."""
     pacer = ContinuousBatch(capacity_tps, per_request_tps, overload_above=overload_above, retry_after=retry_after)
     return FaultServer(faults or FaultConfig(), pacer=pacer)
+
+
+@dataclass
+class ServerProcess:
+    url: str
+    model: str
+    _conn: Connection
+
+    def books(self) -> dict[str, float]:
+        """The pacer's counters now: tokens, answered, rejected, peak_in_flight."""
+        self._conn.send("books")
+        return self._conn.recv()
+
+
+def _serve(conn: Connection, capacity_tps: float, per_request_tps: float, overload_above: int | None) -> None:
+    with batching_server(capacity_tps, per_request_tps, overload_above=overload_above) as server:
+        conn.send((server.url, server.model))
+        while conn.recv() == "books":
+            pacer = server.pacer
+            conn.send({name: getattr(pacer, name) for name in ("tokens", "answered", "rejected", "peak_in_flight")})
+
+
+@contextmanager
+def batching_server_process(
+    capacity_tps: float, per_request_tps: float, *, overload_above: int | None = None
+) -> Iterator[ServerProcess]:
+    """`batching_server` (no other faults) in a child process, stopped on exit."""
+    ours, theirs = multiprocessing.Pipe()
+    process = multiprocessing.Process(
+        target=_serve, args=(theirs, capacity_tps, per_request_tps, overload_above), daemon=True
+    )
+    process.start()
+    try:
+        url, model = ours.recv()
+        yield ServerProcess(url, model, ours)
+    finally:
+        ours.send("stop")
+        process.join(timeout=10)
+        if process.is_alive():
+            process.kill()

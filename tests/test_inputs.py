@@ -79,6 +79,7 @@ def test_presets_validate():
     mini = load_config(ROOT / "configs/mini.yaml")
     assert (paper.users_per_profile, len(paper.rooms), paper.generation.arrangements_per_env) == (3, 5, 6)
     assert paper.generation.max_objects == 20
+    assert (paper.llm.concurrency, paper.llm.max_concurrency) == (None, 256)  # adaptive against a GPU server
     assert (mini.users_per_profile, mini.rooms, mini.generation.arrangements_per_env) == (1, ["kitchen"], 3)
     assert mini.generation.max_objects == 10
 
@@ -187,6 +188,12 @@ BAD_INPUTS = {
         lambda p: _edit_yaml(p / "catalogs/furniture.yaml", lambda d: [
             s.update(level="high") for piece in d["furniture"] for s in piece["surfaces"]]),
         "lowreach.yaml", "signatures",  # lowreach caps high_share at 0
+    ),
+    "pinned concurrency above the maximum": (
+        lambda p: (p / "configs/mini.yaml").write_text(
+            (p / "configs/mini.yaml").read_text().replace("concurrency: 2", "concurrency: 300")
+        ),
+        "mini.yaml", "llm.concurrency",
     ),
     "config with unknown field": (
         lambda p: (p / "configs/mini.yaml").write_text((p / "configs/mini.yaml").read_text() + "colour: blue\n"),

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from batching_server import batching_server
 from fault_server import keyed_enum_schema
 
 from apor.config import LLMSettings
@@ -470,6 +471,39 @@ def test_one_request_in_flight_when_the_endpoint_allows_one(fault_server, tmp_pa
     server = fault_server(latency_s=0.01)
     Run(settings_for(server.url, concurrency=1), tmp_path / "c.sqlite")(complete_all([req(i) for i in range(8)]))
     assert server.stats.max_concurrent == 1 and server.stats.answered == 8 + 1
+
+
+def test_by_default_the_in_flight_limit_grows_on_a_batching_server_within_its_maximum(tmp_path):
+    with batching_server(capacity_tps=1e6, per_request_tps=200) as server:  # no knee within reach
+        run = Run(settings_for(server.url, dialect="json_schema", max_concurrency=24), tmp_path / "c.sqlite")
+        run(complete_all([req(i) for i in range(400)]))
+        peak, url = server.pacer.peak_in_flight, server.url
+    limit = run.client._slots.limits[url]
+    # The first window (8 in flight, every request waiting for a slot) doubles the limit; what
+    # follows depends on this machine's load (a busy client shows as latency), never above 24.
+    assert limit.policy.initial < peak <= 24 and limit.decisions["double"] >= 1
+    assert run.stats.in_flight_limit == limit.limit and run.stats.failed_requests == 0
+
+
+def test_overload_answers_back_the_limit_off_and_every_request_is_answered(tmp_path):
+    server = batching_server(capacity_tps=1e6, per_request_tps=2_000, overload_above=4, retry_after="0")
+    with server:
+        run = Run(settings_for(server.url, dialect="json_schema", max_attempts_per_request=6), tmp_path / "c.sqlite")
+        results = run(complete_all([req(i) for i in range(120)]))
+        refused, url = server.pacer.rejected, server.url
+    limit = run.client._slots.limits[url]
+    assert len({r.request_hash for r in results}) == 120 and run.stats.failed_requests == 0
+    assert refused >= 1 and limit.decisions["back off"] >= 1
+    assert limit.limit <= 4  # just below where the refusals began, at most
+
+
+def test_a_pinned_concurrency_is_never_exceeded_nor_adapted(tmp_path):
+    with batching_server(capacity_tps=1e6, per_request_tps=2_000) as server:
+        run = Run(settings_for(server.url, dialect="json_schema", concurrency=3), tmp_path / "c.sqlite")
+        run(complete_all([req(i) for i in range(60)]))
+        peak, url = server.pacer.peak_in_flight, server.url
+    limit = run.client._slots.limits[url]
+    assert peak == 3 and limit.limit == 3 and sum(limit.decisions.values()) == 0
 
 
 # ------------------------------------------------------------------ the embedded endpoint, lazily

@@ -15,10 +15,11 @@ TOKENS = 100
 
 class Clients:
     """`demand` requests kept in flight across windows (each answer is replaced at once, as the
-    limit allows), answered oldest first after latency_per_token(requests in flight) x TOKENS."""
+    limit allows), answered oldest first after latency_per_token(requests in flight) x TOKENS,
+    in virtual time: n requests in flight with latency L are answered n / L per second."""
 
     def __init__(self, limit: ConcurrencyLimit, demand: int = 10_000):
-        self.limit, self.demand = limit, demand
+        self.limit, self.demand, self.now = limit, demand, 0.0
         self.out: collections.deque[Ticket] = collections.deque()
 
     def window(self, latency_per_token: float | Callable[[int], float]) -> Decision:
@@ -26,9 +27,10 @@ class Clients:
         per_token = latency_per_token if callable(latency_per_token) else lambda _: latency_per_token
         while True:
             while self.limit.has_room() and len(self.out) < self.demand:
-                self.out.append(self.limit.start())
+                self.out.append(self.limit.start(self.now))
             latency = per_token(len(self.out)) * TOKENS
-            if decision := self.limit.answered(self.out.popleft(), latency, TOKENS):
+            self.now += latency / len(self.out)
+            if decision := self.limit.answered(self.out.popleft(), latency, TOKENS, self.now):
                 return decision
 
     def windows(self, n: int, latency_per_token: float | Callable[[int], float]) -> list[tuple[str, int]]:
@@ -59,7 +61,7 @@ def test_at_the_ceiling_it_probes_higher_now_and_then_and_keeps_what_helps():
     while clients.window(knee(at=32)).action != "revert":
         pass
     assert clients.windows(4, knee(at=32)) == [("hold", 32), ("hold", 32), ("probe", 40), ("revert", 32)]
-    # The server got faster (its knee moved to 64): the next probe is kept, then it climbs.
+    # The server got faster (its knee moved to 64): the next probe is kept, then it climbs by one.
     assert clients.windows(5, knee(at=64)) == [("hold", 32), ("hold", 32), ("probe", 40), ("step", 41), ("step", 42)]
 
 
@@ -79,56 +81,62 @@ def test_latency_per_token_beyond_the_tolerance_shrinks_the_limit():
 
 def test_an_overload_signal_backs_off_once_per_episode():
     limit = ConcurrencyLimit(LimitPolicy(initial=40, back_off=0.75))
-    in_flight = [limit.start() for _ in range(40)]
-    assert limit.overloaded(in_flight[39]) == Decision("back off", 30)  # 0.75 x 40
+    in_flight = [limit.start(0.0) for _ in range(40)]
+    assert limit.overloaded(in_flight[39], 1.0) == Decision("back off", 30)  # 0.75 x 40
     # The other requests of the same burst report the same overload: no further back-off.
-    assert [limit.overloaded(t) for t in in_flight[30:39]] == [None] * 9
+    assert [limit.overloaded(t, 1.0) for t in in_flight[30:39]] == [None] * 9
     for t in in_flight[:30]:
-        limit.answered(t, 1.0, TOKENS)
+        limit.answered(t, 1.0, TOKENS, 1.5)
     # A request sent after the back-off still meets it: back off again, from what was in flight.
-    later = [limit.start() for _ in range(20)]
-    assert limit.overloaded(later[-1]) == Decision("back off", 15)  # 0.75 x 20 in flight
+    later = [limit.start(2.0) for _ in range(20)]
+    assert limit.overloaded(later[-1], 2.5) == Decision("back off", 15)  # 0.75 x 20 in flight
     assert limit.decisions["back off"] == 2
 
 
 def test_after_a_back_off_it_steps_up_to_just_below_where_the_overload_began():
     limit = ConcurrencyLimit(LimitPolicy(initial=32, back_off=0.5))
-    tickets = [limit.start() for _ in range(32)]
-    assert limit.overloaded(tickets[-1]) == Decision("back off", 16)  # refused with 32 in flight
+    tickets = [limit.start(0.0) for _ in range(32)]
+    assert limit.overloaded(tickets[-1], 0.5) == Decision("back off", 16)  # refused with 32 in flight
     for t in tickets[:-1]:
-        assert limit.answered(t, 1.0, TOKENS) is None  # sent under the old limit: ignored
-    steps = Clients(limit).windows(20, 0.01)
-    assert [n for _, n in steps[:15]] == list(range(17, 32))  # +1 a window, up to 31
-    assert set(steps[15:]) == {("hold", 31)}
+        assert limit.answered(t, 1.0, TOKENS, 1.0) is None  # sent under the old limit: ignored
+    clients = Clients(limit)
+    clients.now = 1.0
+    steps = clients.windows(8, 0.01)
+    assert steps[:4] == [("step", 24), ("step", 28), ("step", 30), ("step", 31)]  # halfway to 31 each window
+    assert set(steps[4:]) == {("hold", 31)}
 
 
 def test_answers_to_requests_sent_under_an_older_limit_do_not_count():
     limit = ConcurrencyLimit(LimitPolicy(initial=8, min_samples=8))
-    old = [limit.start() for _ in range(8)]
-    assert limit.overloaded(limit.start()) == Decision("back off", 6)
-    assert [limit.answered(t, 99.0, TOKENS) for t in old] == [None] * 8  # awful latencies, ignored
+    old = [limit.start(0.0) for _ in range(8)]
+    assert limit.overloaded(limit.start(0.0), 0.1) == Decision("back off", 6)
+    assert [limit.answered(t, 99.0, TOKENS, 0.2) for t in old] == [None] * 8  # awful latencies, ignored
     assert limit.in_flight == 0
-    assert Clients(limit).window(0.01) == Decision("step", 7)
+    clients = Clients(limit)
+    clients.now = 0.2
+    assert clients.window(0.01) == Decision("step", 7)
 
 
 def test_a_fixed_limit_never_moves():
     limit = ConcurrencyLimit(LimitPolicy.fixed(4))
-    tickets = [limit.start() for _ in range(4)]
+    tickets = [limit.start(0.0) for _ in range(4)]
     assert not limit.has_room()
-    assert [limit.overloaded(t) for t in tickets] == [None] * 4
-    for latency in (0.01, 5.0, 0.01):
-        assert [limit.answered(t, latency, TOKENS) for t in [limit.start() for _ in range(4)]] == [None] * 4
+    assert [limit.overloaded(t, 1.0) for t in tickets] == [None] * 4
+    for now, latency in enumerate((0.01, 5.0, 0.01), start=2):
+        answers = [limit.answered(t, latency, TOKENS, now) for t in [limit.start(now) for _ in range(4)]]
+        assert answers == [None] * 4
     assert limit.limit == 4 and sum(limit.decisions.values()) == 0
 
 
 def test_the_limit_stays_within_minimum_and_maximum():
     limit = ConcurrencyLimit(LimitPolicy(initial=2, minimum=2, maximum=6))
-    assert Clients(limit).windows(3, 0.01) == [("double", 4), ("double", 6), ("hold", 6)]
-    while limit.in_flight:
-        limit.ended(Ticket(0, 0))
-    tickets = [limit.start() for _ in range(3)]
-    assert limit.overloaded(tickets[-1]) == Decision("back off", 2)
-    assert limit.overloaded(limit.start()) == Decision("back off", 2)  # never below the minimum
+    clients = Clients(limit)
+    assert clients.windows(3, 0.01) == [("double", 4), ("double", 6), ("hold", 6)]
+    for ticket in clients.out:
+        limit.ended(ticket, clients.now)
+    tickets = [limit.start(clients.now) for _ in range(3)]
+    assert limit.overloaded(tickets[-1], clients.now) == Decision("back off", 2)
+    assert limit.overloaded(limit.start(clients.now), clients.now) == Decision("back off", 2)  # not below 2
 
 
 def test_policies_are_checked():
@@ -152,20 +160,22 @@ def closed_loop(
 ) -> float:
     """`demand` clients, each sending its next request when the last is answered, against a
     fluid continuous-batching server (n decoding requests advance at min(S, C / n) tokens/s),
-    in virtual time; completion tokens per second over the run. Above `overload_above` decoding,
-    a request is refused at once and its client retries `retry_after` later."""
-    now, ready, done = 0.0, demand, 0
-    decoding: list[list] = []  # [tokens left, sent at, ticket]
+    in virtual time; completion tokens per second over the run. Answers have 50 to 150 tokens
+    (a fixed sequence). Above `overload_above` decoding, a request is refused at once and its
+    client retries `retry_after` later."""
+    now, ready, done, tokens = 0.0, demand, 0, 0
+    decoding: list[list] = []  # [tokens left, sent at, ticket, tokens]
     retrying: list[float] = []
     while done < requests:
         while ready and limit.has_room():
             ready -= 1
-            ticket = limit.start()
+            ticket = limit.start(now)
             if overload_above is not None and len(decoding) >= overload_above:
-                limit.overloaded(ticket)
+                limit.overloaded(ticket, now)
                 retrying.append(now + retry_after)
             else:
-                decoding.append([float(TOKENS), now, ticket])
+                size = 50 + (37 * (done + len(decoding))) % 101
+                decoding.append([float(size), now, ticket, size])
         rate = min(per_request, capacity / len(decoding)) if decoding else 0.0
         next_answer = now + min(d[0] for d in decoding) / rate if decoding else math.inf
         step_to = min(next_answer, min(retrying, default=math.inf))
@@ -176,10 +186,11 @@ def closed_loop(
         retrying = [t for t in retrying if t > now]
         for d in [d for d in decoding if d[0] <= 1e-6]:
             decoding.remove(d)
-            limit.answered(d[2], now - d[1], TOKENS)
+            limit.answered(d[2], now - d[1], d[3], now)
             ready += 1
             done += 1
-    return done * TOKENS / now
+            tokens += d[3]
+    return tokens / now
 
 
 def test_against_a_batching_server_it_finds_most_of_the_capacity():

@@ -44,6 +44,15 @@ def test_embedded_when_no_url_is_given_remote_otherwise():
     assert (remote.base_urls, remote.max_in_flight, remote.model) == (["http://a:1/v1", "http://b:2/v1"], 3, "x")
 
 
+def test_remote_limits_adapt_unless_pinned_and_the_embedded_server_takes_one():
+    adaptive = endpoint_for(LLMSettings(base_urls=["http://a:1"], max_concurrency=64))
+    assert (adaptive.adaptive, adaptive.max_in_flight) == (True, 64)
+    pinned = endpoint_for(LLMSettings(base_urls=["http://a:1"], concurrency=4))
+    assert (pinned.adaptive, pinned.max_in_flight) == (False, 4)
+    embedded = endpoint_for(LLMSettings(concurrency=8))
+    assert (embedded.adaptive, embedded.max_in_flight) == (False, 1)
+
+
 def test_the_embedded_model_names_are_stable():
     """They are part of every cache key: renaming one invalidates every cached answer."""
     assert {k: (m.alias, m.chat_format) for k, m in EMBEDDED_MODELS.items()} == {

@@ -14,7 +14,7 @@ import re
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from apor.errors import InputError, SettingError, format_validation_error
 from apor.models import ROOMS, Room, display_model
@@ -44,7 +44,13 @@ class LLMSettings(Settings):
     max_response_bytes: int = Field(
         4_000_000, ge=1024, description="Largest response body read, raw or decompressed; a larger one is a failed attempt."
     )
-    concurrency: int = Field(4, ge=1, description="Requests in flight per remote URL (the embedded server takes one).")
+    max_concurrency: int = Field(256, ge=1, description="The most requests in flight per remote URL.")
+    concurrency: int | None = Field(
+        None,
+        ge=1,
+        description="Requests in flight per remote URL, pinned (e.g. on a shared rate-limited API); None = adaptive "
+        "(llm/limiter.py) up to max_concurrency. The embedded server takes one at a time either way.",
+    )
     max_attempts_per_request: int = Field(6, ge=1, description="Transport attempts of one request (errors, 5xx).")
     rate_limit_wait_s: float = Field(
         600.0,
@@ -57,6 +63,14 @@ class LLMSettings(Settings):
     early_stop_failures: int = Field(
         8, ge=1, description="Stop the run when this many requests in a row fail at the transport level."
     )
+
+    @field_validator("concurrency")
+    @classmethod
+    def _within_the_maximum(cls, concurrency: int | None, info: ValidationInfo) -> int | None:
+        most = info.data.get("max_concurrency")
+        if concurrency is not None and most is not None and concurrency > most:
+            raise ValueError(f"{concurrency} is above max_concurrency ({most})")
+        return concurrency
 
     @property
     def api_key(self) -> str | None:
@@ -110,8 +124,8 @@ class PathSettings(Settings):
 
 # LLM settings that change how requests travel, never what is answered.
 TRANSPORT_SETTINGS = (
-    "base_urls", "concurrency", "request_timeout_s", "max_response_bytes", "max_attempts_per_request",
-    "rate_limit_wait_s", "backoff_base_s", "backoff_max_s", "early_stop_failures",
+    "base_urls", "concurrency", "max_concurrency", "request_timeout_s", "max_response_bytes",
+    "max_attempts_per_request", "rate_limit_wait_s", "backoff_base_s", "backoff_max_s", "early_stop_failures",
 )
 
 

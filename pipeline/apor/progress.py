@@ -1,4 +1,5 @@
-"""The live progress bar of long LLM jobs: done/total, cache hits, retries, failures, tokens/s, ETA."""
+"""The live progress bar of long LLM jobs: done/total, cache hits, retries, failures, tokens/s,
+the client's current in-flight limit, ETA."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ def progress_bar(
     description: str, total: int, stats: Callable[[], dict], enabled: bool = True, console: Console | None = None
 ) -> Iterator[Callable[[bool], None]]:
     """Yields `advance(failed)`; `stats()` returns the client's counters (cache_hits, retries,
-    completion_tokens) shown beside the bar. Disabled (no output) when not enabled."""
+    completion_tokens, in_flight_limit) shown beside the bar. Disabled (no output) when not enabled."""
     console = console or Console(stderr=True)
     progress = Progress(
         TextColumn("[bold]{task.description}"),
@@ -39,9 +40,10 @@ def progress_bar(
         s = stats()
         elapsed = max(time.monotonic() - start, 1e-9)
         since = {k: s.get(k, 0) - baseline.get(k, 0) for k in ("cache_hits", "retries", "completion_tokens")}
+        limit = s.get("in_flight_limit", 0)  # 0 until the first request needs the endpoint
         return (
             f"cache {since['cache_hits']} · retries {since['retries']} · failed {failures} · "
-            f"{since['completion_tokens'] / elapsed:.1f} tok/s"
+            f"{since['completion_tokens'] / elapsed:.1f} tok/s" + (f" · limit {limit}" if limit else "")
         )
 
     with progress:

@@ -595,7 +595,7 @@ async def run_cslm(cslm: CSLM, scenarios: Sequence[Scenario], concurrency: int |
     run's llm.concurrency, at least the endpoint's capacity)."""
     loop = asyncio.get_running_loop()
     start = loop.time()
-    gate = asyncio.Semaphore(concurrency or max(cslm.settings.concurrency, cslm.client.capacity))
+    gate = asyncio.Semaphore(concurrency or max(cslm.settings.concurrency or 1, cslm.client.capacity))
 
     async def one(s: Scenario) -> ScenarioPrediction:
         async with gate:

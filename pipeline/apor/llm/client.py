@@ -12,11 +12,14 @@
    started; a remote endpoint without `settings.model` is asked GET /v1/models once, because
    its model name is part of the key);
 3. otherwise, on the first miss, starts the endpoint and probes each URL's dialect, then sends
-   the request to the least busy URL, retrying connection errors, timeouts, 408/409/425/429
-   (Retry-After honoured) and 5xx with capped exponential backoff and jitter, within
-   `settings.max_attempts_per_request` attempts; every failed attempt is recorded in the cache.
-   A 429 with Retry-After is not a failed attempt but "later": the request waits as told (plus
-   jitter) and asks again, within its own budget of `settings.rate_limit_wait_s` seconds;
+   the request to the least busy URL with room under its in-flight limit (llm/limiter.py:
+   adaptive up to `llm.max_concurrency` unless `llm.concurrency` pins it; one for the embedded
+   server), retrying connection errors, timeouts, 408/409/425/429 (Retry-After honoured) and
+   5xx with capped exponential backoff and jitter, within `settings.max_attempts_per_request`
+   attempts; every failed attempt is recorded in the cache, and 429, 503, timeouts and reset
+   connections make the URL's limit back off. A 429 with Retry-After is not a failed attempt
+   but "later": the request waits as told (plus jitter) and asks again, within its own budget
+   of `settings.rate_limit_wait_s` seconds;
 4. stores every HTTP 200 answer (truncated or garbage included) and returns it.
 
 Identical requests in flight at once are sent once (the others wait for that answer).
@@ -55,6 +58,7 @@ from apor.llm.dialects import (
     wire_body,
 )
 from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
+from apor.llm.limiter import ConcurrencyLimit, Decision, LimitPolicy, Ticket
 from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
 from apor.llm.server import Endpoint, display_url, endpoint_for
 from apor.llm.untrusted import DeadlineExceeded, Reply, ResponseTooLarge, fetch, redact, safe_to_show
@@ -62,6 +66,7 @@ from apor.llm.untrusted import DeadlineExceeded, Reply, ResponseTooLarge, fetch,
 log = logging.getLogger("apor.llm")
 
 RETRYABLE_STATUS = frozenset({408, 409, 425, 429})
+OVERLOAD_STATUS = frozenset({429, 503})  # besides timeouts and resets: the URL's limit backs off
 _DETAIL_CHARS = 300
 _NAME_CHARS = 200  # a model name or finish reason from a server, as stored
 
@@ -175,6 +180,7 @@ class ClientStats:
     completion_tokens: int = 0
     latency_s: float = 0.0  # summed latency of the answers received
     busy_seconds: float = 0.0  # wall time with at least one completion in flight (finished spans)
+    in_flight_limit: int = 0  # requests allowed in flight now, all URLs together (adaptive, or fixed)
     by_purpose: dict[str, PurposeStats] = field(default_factory=dict)
 
     @property
@@ -190,27 +196,28 @@ class ClientStats:
 
 
 class _Slots:
-    """At most `cap` requests in flight per URL; a new request goes to the least busy URL."""
+    """Requests in flight per URL within its limit (llm/limiter.py: adaptive, or fixed); a new
+    request goes to the least busy URL. Every released slot reports what its request met."""
 
-    def __init__(self, urls: list[str], cap: int):
-        self.cap = cap
-        self.in_flight = {u: 0 for u in urls}
-        self.sent = {u: 0 for u in urls}
+    def __init__(self, limits: dict[str, ConcurrencyLimit], stats: ClientStats):
+        self.limits = limits
+        self.sent = {u: 0 for u in limits}
+        self._stats = stats
         self._waiters: collections.deque[asyncio.Future] = collections.deque()
+        stats.in_flight_limit = self._total_limit()
 
     def _pick(self) -> str | None:
-        free = [u for u, n in self.in_flight.items() if n < self.cap]
+        free = [u for u, limit in self.limits.items() if limit.has_room()]
         if not free:
             return None
-        return min(free, key=lambda u: (self.in_flight[u], self.sent[u]))
+        return min(free, key=lambda u: (self.limits[u].in_flight, self.sent[u]))
 
-    async def acquire(self) -> str:
+    async def acquire(self) -> tuple[str, Ticket]:
         while True:
             url = self._pick()
             if url is not None:
-                self.in_flight[url] += 1
                 self.sent[url] += 1
-                return url
+                return url, self.limits[url].start(time.perf_counter())
             waiter = asyncio.get_running_loop().create_future()
             self._waiters.append(waiter)
             try:
@@ -222,16 +229,36 @@ class _Slots:
                     self._wake()  # we were woken but will not use the slot: pass it on
                 raise
 
-    def release(self, url: str) -> None:
-        self.in_flight[url] -= 1
+    def answered(self, url: str, ticket: Ticket, latency_s: float, completion_tokens: int) -> None:
+        self._released(url, self.limits[url].answered(ticket, latency_s, completion_tokens, time.perf_counter()))
+
+    def overloaded(self, url: str, ticket: Ticket) -> None:
+        """429, 503, a timeout or a reset connection: the URL's limit backs off."""
+        self._released(url, self.limits[url].overloaded(ticket, time.perf_counter()))
+
+    def ended(self, url: str, ticket: Ticket) -> None:
+        """Any other outcome (an error that says nothing about load, a cancelled request)."""
+        self.limits[url].ended(ticket, time.perf_counter())
+        self._released(url, None)
+
+    def _released(self, url: str, decision: Decision | None) -> None:
+        if decision is not None and decision.action != "hold":
+            self._stats.in_flight_limit = self._total_limit()
+            level = logging.INFO if decision.action in ("back off", "shrink") else logging.DEBUG
+            log.log(level, "LLM in-flight limit at %s: %s to %d", display_url(url), decision.action, decision.limit)
         self._wake()
 
+    def _total_limit(self) -> int:
+        return sum(limit.limit for limit in self.limits.values())
+
     def _wake(self) -> None:
-        while self._waiters:
+        """Wake as many waiters as there are free slots (a grown limit frees several at once)."""
+        free = sum(max(0, limit.limit - limit.in_flight) for limit in self.limits.values())
+        while free and self._waiters:
             waiter = self._waiters.popleft()
             if not waiter.done():
                 waiter.set_result(None)
-                return
+                free -= 1
 
 
 class _Flight:
@@ -282,6 +309,7 @@ class _Failure:
     kind: str  # "retry" | "reject" | "down"
     status: int | None = None
     retry_after: float | None = None
+    overload: bool = False  # 429, 503, a timeout or a reset connection: the URL's limit backs off
 
 
 class LLMClient:
@@ -342,7 +370,8 @@ class LLMClient:
 
     @property
     def capacity(self) -> int:
-        """Requests the endpoint serves at once (all URLs): size the caller's task pool with it."""
+        """Requests the endpoint may serve at once (all URLs; an adaptive limit's maximum): size
+        the caller's task pool with it."""
         urls = self.endpoint.base_urls or [""]
         return self.endpoint.max_in_flight * len(urls)
 
@@ -417,12 +446,18 @@ class LLMClient:
                     raise
                 for line in self.probe_report.lines():
                     log.info("LLM %s", line)
-                self._slots = _Slots(self.endpoint.base_urls, self.endpoint.max_in_flight)
+                limits = {url: ConcurrencyLimit(self._limit_policy()) for url in self.endpoint.base_urls}
+                self._slots = _Slots(limits, self.stats)
                 self._ready = True
         assert self.probe_report is not None
         return self.probe_report
 
     # ------------------------------------------------------------------ internals
+
+    def _limit_policy(self) -> LimitPolicy:
+        """A URL's in-flight limit: adaptive up to the endpoint's maximum, or fixed at it."""
+        most = self.endpoint.max_in_flight
+        return LimitPolicy.adaptive(maximum=most) if self.endpoint.adaptive else LimitPolicy.fixed(most)
 
     def _down_error(self) -> EndpointDown:
         """A fresh copy of the error that stopped the endpoint (one object raised in many tasks
@@ -585,12 +620,14 @@ class LLMClient:
                 max_bytes=settings.max_response_bytes,
             )
         except (httpx.TimeoutException, DeadlineExceeded) as exc:
-            return _Failure(f"timed out after {settings.request_timeout_s:g} s ({type(exc).__name__})", "retry")
+            detail = f"timed out after {settings.request_timeout_s:g} s ({type(exc).__name__})"
+            return _Failure(detail, "retry", overload=True)
         except ResponseTooLarge as exc:
             return _Failure(f"{self._untrusted(str(exc))} (llm.max_response_bytes)", "retry")
         except httpx.TransportError as exc:
             text = str(exc)
-            return _Failure(self._untrusted(f"{type(exc).__name__}: {text}" if text else type(exc).__name__), "retry")
+            detail = self._untrusted(f"{type(exc).__name__}: {text}" if text else type(exc).__name__)
+            return _Failure(detail, "retry", overload=True)
         status = response.status_code
         if status == 200:
             return self._read_answer(response)
@@ -612,7 +649,8 @@ class LLMClient:
                 status,
             )
         if status in RETRYABLE_STATUS or status >= 500:
-            return _Failure(f"HTTP {status}: {detail}", "retry", status, _retry_after(response))
+            overload = status in OVERLOAD_STATUS
+            return _Failure(f"HTTP {status}: {detail}", "retry", status, _retry_after(response), overload)
         return _Failure(f"HTTP {status}: {detail}", "reject", status)
 
     def _read_answer(self, response: Reply) -> _Answer | _Failure:
@@ -653,7 +691,7 @@ class LLMClient:
             if failure is not None:
                 await self._sleep(wait)
                 self.stats.retries += 1
-            url = await self._slots.acquire()
+            url, ticket = await self._slots.acquire()
             dialect = self._dialects[url]
             body = wire_body(
                 dialect,
@@ -670,11 +708,14 @@ class LLMClient:
             start = time.perf_counter()
             try:
                 outcome = await self._post(url, body)
+            except BaseException:
+                self._slots.ended(url, ticket)
+                raise
             finally:
                 latency = time.perf_counter() - start
                 self._busy(-1)
-                self._slots.release(url)
             if isinstance(outcome, _Answer):
+                self._slots.answered(url, ticket, latency, outcome.completion_tokens)
                 stored = StoredAnswer(
                     content=outcome.content,
                     finish_reason=outcome.finish_reason,
@@ -696,6 +737,7 @@ class LLMClient:
                 self.stats.completion_tokens += outcome.completion_tokens
                 self.stats.latency_s += latency
                 return _result(key, stored, cached=False)
+            (self._slots.overloaded if outcome.overload else self._slots.ended)(url, ticket)
             failure = _refuses_dialect(outcome, dialect, url) or outcome
             later = self._later(failure, later_s + latency)
             if later is not None:

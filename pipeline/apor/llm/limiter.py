@@ -2,20 +2,22 @@
 
     limit = ConcurrencyLimit(LimitPolicy.adaptive(maximum=256))   # or LimitPolicy.fixed(4)
     if limit.has_room():
-        ticket = limit.start()
+        ticket = limit.start(now)
         ...                                             # send the request, measure its latency
-        limit.answered(ticket, latency_s, completion_tokens)   # or overloaded(ticket), ended(ticket)
+        limit.answered(ticket, latency_s, completion_tokens, now)  # or overloaded(ticket, now), ended(ticket, now)
 
-It reads no clock and does no I/O: the caller measures latencies and reports outcomes, so tests
-script them. A fixed limit is the same machine with minimum = maximum (observations change
+It reads no clock and does no I/O: the caller reports outcomes with their latency and the time
+`now` (any monotonic clock), so tests script them. A fixed limit is the same machine with minimum = maximum (observations change
 nothing). Small packages implementing AIMD exist, but none is established enough to depend
 on; this is the usual pattern (slow start, AIMD, a latency guard), kept to what APOR needs.
 
-Samples: every answer gives its latency per completion token. A window is the answers of
-requests started since the last decision, closed after max(min_samples, limit / 2) of them;
-its concurrency is the most requests in flight since that decision. Its throughput estimate is
-concurrency / latency per token (n requests, each decoding at 1 / latency per token), which
-needs no clock and is what a continuous-batching server makes of n requests.
+Windows: a window runs from one decision to the next and closes once max(min_samples, limit / 2)
+requests started in it were answered. Its latency per token is that of those requests; its
+concurrency the time-average of requests in flight during it; its throughput concurrency /
+latency per token (Little's law: n requests at a time, each decoding at 1 / latency per
+token). Latencies are measured by the client, so the estimate is what it really got, whatever
+limited it (the server, the network, its own CPU), and it holds from the first moment of a
+window, before the answers of its own requests arrive.
 
 Decisions when a window closes, in this order:
 - latency per token above `latency_tolerance` x the best window's: "shrink" to
@@ -25,9 +27,10 @@ Decisions when a window closes, in this order:
 - after a multiplicative growth ("double" in slow start, or a "probe") that did not raise the
   throughput by `min_gain`: "revert" to the limit before it, which becomes the ceiling, and
   leave slow start;
-- the window reached the limit (its concurrency is the limit): "double" in
-  slow start; after it "step" (+1) up to the ceiling, and at the ceiling, every `probe_every`
-  windows, "probe" `probe_growth` x above it;
+- the window reached the limit (at some moment `limit` requests were in flight): "double" in
+  slow start; after it "step" halfway to the ceiling (+1 at least; +1 when there is none), so
+  a back-off is made good in a few windows, and at the ceiling, every `probe_every` windows,
+  "probe" `probe_growth` x above it;
 - otherwise "hold" (the demand, not the server, was the bound).
 
 Overload (HTTP 429 or 503, a timeout, a reset connection) of a request started after the last
@@ -103,7 +106,10 @@ class ConcurrencyLimit:
         self._best_latency: float | None = None  # best window's latency per token
         self._last_throughput: float | None = None
         self._before_growth: int | None = None  # the limit before a double or probe, to revert to
-        self._window: list[tuple[float, int]] = []  # (latency_s, completion tokens)
+        self._window: list[tuple[float, int]] = []  # (latency_s, completion tokens) of its own requests
+        self._window_started: float | None = None  # set by the first start()
+        self._last_event = 0.0
+        self._area = 0.0  # requests in flight x seconds, since the window started
 
     def __repr__(self) -> str:
         return f"ConcurrencyLimit(limit={self.limit}, in_flight={self.in_flight}, policy={self.policy})"
@@ -111,45 +117,51 @@ class ConcurrencyLimit:
     def has_room(self) -> bool:
         return self.in_flight < self.limit
 
-    def start(self) -> Ticket:
-        """A request goes out (the caller checked `has_room`)."""
+    def start(self, now: float) -> Ticket:
+        """A request goes out at `now` (the caller checked `has_room`)."""
+        self._account(now)
         self.in_flight += 1
         self._peak = max(self._peak, self.in_flight)
         return Ticket(self._epoch, self.in_flight)
 
-    def ended(self, ticket: Ticket) -> None:
+    def ended(self, ticket: Ticket, now: float) -> None:
         """A request ended in a way that says nothing about load (an HTTP 400 or 500, a cancel)."""
+        self._account(now)
         self.in_flight -= 1
 
-    def answered(self, ticket: Ticket, latency_s: float, completion_tokens: int) -> Decision | None:
-        """A request was answered (HTTP 200); the decision when this answer closed a window."""
+    def answered(self, ticket: Ticket, latency_s: float, completion_tokens: int, now: float) -> Decision | None:
+        """A request was answered (HTTP 200) at `now`; the decision when this answer closed a window."""
+        self._account(now)
         self.in_flight -= 1
         if self._fixed or ticket.epoch != self._epoch:
             return None  # an older epoch: the request started under another limit
         self._window.append((latency_s, max(1, completion_tokens)))
         if len(self._window) < max(self.policy.min_samples, math.ceil(self.limit / 2)):
             return None
-        return self._close_window()
+        return self._close_window(now)
 
-    def overloaded(self, ticket: Ticket) -> Decision | None:
+    def overloaded(self, ticket: Ticket, now: float) -> Decision | None:
         """A request met an overload signal (429, 503, timeout, reset); the back-off, if any."""
+        self._account(now)
         self.in_flight -= 1
         if self._fixed or ticket.epoch < self._backoff_epoch:
             return None  # in flight before the last back-off: that episode was answered already
         concurrency = min(self.limit, ticket.in_flight)
         self._slow_start = False
         self._ceiling = self._clamp(concurrency - 1)
-        decision = self._decide("back off", math.floor(concurrency * self.policy.back_off))
+        decision = self._decide("back off", math.floor(concurrency * self.policy.back_off), now)
         self._backoff_epoch = self._epoch
         return decision
 
     # ------------------------------------------------------------------ internals
 
-    def _close_window(self) -> Decision:
+    def _close_window(self, now: float) -> Decision:
         p = self.policy
         latencies, tokens = zip(*self._window)
         latency_per_token = sum(latencies) / sum(tokens)
-        concurrency = self._peak
+        assert self._window_started is not None  # the window's requests started
+        elapsed = now - self._window_started
+        concurrency = self._area / elapsed if elapsed > 0 else float(self.in_flight)
         throughput = concurrency / latency_per_token if latency_per_token > 0 else math.inf
         last_throughput, before_growth = self._last_throughput, self._before_growth
         self._last_throughput = throughput
@@ -158,41 +170,52 @@ class ConcurrencyLimit:
         if latency_per_token > p.latency_tolerance * self._best_latency:
             self._slow_start = False
             self._best_latency /= p.latency_back_off
-            decision = self._decide("shrink", math.floor(min(self.limit, concurrency) * p.latency_back_off))
+            decision = self._decide("shrink", math.floor(min(self.limit, concurrency) * p.latency_back_off), now)
             self._ceiling = decision.limit
             return decision
-        if before_growth is not None and last_throughput is not None and throughput < last_throughput * (1 + p.min_gain):
+        gained = last_throughput is not None and throughput >= last_throughput * (1 + p.min_gain)
+        if before_growth is not None and not gained:
             self._slow_start = False
             self._ceiling = before_growth
-            return self._decide("revert", before_growth)
+            return self._decide("revert", before_growth, now)
         if self._peak < self.limit or self.limit >= p.maximum:
-            return self._decide("hold", self.limit)
+            return self._decide("hold", self.limit, now)
         if self._slow_start:
-            return self._grow("double", self.limit * 2)
+            return self._grow("double", self.limit * 2, now)
         if self._ceiling is None or self.limit < self._ceiling:
-            return self._decide("step", self.limit + 1)
+            halfway = (self._ceiling - self.limit + 1) // 2 if self._ceiling is not None else 1
+            return self._decide("step", self.limit + max(1, halfway), now)
         self._held_at_ceiling += 1
         if self._held_at_ceiling < p.probe_every:
-            return self._decide("hold", self.limit)
+            return self._decide("hold", self.limit, now)
         self._ceiling = None
-        return self._grow("probe", math.ceil(self.limit * p.probe_growth))
+        return self._grow("probe", math.ceil(self.limit * p.probe_growth), now)
 
-    def _grow(self, action: str, limit: int) -> Decision:
+    def _grow(self, action: str, limit: int, now: float) -> Decision:
         before = self.limit
-        decision = self._decide(action, limit)
+        decision = self._decide(action, limit, now)
         self._before_growth = before if decision.limit > before else None
         return decision
 
-    def _decide(self, action: str, limit: int) -> Decision:
+    def _decide(self, action: str, limit: int, now: float) -> Decision:
         self.limit = self._clamp(limit)
         self._epoch += 1
         self._window = []
+        self._window_started = self._last_event = now
+        self._area = 0.0
         self._peak = self.in_flight
         self._before_growth = None
         if action != "hold":
             self._held_at_ceiling = 0
         self.decisions[action] += 1
         return Decision(action, self.limit)
+
+    def _account(self, now: float) -> None:
+        """Add the time since the last event, at the in-flight count it had, to the window."""
+        if self._window_started is None:
+            self._window_started = self._last_event = now
+        self._area += self.in_flight * (now - self._last_event)
+        self._last_event = now
 
     def _clamp(self, limit: int) -> int:
         return max(self.policy.minimum, min(self.policy.maximum, limit))

@@ -92,7 +92,12 @@ class Endpoint(Protocol):
 
     @property
     def max_in_flight(self) -> int:
-        """Requests in flight at once per base URL."""
+        """Requests in flight at once per base URL, at most."""
+
+    @property
+    def adaptive(self) -> bool:
+        """True: the client adapts each URL's limit up to max_in_flight (llm/limiter.py);
+        False: the limit is max_in_flight."""
 
     def auth_headers(self) -> dict[str, str]: ...
 
@@ -189,7 +194,11 @@ class RemoteEndpoint:
 
     @property
     def max_in_flight(self) -> int:
-        return self._settings.concurrency
+        return self._settings.concurrency or self._settings.max_concurrency
+
+    @property
+    def adaptive(self) -> bool:
+        return self._settings.concurrency is None  # llm.concurrency pins the limit
 
     def auth_headers(self) -> dict[str, str]:
         key = self._settings.api_key
@@ -325,9 +334,11 @@ _LOCAL_EXTRA_HINT = (
     "pip install -e '.[local]' (or `make install`); or set APOR_LLM_URL to an OpenAI-compatible server."
 )
 
-# Run in the child before exec: die with the parent (Linux), and give up if the parent is already gone.
+# Run in the child: die with the parent (Linux), give up if the parent is already gone, then run
+# llama_cpp.server in this interpreter. With "compact", the JSON grammars it builds from schemas
+# allow no optional space, so the model spends no tokens on whitespace.
 _LAUNCHER = """\
-import ctypes, os, signal, sys
+import ctypes, os, runpy, signal, sys
 parent = int(sys.argv[1])
 try:
     ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
@@ -335,7 +346,11 @@ except Exception:
     pass
 if os.getppid() != parent:
     sys.exit(1)
-os.execv(sys.executable, [sys.executable] + sys.argv[2:])
+if sys.argv[2] == "compact":
+    import llama_cpp.llama_grammar
+    llama_cpp.llama_grammar.SPACE_RULE = '""'
+sys.argv = [sys.argv[0], *sys.argv[3:]]
+runpy.run_module("llama_cpp.server", run_name="__main__", alter_sys=True)
 """
 
 _LIVE_SERVERS: weakref.WeakSet[EmbeddedServer] = weakref.WeakSet()
@@ -386,8 +401,10 @@ class EmbeddedServer:
         startup_timeout_s: float = 180.0,
         threads: int | None = None,
         log_path: Path | None = None,
+        compact_json: bool = False,
     ):
         self.spec = spec
+        self.compact_json = compact_json
         self.host = host
         self._requested_port = port
         self.port: int | None = None
@@ -421,6 +438,10 @@ class EmbeddedServer:
     @property
     def max_in_flight(self) -> int:
         return 1  # llama-cpp-python's server decodes one request at a time
+
+    @property
+    def adaptive(self) -> bool:
+        return False
 
     def auth_headers(self) -> dict[str, str]:
         return {}
@@ -473,8 +494,7 @@ class EmbeddedServer:
             self._log_file = tempfile.NamedTemporaryFile(prefix="apor-llm-server-", suffix=".log", delete=False)
             self._log_is_temp = True
         cmd = [
-            sys.executable, "-c", _LAUNCHER, str(os.getpid()),
-            "-m", "llama_cpp.server",
+            sys.executable, "-c", _LAUNCHER, str(os.getpid()), "compact" if self.compact_json else "spaced",
             "--model", str(self.model_path),
             "--model_alias", self.spec.alias,
             "--chat_format", self.spec.chat_format,
