@@ -40,7 +40,7 @@ llm-serve: install
 	$(BIN)/apor llm serve
 
 eval: install
-	$(BIN)/apor eval --dataset datasets/apor --models pem,cslm,apollo
+	$(BIN)/apor eval --dataset datasets/apor --config configs/eval.yaml
 
 clean:
 	rm -rf $(VENV) .pytest_cache

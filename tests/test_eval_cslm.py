@@ -16,6 +16,7 @@ from scenario_fixtures import make_scenario
 from apor.config import LLMSettings
 from apor.eval import cslm as cslm_module
 from apor.eval.apollo import PEMDecision, run_apollo
+from apor.eval.config import Sampling
 from apor.eval.cslm import (
     CSLM,
     MERGE,
@@ -243,7 +244,8 @@ def test_cslm_and_apollo_on_the_embedded_model(tmp_path, no_llm_env):
     scenario = make_scenario("room-1-kitchen-a2-empty", goal, list(goal), surfaces=surfaces, history=history)
     settings = LLMSettings(max_tokens=96, temperature=0.0)
     small = CSLMSettings(max_rules=2, rule_chars=60, summary_items=2, max_reprompts=1,
-                         rules_max_tokens=64, merge_max_tokens=96, place_max_tokens=48)
+                         rules=Sampling(temperature=0.0, max_tokens=64), summary=Sampling(temperature=0.0, max_tokens=96),
+                         placement=Sampling(temperature=0.0, max_tokens=48))
 
     async def go():
         async with LLMClient(settings, ResponseCache(tmp_path / "c.sqlite"), endpoint_for(settings)) as client:
@@ -268,3 +270,24 @@ def test_cslm_and_apollo_on_the_embedded_model(tmp_path, no_llm_env):
     assert routed.predictions["coffee_mug"] == "shelf_b.shelf_1"  # PEM was sure: kept
     assert set(routed.placement.instance_ids) == {"spatula", "teddy_bear"}
     assert run.t_amortised[scenario.scenario_id] > 0
+
+
+def test_each_step_samples_as_the_paper_by_default(dataset, fault_server, tmp_path, no_llm_env):
+    """Rule extraction at temperature 0 / top-p 1, the summary and the placement at 1 / 1, 2048
+    tokens each, whatever the generation settings say (paper, "LLM-Based Models")."""
+    scenarios = scenarios_of(dataset, ENV, targets=1)[:1]
+    server = fault_server()
+    settings = fast_settings(server, temperature=0.7, top_p=0.95, max_tokens=400)
+    cache_path = tmp_path / "cache.sqlite"
+    cslm, _, _ = asyncio.run(_run(settings, cache_path, scenarios))
+    sampled = {}
+    for record in cslm.records.values():
+        request = sent_request(cache_path, record.request_hashes[0])
+        sampled[record.step] = (request["temperature"], request["top_p"], request["max_tokens"])
+    assert sampled == {RULES: (0.0, 1.0, 2048), MERGE: (1.0, 1.0, 2048), PLACE: (1.0, 1.0, 2048)}
+
+    custom = CSLMSettings(placement=Sampling(temperature=0.3, top_p=0.9, max_tokens=512))
+    cslm, _, _ = asyncio.run(_run(settings, tmp_path / "other.sqlite", scenarios, custom))
+    place = next(r for r in cslm.records.values() if r.step == PLACE)
+    request = sent_request(tmp_path / "other.sqlite", place.request_hashes[0])
+    assert (request["temperature"], request["top_p"], request["max_tokens"]) == (0.3, 0.9, 512)

@@ -8,7 +8,9 @@ import pandas as pd
 import pytest
 
 from apor.errors import AporError, InputError
-from apor.eval.score import InvalidPredictionsError, ScoreReport, run_score_command, score_predictions
+from apor.eval.command import run_score_command
+from apor.eval.report.documents import score_markdown
+from apor.eval.score import InvalidPredictionsError, ScoreReport, score_predictions
 from apor.models import UNPLACED
 from scenario_fixtures import make_scenario, write_dataset
 
@@ -94,7 +96,7 @@ def test_subset_is_scored_and_said(tmp_path):
     report = score_predictions(ds, _write(tmp_path, rows))
     assert report.n_scenarios == 1 and report.subset
     assert list(report.by_profile) == ["exclusionist"]
-    assert "subset" in report.to_markdown()
+    assert "subset" in score_markdown(report)
     assert report.to_dict()["subset"] is True
 
 
@@ -155,7 +157,7 @@ def test_missing_objects_refused_unless_allowed(tmp_path):
     assert report.n_missing_predictions == 2
     empty = next(s for s in report.scenarios if s.scenario_id == "room-1-kitchen-a0-empty")
     assert (empty.correct_place, empty.n_place) == (3, 5)  # key and box count as wrong
-    assert "no prediction" in report.to_markdown()
+    assert "no prediction" in score_markdown(report)
 
 
 def test_many_problems_listed_together_and_capped(tmp_path):
@@ -195,7 +197,8 @@ def test_markdown_and_json(tmp_path):
     preds = _write(tmp_path, PERFECT)
     out = tmp_path / "report.json"
     md = run_score_command(preds, ds, json_path=out)
-    assert "Table III" in md and "Table IV" in md and "Table V" in md
+    assert "Table III" in md and "Table V" in md and "Table VI" in md
+    assert "Table IV" not in md  # the runtime table: a predictions file carries no timing
     # Table III row: Room 0.75, Exclusionist 0.50, average triplet
     assert "| preds | 0.75 | 0.50 | 0.62 \\| 0.83 \\| 0.50 |" in md
     assert "| Model | Room | Exclusionist |" in md

@@ -11,7 +11,7 @@ import typer
 
 from apor.config import RunConfig, load_config
 from apor.errors import AporError
-from apor.eval.command import eval_command
+from apor.eval.command import eval_command, score_command
 from apor.inputs import input_schemas
 
 app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True)
@@ -162,22 +162,7 @@ def fidelity(
     typer.echo(render_markdown(report) + (render_reviews_markdown(reviews, names) if reviews else ""), nl=False)
 
 
-@app.command()
-def score(
-    predictions: Path = typer.Argument(..., help="Parquet or CSV with scenario_id, instance_id, surface_id."),
-    dataset: Path = typer.Option(..., "--dataset", "-d", help="A dataset folder."),
-    variant: str | None = typer.Option(None, help="Scenario variant (default: the dataset's reduced one)."),
-    json_path: Path | None = typer.Option(None, "--json", help="Also write the summary as JSON here."),
-    allow_missing: bool = typer.Option(False, "--allow-missing", help="Count missing actionable objects as wrong."),
-) -> None:
-    """Score anyone's predictions with the reference metrics (pa_mix, pa_place, pa_abs)."""
-    from apor.dataset import DatasetLayout
-    from apor.eval.score import run_score_command
-
-    variant = variant or DatasetLayout.discover(dataset).reduced_variant
-    typer.echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
-
-
+app.command("score")(score_command)
 app.command("eval")(eval_command)
 
 

@@ -199,6 +199,13 @@ class RunConfig(Settings):
         return hashlib.sha256(self.canonical_json().encode()).hexdigest()
 
 
+def config_root(path: Path) -> Path:
+    """The project root a config file's relative paths resolve against: the parent of configs/,
+    else the file's own folder."""
+    folder = Path(path).resolve().parent
+    return folder.parent if folder.name == "configs" else folder
+
+
 def load_config(path: Path) -> RunConfig:
     """Read and validate a preset; an error names the file and the field."""
     path = Path(path)
@@ -209,9 +216,7 @@ def load_config(path: Path) -> RunConfig:
         config = RunConfig.model_validate(raw)
     except ValidationError as exc:
         raise InputError(path, *format_validation_error(exc)) from None
-    folder = path.resolve().parent
-    root = folder.parent if folder.name == "configs" else folder
-    config = config.model_copy(update={"root": root, "llm": config.llm.with_environment()})
+    config = config.model_copy(update={"root": config_root(path), "llm": config.llm.with_environment()})
     if config.path("cache").resolve().is_relative_to(config.dataset_dir.resolve()):
         raise InputError(path, "paths.cache", f"the response cache must not live inside the dataset folder {config.dataset_dir}, which every run replaces")
     return config

@@ -1,64 +1,115 @@
-"""The `apor eval` command (registered in cli.py with `app.command("eval")(eval_command)`).
+"""The `apor eval` and `apor score` commands (registered in cli.py).
 
-    apor eval --dataset D [--models pem,cslm,apollo] [--seeds 42-46] [--limit N] [--tau 0.05]
-              [--out DIR] [--config PATH] [--variant reduced40] [--no-progress]
+    apor eval --dataset D [--config configs/eval.yaml] [--models pem,cslm,apollo] [--seeds 42-46]
+              [--limit N] [--tau 0.05] [--variant V] [--generation-config PATH] [--out DIR] [--no-progress]
     apor eval --dataset D --sweep [--out DIR]      # the tau sweep from DIR's predictions, no LLM call
+    apor eval --list-models                        # the registry
 
-The config supplies the LLM settings (`llm`, with APOR_LLM_URL / APOR_LLM_MODEL applied), the
-response cache (`paths.cache`) and the prompts folder (`paths.prompts`).
+The eval config (EvalConfig, configs/eval.yaml) says everything; a flag overrides its field.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import typer
 
-# apor.eval.apollo.DEFAULT_TAU (the paper's APOR threshold), repeated here so that registering the
-# command imports nothing heavy: the evaluation modules (numpy, pandas, the LLM client) load on use.
-DEFAULT_TAU = 0.05
+from apor.errors import AporError
+
+
+class OptionError(AporError):
+    """A command-line value that cannot be used; names the flag."""
+
+
+def parse_seeds(text: str) -> list[int]:
+    """"42-46" -> [42, ..., 46]; "42,44" -> [42, 44]; OptionError naming --seeds otherwise."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if m := re.fullmatch(r"(\d+)\s*-\s*(\d+)", part):
+            lo, hi = int(m.group(1)), int(m.group(2))
+            if hi < lo:
+                raise OptionError(f"--seeds: the range {part!r} is empty")
+            seeds += range(lo, hi + 1)
+        elif part.isdigit():
+            seeds.append(int(part))
+        else:
+            raise OptionError(f"--seeds: bad value {text!r}; use a range like 42-46 or a list like 42,43")
+    return list(dict.fromkeys(seeds))
 
 
 def eval_command(
-    dataset: Path = typer.Option(..., "--dataset", "-d", help="An exported dataset folder (datasets/<name>)."),
-    models: str = typer.Option("pem,cslm,apollo", "--models", "-m", help="Comma-separated: pem, cslm, apollo."),
-    seeds: str = typer.Option("42-46", "--seeds", help="PEM seeds: a range (42-46) or a list (42,43)."),
+    dataset: Path | None = typer.Option(None, "--dataset", "-d", help="An exported dataset folder (datasets/<name>)."),
+    config: Path = typer.Option(Path("configs/eval.yaml"), "--config", "-c", help="The eval config (EvalConfig)."),
+    models: str | None = typer.Option(None, "--models", "-m", help="Comma-separated model names (see --list-models)."),
+    seeds: str | None = typer.Option(None, "--seeds", help="Seeds: a range (42-46) or a list (42,43)."),
     limit: int | None = typer.Option(None, "--limit", "-n", min=1, help="Only the first N target arrangements (profile-interleaved)."),
-    tau: float = typer.Option(DEFAULT_TAU, "--tau", min=0.0, help="APOLLO routes objects whose PEM margin is below tau."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default: <dataset>.eval beside the dataset)."),
-    config: Path = typer.Option(Path("configs/apor.yaml"), "--config", "-c", help="Run preset: LLM settings, cache, prompts."),
+    tau: float | None = typer.Option(None, "--tau", min=0.0, help="APOLLO routes objects whose PEM margin is below tau."),
     variant: str | None = typer.Option(None, "--variant", help="Scenario variant (default: the dataset's reduced one)."),
+    generation_config: Path | None = typer.Option(None, "--generation-config", help="The run preset: cache, prompts, endpoint."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default: <dataset>.eval beside the dataset)."),
     sweep: bool = typer.Option(False, "--sweep", help="Only the offline tau sweep from --out's PEM and CSLM predictions (no LLM call)."),
+    list_models: bool = typer.Option(False, "--list-models", help="Print the models apor eval knows and stop."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the live progress bars."),
 ) -> None:
-    """Evaluate PEM, CSLM and APOLLO: per-scenario metrics (Parquet), Tables III-V, runtime and charts."""
-    from apor.config import load_config
-    from apor.eval.report import default_out_dir, parse_models, parse_seeds, profile_names, run_eval, run_sweep, table_iii
+    """Evaluate models on a dataset: per-scenario metrics (Parquet), Tables III-VI, charts, a manifest."""
+    from apor.eval.config import load_eval_config
+    from apor.eval.layout import EvalLayout
+    from apor.eval.models import REGISTRY, describe
+    from apor.eval.report.tables import table_iii
+    from apor.eval.run import run_eval, run_sweep
 
+    if list_models:
+        typer.echo(describe())
+        return
+    if dataset is None:
+        raise OptionError("--dataset: missing (the dataset folder to evaluate)")
+    overrides: dict[str, object] = {}
+    if models is not None:
+        overrides["models"] = [m for m in models.split(",") if m.strip()]
+    if seeds is not None:
+        overrides["seeds"] = parse_seeds(seeds)
+    for name, value in (("limit", limit), ("tau", tau), ("variant", variant), ("generation_config", generation_config)):
+        if value is not None:
+            overrides[name] = value
+    cfg = load_eval_config(config, overrides)
+    layout = EvalLayout(out) if out is not None else EvalLayout.beside(dataset)
+    if sweep:
+        result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.tau)
+        typer.echo(result.markdown)
+        typer.echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
+        return
+    where = "--models" if models is not None else f"{config}: field 'models'"
+    outcome = run_eval(dataset, cfg, layout.root, progress=progress, where=where)
+    typer.echo(table_iii({REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}))
+    typer.echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {layout.root})")
+
+
+def score_command(
+    predictions: Path = typer.Argument(..., help="Parquet or CSV with scenario_id, instance_id, surface_id."),
+    dataset: Path = typer.Option(..., "--dataset", "-d", help="A dataset folder."),
+    variant: str | None = typer.Option(None, help="Scenario variant (default: the dataset's reduced one)."),
+    json_path: Path | None = typer.Option(None, "--json", help="Also write the summary as JSON here."),
+    allow_missing: bool = typer.Option(False, "--allow-missing", help="Count missing actionable objects as wrong."),
+) -> None:
+    """Score anyone's predictions with the reference metrics (pa_mix, pa_place, pa_abs)."""
+    typer.echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
+
+
+def run_score_command(
+    predictions: Path, dataset: Path, variant: str | None = None, json_path: Path | None = None, allow_missing: bool = False,
+) -> str:
+    """What `apor score` does: score, write the JSON report if asked, return the Markdown to print.
+
+    Raises AporError subclasses (InputError, InvalidPredictionsError) for the CLI to show."""
     from apor.dataset import DatasetLayout
+    from apor.eval.report.documents import score_markdown
+    from apor.eval.score import score_predictions
+    from apor.io import write_text
 
     variant = variant or DatasetLayout.discover(dataset).reduced_variant
-    out_dir = out if out is not None else default_out_dir(dataset)
-    if sweep:
-        result = run_sweep(dataset, out_dir, variant=variant, tau=tau)
-        typer.echo(result.markdown)
-        typer.echo(f"best tau {result.best_tau:.2f}  ->  {out_dir / 'sweep.md'}")
-        return
-    names, seed_list = parse_models(models), parse_seeds(seeds)
-    needs_llm = "cslm" in names or "apollo" in names
-    cfg = load_config(config) if needs_llm else None
-    outcome = run_eval(
-        dataset,
-        models=names,
-        seeds=seed_list,
-        variant=variant,
-        limit=limit,
-        tau=tau,
-        llm_settings=cfg.llm if cfg else None,
-        cache_path=cfg.path("cache") if cfg else None,
-        out_dir=out_dir,
-        progress=progress,
-        prompts_dir=cfg.path("prompts") if cfg else None,
-    )
-    typer.echo(table_iii(outcome.reports, profile_names(dataset)))
-    typer.echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {outcome.out_dir})")
+    report = score_predictions(dataset, predictions, variant=variant, allow_missing=allow_missing)
+    if json_path is not None:
+        write_text(report.to_json(), Path(json_path))
+    return score_markdown(report, label=Path(predictions).stem)

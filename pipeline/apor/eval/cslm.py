@@ -1,13 +1,16 @@
 """CSLM (ContextSortLM, PARSEC's LLM baseline) as three LLM tasks on the one client and cache.
 
     1. rules    one call per demonstration (a history arrangement): "what rules explain this
-                arrangement?"  -> {"rules": [str, ...]}                     temperature 0
+                arrangement?"  -> {"rules": [str, ...]}             (rule extraction)
     2. merge    one call per history: the demonstrations' rules -> one JSON summary of the
                 user's preferences  -> {"summary": {"placement_rules": [...],
-                "abstention_rules": [...]}}                                 temperature 0
+                "abstention_rules": [...]}}                         (the summary)
     3. place    one call per scenario: the summary, the room's surfaces, the partial scene and
                 the objects to decide -> the keyed enum schema of arrangement generation
                 (every object a required key, its value one of S+, UNPLACED included)
+
+Each step samples as CSLMSettings says (`rules`, `summary`, `placement`): by default the paper's
+temperature 0 / top-p 1 for rule extraction, 1 / 1 for the summary and placement, 2048 tokens.
 
 Each task is a prompt template (prompts/cslm_summary.md.j2, cslm_merge.md.j2,
 cslm_placement.md.j2), a response schema and a small parse/check; batching, retries and the
@@ -51,6 +54,7 @@ from pathlib import Path
 from apor.checks.arrangement import answer_schema
 from apor.config import LLMSettings
 from apor.errors import AporError
+from apor.eval.config import CSLMSettings, Sampling
 from apor.llm.client import ChatRequest, ChatResult, LLMClient
 from apor.llm.conversation import Verdict, converse, user_turn
 from apor.llm.dialects import parse_json_answer
@@ -66,21 +70,6 @@ PROMPTS_DIR = Path(__file__).resolve().parents[3] / "prompts"
 
 class CSLMError(AporError):
     """A scenario CSLM cannot be asked about (for example an object outside the scenario)."""
-
-
-@dataclass(frozen=True)
-class CSLMSettings:
-    """Sizes of the answers, re-prompt budget and sampling of the three steps."""
-
-    max_rules: int = 6  # rules per demonstration (at most)
-    rule_chars: int = 120  # characters per rule (at most)
-    summary_items: int = 10  # rules per list of the merged summary (at most)
-    max_reprompts: int = 2  # re-prompts after a failed answer, per step
-    rules_max_tokens: int | None = None  # None: the run's llm.max_tokens
-    merge_max_tokens: int | None = None
-    place_max_tokens: int | None = None
-    place_temperature: float | None = None  # None: the run's llm.temperature (rules and merge use 0)
-    seed: int = 0  # master seed of the requests' seeds (content-only derivations)
 
 
 @dataclass(frozen=True)
@@ -437,14 +426,10 @@ class CSLM:
         schema: dict,
         read: Callable[[object], object],
         expected: str,
-        *,
-        temperature: float,
-        max_tokens: int | None,
+        sampling: Sampling,
     ) -> tuple[object | None, StepRecord]:
         """One step: ask, read, re-prompt with the problems up to max_reprompts times."""
-        outcome = await converse(
-            self.client, _Step(self, step, prompt, schema, read, expected, temperature=temperature, max_tokens=max_tokens)
-        )
+        outcome = await converse(self.client, _Step(self, step, prompt, schema, read, expected, sampling))
         record = StepRecord(
             step, key, len(outcome.results), outcome.cached, outcome.latency_s, outcome.ok,
             outcome.request_hashes, tuple(outcome.reasons),
@@ -458,8 +443,7 @@ class CSLM:
         c = self.cslm
         value, record = await self._ask(
             RULES, key, prompt, self._rules_schema, lambda d: parse_rules(d, c.max_rules, c.rule_chars),
-            'the JSON object {"rules": [...]} holding short strings',
-            temperature=0.0, max_tokens=c.rules_max_tokens,
+            'the JSON object {"rules": [...]} holding short strings', c.rules,
         )
         self.stats.add(record)
         return value if value is not None else ()  # type: ignore[return-value]
@@ -480,8 +464,7 @@ class CSLM:
         value, record = await self._ask(
             MERGE, key, self.merge_prompt(scenario, rules), self._summary_schema,
             lambda d: parse_summary(d, c.summary_items, c.rule_chars),
-            'the JSON object {"summary": {"placement_rules": [...], "abstention_rules": [...]}}',
-            temperature=0.0, max_tokens=c.merge_max_tokens,
+            'the JSON object {"summary": {"placement_rules": [...], "abstention_rules": [...]}}', c.summary,
         )
         self.stats.add(record)
         return value if value is not None else concatenated_summary(rules, c.summary_items)  # type: ignore[return-value]
@@ -512,12 +495,11 @@ class CSLM:
         real = [s for s in scenario.surfaces if s != UNPLACED]
         schema = answer_schema([ObjectInstance(instance_id=i, object_id=objects[i]) for i in ids], real)
         prompt = self.placement_prompt(scenario, summary, ids)
-        temperature = self.settings.temperature if self.cslm.place_temperature is None else self.cslm.place_temperature
         value, record = await self._ask(
             PLACE, _content_key(PLACE, prompt, ids), prompt, schema,
             lambda d: parse_placement(d, ids, [*real, UNPLACED]),
             "the complete JSON object: every object id above as a key, each value a surface id from the list or UNPLACED",
-            temperature=temperature, max_tokens=self.cslm.place_max_tokens,
+            self.cslm.placement,
         )
         self.stats.add(record, len(ids))
         predictions: dict[str, str | None] = dict(value) if value is not None else dict.fromkeys(ids)  # type: ignore[arg-type]
@@ -543,10 +525,10 @@ class _Step:
 
     def __init__(
         self, cslm: CSLM, step: str, prompt: str, schema: dict, read: Callable[[object], object], expected: str,
-        *, temperature: float, max_tokens: int | None,
+        sampling: Sampling,
     ):
         self.cslm, self.step, self.prompt, self.schema, self.read, self.expected = cslm, step, prompt, schema, read, expected
-        self.temperature, self.max_tokens = temperature, max_tokens
+        self.sampling = sampling
         self.max_repairs = cslm.cslm.max_reprompts
 
     def opening(self, restart: int) -> list[dict]:
@@ -559,8 +541,9 @@ class _Step:
             self.schema,
             derive_seed(self.cslm.cslm.seed, self.step, repair) % (2**31),
             purpose=self.step,
-            temperature=self.temperature,
-            max_tokens=self.max_tokens,
+            temperature=self.sampling.temperature,
+            top_p=self.sampling.top_p,
+            max_tokens=self.sampling.max_tokens,
         )
 
     def check(self, result: ChatResult) -> Verdict[object]:

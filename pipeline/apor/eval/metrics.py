@@ -247,5 +247,5 @@ def by_tercile(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
 
 
 def by_mode(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
-    """Every mode present (Table V reads placed5_correct/placed5_err1, placed10_correct/placed10_err2)."""
+    """Every mode present (Table VI reads placed5_correct/placed5_err1, placed10_correct/placed10_err2)."""
     return breakdown(scores, lambda s: s.mode)

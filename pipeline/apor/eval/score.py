@@ -12,10 +12,10 @@ actionable object needs exactly one row whose surface is in the scenario's `surf
 unless `allow_missing`, which counts a missing object as wrong. Anything else is refused with
 an `InvalidPredictionsError` naming the file, the first offending rows and how many there are.
 
-Scope of the tables: overall, per profile (Table III) and per tercile (Table IV) are computed
-on the clean scenarios (scenarios/<variant>/clean.parquet); the corrupted scenarios
-(errors.parquet) appear in the per-mode breakdown and in Table V next to their clean pairs, and
-in `by_split`.
+Scope: overall, per profile (Table III) and per tercile (Table V) are computed on the clean
+scenarios (scenarios/<variant>/clean.parquet); the corrupted scenarios (errors.parquet) appear
+in the per-mode breakdown and in Table VI next to their clean pairs, and in `by_split`. This is
+the only scorer (`apor score` and `apor eval` alike); eval.report renders its results.
 """
 
 from __future__ import annotations
@@ -41,10 +41,8 @@ from apor.eval.metrics import (
     profile_means,
     score_scenario,
 )
-from apor.io import write_text
 from apor.models import Scenario
-from apor.paper import PROFILE_NAMES
-from apor.schema import DEFAULT_REDUCED, MODE_PAIRS, SPLITS
+from apor.schema import DEFAULT_REDUCED, SPLITS
 
 PREDICTION_COLUMNS: tuple[str, ...] = ("scenario_id", "instance_id", "surface_id")
 MAX_EXAMPLES = 5
@@ -209,7 +207,7 @@ def check_predictions(
 
 @dataclass(frozen=True)
 class ScoreReport:
-    """Scores of one predictions file. Tables: `to_markdown()`; everything: `to_dict()` / `to_json()`."""
+    """Scores of one predictions file. Tables: eval.report.documents.score_markdown; everything: `to_dict()` / `to_json()`."""
 
     predictions: str
     dataset: str
@@ -243,7 +241,7 @@ class ScoreReport:
             out.append("The predictions cover a subset of the dataset: only the scenarios they name are scored.")
         if self.n_missing_predictions:
             out.append(f"{self.n_missing_predictions} actionable objects had no prediction and count as wrong (allow_missing).")
-        out.append("Overall, per-profile and per-tercile numbers use the clean scenarios; per-mode numbers and Table V use both files.")
+        out.append("Overall, per-profile and per-tercile numbers use the clean scenarios; per-mode numbers and Table VI use both files.")
         return out
 
     def to_dict(self, per_scenario: bool = False) -> dict[str, object]:
@@ -283,91 +281,6 @@ class ScoreReport:
         """One row per scored scenario (undefined metrics as NaN), for Parquet."""
         frame = pd.DataFrame([s.to_dict() for s in self.scenarios])
         return frame.astype({"pa_place": float, "pa_abs": float}) if len(frame) else frame
-
-    def to_markdown(self, label: str = "predictions") -> str:
-        reports = {label: self}
-        parts = [f"## APOR scores: {label}", "", *self.notes(), ""]
-        parts += ["### Table III: by user profile (pa_mix; Average: pa_mix | pa_place | pa_abs)", "",
-                  table_by_profile(reports), "", profile_detail(self), ""]
-        parts += ["### Table IV: by environment complexity (pa_mix | pa_place | pa_abs)", "", table_by_tercile(reports), ""]
-        parts += ["### Table V: clean vs corrupted partial scenes (pa_mix)", "", table_correct_vs_errors(reports), ""]
-        parts += ["### By mode", "", mode_detail(self), ""]
-        return "\n".join(parts)
-
-
-def _fmt(value: float | None, digits: int = 2) -> str:
-    return "–" if value is None else f"{value:.{digits}f}"
-
-
-def _triplet(t: Triplet | None, digits: int = 2) -> str:
-    if t is None:
-        return "–"
-    return " \\| ".join(_fmt(v, digits) for v in (t.pa_mix, t.pa_place, t.pa_abs))
-
-
-def _row(cells: Sequence[str]) -> str:
-    return "| " + " | ".join(cells) + " |"
-
-
-def _header(cells: Sequence[str], left: int = 1) -> list[str]:
-    return [_row(cells), _row([":--"] * left + ["--:"] * (len(cells) - left))]
-
-
-def _profile_order(profiles: set[str]) -> list[str]:
-    return [p for p in PROFILE_NAMES if p in profiles] + sorted(profiles - set(PROFILE_NAMES))
-
-
-def table_by_profile(reports: Mapping[str, ScoreReport]) -> str:
-    """Paper Table III: one row per model, pa_mix per profile, then the average triplet."""
-    profiles = _profile_order({p for r in reports.values() for p in r.by_profile})
-    names = {**PROFILE_NAMES, **{k: v for r in reports.values() for k, v in r.profile_names.items()}}
-    lines = _header(["Model", *(names.get(p, p) for p in profiles), "Average (mix \\| place \\| abs)"])
-    for label, r in reports.items():
-        cells = [_fmt(r.by_profile[p].pa_mix) if p in r.by_profile else "–" for p in profiles]
-        lines.append(_row([label, *cells, _triplet(r.overall)]))
-    return "\n".join(lines)
-
-
-def profile_detail(report: ScoreReport) -> str:
-    names = {**PROFILE_NAMES, **report.profile_names}
-    lines = _header(["Profile", "scenarios", "pa_mix", "pa_place", "pa_abs"])
-    for p in _profile_order(set(report.by_profile)):
-        t = report.by_profile[p]
-        lines.append(_row([names.get(p, p), str(report.n_by_profile[p]), _fmt(t.pa_mix), _fmt(t.pa_place), _fmt(t.pa_abs)]))
-    return "\n".join(lines)
-
-
-def table_by_tercile(reports: Mapping[str, ScoreReport]) -> str:
-    """Paper Table IV: one row per model, the triplet per complexity tercile."""
-    terciles = ["low", "mid", "high"]
-    lines = _header(["Model", "Low", "Mid", "High"])
-    for label, r in reports.items():
-        lines.append(_row([label, *(_triplet(r.by_tercile.get(t)) for t in terciles)]))
-    return "\n".join(lines)
-
-
-def table_correct_vs_errors(reports: Mapping[str, ScoreReport]) -> str:
-    """Paper Table V: pa_mix of placed{k}_correct next to its corrupted pair placed{k}_err{e}."""
-    header = ["Model"]
-    for k, correct, errors in MODE_PAIRS:
-        e = errors.rsplit("err", 1)[1]
-        header += [f"k={k} correct", f"k={k} errors ({e})"]
-    lines = _header(header)
-    for label, r in reports.items():
-        cells = []
-        for _, correct, errors in MODE_PAIRS:
-            for mode in (correct, errors):
-                t = r.by_mode.get(mode)
-                cells.append(_fmt(t.pa_mix if t else None, 3))
-        lines.append(_row([label, *cells]))
-    return "\n".join(lines)
-
-
-def mode_detail(report: ScoreReport) -> str:
-    lines = _header(["Mode", "scenarios", "pa_mix", "pa_place", "pa_abs"])
-    for mode, t in report.by_mode.items():
-        lines.append(_row([mode, str(report.n_by_mode[mode]), _fmt(t.pa_mix, 3), _fmt(t.pa_place, 3), _fmt(t.pa_abs, 3)]))
-    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------- entry points
@@ -443,7 +356,34 @@ def score_frame(
     )
 
 
-def _profile_names(dataset_dir: Path) -> dict[str, str]:
+def score_answers(
+    scenarios: Mapping[str, Sequence[Scenario]],
+    answers: pd.DataFrame,
+    *,
+    label: str,
+    dataset: str = "",
+    variant: str = DEFAULT_REDUCED,
+    profile_names: Mapping[str, str] | None = None,
+) -> ScoreReport:
+    """Every scenario of `scenarios` scored from a model's own answer rows (PREDICTION_COLUMNS):
+    an actionable object without a row counts as wrong (`apor eval`; files from outside go
+    through the strict `score_frame`)."""
+    answered: dict[str, dict[str, str]] = {}
+    for sid, iid, surface in zip(*(answers[c].tolist() for c in PREDICTION_COLUMNS)):
+        answered.setdefault(sid, {})[iid] = surface
+    scores: list[ScenarioScore] = []
+    missing = 0
+    for split, rows in scenarios.items():
+        for s in rows:
+            predicted = answered.get(s.scenario_id, {})
+            missing += sum(predicted.get(a.instance_id) is None for a in s.actionable)
+            scores.append(score_scenario(s, predicted, split))
+    n = sum(len(rows) for rows in scenarios.values())
+    return build_report(scores, predictions=label, dataset=dataset, variant=variant, allow_missing=True,
+                        n_available=n, n_missing=missing, profile_names=profile_names)
+
+
+def profile_names_of(dataset_dir: Path) -> dict[str, str]:
     """Display names from profiles.parquet when the dataset has it (id -> name); else none."""
     path = dataset_dir / "profiles.parquet"
     if not path.is_file():
@@ -472,22 +412,5 @@ def score_predictions(
         dataset=str(dataset_dir),
         variant=variant,
         allow_missing=allow_missing,
-        profile_names=_profile_names(dataset_dir),
+        profile_names=profile_names_of(dataset_dir),
     )
-
-
-def run_score_command(
-    predictions: Path,
-    dataset: Path,
-    variant: str = DEFAULT_REDUCED,
-    json_path: Path | None = None,
-    allow_missing: bool = False,
-) -> str:
-    """What `apor score` does: score, write the JSON report if asked, return the Markdown to print.
-
-    Raises AporError subclasses (InputError, InvalidPredictionsError) for the CLI to show.
-    """
-    report = score_predictions(dataset, predictions, variant=variant, allow_missing=allow_missing)
-    if json_path is not None:
-        write_text(report.to_json(), Path(json_path))
-    return report.to_markdown(label=Path(predictions).stem)

@@ -1,0 +1,24 @@
+# `apor eval --config configs/eval.yaml`: the whole evaluation (EvalConfig in pipeline/apor/eval/config.py).
+# A command-line flag (--models, --seeds, --limit, --tau, --variant, --generation-config) overrides its field.
+models: [random, majority, cslm, pem, apollo]   # `apor eval --list-models` prints the registry
+seeds: [42, 43, 44, 45, 46]
+tau: 0.05                 # APOLLO routes objects whose PEM margin p1 - p2 is below tau (the paper's APOR value)
+limit: null               # only the first N target arrangements (profile-interleaved); null = all
+variant: null             # null = the dataset's reduced variant
+pem:                      # the paper's hyper-parameters (Implementation details)
+  dim: 32
+  epochs: 60
+  batch_size: 16
+  lr: 0.01
+  weight_decay: 0.001
+  c_max: 8
+  r_max: 6
+cslm:                     # the paper's sampling (section "LLM-Based Models")
+  rules:     {temperature: 0.0, top_p: 1.0, max_tokens: 2048}   # rule extraction, per demonstration
+  summary:   {temperature: 1.0, top_p: 1.0, max_tokens: 2048}   # the merged summary of a history
+  placement: {temperature: 1.0, top_p: 1.0, max_tokens: 2048}   # CSLM's placement, APOLLO's fallback too
+  max_reprompts: 2
+llm:                      # the eval endpoint; unset = the generation endpoint (APOR_EVAL_LLM_URL / _MODEL win)
+  base_urls: null
+  model: null
+generation_config: configs/apor.yaml   # the run preset: response cache, prompts, and the endpoint to fall back to

@@ -1,0 +1,156 @@
+"""EvalConfig: the whole evaluation in one validated file (configs/eval.yaml), like RunConfig.
+
+    models, seeds, tau, limit, variant      what to evaluate (the CLI flags override them)
+    pem                                     PEM's hyper-parameters (paper, Implementation details)
+    cslm                                    CSLM's answer sizes, re-prompts and sampling per step,
+                                            the paper's values by default (section "LLM-Based Models":
+                                            max_new_tokens 2048, temperature 1 / top-p 1 for the
+                                            summary and placement prompts, 0 / 1 for rule extraction)
+    llm                                     the eval endpoint when it is not the generation one
+    generation_config                       the run preset: its response cache, prompts folder and,
+                                            unless overridden, its LLM endpoint
+
+The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else this file's `llm`, else the
+generation endpoint (the run preset's `llm` with APOR_LLM_URL / APOR_LLM_MODEL). The canonical
+hash leaves out where files live and how the endpoint is reached, so it is the same on every
+machine; it goes into the eval folder's manifest with the model names.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from apor.config import LLMSettings, RunConfig, config_root, load_config
+from apor.errors import InputError, format_validation_error
+from apor.yamlfile import read_yaml
+
+DEFAULT_EVAL_CONFIG = Path("configs/eval.yaml")
+
+
+class _Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Sampling(_Settings):
+    """How one CSLM step samples."""
+
+    temperature: float = Field(1.0, ge=0.0, le=2.0)
+    top_p: float = Field(1.0, gt=0.0, le=1.0)
+    max_tokens: int = Field(2048, ge=16)
+
+
+class CSLMSettings(_Settings):
+    """Sizes of the answers, re-prompt budget and sampling of CSLM's three steps (rules: one per
+    demonstration, "rule extraction"; summary: the merge of a history's rules; placement)."""
+
+    max_rules: int = Field(6, ge=1, description="Rules per demonstration (at most).")
+    rule_chars: int = Field(120, ge=10, description="Characters per rule (at most).")
+    summary_items: int = Field(10, ge=1, description="Rules per list of the merged summary (at most).")
+    max_reprompts: int = Field(2, ge=0, description="Re-prompts after a failed answer, per step.")
+    rules: Sampling = Sampling(temperature=0.0)
+    summary: Sampling = Sampling()
+    placement: Sampling = Sampling()
+    seed: int = Field(0, description="Master seed of the requests' seeds (content-only derivations).")
+
+
+class PEMSettings(_Settings):
+    """PEM's hyper-parameters (the seeds are EvalConfig.seeds)."""
+
+    dim: int = Field(32, ge=1)
+    epochs: int = Field(60, ge=1)
+    batch_size: int = Field(16, ge=1)
+    lr: float = Field(0.01, gt=0.0)
+    weight_decay: float = Field(0.001, ge=0.0)
+    c_max: int = Field(8, ge=1, description="Synthetic partial scenes per demonstration (at most).")
+    r_max: int = Field(6, ge=1, description="Removals per synthetic scene (at most).")
+    init_std: float = Field(0.1, gt=0.0)
+
+
+class EvalLLM(_Settings):
+    """The eval endpoint where it differs from the generation one (None: the generation value)."""
+
+    base_urls: list[str] | None = None
+    model: str | None = None
+    dialect: Literal["auto", "json_schema", "json_object", "prompt"] | None = None
+
+
+class EvalConfig(_Settings):
+    models: list[str] = Field(default_factory=lambda: ["random", "majority", "cslm", "pem", "apollo"], min_length=1)
+    seeds: list[int] = Field(default_factory=lambda: [42, 43, 44, 45, 46], min_length=1)
+    tau: float = Field(0.05, ge=0.0, description="APOLLO routes objects whose PEM margin is below tau.")
+    limit: int | None = Field(None, ge=1, description="Only the first N target arrangements (profile-interleaved).")
+    variant: str | None = Field(None, description="Scenario variant; None = the dataset's reduced one.")
+    pem: PEMSettings = PEMSettings()
+    cslm: CSLMSettings = CSLMSettings()
+    llm: EvalLLM = EvalLLM()
+    generation_config: Path = Field(Path("configs/apor.yaml"), description="The run preset (cache, prompts, endpoint).")
+    root: Path = Field(Path("."), exclude=True, description="Project root; set by load_eval_config.")
+
+    @field_validator("models")
+    @classmethod
+    def _normalised_models(cls, models: list[str]) -> list[str]:
+        return list(dict.fromkeys(m.strip().lower() for m in models))
+
+    @field_validator("seeds")
+    @classmethod
+    def _unique_seeds(cls, seeds: list[int]) -> list[int]:
+        return list(dict.fromkeys(seeds))
+
+    def path(self, p: Path) -> Path:
+        return p if p.is_absolute() else self.root / p
+
+    def run_config(self) -> RunConfig:
+        """The generation preset (its cache, prompts and endpoint)."""
+        return load_config(self.path(self.generation_config))
+
+    def llm_settings(self, generation: LLMSettings) -> LLMSettings:
+        """The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else `llm`, else `generation`."""
+        updates: dict[str, object] = {k: v for k, v in self.llm.model_dump().items() if v is not None}
+        if urls := os.environ.get("APOR_EVAL_LLM_URL"):
+            updates["base_urls"] = [u.strip().rstrip("/") for u in urls.split(",") if u.strip()]
+        if model := os.environ.get("APOR_EVAL_LLM_MODEL"):
+            updates["model"] = model
+        if "base_urls" in updates and "model" not in updates:
+            updates["model"] = None  # another server: learn its model, never send the generation one's
+        return generation.model_copy(update=updates)
+
+    def canonical_json(self) -> str:
+        """What determines the evaluation: not where files live, nor how the endpoint is reached."""
+        data = self.model_dump(mode="json", exclude={"root", "generation_config", "llm"})
+        return json.dumps(data, sort_keys=True, separators=(",", ":"))
+
+    def config_hash(self) -> str:
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+
+
+def load_eval_config(path: Path, overrides: dict[str, object] | None = None) -> EvalConfig:
+    """Read and validate an eval config, then apply `overrides` (the CLI flags, by field name,
+    validated the same way); an error names the file and the field."""
+    path = Path(path)
+    raw = read_yaml(path)
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise InputError(path, None, "an eval config is a YAML mapping")
+    try:
+        config = EvalConfig.model_validate({**raw, **(overrides or {})})
+    except ValidationError as exc:
+        raise InputError(path, *format_validation_error(exc)) from None
+    return config.model_copy(update={"root": config_root(path)})
+
+
+__all__ = [
+    "DEFAULT_EVAL_CONFIG",
+    "CSLMSettings",
+    "EvalConfig",
+    "EvalLLM",
+    "PEMSettings",
+    "Sampling",
+    "load_eval_config",
+]

@@ -1,0 +1,55 @@
+"""The models `apor eval` knows, in the tables' row order (floor baselines first, then the
+paper's: CSLM, PEM, APOLLO).
+
+Adding a model: one file here with a class following `base.EvalModel` (subclass `base.Model`
+for the defaults), and one line in REGISTRY below.
+"""
+
+from __future__ import annotations
+
+from apor.errors import AporError
+from apor.eval.models.apollo import ApolloModel
+from apor.eval.models.base import EvalContext, EvalModel, Model, ModelRun, RuntimeRow
+from apor.eval.models.cslm import CSLMModel
+from apor.eval.models.majority import MajorityModel
+from apor.eval.models.pem import PEMModel
+from apor.eval.models.random import RandomModel
+
+Registry = dict[str, type[EvalModel]]
+
+REGISTRY: Registry = {
+    m.name: m  # type: ignore[misc]
+    for m in (
+        RandomModel,
+        MajorityModel,
+        CSLMModel,
+        PEMModel,
+        ApolloModel,
+    )
+}
+
+
+class UnknownModelError(AporError):
+    """A model name the registry does not have."""
+
+
+def check_models(names: list[str], where: str) -> list[str]:
+    """`names` in table order; UnknownModelError naming `where` (the flag or the file) otherwise."""
+    unknown = [n for n in names if n not in REGISTRY]
+    if unknown or not names:
+        raise UnknownModelError(f"{where}: unknown model(s) {', '.join(unknown) or '(none given)'}; "
+                                f"known: {', '.join(REGISTRY)} (apor eval --list-models)")
+    return [n for n in REGISTRY if n in names]
+
+
+def describe() -> str:
+    """The registry as `apor eval --list-models` prints it."""
+    width = max(map(len, REGISTRY))
+    return "\n".join(
+        f"{name:<{width}}  {m.label:<8}  {'LLM' if m.needs_llm else '   '}  {'seeded' if m.seeded else 'fixed '}  {m.description}"
+        for name, m in REGISTRY.items()
+    )
+
+
+__all__ = ["REGISTRY", "EvalContext", "EvalModel", "Model", "ModelRun", "Registry", "RuntimeRow",
+           "UnknownModelError", "check_models", "describe"]

@@ -1,0 +1,144 @@
+"""What an evaluated model is (EvalModel) and what it gets (EvalContext) and gives (ModelRun).
+
+A model is a class with a name, a label, whether it needs the LLM and whether its predictions
+depend on the seed, built with the run's EvalContext; `predict(scenarios, seed)` returns a
+ModelRun: one prediction row per actionable object it answers (scenario_id, instance_id,
+surface_id, plus any column of its own) and the seconds attributed to each scenario. A missing
+row counts as a wrong answer. Models built on others ask the context for them
+(`context.model("pem")`): one instance per run, so shared work (PEM's training, CSLM's
+summaries) is done once.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar, Protocol
+
+import numpy as np
+import pandas as pd
+
+from apor.eval.config import EvalConfig
+from apor.eval.score import PREDICTION_COLUMNS
+from apor.llm.client import LLMClient
+from apor.llm.prompts import PromptLibrary
+from apor.models import Scenario
+
+if TYPE_CHECKING:
+    from apor.eval.models import Registry
+
+
+
+
+@dataclass(frozen=True)
+class RuntimeRow:
+    """One row of the runtime table: seconds per evaluated case (mean, std over seeds)."""
+
+    key: str  # in eval.json's runtime
+    label: str
+    mean: float | None
+    std: float | None
+    what: str  # what is timed
+
+
+@dataclass
+class ModelRun:
+    """A model's answers for one seed."""
+
+    predictions: pd.DataFrame  # PREDICTION_COLUMNS first; one row per answered actionable object
+    t_s: Mapping[str, float]  # scenario_id -> seconds attributed to it
+    n_routed: Mapping[str, int] = field(default_factory=dict)  # scenario_id -> objects sent to the LLM
+    info: dict[str, object] = field(default_factory=dict)  # this seed's own figures, for eval.json
+
+
+@dataclass
+class EvalContext:
+    """What every model of a run may use: the config, the LLM client (None when no model of
+    the run needs it), the prompts, the catalog's descriptions, and the other models."""
+
+    config: EvalConfig
+    registry: Registry
+    client: LLMClient | None = None
+    prompts: PromptLibrary | None = None
+    surface_info: Mapping[str, str] = field(default_factory=dict)
+    object_info: Mapping[str, str] = field(default_factory=dict)
+    progress: bool = False
+    pem_workers: int | None = None  # PEM's worker processes (None: PEMConfig's default)
+    _models: dict[str, EvalModel] = field(default_factory=dict)
+
+    def model(self, name: str) -> EvalModel:
+        """The run's one instance of the model `name`."""
+        if name not in self._models:
+            self._models[name] = self.registry[name](self)
+        return self._models[name]
+
+
+class EvalModel(Protocol):
+    name: ClassVar[str]  # what --models and the files call it
+    label: ClassVar[str]  # what the tables call it
+    needs_llm: ClassVar[bool]
+    seeded: ClassVar[bool]  # False: one answer serves every seed (one predictions file)
+    description: ClassVar[str]  # one line for `apor eval --list-models`
+
+    def __init__(self, context: EvalContext) -> None: ...
+
+    async def predict(self, scenarios: Sequence[Scenario], seed: int) -> ModelRun: ...
+
+    def runtime(self, runs: Mapping[int, ModelRun]) -> list[RuntimeRow]:
+        """Rows of the runtime table, from this model's runs (seed -> run)."""
+
+    def notes(self, runs: Mapping[int, ModelRun]) -> list[str]:
+        """Lines the report adds under the tables (routing, LLM counters...)."""
+
+
+class Model:
+    """Defaults for an EvalModel: the runtime row is the mean seconds per scenario, no notes."""
+
+    needs_llm: ClassVar[bool] = False
+    seeded: ClassVar[bool] = True
+    label: ClassVar[str]
+    name: ClassVar[str]
+    timed: ClassVar[str] = "prediction"
+
+    def __init__(self, context: EvalContext) -> None:
+        self.context = context
+
+    def runtime(self, runs: Mapping[int, ModelRun]) -> list[RuntimeRow]:
+        mean, std = mean_std([per_case(r.t_s) for r in runs.values()])
+        return [RuntimeRow(f"{self.name}_s", self.label, mean, std, self.timed)]
+
+    def notes(self, runs: Mapping[int, ModelRun]) -> list[str]:
+        return []
+
+
+def per_case(t_s: Mapping[str, float]) -> float | None:
+    return float(np.mean(list(t_s.values()))) if t_s else None
+
+
+def mean_std(values: Sequence[float | None]) -> tuple[float | None, float | None]:
+    """Mean and sample std of the defined values (std 0 when every value agrees)."""
+    v = [x for x in values if x is not None and not (isinstance(x, float) and np.isnan(x))]
+    if not v:
+        return None, None
+    std = float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+    return float(np.mean(v)), (std if std > 1e-12 else 0.0)  # identical seeds: no rounding noise
+
+
+def prediction_frame(rows: Sequence[tuple[str, str, str]]) -> pd.DataFrame:
+    return pd.DataFrame(list(rows), columns=list(PREDICTION_COLUMNS))
+
+
+@contextmanager
+def timed_per_scenario(scenarios: Sequence[Scenario], into: dict[str, float]) -> Iterator[None]:
+    """Time the block and share its seconds equally among `scenarios` (into[scenario_id])."""
+    start = time.perf_counter()
+    yield
+    share = (time.perf_counter() - start) / max(1, len(scenarios))
+    into.update({s.scenario_id: share for s in scenarios})
+
+
+def by_object(rows: Callable[[Scenario], Sequence[tuple[str, str]]], scenarios: Sequence[Scenario]) -> pd.DataFrame:
+    """A prediction frame from `rows(scenario)` -> [(instance_id, surface_id), ...]."""
+    return prediction_frame([(s.scenario_id, iid, surface) for s in scenarios for iid, surface in rows(s)])

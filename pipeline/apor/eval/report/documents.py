@@ -1,0 +1,87 @@
+"""The Markdown documents: `apor score`'s report of one predictions file, and `apor eval`'s
+report.md. Both are built from the tables of report.tables."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from apor.eval.apollo import best_tau
+from apor.eval.models.base import RuntimeRow
+from apor.eval.report.tables import Runs, mode_detail, profile_detail, table_iii, table_iv, table_sweep, table_v, table_vi
+from apor.eval.score import ScoreReport
+
+
+def score_markdown(report: ScoreReport, label: str = "predictions") -> str:
+    """`apor score`'s tables for one predictions file (no runtime: a file carries no timing)."""
+    runs = {label: [report]}
+    parts = [f"## APOR scores: {label}", "", *report.notes(), ""]
+    parts += ["### Table III: by user profile (pa_mix; Average: pa_mix | pa_place | pa_abs)", "",
+              table_iii(runs), "", profile_detail(report), ""]
+    parts += ["### Table V: by environment complexity (pa_mix | pa_place | pa_abs)", "", table_v(runs), ""]
+    parts += ["### Table VI: clean vs corrupted partial scenes (pa_mix; Δ = errors − correct)", "", table_vi(runs), ""]
+    parts += ["### By mode", "", mode_detail(report), ""]
+    return "\n".join(parts)
+
+
+@dataclass
+class EvalDocument:
+    """What report.md shows: the run's facts, each model's reports over seeds, runtime rows, notes."""
+
+    title: str  # the models' labels
+    facts: str  # dataset, scenarios, seeds, tau
+    runs: Runs  # label -> ScoreReports (one per seed)
+    runtime: Sequence[RuntimeRow]
+    notes: Sequence[str]  # the models' own lines (LLM counters, routing)
+    tau: float
+    llm: str | None = None  # "model `x` via y"
+    sweep: pd.DataFrame | None = None
+    charts: Sequence[str] = field(default_factory=list)  # paths relative to report.md
+
+
+def eval_markdown(doc: EvalDocument) -> str:
+    parts = [f"# APOR evaluation: {doc.title}", "", doc.facts, ""]
+    if doc.llm:
+        parts += [f"LLM: {doc.llm}.", ""]
+    for line in doc.notes:
+        parts += [line, ""]
+    parts += ["## Table III: by user profile (pa_mix; Average: pa_mix | pa_place | pa_abs), clean scenarios", "",
+              table_iii(doc.runs), ""]
+    parts += ["## Table IV: runtime per evaluated case", "", table_iv(doc.runtime), ""]
+    parts += ["## Table V: by environment complexity tercile (pa_mix | pa_place | pa_abs), clean scenarios", "",
+              table_v(doc.runs), ""]
+    parts += ["## Table VI: clean vs corrupted partial scenes (pa_mix; Δ = errors − correct)", "",
+              table_vi(doc.runs), ""]
+    if doc.sweep is not None:
+        parts += ["## Offline tau sweep (fixed PEM and CSLM predictions, no LLM call)", "",
+                  f"Best mean pa_mix at tau = {best_tau(doc.sweep):.2f}. A routed object takes CSLM's answer from its "
+                  "full-scenario placement (an approximation of asking about the routed objects only).", "",
+                  table_sweep(doc.sweep, doc.tau), ""]
+    if doc.charts:
+        parts += ["## Charts", ""] + [f"![{Path(p).stem}]({p})" for p in doc.charts] + [""]
+    parts += [
+        "## Notes", "",
+        "- Metrics are scene-level macro averages, then the unweighted mean over profiles (eval.metrics); "
+        "cells are mean ± sample std over seeds (no ± when every seed agrees).",
+        "- A model that answers the same whatever the seed (CSLM, majority) runs once; its answers serve every seed. "
+        "An object without an answer (e.g. a CSLM placement that still fails after its re-prompts) counts as wrong.",
+        "- Tables III and V use the clean scenarios; Table VI pairs placed{k}_correct with placed{k}_err{e} (both files).",
+        "- Runtime: LLM times are request latencies (kept in the cache, so a cached rerun reports the same), shared "
+        "steps (a demonstration's rules, a history's merge) split equally among the scenarios using them. The "
+        "estimate t_PEM + rho_obj t_CSLM scales CSLM's time by the share of routed objects; the measured APOLLO time "
+        "charges what its routed scenarios need (the summaries of their histories and one placement call each), "
+        "which does not shrink with the number of objects routed, so it can be well above the estimate.",
+        "",
+    ]
+    return "\n".join(parts)
+
+
+def sweep_markdown(frame: pd.DataFrame, tau: float, source: str, n_seeds: int) -> str:
+    return "\n".join([
+        "# APOLLO offline tau sweep", "",
+        f"From {n_seeds} PEM seed(s) and CSLM's full-scenario answers in `{source}`; no LLM call. "
+        f"Best mean pa_mix at tau = {best_tau(frame):.2f}.", "", table_sweep(frame, tau), "",
+    ])

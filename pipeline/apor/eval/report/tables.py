@@ -1,0 +1,151 @@
+"""The one table renderer of `apor score` and `apor eval`, numbered as in the paper: Table III
+(per profile), IV (runtime), V (complexity terciles), VI (correct vs corrupted partial scenes).
+
+Every table takes `runs`: label -> the ScoreReports of that model, one per seed; a cell is the
+mean ± sample std over them (no ± when they agree), so a single predictions file is a list of
+one and prints plain values.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+
+import pandas as pd
+
+from apor.eval.apollo import best_tau, sweep_summary
+from apor.eval.metrics import METRICS, Triplet
+from apor.eval.models.base import RuntimeRow, mean_std
+from apor.eval.score import ScoreReport
+from apor.paper import PROFILE_NAMES
+from apor.schema import MODE_PAIRS, TERCILES
+
+Runs = Mapping[str, Sequence[ScoreReport]]
+SWEEP_SHOWN: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 1.01)
+
+
+def fmt(mean: float | None, std: float | None = None, digits: int = 2) -> str:
+    if mean is None:
+        return "–"
+    if not std:
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def cell(values: Iterable[float | None], digits: int = 2) -> str:
+    return fmt(*mean_std(list(values)), digits)
+
+
+def row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def header(cells: Sequence[str], text_last: bool = False) -> list[str]:
+    align = [":--"] + ["--:"] * (len(cells) - 1)
+    if text_last:
+        align[-1] = ":--"
+    return [row(cells), row(align)]
+
+
+def _triplet_cells(reports: Sequence[ScoreReport], get: Callable[[ScoreReport], Triplet | None]) -> str:
+    return " \\| ".join(
+        cell((getattr(get(r), metric) if get(r) is not None else None) for r in reports) for metric in METRICS
+    )
+
+
+def profiles_of(runs: Runs) -> list[str]:
+    present = {p for reports in runs.values() for r in reports for p in r.by_profile}
+    return [p for p in PROFILE_NAMES if p in present] + sorted(present - set(PROFILE_NAMES))
+
+
+def display_names(runs: Runs) -> dict[str, str]:
+    return {**PROFILE_NAMES, **{k: v for reports in runs.values() for r in reports for k, v in r.profile_names.items()}}
+
+
+def table_iii(runs: Runs) -> str:
+    """Per profile pa_mix, then the average triplet (profile-balanced), clean scenarios."""
+    profiles, names = profiles_of(runs), display_names(runs)
+    lines = header(["Model", *(names.get(p, p) for p in profiles), "Average (mix \\| place \\| abs)"])
+    for label, reports in runs.items():
+        cells = [cell(r.by_profile[p].pa_mix if p in r.by_profile else None for r in reports) for p in profiles]
+        lines.append(row([label, *cells, _triplet_cells(reports, lambda r: r.overall)]))
+    return "\n".join(lines)
+
+
+def _seconds(value: float | None) -> str:
+    if value is None:
+        return "–"
+    return f"{value:.3g}" if value >= 0.001 else f"{value:.2e}"
+
+
+def _speedup(reference: float | None, t: float | None) -> str:
+    if not reference or not t:
+        return "–"
+    x = reference / t
+    return f"{x / 1000:.1f}k×" if x >= 1000 else f"{x:.1f}×"
+
+
+def table_iv(rows: Sequence[RuntimeRow], reference_key: str = "cslm_s") -> str:
+    """Seconds per evaluated case (scenario) and the speed-up relative to full CSLM reasoning."""
+    reference = next((r.mean for r in rows if r.key == reference_key), None)
+    lines = header(["Model", "s / case", "speed-up vs CSLM", "what is timed"], text_last=True)
+    for r in rows:
+        shown = _seconds(r.mean) + (f" ± {_seconds(r.std)}" if r.std else "")
+        lines.append(row([r.label, shown, _speedup(reference, r.mean), r.what]))
+    return "\n".join(lines)
+
+
+def table_v(runs: Runs) -> str:
+    """The triplet per environment complexity tercile, clean scenarios."""
+    lines = header(["Model", *(t.capitalize() for t in TERCILES)])
+    for label, reports in runs.items():
+        lines.append(row([label, *(_triplet_cells(reports, lambda r, t=t: r.by_tercile.get(t)) for t in TERCILES)]))
+    return "\n".join(lines)
+
+
+def table_vi(runs: Runs) -> str:
+    """pa_mix of placed{k}_correct next to its corrupted pair placed{k}_err{e}; Δ = errors − correct."""
+    cols = ["Model"]
+    for k, _, errors in MODE_PAIRS:
+        e = errors.rsplit("err", 1)[1]
+        cols += [f"k={k} correct", f"k={k} errors ({e})", f"k={k} Δ"]
+    lines = header(cols)
+    for label, reports in runs.items():
+        cells = []
+        for _, correct, errors in MODE_PAIRS:
+            c = [r.by_mode[correct].pa_mix if correct in r.by_mode else None for r in reports]
+            e = [r.by_mode[errors].pa_mix if errors in r.by_mode else None for r in reports]
+            d = [None if a is None or b is None else b - a for a, b in zip(c, e)]
+            cells += [cell(c, 3), cell(e, 3), cell(d, 3)]
+        lines.append(row([label, *cells]))
+    return "\n".join(lines)
+
+
+def profile_detail(report: ScoreReport) -> str:
+    names = {**PROFILE_NAMES, **report.profile_names}
+    lines = header(["Profile", "scenarios", "pa_mix", "pa_place", "pa_abs"])
+    for p in profiles_of({"": [report]}):
+        t = report.by_profile[p]
+        lines.append(row([names.get(p, p), str(report.n_by_profile[p]), fmt(t.pa_mix), fmt(t.pa_place), fmt(t.pa_abs)]))
+    return "\n".join(lines)
+
+
+def mode_detail(report: ScoreReport) -> str:
+    lines = header(["Mode", "scenarios", "pa_mix", "pa_place", "pa_abs"])
+    for mode, t in report.by_mode.items():
+        lines.append(row([mode, str(report.n_by_mode[mode]), *(fmt(v, digits=3) for v in (t.pa_mix, t.pa_place, t.pa_abs))]))
+    return "\n".join(lines)
+
+
+def table_sweep(frame: pd.DataFrame, tau: float) -> str:
+    summary = sweep_summary(frame)
+    shown = set(SWEEP_SHOWN) | {round(tau, 2), best_tau(frame)}
+    lines = header(["tau", "pa_mix", "pa_place", "pa_abs", "rho_obj", "rho_scen"])
+    for _, r in summary.iterrows():
+        if not any(abs(r["tau"] - t) < 1e-9 for t in shown):
+            continue
+        cells = [fmt(r[f"{m}_mean"], r[f"{m}_std"], 3) if not math.isnan(r[f"{m}_mean"]) else "–"
+                 for m in (*METRICS, "rho_obj", "rho_scen")]
+        label = f"{r['tau']:.2f}" + (" (all routed)" if r["tau"] > 1.0 else "")
+        lines.append(row([label, *cells]))
+    return "\n".join(lines)

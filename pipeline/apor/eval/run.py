@@ -1,0 +1,310 @@
+"""`apor eval`: (scenarios, models, seeds) -> every model's answers per seed, scored by
+eval.score, rendered and written by eval.report.
+
+    result = run_eval("datasets/apor-mini", load_eval_config(Path("configs/eval.yaml")))
+
+Protocol (paper *Implementation details*): a seeded model (PEM, APOLLO, random) answers once
+per seed; a model whose answers ignore the seed (CSLM, majority) answers once and that answer
+serves every seed. Metrics per scenario (eval.metrics), tables as mean ± std over seeds.
+
+Scenarios: the variant's clean and corrupted files. `limit` keeps the first N target
+arrangements in profile-interleaved order (the first target of every profile, then the second
+of every profile, ...; targets sorted by id within a profile), each with all its scenarios of
+both files, so Table VI keeps its pairs and every profile is represented early.
+
+Everything is checked before anything is written (model names, the config, the scenarios):
+bad input leaves no file behind. What is written is listed in eval.layout.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import pyarrow.parquet as pq
+
+from apor.dataset import DatasetLayout
+from apor.errors import AporError, InputError
+from apor.eval.apollo import best_tau, sweep
+from apor.eval.config import EvalConfig
+from apor.eval.layout import EvalLayout
+from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
+from apor.eval.report.files import write_eval, write_sweep
+from apor.eval.score import ScoreReport, load_scenarios, profile_names_of, score_answers
+from apor.llm.client import LLMClient
+from apor.llm.prompts import PromptLibrary
+from apor.models import Scenario
+
+METRIC_COLUMNS: tuple[str, ...] = (
+    "model", "seed", "scenario_id", "split", "profile_id", "mode", "tercile",
+    "pa_mix", "pa_place", "pa_abs", "n_actionable", "n_routed", "t_s",
+)
+
+
+class EvalError(AporError):
+    """An evaluation that cannot run as asked (no scenario, missing predictions)."""
+
+
+# ---------------------------------------------------------------- inputs
+
+
+def select_targets(scenarios: Mapping[str, Sequence[Scenario]], limit: int | None) -> dict[str, list[Scenario]]:
+    """The scenarios of the first `limit` targets in profile-interleaved order (all when None)."""
+    if limit is None:
+        return {split: list(rows) for split, rows in scenarios.items()}
+    if limit < 1:
+        raise EvalError(f"limit must be at least 1, got {limit}")
+    targets: dict[str, set[str]] = {}
+    for rows in scenarios.values():
+        for s in rows:
+            targets.setdefault(s.profile_id, set()).add(s.target_arrangement_id)
+    queues = [sorted(targets[p]) for p in sorted(targets)]
+    order = [q[i] for i in range(max(map(len, queues), default=0)) for q in queues if i < len(q)]
+    keep = set(order[:limit])
+    return {split: [s for s in rows if s.target_arrangement_id in keep] for split, rows in scenarios.items()}
+
+
+def surface_descriptions(layout: DatasetLayout) -> dict[str, str]:
+    """surface_id -> "kind, level, open|enclosed" from catalog/surfaces.parquet (empty if absent)."""
+    path = layout.catalog("surfaces")
+    if not path.is_file():
+        return {}
+    t = pq.read_table(path, columns=["surface_id", "kind", "level", "enclosed"]).to_pylist()
+    return {r["surface_id"]: f"{r['kind'].replace('_', ' ')}, {r['level']}, {'enclosed' if r['enclosed'] else 'open'}" for r in t}
+
+
+def object_descriptions(layout: DatasetLayout) -> dict[str, str]:
+    """object_id -> its category (readable) from catalog/objects.parquet (empty if absent)."""
+    path = layout.catalog("objects")
+    if not path.is_file():
+        return {}
+    t = pq.read_table(path, columns=["object_id", "category"]).to_pylist()
+    return {r["object_id"]: str(r["category"]).replace("_", " ") for r in t}
+
+
+@dataclass(frozen=True)
+class EvalInputs:
+    """A checked evaluation: the dataset, its chosen scenarios, the models in table order."""
+
+    dataset: DatasetLayout
+    variant: str
+    scenarios: dict[str, list[Scenario]]  # split -> scenarios
+    models: list[str]
+
+    @property
+    def all_scenarios(self) -> list[Scenario]:
+        return [s for rows in self.scenarios.values() for s in rows]
+
+    @property
+    def needs_llm(self) -> bool:
+        return any(REGISTRY[m].needs_llm for m in self.models)
+
+
+def check_inputs(dataset_dir: Path | str, config: EvalConfig, where: str = "models") -> EvalInputs:
+    """The scenarios and models to evaluate; an error naming the file (or `where`, for the models)
+    when a model is unknown or the dataset has no scenario to evaluate."""
+    dataset = DatasetLayout.discover(dataset_dir)
+    variant = config.variant or dataset.reduced_variant
+    models = check_models(config.models, where)
+    scenarios = select_targets(load_scenarios(dataset.root, variant), config.limit)
+    if not any(scenarios.values()):
+        clean = dataset.root / "scenarios" / variant / "clean.parquet"
+        raise InputError(clean, None, f"no scenario to evaluate (variant {variant}, limit {config.limit})")
+    return EvalInputs(dataset, variant, scenarios, models)
+
+
+# ---------------------------------------------------------------- running the models
+
+
+async def run_models(inputs: EvalInputs, seeds: Sequence[int], context: EvalContext) -> dict[str, dict[int, ModelRun]]:
+    """model -> seed -> its answers, models in table order; a model whose answers ignore the
+    seed answers once for all seeds."""
+    scenarios = inputs.all_scenarios
+    runs: dict[str, dict[int, ModelRun]] = {}
+    for name in inputs.models:
+        model = context.model(name)
+        if model.seeded:
+            runs[name] = {seed: await model.predict(scenarios, seed) for seed in seeds}
+        else:
+            once = await model.predict(scenarios, seeds[0])
+            runs[name] = dict.fromkeys(seeds, once)
+    return runs
+
+
+async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, pem_workers: int | None):
+    context = EvalContext(
+        config, REGISTRY, progress=progress, pem_workers=pem_workers,
+        surface_info=surface_descriptions(inputs.dataset), object_info=object_descriptions(inputs.dataset),
+    )
+    if not inputs.needs_llm:
+        return context, await run_models(inputs, config.seeds, context), None
+    run_config = config.run_config()
+    context.prompts = PromptLibrary(run_config.path("prompts"))
+    async with LLMClient.open(config.llm_settings(run_config.llm), run_config.path("cache")) as client:
+        context.client = client
+        runs = await run_models(inputs, config.seeds, context)
+        llm = {"model": client.endpoint.model or client.settings.model, "endpoint": client.endpoint.describe(),
+               "client": client.stats.as_dict()}
+    return context, runs, llm
+
+
+# ---------------------------------------------------------------- the result
+
+
+@dataclass
+class EvalResult:
+    inputs: EvalInputs
+    config: EvalConfig
+    layout: EvalLayout
+    runs: dict[str, dict[int, ModelRun]]  # model -> seed -> answers
+    reports: dict[str, dict[int, ScoreReport]]  # model -> seed -> scores
+    metrics: pd.DataFrame  # one row per (model, seed, scenario): METRIC_COLUMNS
+    summary: dict[str, object]  # what eval.json holds
+    sweep: pd.DataFrame | None = None
+    runtime: list[RuntimeRow] = field(default_factory=list)  # the models' rows of Table IV
+    notes: list[str] = field(default_factory=list)  # the models' own report lines
+    markdown: str = ""
+    files: list[Path] = field(default_factory=list)
+
+    @property
+    def report_path(self) -> Path:
+        return self.layout.report
+
+
+def metrics_frame(runs: Mapping[str, Mapping[int, ModelRun]], reports: Mapping[str, Mapping[int, ScoreReport]]) -> pd.DataFrame:
+    rows = []
+    for model, by_seed in reports.items():
+        for seed, report in by_seed.items():
+            run = runs[model][seed]
+            for s in report.scenarios:
+                rows.append({
+                    "model": model, "seed": seed, "scenario_id": s.scenario_id, "split": s.split,
+                    "profile_id": s.profile_id, "mode": s.mode, "tercile": s.complexity_tercile,
+                    "pa_mix": s.pa_mix, "pa_place": s.pa_place, "pa_abs": s.pa_abs,
+                    "n_actionable": s.n_actionable, "n_routed": run.n_routed.get(s.scenario_id, 0),
+                    "t_s": run.t_s.get(s.scenario_id, math.nan),
+                })
+    frame = pd.DataFrame(rows, columns=list(METRIC_COLUMNS))
+    return frame.astype({"seed": "int64", "pa_mix": float, "pa_place": float, "pa_abs": float,
+                         "n_actionable": "int64", "n_routed": "int64", "t_s": float})
+
+
+def run_eval(
+    dataset_dir: Path | str,
+    config: EvalConfig,
+    out_dir: Path | str | None = None,
+    *,
+    progress: bool = True,
+    pem_workers: int | None = None,
+    where: str = "models",
+) -> EvalResult:
+    """Evaluate `config.models` on the dataset; write the eval folder (default `<dataset>.eval`
+    beside it) and return what it holds. `where` names the models' origin in errors (a flag or the file)."""
+    inputs = check_inputs(dataset_dir, config, where)
+    layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
+    context, runs, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
+    names = profile_names_of(inputs.dataset.root)
+    reports = {
+        m: {seed: score_answers(inputs.scenarios, run.predictions, label=f"{REGISTRY[m].label} seed {seed}",
+                                dataset=str(inputs.dataset.root), variant=inputs.variant, profile_names=names)
+            for seed, run in by_seed.items()}
+        for m, by_seed in runs.items()
+    }
+    swept = None
+    if "pem" in runs and "cslm" in runs:
+        pem_frame = pd.concat([runs["pem"][s].predictions for s in config.seeds], ignore_index=True)
+        swept = sweep(inputs.scenarios, pem_frame, answers_by_scenario(runs["cslm"][config.seeds[0]].predictions))
+    result = EvalResult(inputs, config, layout, runs, reports, metrics_frame(runs, reports), {}, swept)
+    result.runtime = [row for m, by_seed in runs.items() for row in context.model(m).runtime(by_seed)]
+    result.notes = [line for m, by_seed in runs.items() for line in context.model(m).notes(by_seed)]
+    result.summary = summary(result, llm)
+    write_eval(result)
+    return result
+
+
+def answers_by_scenario(frame: pd.DataFrame) -> dict[str, dict[str, str]]:
+    out: dict[str, dict[str, str]] = {}
+    for sid, iid, surface in zip(frame["scenario_id"], frame["instance_id"], frame["surface_id"]):
+        out.setdefault(sid, {})[iid] = surface
+    return out
+
+
+def summary(result: EvalResult, llm: dict | None) -> dict[str, object]:
+    """eval.json: the run's facts, each model's overall triplet per seed, runtime rows, model figures."""
+    inputs, config = result.inputs, result.config
+    out: dict[str, object] = {
+        "dataset": str(inputs.dataset.root),
+        "variant": inputs.variant,
+        "limit_targets": config.limit,
+        "models": inputs.models,
+        "seeds": list(config.seeds),
+        "tau": config.tau,
+        "config_hash": config.config_hash(),
+        "scenarios": {split: len(rows) for split, rows in inputs.scenarios.items()},
+        "targets": len({s.target_arrangement_id for s in inputs.all_scenarios}),
+        "overall": {m: {str(seed): r.overall.to_dict() for seed, r in by_seed.items()} for m, by_seed in result.reports.items()},
+        "runtime": {row.key: [row.mean, row.std] for row in result.runtime},
+        "per_model": {m: {str(seed): run.info for seed, run in by_seed.items() if run.info}
+                      for m, by_seed in result.runs.items()},
+    }
+    if llm:
+        out["llm"] = llm
+    if result.sweep is not None:
+        out["sweep_best_tau"] = best_tau(result.sweep)
+    return out
+
+
+# ---------------------------------------------------------------- the sweep alone
+
+
+@dataclass
+class SweepResult:
+    frame: pd.DataFrame
+    best_tau: float
+    markdown: str
+    files: list[Path]
+
+
+def run_sweep(
+    dataset_dir: Path | str,
+    layout: EvalLayout,
+    variant: str | None = None,
+    tau: float = 0.05,
+    taus: Sequence[float] | None = None,
+) -> SweepResult:
+    """The offline tau sweep from a previous run_eval's PEM and CSLM answers in `layout`: no LLM
+    client, no request. Writes sweep.parquet, sweep.md and the sweep chart (when matplotlib imports)."""
+    dataset = DatasetLayout.discover(dataset_dir)
+    variant = variant or dataset.reduced_variant
+    pem_files, cslm_file = layout.seeded_predictions("pem"), layout.predictions("cslm", None)
+    if not pem_files or not cslm_file.is_file():
+        raise EvalError(f"{layout.root}: no PEM and CSLM predictions to sweep "
+                        f"(run `apor eval --models pem,cslm --out {layout.root}` first)")
+    pem_frame = pd.concat([pd.read_parquet(p) for p in pem_files], ignore_index=True)
+    named = set(pem_frame["scenario_id"])
+    scenarios = {split: [s for s in rows if s.scenario_id in named]
+                 for split, rows in load_scenarios(dataset.root, variant).items()}
+    if sum(map(len, scenarios.values())) != len(named):
+        raise InputError(pem_files[0], "scenario_id", f"predictions name scenarios that {dataset.root} (variant {variant}) lacks")
+    frame = sweep(scenarios, pem_frame, answers_by_scenario(pd.read_parquet(cslm_file)), *(() if taus is None else (taus,)))
+    markdown, files = write_sweep(layout, frame, tau, len(pem_files))
+    return SweepResult(frame, best_tau(frame), markdown, files)
+
+
+__all__ = [
+    "METRIC_COLUMNS",
+    "EvalError",
+    "EvalInputs",
+    "EvalResult",
+    "SweepResult",
+    "check_inputs",
+    "metrics_frame",
+    "run_eval",
+    "run_models",
+    "run_sweep",
+    "select_targets",
+]
