@@ -55,6 +55,8 @@ WRONG_SHAPES: dict[str, object] = {
     "usage_not_a_number": {"choices": [_CHOICE], "usage": {"prompt_tokens": "lots"}},
     "usage_negative": {"choices": [_CHOICE], "usage": {"prompt_tokens": -5, "completion_tokens": 1}},
     "usage_a_list": {"choices": [_CHOICE], "usage": [1, 2]},
+    "usage_past_sqlite_integer": {"choices": [_CHOICE], "usage": {"prompt_tokens": 10**30, "completion_tokens": 1}},
+    "usage_past_the_token_bound": {"choices": [_CHOICE], "usage": {"prompt_tokens": 1, "completion_tokens": 2**31}},
     "model_a_number": {"choices": [_CHOICE], "model": 7},
     "body_a_list": [1, 2, 3],
     "body_a_string": "hello",

@@ -4,6 +4,7 @@ bytes, and an 11th profile generates only its own data."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -16,6 +17,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
+from apor.card import UNPLACED_SHARE_OF_ACTIONABLE
 from apor.checks.dataset import validate_dataset
 from apor.config import load_config
 from fault_server import FaultConfig, FaultServer
@@ -27,8 +29,14 @@ FAULTY = FaultConfig(
 )
 
 
-def apor_run(project: Path, server: FaultServer, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
+def apor_run(
+    project: Path, server: FaultServer, *extra: str, timeout: float = 600, name_model: bool = True
+) -> subprocess.CompletedProcess:
+    """`apor run` on the mini preset against `server`; without `name_model`, APOR_LLM_MODEL is
+    unset, so the client asks the server's GET /v1/models for it."""
     env = dict(os.environ, APOR_LLM_URL=server.url, APOR_LLM_MODEL=server.model)
+    if not name_model:
+        del env["APOR_LLM_MODEL"]
     env.pop("APOR_LLM_API_KEY", None)
     return subprocess.run(
         [sys.executable, "-m", "apor", "run", "--config", str(project / "configs/mini.yaml"), "--no-progress", *extra],
@@ -90,6 +98,39 @@ def test_faults_lose_nothing_and_rerun_is_free(project: Path):
         assert second.returncode == 0, second.stderr[-3000:]
         assert server.stats.completions == sent, "a rerun must be served from the cache"
         assert data_files(dataset) == before
+
+
+def test_a_model_learnt_from_the_server_is_the_one_recorded(tmp_path: Path):
+    """Without APOR_LLM_MODEL the model comes from GET /v1/models when the endpoint starts; the
+    manifest and the card name it (not the embedded default), a fully cached rerun too."""
+    project = copy_project(tmp_path / "project")
+    with_fast_retries(project, dialect="json_schema")
+    dataset = load_config(project / "configs/mini.yaml").dataset_dir
+    with FaultServer(FaultConfig()) as server:
+        for run in ("first", "cached rerun"):
+            sent = server.stats.completions
+            done = apor_run(project, server, name_model=False)
+            assert done.returncode == 0, done.stderr[-3000:]
+            manifest = json.loads((dataset / "manifest.json").read_text())
+            assert manifest["llm"]["model"] == server.model, run
+            assert "served_model" not in manifest["llm"], run
+            card = (dataset / "README.md").read_text()
+            assert f"`{server.model}`" in card and "gemma3-270m" not in card, run
+        assert server.stats.completions == sent, "the rerun must be served from the cache"
+        assert server.stats.models_requests >= 2  # each run asked the server for its model
+
+
+def test_the_summary_names_each_unplaced_figure_as_the_card_does(project: Path):
+    """The summary's pooled actionable share and the verdict's share of all objects are two
+    different ratios: each line says which one it prints, in the card's words."""
+    with FaultServer(FaultConfig()) as server:
+        done = apor_run(project, server)
+    assert done.returncode == 0, done.stderr[-3000:]
+    stats = json.loads((load_config(project / "configs/mini.yaml").dataset_dir / "stats.json").read_text())
+    evaluated = stats["by_variant"][stats["evaluation_variant"]]
+    summary, verdict_line = done.stdout.splitlines()[1:3]
+    assert summary.endswith(f", {UNPLACED_SHARE_OF_ACTIONABLE} {evaluated['gt_unplaced_ratio']}")
+    assert f"GT-unplaced {evaluated['unplaced_ratio']:.2f} of all objects (paper 0.17)" in verdict_line
 
 
 def test_killed_run_resumes_to_identical_bytes(tmp_path: Path):

@@ -333,3 +333,17 @@ def test_a_review_that_cannot_be_stored_gets_503_naming_the_store(mini_dataset, 
         answer = httpx.post(f"{v.url}api/reviews", json=body)
         assert answer.status_code == 503 and "reviews/reviews.sqlite" in answer.json()["error"]
         assert httpx.get(v.url).status_code == 200  # browsing goes on
+
+
+@pytest.mark.parametrize(
+    ("command", "damaged"),
+    [("view", "environments.parquet"), ("view", "arrangements/raw.parquet"), ("view", "profiles.parquet"),
+     ("fidelity", "arrangements/raw.parquet"), ("fidelity", "profiles.parquet")],  # what each reads
+)
+def test_a_damaged_parquet_file_is_one_line_naming_it(mini_dataset, tmp_path, command, damaged):
+    dataset = copy_dataset(mini_dataset, tmp_path / "dataset")
+    (dataset / damaged).write_bytes(b"PAR1x")  # 5 bytes: no footer
+    run = apor(command, str(dataset), *(["--port", "0"] if command == "view" else []))
+    assert run.returncode == 2 and run.stdout == "" and "Traceback" not in run.stderr, run.stdout[-2000:]
+    assert run.stderr.startswith(f"error: {dataset / damaged}: not a readable Parquet file (")
+    assert len(run.stderr.strip().splitlines()) == 1

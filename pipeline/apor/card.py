@@ -16,6 +16,7 @@ from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 
 from apor.dataset import CATALOG_NAMES, DatasetLayout, read_table
+from apor.errors import InputError
 from apor.fidelity import FidelityReport, fidelity_report, render_markdown
 from apor.models import UNPLACED, display_model
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
@@ -284,6 +285,10 @@ def compute_stats(layout: DatasetLayout) -> dict:
 
 # ------------------------------------------------------------------ the dataset card
 
+# The two GT-unplaced figures, named for what each divides (the card, `apor run`'s summary).
+UNPLACED_SHARE_OF_ALL_OBJECTS = "GT-unplaced ratio (share of all objects)"  # stats: unplaced_ratio
+UNPLACED_SHARE_OF_ACTIONABLE = "GT-unplaced ratio (pooled actionable objects, clean)"  # stats: gt_unplaced_ratio
+
 
 def _fmt(value: object, digits: int = 2) -> str:
     if value is None:
@@ -405,7 +410,7 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         table = read_table(layout.profiles)
         if "name" in table.column_names:
             profile_names = dict(zip(_profile_ids(table), table.column("name").to_pylist()))
-    except (OSError, pa.ArrowException):
+    except InputError:  # an unreadable profiles.parquet: the card names profiles by id
         pass
     global_rows = [
         ("Profiles", _fmt(g["profiles"]), PAPER_GLOBAL["profiles"]),
@@ -427,8 +432,8 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         ("Scenarios (w/out errors)", _fmt(rv["scenarios"]["clean"]), PAPER_GLOBAL["scenarios_clean"]),
         ("Scenarios (w/ errors)", _fmt(rv["scenarios"]["errors"]), PAPER_GLOBAL["scenarios_errors"]),
         ("Total scenarios", _fmt(rv["scenarios"]["total"]), PAPER_GLOBAL["scenarios_total"]),
-        ("Overall GT-unplaced ratio (share of all objects)", _fmt(rv["unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
-        ("GT-unplaced ratio (pooled actionable objects, clean)", _fmt(rv["gt_unplaced_ratio"]), "–"),
+        (f"Overall {UNPLACED_SHARE_OF_ALL_OBJECTS}", _fmt(rv["unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
+        (UNPLACED_SHARE_OF_ACTIONABLE, _fmt(rv["gt_unplaced_ratio"]), "–"),
     ]
     profile_rows = []
     for pid in sorted(set(rv["profiles"]) | set(profile_names)):

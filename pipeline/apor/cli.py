@@ -109,6 +109,7 @@ def scenarios(config: Path = ConfigOption) -> None:
 @app.command()
 def run(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
     """Every stage, then the dataset card, manifest and stats; the folder is replaced atomically."""
+    from apor.card import UNPLACED_SHARE_OF_ACTIONABLE
     from apor.runner import run_all
 
     cfg = _config(config)
@@ -120,7 +121,7 @@ def run(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
         f"  arrangements: {stats['global']['arrangements']} "
         f"(failed: {stats['generation']['failed_arrangements']}), "
         f"{stats['evaluation_variant']} scenarios: {evaluated['scenarios']['clean']} clean, "
-        f"{evaluated['scenarios']['errors']} with errors, GT-unplaced ratio {evaluated['gt_unplaced_ratio']}"
+        f"{evaluated['scenarios']['errors']} with errors, {UNPLACED_SHARE_OF_ACTIONABLE} {evaluated['gt_unplaced_ratio']}"
     )
     from apor.fidelity import FidelityReport, verdict
 

@@ -15,7 +15,8 @@ The exporter, the stage runners, the validator and the loader all go through `Da
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TypeVar
 
@@ -23,6 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel
 
+from apor.errors import InputError
 from apor.models import Arrangement, Environment, GenerationFailure
 from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
 
@@ -177,8 +179,27 @@ class DatasetLayout:
 # ------------------------------------------------------------------ records <-> Parquet
 
 
+@contextmanager
+def _parquet_read(path: Path) -> Iterator[None]:
+    """A file missing, unreadable or not Parquet (truncated, overwritten) as an InputError naming it."""
+    try:
+        yield
+    except (OSError, pa.ArrowException) as exc:
+        detail = " ".join(str(exc).split())
+        raise InputError(path, None, f"not a readable Parquet file ({detail}); `apor run` rewrites it") from None
+
+
 def read_table(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
-    return pq.read_table(path, columns=list(columns) if columns is not None else None)
+    """The Parquet file at `path` (only `columns`, when given); InputError naming the file when it
+    cannot be read."""
+    with _parquet_read(path):
+        return pq.read_table(path, columns=list(columns) if columns is not None else None)
+
+
+def read_schema(path: Path) -> pa.Schema:
+    """The schema of the Parquet file at `path`; InputError naming the file when it cannot be read."""
+    with _parquet_read(path):
+        return pq.read_schema(path)
 
 
 def row_to_record(row: dict, model: type[M]) -> M:

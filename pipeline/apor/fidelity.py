@@ -40,10 +40,9 @@ from typing import Protocol
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 from pydantic import ValidationError
 
-from apor.dataset import DatasetLayout, read_table
+from apor.dataset import DatasetLayout, read_schema, read_table
 from apor.errors import InputError, format_validation_error
 from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound, canonical_object_id
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
@@ -526,7 +525,7 @@ def _required(layout: DatasetLayout, paths: Iterable[Path]) -> None:
 
 def _read(path: Path, columns: Sequence[str]) -> pa.Table:
     """The columns of one file; a missing column is an InputError naming the file and the column."""
-    have = pq.read_schema(path).names
+    have = read_schema(path).names
     missing = [c for c in columns if c not in have]
     if missing:
         raise InputError(path, missing[0], "column missing: not a file of this dataset contract")

@@ -100,7 +100,8 @@ def llm_info(result: GenerationResult, settings: LLMSettings) -> dict[str, str]:
     answered with another (provenance holds what it said)."""
     served = sorted({a.provenance.model for a in result.arrangements})
     dialects = sorted({a.provenance.dialect for a in result.arrangements})
-    asked = result.requested_model or settings.model or settings.embedded_model
+    # Nothing asked (no task): the configured model; a remote one named nowhere is "unknown".
+    asked = result.requested_model or settings.model or ("unknown" if settings.base_urls else settings.embedded_model)
     info = {
         "model": display_model(asked),
         "dialect": ", ".join(dialects) or settings.dialect,

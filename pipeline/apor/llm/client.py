@@ -43,7 +43,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import httpx
-from pydantic import BaseModel, Field, NonNegativeInt, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
 from apor.config import LLMSettings
 from apor.errors import format_validation_error
@@ -270,9 +270,14 @@ class _Flight:
         self.error: BaseException | None = None
 
 
+# No answer has 2**31 tokens; the bound keeps a count, and the sum over an arrangement's attempts,
+# within the 64-bit integers of the cache (SQLite) and of provenance (Parquet).
+_MAX_TOKENS = 2**31 - 1
+
+
 class _Usage(BaseModel):
-    prompt_tokens: NonNegativeInt | None = None
-    completion_tokens: NonNegativeInt | None = None
+    prompt_tokens: int | None = Field(default=None, ge=0, le=_MAX_TOKENS)
+    completion_tokens: int | None = Field(default=None, ge=0, le=_MAX_TOKENS)
 
 
 class _Message(BaseModel):

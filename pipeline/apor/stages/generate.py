@@ -271,7 +271,7 @@ async def generate_arrangements(
         async with gate:
             return await generator.environment(task, on_done)
 
-    result = GenerationResult(requested_model=generator.client.endpoint.model)
+    result = GenerationResult()
     try:
         async with asyncio.TaskGroup() as group:
             running = [group.create_task(one(t)) for t in tasks]
@@ -282,6 +282,9 @@ async def generate_arrangements(
         if expected is not None:
             raise _first_leaf(expected) from None
         raise
+    # Read only now: a remote endpoint without settings.model learns its model on start (GET
+    # /v1/models, asked even when every answer is cached, the model being part of the cache key).
+    result.requested_model = generator.client.endpoint.model
     for job in running:
         for outcome, timing in job.result():
             (result.arrangements if isinstance(outcome, Arrangement) else result.failures).append(outcome)
