@@ -31,6 +31,8 @@ test-fast: install
 bench: install
 	$(BIN)/python bench/bench_generation.py overhead
 	$(BIN)/python bench/bench_generation.py utilisation
+	$(BIN)/python bench/bench_generation.py gpu-sim
+	$(BIN)/python bench/bench_generation.py answer-tokens
 	$(BIN)/python bench/bench_scenarios.py
 	$(BIN)/python bench/bench_fidelity.py
 	$(BIN)/python bench/bench_pem.py
