@@ -7,15 +7,18 @@ from datetime import datetime, timedelta, timezone
 
 import pytest
 
+from apor.errors import ReviewsUnreadable
 from apor.models import Review
-from apor.reviews import ReviewStore, latest_verdicts, summarize_reviews
+from apor.reviews import ReviewStore, current_reviews, latest_verdicts, summarize_reviews
 
 T0 = datetime(2026, 12, 15, 9, 0, tzinfo=timezone.utc)
 
 
-def review(arrangement: str, reviewer: str, verdict: str, minutes: int = 0, profile: str | None = None) -> Review:
-    return Review(arrangement_id=arrangement, profile_id=profile or arrangement.split("-")[0], reviewer=reviewer,
-                  verdict=verdict, note="", created_at=T0 + timedelta(minutes=minutes))
+def review(
+    arrangement: str, reviewer: str, verdict: str, minutes: int = 0, profile: str | None = None, request_hash: str = "h0"
+) -> Review:
+    return Review(arrangement_id=arrangement, profile_id=profile or arrangement.split("-")[0], request_hash=request_hash,
+                  reviewer=reviewer, verdict=verdict, note="", created_at=T0 + timedelta(minutes=minutes))
 
 
 def test_the_store_keeps_every_review_in_order_and_refuses_updates_and_deletes(tmp_path):
@@ -25,7 +28,6 @@ def test_the_store_keeps_every_review_in_order_and_refuses_updates_and_deletes(t
     for r in rows:
         store.add(r)
     assert store.reviews() == rows
-    assert store.reviewed_by("ann") == {"room-1-kitchen-a0"} and store.reviewed_by("bob") == set()
     with sqlite3.connect(store.path) as db:
         assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         for statement in ("UPDATE reviews SET verdict = 'implausible'", "DELETE FROM reviews"):
@@ -70,3 +72,40 @@ def test_summary_per_profile_share_reviewers_and_agreement():
     ex = summary["exclusionist"]
     assert ex.share_plausible == 1.0 and ex.reviewers == 1 and ex.agreement is None
     assert ex.to_dict()["share_plausible"] == 1.0
+
+
+def test_a_review_of_content_regenerated_since_is_stale():
+    rows = [review("room-1-kitchen-a0", "ann", "plausible", request_hash="h0"),
+            review("room-1-kitchen-a1", "ann", "plausible", request_hash="h1"),
+            review("room-1-kitchen-a2", "ann", "unsure", request_hash="h2")]
+    # a1 was regenerated with another request, a2 is gone
+    split = current_reviews(rows, {"room-1-kitchen-a0": "h0", "room-1-kitchen-a1": "h1-new"})
+    assert split.reviews == rows[:1] and split.stale == 2
+
+
+def test_a_store_made_before_reviews_kept_the_hash_gets_the_column_and_its_rows_are_stale(tmp_path):
+    path = tmp_path / "reviews.sqlite"
+    with sqlite3.connect(path) as db:
+        db.execute("CREATE TABLE reviews (id INTEGER PRIMARY KEY AUTOINCREMENT, arrangement_id TEXT NOT NULL, "
+                   "profile_id TEXT NOT NULL, reviewer TEXT NOT NULL, verdict TEXT NOT NULL, note TEXT NOT NULL, "
+                   "created_at TEXT NOT NULL)")
+        db.execute("INSERT INTO reviews (arrangement_id, profile_id, reviewer, verdict, note, created_at) "
+                   f"VALUES ('room-1-kitchen-a0', 'room', 'ann', 'plausible', '', '{T0.isoformat()}')")
+    db.close()
+    store = ReviewStore(path)
+    new = review("room-1-kitchen-a0", "bob", "unsure", request_hash="h0")
+    store.add(new)
+    [old, stored] = store.reviews()
+    assert old.request_hash == "" and stored == new
+    assert current_reviews([old, stored], {"room-1-kitchen-a0": "h0"}).stale == 1
+
+
+def test_a_damaged_store_is_one_error_naming_it_and_saying_to_move_it_away(tmp_path):
+    path = tmp_path / "reviews.sqlite"
+    path.write_text("garbage" * 100)
+    for call in (ReviewStore(path).reviews, lambda: ReviewStore(path).add(review("room-1-kitchen-a0", "ann", "unsure"))):
+        with pytest.raises(ReviewsUnreadable) as info:
+            call()
+        message = str(info.value)
+        assert message.startswith(f"{path}: the review store is damaged (") and f"mv {path} {path}.damaged" in message
+        assert "\n" not in message

@@ -22,7 +22,7 @@ from apor.dataset import RAW, DatasetLayout, read_arrangements, read_environment
 from apor.eval.score import load_scenarios, score_predictions
 from apor.fidelity import FidelityReport, verdict
 from apor.models import UNPLACED
-from view_fixtures import Viewer, copy_dataset, drawn, section
+from view_fixtures import Viewer, build_mini_dataset, copy_dataset, drawn, section
 
 REDUCED = "reduced40"
 
@@ -300,8 +300,12 @@ def test_reviews_export_writes_the_stored_rows(mini_dataset, tmp_path):
     run = apor("reviews", "export", str(dataset), "--out", str(out))
     assert run.returncode == 0, run.stderr
     table = pq.read_table(out)
-    assert table.column_names == ["arrangement_id", "profile_id", "reviewer", "verdict", "note", "created_at"]
+    assert table.column_names == ["arrangement_id", "profile_id", "request_hash", "reviewer", "verdict", "note", "created_at"]
     rows = table.to_pylist()
+    reviewed = read_arrangements(DatasetLayout.discover(dataset), RAW)
+    assert {r["request_hash"] for r in rows} == {
+        a.provenance.request_hash for a in reviewed if a.arrangement_id == "exclusionist-1-kitchen-a1"
+    }
     assert [(r["arrangement_id"], r["profile_id"], r["reviewer"], r["verdict"], r["note"]) for r in rows] == [
         ("exclusionist-1-kitchen-a1", "exclusionist", "cy", "implausible", "shelf"),
         ("exclusionist-1-kitchen-a1", "exclusionist", "cy", "plausible", "shelf"),
@@ -347,3 +351,58 @@ def test_a_damaged_parquet_file_is_one_line_naming_it(mini_dataset, tmp_path, co
     assert run.returncode == 2 and run.stdout == "" and "Traceback" not in run.stderr, run.stdout[-2000:]
     assert run.stderr.startswith(f"error: {dataset / damaged}: not a readable Parquet file (")
     assert len(run.stderr.strip().splitlines()) == 1
+
+
+def test_a_damaged_review_store_is_one_line_and_the_viewer_shows_it(mini_dataset, tmp_path):
+    dataset = copy_dataset(mini_dataset, tmp_path / "dataset")
+    store = dataset / "reviews" / "reviews.sqlite"
+    store.parent.mkdir()
+    store.write_text("garbage")
+    expected = f"error: {store}: the review store is damaged ("
+    for args in (("fidelity", str(dataset), "--json", str(tmp_path / "f.json")),
+                 ("reviews", "export", str(dataset), "--out", str(tmp_path / "r.parquet"))):
+        run = apor(*args)
+        assert run.returncode == 2 and run.stdout == "" and "Traceback" not in run.stderr, run.stderr[-2000:]
+        assert run.stderr.startswith(expected) and f"mv {store} {store}.damaged" in run.stderr
+        assert len(run.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "f.json").exists() and not (tmp_path / "r.parquet").exists()
+    with Viewer(dataset) as v:
+        for path in ("", "review?reviewer=ann"):
+            page = httpx.get(v.url + path)
+            assert page.status_code == 503 and html.escape(f"{store}: the review store is damaged") in page.text
+        listed = httpx.get(f"{v.url}api/reviews")
+        assert listed.status_code == 503 and listed.json()["error"].startswith(f"{store}: the review store is damaged")
+        body = {"arrangement_id": "room-1-kitchen-a0", "reviewer": "ann", "verdict": "plausible"}
+        assert httpx.post(f"{v.url}api/reviews", json=body).status_code == 503
+        assert httpx.get(f"{v.url}arrangement/room-1-kitchen-a0").status_code == 200  # browsing goes on
+    assert store.read_text() == "garbage"
+
+
+def test_reviews_of_arrangements_a_rerun_regenerated_are_stale(tmp_path):
+    """A rerun of the dataset name with other settings (max_tokens: every request differs) carries
+    reviews/ over; the old verdicts are then stale: left out of the summary and the export, counted."""
+    dataset = build_mini_dataset(tmp_path / "project")
+    with Viewer(dataset) as v:
+        for arrangement_id in ("room-1-kitchen-a0", "room-1-kitchen-a1"):
+            body = {"arrangement_id": arrangement_id, "reviewer": "ann", "verdict": "plausible"}
+            assert httpx.post(f"{v.url}api/reviews", json=body).status_code == 201
+    assert "## Human reviews" in apor("fidelity", str(dataset)).stdout
+
+    mini = tmp_path / "project" / "configs/mini.yaml"
+    mini.write_text(mini.read_text().replace("max_tokens: 400", "max_tokens: 399"))
+    build_mini_dataset(tmp_path / "project", copy=False)
+    assert (dataset / "reviews" / "reviews.sqlite").is_file()  # carried over by the re-export
+
+    out = tmp_path / "reviews.parquet"
+    exported = apor("reviews", "export", str(dataset), "--out", str(out))
+    assert exported.returncode == 0, exported.stderr
+    assert exported.stdout.startswith("0 review(s)") and "2 stale review(s) left out" in exported.stdout
+    assert pq.read_table(out).num_rows == 0
+    report = apor("fidelity", str(dataset), "--json", str(tmp_path / "f.json"))
+    assert report.returncode == 0, report.stderr
+    assert "Not counted: 2 stale review(s)" in report.stdout and "| Room |" not in report.stdout.split("## Human reviews")[1]
+    written = json.loads((tmp_path / "f.json").read_text())
+    assert written["reviews"] == {} and written["stale_reviews"] == 2
+    with Viewer(dataset) as v:
+        assert "Not counted: 2 stale review(s)" in httpx.get(v.url).text
+        assert "room-1-kitchen-a0" in httpx.get(f"{v.url}review?reviewer=ann&profile=room").text  # to review again

@@ -15,11 +15,13 @@ from fault_server import FaultConfig, FaultServer
 from project_copy import copy_project
 
 
-def build_mini_dataset(dest: Path) -> Path:
-    """`apor run` of the mini preset against the fault-free test server; the dataset folder."""
-    project = copy_project(dest)
+def build_mini_dataset(dest: Path, copy: bool = True) -> Path:
+    """`apor run` of the mini preset against the fault-free test server; the dataset folder.
+    Without `copy`, `dest` is a project copied before (its config perhaps edited since): run it again."""
+    project = copy_project(dest) if copy else dest
     mini = project / "configs/mini.yaml"
-    mini.write_text(mini.read_text().replace("llm:\n", "llm:\n  dialect: json_schema\n"))
+    if copy:
+        mini.write_text(mini.read_text().replace("llm:\n", "llm:\n  dialect: json_schema\n"))
     with FaultServer(FaultConfig()) as server:
         env = dict(os.environ, APOR_LLM_URL=server.url, APOR_LLM_MODEL=server.model)
         env.pop("APOR_LLM_API_KEY", None)

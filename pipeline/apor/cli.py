@@ -152,15 +152,18 @@ def fidelity(
     from apor.dataset import DatasetLayout
     from apor.fidelity import fidelity_report, render_markdown
     from apor.io import write_json
-    from apor.reviews import ReviewStore, render_reviews_markdown, summarize_reviews
+    from apor.reviews import dataset_reviews, render_reviews_markdown, summarize_reviews
 
     report = fidelity_report(dataset)
-    reviews = summarize_reviews(ReviewStore.of(DatasetLayout.discover(dataset)).reviews())
+    stored = dataset_reviews(DatasetLayout.discover(dataset))
+    reviews = summarize_reviews(stored.reviews)
+    shown = reviews or stored.stale
     if json_path is not None:
-        extra = {"reviews": {pid: r.to_dict() for pid, r in reviews.items()}} if reviews else {}
+        extra = {"reviews": {pid: r.to_dict() for pid, r in reviews.items()}, "stale_reviews": stored.stale} if shown else {}
         write_json({**report.to_json(), **extra}, json_path)
     names = {pid: p.name for pid, p in report.profiles.items()}
-    typer.echo(render_markdown(report) + (render_reviews_markdown(reviews, names) if reviews else ""), nl=False)
+    section = render_reviews_markdown(reviews, names, stored.stale) if shown else ""
+    typer.echo(render_markdown(report) + section, nl=False)
 
 
 app.command("score")(score_command)
@@ -190,10 +193,13 @@ def reviews_export(
     dataset: Path = typer.Argument(..., help="A dataset folder (datasets/<name>)."),
     out: Path = typer.Option(..., "--out", "-o", help="Parquet file to write."),
 ) -> None:
-    """Every review as Parquet: arrangement_id, profile_id, reviewer, verdict, note, created_at."""
+    """The current reviews as Parquet (arrangement_id, profile_id, request_hash, reviewer, verdict, note,
+    created_at); reviews of arrangements regenerated since (stale) are left out and counted."""
     from apor.reviews import export_reviews
 
-    typer.echo(f"{export_reviews(dataset, out)} review(s)  ->  {out}")
+    reviews = export_reviews(dataset, out)
+    stale = f" ({reviews.stale} stale review(s) left out: their arrangements were regenerated)" if reviews.stale else ""
+    typer.echo(f"{len(reviews.reviews)} review(s)  ->  {out}{stale}")
 
 llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
 app.add_typer(llm_app, name="llm")

@@ -25,6 +25,10 @@ class InputError(AporError):
         return cls(path, None, f"not UTF-8 text (byte 0x{byte:02x} at offset {exc.start}); save the file as UTF-8")
 
 
+class ReviewsUnreadable(InputError):
+    """A dataset's review store (reviews/reviews.sqlite) is not a readable SQLite database."""
+
+
 class OutputError(AporError):
     """The dataset folder cannot be written: another run holds it, it is not an APOR dataset (so
     replacing it could destroy something else), or its disk refuses writes (read-only, full)."""

@@ -432,6 +432,9 @@ class Review(Record):
 
     arrangement_id: str
     profile_id: str
+    request_hash: str = Field(
+        description="The arrangement's provenance.request_hash when reviewed: a rerun that regenerates it makes the review stale."
+    )
     reviewer: str
     verdict: Verdict
     note: str

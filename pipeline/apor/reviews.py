@@ -10,6 +10,11 @@ connection per call with a 30 s busy timeout and one committed INSERT per review
 reviewers (threads of one server or several processes) write at once and lose nothing. A
 reviewer who changes their mind adds a row; the summary counts the latest row of each
 (arrangement, reviewer).
+
+Each review keeps the arrangement's provenance.request_hash. A rerun of the dataset name with
+other settings regenerates arrangements under the same ids; the reviews carried over then judge
+content that is gone, so the summary, the export and review mode skip them and count them as
+stale. A store that is not SQLite (damaged) is a ReviewsUnreadable naming it.
 """
 
 from __future__ import annotations
@@ -24,8 +29,8 @@ from datetime import datetime
 from itertools import combinations
 from pathlib import Path
 
-from apor.dataset import DatasetLayout
-from apor.errors import InputError
+from apor.dataset import RAW, DatasetLayout, read_table
+from apor.errors import InputError, ReviewsUnreadable
 from apor.io import records_table, write_parquet
 from apor.models import VERDICTS, Review
 
@@ -35,6 +40,7 @@ CREATE TABLE IF NOT EXISTS reviews (
     id             INTEGER PRIMARY KEY AUTOINCREMENT,
     arrangement_id TEXT NOT NULL,
     profile_id     TEXT NOT NULL,
+    request_hash   TEXT NOT NULL DEFAULT '',
     reviewer       TEXT NOT NULL,
     verdict        TEXT NOT NULL CHECK (verdict IN ({_VERDICT_LIST})),
     note           TEXT NOT NULL,
@@ -46,7 +52,8 @@ CREATE TRIGGER IF NOT EXISTS reviews_no_update BEFORE UPDATE ON reviews
 CREATE TRIGGER IF NOT EXISTS reviews_no_delete BEFORE DELETE ON reviews
     BEGIN SELECT RAISE(ABORT, 'reviews are append-only'); END;
 """
-_COLUMNS = ("arrangement_id", "profile_id", "reviewer", "verdict", "note", "created_at")
+_COLUMNS = ("arrangement_id", "profile_id", "request_hash", "reviewer", "verdict", "note", "created_at")
+_DAMAGED = (sqlite3.SQLITE_CORRUPT, sqlite3.SQLITE_NOTADB)
 
 
 class ReviewStore:
@@ -65,9 +72,17 @@ class ReviewStore:
 
     @contextmanager
     def _connection(self) -> Iterator[sqlite3.Connection]:
-        with closing(sqlite3.connect(self.path, timeout=30, isolation_level=None)) as db:
-            db.execute("PRAGMA synchronous=NORMAL")
-            yield db
+        try:
+            with closing(sqlite3.connect(self.path, timeout=30, isolation_level=None)) as db:
+                db.execute("PRAGMA synchronous=NORMAL")
+                yield db
+        except sqlite3.DatabaseError as exc:
+            if exc.sqlite_errorcode not in _DAMAGED:
+                raise  # locked, read-only: the caller's to report
+            raise ReviewsUnreadable(
+                self.path, None, f"the review store is damaged ({exc}); move it away (mv {self.path} "
+                f"{self.path}.damaged): the next review starts a new one"
+            ) from None
 
     def _ensure_schema(self) -> None:
         """Create the file and table once per store; idempotent, so processes may race to it."""
@@ -79,6 +94,7 @@ class ReviewStore:
                 with self._connection() as db:
                     db.execute("PRAGMA journal_mode=WAL")
                     db.executescript(_SCHEMA)
+                    _add_request_hash(db)
                 self._ready = True
 
     def add(self, review: Review) -> None:
@@ -103,28 +119,61 @@ class ReviewStore:
             Review(**dict(zip(_COLUMNS[:-1], row[:-1])), created_at=datetime.fromisoformat(row[-1])) for row in rows
         ]
 
-    def reviewed_by(self, reviewer: str) -> set[str]:
-        """The arrangement ids this reviewer has already reviewed."""
-        if not self.path.is_file():
-            return set()
-        self._ensure_schema()
-        with self._connection() as db:
-            rows = db.execute("SELECT DISTINCT arrangement_id FROM reviews WHERE reviewer = ?", (reviewer,)).fetchall()
-        return {r[0] for r in rows}
 
 
-def export_reviews(dataset: Path | str, out: Path | str) -> int:
-    """`apor reviews export`: every stored review as Parquet (columns arrangement_id, profile_id,
-    reviewer, verdict, note, created_at); returns the number of rows. Raises InputError when the
-    dataset has no reviews yet."""
+def _add_request_hash(db: sqlite3.Connection) -> None:
+    """A store made before reviews kept the arrangement's hash gets the column; its rows hold ''
+    (no arrangement's hash), so they count as stale: nobody can tell what they judged."""
+    if "request_hash" in {row[1] for row in db.execute("PRAGMA table_info(reviews)")}:
+        return
+    try:
+        db.execute("ALTER TABLE reviews ADD COLUMN request_hash TEXT NOT NULL DEFAULT ''")
+    except sqlite3.OperationalError as exc:
+        if "duplicate column" not in str(exc):  # another process added it a moment ago
+            raise
+
+
+def arrangement_hashes(layout: DatasetLayout) -> dict[str, str]:
+    """{arrangement_id: provenance.request_hash} of the raw arrangements (the ones reviewed)."""
+    table = read_table(layout.arrangements(RAW), ["arrangement_id", "provenance"])
+    ids = table.column("arrangement_id").to_pylist()
+    return dict(zip(ids, (p["request_hash"] for p in table.column("provenance").to_pylist())))
+
+
+@dataclass(frozen=True)
+class CurrentReviews:
+    """The reviews of arrangements that still hold what was reviewed, and how many are stale (their
+    arrangement was regenerated with another request, or is gone)."""
+
+    reviews: list[Review]
+    stale: int
+
+
+def current_reviews(reviews: Iterable[Review], hashes: Mapping[str, str]) -> CurrentReviews:
+    """`reviews` (stored order kept) split by whether `hashes` still gives their arrangement the
+    request hash they were made on."""
+    rows = list(reviews)
+    current = [r for r in rows if hashes.get(r.arrangement_id) == r.request_hash]
+    return CurrentReviews(current, len(rows) - len(current))
+
+
+def dataset_reviews(layout: DatasetLayout) -> CurrentReviews:
+    """The current and stale reviews of a dataset folder."""
+    return current_reviews(ReviewStore.of(layout).reviews(), arrangement_hashes(layout))
+
+
+def export_reviews(dataset: Path | str, out: Path | str) -> CurrentReviews:
+    """`apor reviews export`: the current reviews as Parquet (columns arrangement_id, profile_id,
+    request_hash, reviewer, verdict, note, created_at), stale ones left out; returns both.
+    Raises InputError when the dataset has no reviews yet."""
     if not Path(dataset).is_dir():
         raise InputError(dataset, None, "dataset folder not found")
     layout = DatasetLayout.discover(dataset)
     if not layout.reviews_db.is_file():
         raise InputError(layout.reviews_db, None, "no reviews yet (review arrangements with `apor view` first)")
-    reviews = ReviewStore.of(layout).reviews()
-    write_parquet(records_table(reviews, Review), Path(out))
-    return len(reviews)
+    reviews = dataset_reviews(layout)
+    write_parquet(records_table(reviews.reviews, Review), Path(out))
+    return reviews
 
 
 # ------------------------------------------------------------------ summary per profile
@@ -193,11 +242,16 @@ def summarize_reviews(reviews: Iterable[Review]) -> dict[str, ProfileReviews]:
     return out
 
 
+STALE_NOTE = "Not counted: {stale} stale review(s), of arrangements a rerun has regenerated since (or removed)."
+
+
 def _share(value: float | None) -> str:
     return "–" if value is None else f"{value:.2f}"
 
 
-def render_reviews_markdown(summary: Mapping[str, ProfileReviews], names: Mapping[str, str] | None = None) -> str:
+def render_reviews_markdown(
+    summary: Mapping[str, ProfileReviews], names: Mapping[str, str] | None = None, stale: int = 0
+) -> str:
     """The "Human reviews" section `apor fidelity` prints when the dataset has reviews (never part
     of the card or stats.json: reviews are not data and change without a re-export)."""
     names = names or {}
@@ -208,6 +262,7 @@ def render_reviews_markdown(summary: Mapping[str, ProfileReviews], names: Mappin
         "Reviewers' verdicts on the raw arrangements (`apor view`, review mode; latest verdict of each reviewer",
         "on each arrangement). Agreement: mean share of reviewer pairs giving the same verdict, over the",
         "arrangements with at least two reviewers.",
+        *([STALE_NOTE.format(stale=stale)] if stale else []),
         "",
         "| Profile | Verdicts | Arrangements | Reviewers | Plausible | Implausible | Unsure | Share plausible | Agreement (arrangements) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",

@@ -40,7 +40,10 @@ async def post_review(request: Request) -> Response:
     arrangement = request.app.state.data.arrangement(RAW, asked.arrangement_id)
     if arrangement is None:
         return _refused("arrangement_id", f"unknown arrangement {asked.arrangement_id!r}")
-    review = Review(**asked.model_dump(), profile_id=arrangement.profile_id, created_at=datetime.now(timezone.utc))
+    review = Review(
+        **asked.model_dump(), profile_id=arrangement.profile_id, request_hash=arrangement.provenance.request_hash,
+        created_at=datetime.now(timezone.utc),
+    )
     store = request.app.state.reviews
     try:
         await run_in_threadpool(store.add, review)  # SQLite waits on a busy lock: off the event loop

@@ -15,13 +15,13 @@ from pathlib import Path
 from starlette.applications import Starlette
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
-from starlette.responses import Response
+from starlette.responses import JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 from starlette.templating import Jinja2Templates
 
-from apor.errors import AporError
-from apor.reviews import ReviewStore
+from apor.errors import AporError, ReviewsUnreadable
+from apor.reviews import ReviewStore, arrangement_hashes
 from apor.view import api, pages
 from apor.view.data import DatasetView
 from apor.view.predictions import Predictions
@@ -64,11 +64,12 @@ def create_app(dataset: Path | str, predictions: Path | str | None = None, varia
             Route("/api/reviews", api.list_reviews, methods=["GET"]),
             Mount("/static", StaticFiles(directory=str(HERE / "static")), name="static"),
         ],
-        exception_handlers={pages.NotFound: _not_found, 404: _not_found},
+        exception_handlers={pages.NotFound: _not_found, 404: _not_found, ReviewsUnreadable: _reviews_unreadable},
     )
     app.state.data = data
     app.state.templates = templates
     app.state.reviews = ReviewStore.of(data.layout)
+    app.state.review_hashes = arrangement_hashes(data.layout)
     app.state.fidelity_charts = fidelity_charts(data)
     app.state.predictions = (
         Predictions.load(data.layout.root, Path(predictions), variant or data.reduced) if predictions else None
@@ -82,6 +83,15 @@ async def _not_found(request: Request, exc: Exception) -> Response:
         return Response("not found", status_code=404)
     return request.app.state.templates.TemplateResponse(
         request, "not_found.html", {"data": request.app.state.data, "what": what, "query": _guess(request)}, status_code=404
+    )
+
+
+async def _reviews_unreadable(request: Request, exc: Exception) -> Response:
+    """A damaged review store: its message (503: the dataset's pages without reviews still work)."""
+    if request.url.path.startswith("/api/"):
+        return JSONResponse({"error": str(exc)}, status_code=503)
+    return request.app.state.templates.TemplateResponse(
+        request, "reviews_unreadable.html", {"data": request.app.state.data, "message": str(exc)}, status_code=503
     )
 
 

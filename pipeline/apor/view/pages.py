@@ -18,13 +18,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from urllib.parse import urlencode
 
+from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import FileResponse, RedirectResponse, Response
 
 from apor.dataset import RAW
 from apor.fidelity import FidelityReport, verdict
 from apor.models import UNPLACED, Arrangement, Scenario
-from apor.reviews import summarize_reviews
+from apor.reviews import STALE_NOTE, CurrentReviews, current_reviews, summarize_reviews
 from apor.view.data import DatasetView
 from apor.view.drawing import Drawing, Item, draw, object_title
 from apor.view.predictions import Predictions
@@ -93,12 +94,18 @@ def _page(request: Request, rows: list) -> tuple[list, dict[str, object]]:
 # ------------------------------------------------------------------ pages
 
 
+async def _current_reviews(request: Request) -> CurrentReviews:
+    stored = await run_in_threadpool(request.app.state.reviews.reviews)  # SQLite may wait on a lock
+    return current_reviews(stored, request.app.state.review_hashes)
+
+
 async def index(request: Request) -> Response:
     data = _data(request)
-    reviews = summarize_reviews(request.app.state.reviews.reviews())
+    stored = await _current_reviews(request)
     fidelity = data.stats.get("fidelity")
     return _render(
-        request, "index.html", per_profile=data.profile_rows, reviews=reviews, fidelity=fidelity,
+        request, "index.html", per_profile=data.profile_rows, reviews=summarize_reviews(stored.reviews),
+        stale_note=STALE_NOTE.format(stale=stored.stale) if stored.stale else "", fidelity=fidelity,
         fidelity_verdict=verdict(FidelityReport.from_json(fidelity)) if fidelity else "",
         fidelity_charts=request.app.state.fidelity_charts,
         predictions=request.app.state.predictions,
@@ -222,7 +229,7 @@ async def review(request: Request) -> Response:
     reviewer, profile, after = q.get("reviewer", "").strip(), q.get("profile", ""), q.get("after", "")
     if not reviewer:
         return _render(request, "review_start.html", profile=profile)
-    done = request.app.state.reviews.reviewed_by(reviewer)
+    done = {r.arrangement_id for r in (await _current_reviews(request)).reviews if r.reviewer == reviewer}
     ordered = data.filter_arrangements(RAW, profile=profile)
     start = next((i + 1 for i, a in enumerate(ordered) if a.arrangement_id == after), 0)
     queue = [a for a in ordered[start:] + ordered[:start] if a.arrangement_id not in done]
