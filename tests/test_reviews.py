@@ -38,7 +38,7 @@ def test_the_store_keeps_every_review_in_order_and_refuses_updates_and_deletes(t
 
 def test_a_review_needs_a_time_zone():
     with pytest.raises(ValueError, match="time zone"):
-        Review(arrangement_id="a", profile_id="p", reviewer="r", verdict="plausible", note="", created_at=datetime(2026, 1, 1))
+        Review(arrangement_id="a", profile_id="p", request_hash="h", reviewer="r", verdict="plausible", note="", created_at=datetime(2026, 1, 1))
 
 
 def test_the_latest_verdict_of_each_reviewer_counts():

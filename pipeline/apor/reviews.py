@@ -120,7 +120,6 @@ class ReviewStore:
         ]
 
 
-
 def _add_request_hash(db: sqlite3.Connection) -> None:
     """A store made before reviews kept the arrangement's hash gets the column; its rows hold ''
     (no arrangement's hash), so they count as stale: nobody can tell what they judged."""
