@@ -60,7 +60,7 @@ def closed_port_url() -> str:
 @pytest.fixture
 def no_llm_env(monkeypatch: pytest.MonkeyPatch) -> None:
     """The LLM environment variables of the machine running the tests must not leak in."""
-    for name in ("APOR_LLM_API_KEY", "APOR_LLM_URL", "APOR_LLM_MODEL"):
+    for name in ("APOR_LLM_API_KEY", "APOR_LLM_URL", "APOR_LLM_MODEL", "OPENAI_BASE_URL", "OPENAI_API_KEY"):
         monkeypatch.delenv(name, raising=False)
 
 

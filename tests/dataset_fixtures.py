@@ -8,6 +8,7 @@ import random
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pandas as pd
 import pyarrow as pa
 
 from apor.config import RunConfig
@@ -186,3 +187,14 @@ def write_dataset(
         llm=LLM,
         complexity_doc=COMPLEXITY_DOC,
     )
+
+
+def goal_predictions(dataset: Path, variant: str = "reduced40") -> pd.DataFrame:
+    """A perfect predictions file for `apor score`: the goal surface of every actionable object."""
+    rows = []
+    for split in ("clean", "errors"):
+        frame = pd.read_parquet(dataset / f"scenarios/{variant}/{split}.parquet")
+        for scenario in frame.itertuples():
+            goal = {g["instance_id"]: g["surface_id"] for g in scenario.goal}
+            rows += [(scenario.scenario_id, a["instance_id"], goal[a["instance_id"]]) for a in scenario.actionable]
+    return pd.DataFrame(rows, columns=["scenario_id", "instance_id", "surface_id"])

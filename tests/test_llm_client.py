@@ -451,6 +451,18 @@ def test_gemma_role_rules_hold_on_the_wire(fault_server, tmp_path):
     assert schema_errors(result.parsed_json(), SCHEMA) == []
 
 
+def test_system_role_keep_sends_the_system_turn(fault_server, tmp_path):
+    plain = fault_server(gemma_roles=False)
+    [kept] = Run(settings_for(plain.url, dialect="json_schema", system_role="keep"), tmp_path / "k.sqlite")(complete_all([req(1)]))
+    [merged] = Run(settings_for(plain.url, dialect="json_schema"), tmp_path / "k.sqlite")(complete_all([req(1)]))
+    assert not kept.cached and not merged.cached and kept.request_hash != merged.request_hash  # one cache, two keys
+    gemma = fault_server(gemma_roles=True)  # refuses a system turn: proof that it is on the wire
+    [refused] = Run(settings_for(gemma.url, dialect="json_schema", system_role="keep"), tmp_path / "g.sqlite")(
+        complete_all([req(1)], exceptions=True)
+    )
+    assert isinstance(refused, RequestRejected) and refused.status == 400
+
+
 def test_several_base_urls_share_the_load_within_their_limits(fault_server, tmp_path):
     a, b = fault_server(latency_s=0.02), fault_server(latency_s=0.02)
     run = Run(settings_for(a.url, b.url, concurrency=2), tmp_path / "c.sqlite")

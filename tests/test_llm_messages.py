@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -101,6 +104,7 @@ def key(**changes):
         {"seed": 2},
         {"schema": None},
         {"schema": {"type": "object", "required": ["a"]}},
+        {"system_role": "keep"},
     ],
 )
 def test_the_key_depends_on_everything_that_determines_the_answer(change):
@@ -112,3 +116,27 @@ def test_the_key_is_canonical():
     reordered = {"required": ["a"], "type": "object"}
     assert key(schema={"type": "object", "required": ["a"]}) == key(schema=reordered)
     assert len(key()) == 64 and int(key(), 16) >= 0
+
+
+def test_the_default_system_role_keeps_the_keys_of_earlier_caches():
+    # the identity as it was before `system_role` existed: seven fields, hashed canonically
+    before = hashlib.sha256(json.dumps(BASE, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()).hexdigest()
+    assert key() == key(system_role="merge") == before
+
+
+def test_keep_leaves_system_turns_as_they_are():
+    messages = [
+        {"role": "system", "content": "Be terse."},
+        {"role": "user", "content": "a"},
+        {"role": "user", "content": "b"},
+        {"role": "assistant", "content": "c"},
+    ]
+    assert normalize_messages(messages, "keep") == [
+        {"role": "system", "content": "Be terse."},
+        {"role": "user", "content": f"a{TURN_SEPARATOR}b"},
+        {"role": "assistant", "content": "c"},
+    ]
+    with pytest.raises(ValueError, match="must be the user's"):
+        normalize_messages([{"role": "system", "content": "s"}], "keep")
+    with pytest.raises(ValueError, match="system_role"):
+        normalize_messages(messages, "drop")

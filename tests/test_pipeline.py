@@ -229,7 +229,7 @@ def test_unreachable_server_stops_with_one_clear_line(tmp_path: Path, closed_por
         [sys.executable, "-m", "apor", "run", "--config", str(project / "configs/mini.yaml"), "--no-progress"],
         env=env, capture_output=True, text=True, timeout=300,
     )
-    assert run.returncode == 2, run.stderr[-3000:]
+    assert run.returncode == 3, run.stderr[-3000:]
     assert "Traceback" not in run.stderr
     assert closed_port_url.split("/v1")[0] in run.stderr
     assert not load_config(project / "configs/mini.yaml").dataset_dir.exists()

@@ -6,20 +6,9 @@ import json
 import subprocess
 import sys
 
-import pandas as pd
 import pytest
-
+from dataset_fixtures import goal_predictions
 from dataset_fixtures import write_dataset
-
-
-def _goal_predictions(dataset) -> pd.DataFrame:
-    rows = []
-    for split in ("clean", "errors"):
-        frame = pd.read_parquet(dataset / f"scenarios/reduced40/{split}.parquet")
-        for scenario in frame.itertuples():
-            goal = {g["instance_id"]: g["surface_id"] for g in scenario.goal}
-            rows += [(scenario.scenario_id, a["instance_id"], goal[a["instance_id"]]) for a in scenario.actionable]
-    return pd.DataFrame(rows, columns=["scenario_id", "instance_id", "surface_id"])
 
 
 def _score(*args: str) -> subprocess.CompletedProcess:
@@ -29,7 +18,7 @@ def _score(*args: str) -> subprocess.CompletedProcess:
 def test_perfect_predictions_score_one(tmp_path):
     dataset = write_dataset(tmp_path).path
     predictions = tmp_path / "perfect.csv"
-    _goal_predictions(dataset).to_csv(predictions, index=False)
+    goal_predictions(dataset).to_csv(predictions, index=False)
     run = _score(str(predictions), "--dataset", str(dataset), "--json", str(tmp_path / "summary.json"))
     assert run.returncode == 0, run.stderr
     assert "Table III" in run.stdout or "pa_mix" in run.stdout
@@ -39,12 +28,12 @@ def test_perfect_predictions_score_one(tmp_path):
 
 def test_a_surface_outside_the_scenario_is_refused(tmp_path):
     dataset = write_dataset(tmp_path).path
-    frame = _goal_predictions(dataset)
+    frame = goal_predictions(dataset)
     frame.loc[0, "surface_id"] = "no_such_furniture.top"
     predictions = tmp_path / "bad.parquet"
     frame.to_parquet(predictions)
     run = _score(str(predictions), "--dataset", str(dataset))
-    assert run.returncode == 2
+    assert run.returncode == 1  # data invalid: predictions refused
     assert "bad.parquet" in run.stderr and "no_such_furniture.top" in run.stderr
     assert "Traceback" not in run.stderr
 
@@ -64,7 +53,7 @@ HOSTILE_PREDICTIONS = {
 def test_a_hostile_predictions_file_is_one_line_naming_it(tmp_path, case):
     dataset = write_dataset(tmp_path).path
     name, build = HOSTILE_PREDICTIONS[case]
-    good = _goal_predictions(dataset)
+    good = goal_predictions(dataset)
     path = tmp_path / name
     if build is None:
         good.to_parquet(path)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.metadata
+import logging
 import signal
 import sys
 from collections.abc import Callable
@@ -9,18 +11,76 @@ from pathlib import Path
 
 import typer
 
-from apor.config import RunConfig, load_config
-from apor.errors import AporError
+from apor.config import RunConfig, load_run_config
+from apor.errors import AporError, DataInvalid
 from apor.eval.command import eval_command, score_command
 from apor.inputs import input_schemas
+from apor.llm.errors import EndpointDown
 
 app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True)
 
-ConfigOption = typer.Option(Path("configs/apor.yaml"), "--config", "-c", help="Run preset (YAML).")
+#: Exit codes by error type (README "Exit codes"): the first listed type the error is an
+#: instance of decides. 0 is success; click's own usage errors exit 2 as well.
+EXIT_CODES: tuple[tuple[type[BaseException], int], ...] = (
+    (DataInvalid, 1),  # a dataset with violations, predictions refused, a stale schema
+    (EndpointDown, 3),  # the endpoint or the embedded LLM is unavailable
+    (AporError, 2),  # bad input or usage: a file and field named
+)
 
 
-def _config(path: Path) -> RunConfig:
-    return load_config(path)
+def exit_code(error: BaseException) -> int:
+    return next(code for kind, code in EXIT_CODES if isinstance(error, kind))
+
+
+def _version(show: bool) -> None:
+    if show:
+        typer.echo(f"apor {importlib.metadata.version('apor')}")
+        raise typer.Exit()
+
+
+def configure_logging(verbose: int, quiet: bool) -> None:
+    """apor's log lines (the dialect probe, failed requests) on stderr through rich: warnings by
+    default, info with -v, debug (other libraries' lines included) with -vv, errors only with -q."""
+    from rich.console import Console
+    from rich.logging import RichHandler
+
+    if quiet:
+        level = logging.ERROR
+    else:
+        level = {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)
+    handler = RichHandler(console=Console(stderr=True), show_time=False, show_path=False, markup=False)
+    others = logging.DEBUG if level == logging.DEBUG else max(level, logging.WARNING)
+    logging.basicConfig(level=others, handlers=[handler], format="%(message)s", force=True)
+    logging.getLogger("apor").setLevel(level)
+
+
+def _show_progress(ctx: typer.Context, progress: bool | None) -> bool:
+    """--progress / --no-progress when given, else shown unless -q."""
+    if progress is not None:
+        return progress
+    return not ctx.find_root().params.get("quiet", False)
+
+
+@app.callback()
+def main_options(
+    verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="More log lines: -v info (dialect choice), -vv debug."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Errors only: no log lines, no progress bar."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Regenerate the APOR benchmark and score predictions on it."""
+    if verbose and quiet:
+        raise typer.BadParameter("--verbose and --quiet exclude each other")
+    configure_logging(verbose, quiet)
+
+ConfigOption = typer.Option(
+    None, "--config", "-c",
+    help="Run preset: a YAML file, or a bundled preset's name (apor, mini). "
+    "Default: configs/apor.yaml here, else the bundled apor preset.",
+)
+
+
+def _config(path: Path | None) -> RunConfig:
+    return load_run_config(path)
 
 
 def _report(counts: dict[str, int], where: Path) -> None:
@@ -28,7 +88,7 @@ def _report(counts: dict[str, int], where: Path) -> None:
 
 
 @app.command("validate-inputs")
-def validate_inputs(config: Path = ConfigOption) -> None:
+def validate_inputs(config: Path | None = ConfigOption) -> None:
     """Check catalogs/ and profiles/; exit non-zero naming the file and field of the first problem."""
     from apor.runner import load_inputs
 
@@ -55,11 +115,21 @@ def schemas(
             path.write_text(text, encoding="utf-8")
             typer.echo(f"wrote {path}")
     if stale:
-        raise AporError(f"stale JSON Schema(s): {', '.join(stale)}; run `apor schemas`")
+        raise DataInvalid(f"stale JSON Schema(s): {', '.join(stale)}; run `apor schemas`")
 
 
 @app.command()
-def catalogs(config: Path = ConfigOption) -> None:
+def init(folder: Path = typer.Argument(..., help="Working folder to create or fill (its input folders must not exist yet).")) -> None:
+    """Copy the editable inputs (catalogs/, profiles/, prompts/, configs/) into FOLDER, which then works like a clone."""
+    from apor.bundled import init_project
+
+    for made in init_project(folder):
+        typer.echo(f"wrote {made}/")
+    typer.echo(f"next: cd {folder} && apor run --config configs/mini.yaml")
+
+
+@app.command()
+def catalogs(config: Path | None = ConfigOption) -> None:
     """Stage 1: write catalog/objects, furniture and surfaces Parquet files."""
     from apor.runner import run_catalogs
 
@@ -68,7 +138,7 @@ def catalogs(config: Path = ConfigOption) -> None:
 
 
 @app.command()
-def environments(config: Path = ConfigOption) -> None:
+def environments(config: Path | None = ConfigOption) -> None:
     """Stage 2: write profiles, users and environments Parquet files."""
     from apor.runner import run_environments
 
@@ -76,20 +146,20 @@ def environments(config: Path = ConfigOption) -> None:
     _report(run_environments(cfg), cfg.dataset_dir)
 
 
-ProgressOption = typer.Option(True, "--progress/--no-progress", help="Show the live progress bar.")
+ProgressOption = typer.Option(None, "--progress/--no-progress", help="Show the live progress bar (default: unless -q).")
 
 
 @app.command()
-def generate(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
+def generate(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool | None = ProgressOption) -> None:
     """Stage 3: arrangements from the LLM (arrangements/raw.parquet, failures.parquet)."""
     from apor.runner import run_generate
 
     cfg = _config(config)
-    _report(run_generate(cfg, progress), cfg.dataset_dir)
+    _report(run_generate(cfg, _show_progress(ctx, progress)), cfg.dataset_dir)
 
 
 @app.command()
-def reduce(config: Path = ConfigOption) -> None:
+def reduce(config: Path | None = ConfigOption) -> None:
     """Stage 4: the controlled-abstention variant (arrangements/reduced40.parquet)."""
     from apor.runner import run_reduce
 
@@ -98,7 +168,7 @@ def reduce(config: Path = ConfigOption) -> None:
 
 
 @app.command()
-def scenarios(config: Path = ConfigOption) -> None:
+def scenarios(config: Path | None = ConfigOption) -> None:
     """Stage 5: scenarios of both variants (scenarios/<variant>/{clean,errors}.parquet)."""
     from apor.runner import run_scenarios
 
@@ -107,13 +177,13 @@ def scenarios(config: Path = ConfigOption) -> None:
 
 
 @app.command()
-def run(config: Path = ConfigOption, progress: bool = ProgressOption) -> None:
+def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool | None = ProgressOption) -> None:
     """Every stage, then the dataset card, manifest and stats; the folder is replaced atomically."""
     from apor.card import UNPLACED_SHARE_OF_ACTIONABLE
     from apor.runner import run_all
 
     cfg = _config(config)
-    result = run_all(cfg, progress)
+    result = run_all(cfg, _show_progress(ctx, progress))
     stats = result.stats
     evaluated = stats["by_variant"][stats["evaluation_variant"]]
     typer.echo(f"dataset: {result.path}")
@@ -206,7 +276,7 @@ app.add_typer(llm_app, name="llm")
 
 
 @llm_app.command("probe")
-def llm_probe(config: Path = ConfigOption) -> None:
+def llm_probe(config: Path | None = ConfigOption) -> None:
     """Which model and structured-output dialect the endpoint speaks (starts the embedded one if needed)."""
     import asyncio
 
@@ -217,7 +287,7 @@ def llm_probe(config: Path = ConfigOption) -> None:
 
 @llm_app.command("serve")
 def llm_serve(
-    config: Path = ConfigOption,
+    config: Path | None = ConfigOption,
     port: int | None = typer.Option(None, help="Port on 127.0.0.1 (default: a free one)."),
 ) -> None:
     """Run the embedded llama-cpp-python server in the foreground until Ctrl-C."""
@@ -234,7 +304,7 @@ app.add_typer(catalog_app, name="catalog")
 def catalog_expand(
     profile: str = typer.Option(..., "--profile", "-p", help="Profile id the new objects should serve."),
     count: int = typer.Option(10, "--count", "-n", min=1, max=100),
-    config: Path = ConfigOption,
+    config: Path | None = ConfigOption,
 ) -> None:
     """Ask the LLM for new objects; append the valid, new ones to catalogs/objects_llm.yaml."""
     from apor.runner import run_catalog_expand
@@ -263,7 +333,8 @@ def _interrupt_on_sigterm() -> Callable[[], bool]:
 
 
 def main() -> None:
-    """Entry point: expected failures (AporError) become one red line and exit code 2, no traceback."""
+    """Entry point: an expected failure (AporError) becomes one red line and the exit code of
+    its type (EXIT_CODES), no traceback."""
     terminated = _interrupt_on_sigterm()
     try:
         app()
@@ -276,4 +347,4 @@ def main() -> None:
 
         # A message may quote a server or a file: it must not drive the terminal.
         typer.secho(f"error: {escape_controls(str(exc), keep=chr(10))}", err=True, fg=typer.colors.RED)
-        sys.exit(2)
+        sys.exit(exit_code(exc))

@@ -22,6 +22,15 @@ from apor.schema import DEFAULT_ABSTENTION_RATIO, DEFAULT_REDUCED, reduced_varia
 from apor.yamlfile import read_yaml
 
 
+#: Environment variables naming the endpoint and its key, the project's own first.
+URL_VARIABLES = ("APOR_LLM_URL", "OPENAI_BASE_URL")
+API_KEY_VARIABLES = ("APOR_LLM_API_KEY", "OPENAI_API_KEY")
+
+
+def _first_env(names: tuple[str, ...]) -> str | None:
+    return next((value for name in names if (value := os.environ.get(name))), None)
+
+
 class Settings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -64,6 +73,12 @@ class LLMSettings(Settings):
         8, ge=1, description="Stop the run when this many requests in a row fail at the transport level."
     )
 
+    system_role: Literal["merge", "keep"] = Field(
+        "merge",
+        description="merge: system text becomes user text (Gemma-family models have no system role); "
+        "keep: system turns are sent as such.",
+    )
+
     @field_validator("concurrency")
     @classmethod
     def _within_the_maximum(cls, concurrency: int | None, info: ValidationInfo) -> int | None:
@@ -74,21 +89,25 @@ class LLMSettings(Settings):
 
     @property
     def api_key(self) -> str | None:
-        """Read from the environment only, never from a file, never stored; surrounding
-        whitespace (a pasted newline) is dropped. SettingError, without the key, when what is
-        left cannot travel in an HTTP header (visible ASCII only)."""
-        key = os.environ.get("APOR_LLM_API_KEY", "").strip()
+        """Read from the environment only (APOR_LLM_API_KEY, else OPENAI_API_KEY), never from a
+        file, never stored; surrounding whitespace (a pasted newline) is dropped. SettingError,
+        naming the variable but not the key, when what is left cannot travel in an HTTP header
+        (visible ASCII only)."""
+        variable = next((name for name in API_KEY_VARIABLES if os.environ.get(name, "").strip()), None)
+        if variable is None:
+            return None
+        key = os.environ[variable].strip()
         bad = next((i for i, c in enumerate(key) if not "!" <= c <= "~"), None)
         if bad is not None:
             kind = "a character that is not ASCII" if not key[bad].isascii() else "a space or control character"
-            raise SettingError(
-                "APOR_LLM_API_KEY", f"holds {kind} at position {bad + 1}; an HTTP header carries visible ASCII only"
-            )
-        return key or None
+            raise SettingError(variable, f"holds {kind} at position {bad + 1}; an HTTP header carries visible ASCII only")
+        return key
 
     def with_environment(self) -> LLMSettings:
+        """The URLs from APOR_LLM_URL, else OPENAI_BASE_URL (the variable every OpenAI-compatible
+        tool honours), and the model from APOR_LLM_MODEL, over what the file says."""
         updates: dict[str, object] = {}
-        if urls := os.environ.get("APOR_LLM_URL"):
+        if urls := _first_env(URL_VARIABLES):
             updates["base_urls"] = [u.strip().rstrip("/") for u in urls.split(",") if u.strip()]
         if model := os.environ.get("APOR_LLM_MODEL"):
             updates["model"] = model
@@ -122,6 +141,9 @@ class PathSettings(Settings):
     cache: Path = Path("datasets/.cache/responses.sqlite")
 
 
+#: Paths a run writes to: for a bundled preset they resolve against the current folder.
+OUTPUT_PATHS = ("datasets", "cache")
+
 # LLM settings that change how requests travel, never what is answered.
 TRANSPORT_SETTINGS = (
     "base_urls", "concurrency", "max_concurrency", "request_timeout_s", "max_response_bytes",
@@ -132,6 +154,10 @@ TRANSPORT_SETTINGS = (
 DATASET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 #: Far below the 255 bytes of a file name, leaving room for `.<name>.new-12345678` and `<name>.eval`.
 MAX_NAME_LENGTH = 64
+
+# Settings added after datasets were published, left out of the canonical config at the value
+# that reproduces the earlier behaviour: existing config hashes, and so every file, stay the same.
+OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {("llm", "system_role"): "merge"}
 
 
 class RunConfig(Settings):
@@ -150,6 +176,9 @@ class RunConfig(Settings):
     llm: LLMSettings = Field(default_factory=LLMSettings)
     paths: PathSettings = Field(default_factory=PathSettings)
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_config.")
+    output_root: Path | None = Field(
+        None, exclude=True, description="Where relative datasets/ and cache paths resolve, if not the root."
+    )
 
     @field_validator("name")
     @classmethod
@@ -174,7 +203,10 @@ class RunConfig(Settings):
 
     def path(self, name: str) -> Path:
         p = getattr(self.paths, name)
-        return p if p.is_absolute() else self.root / p
+        if p.is_absolute():
+            return p
+        writes_here = name in OUTPUT_PATHS and self.output_root is not None
+        return (self.output_root if writes_here else self.root) / p
 
     @property
     def dataset_dir(self) -> Path:
@@ -188,9 +220,12 @@ class RunConfig(Settings):
         """What determines the data: the config without where things live (root, paths) and
         without how the endpoint is reached (TRANSPORT_SETTINGS), so the hash is the same on
         every machine and does not change with a timeout."""
-        data = self.model_dump(mode="json", exclude={"root", "paths"})
+        data = self.model_dump(mode="json", exclude={"root", "output_root", "paths"})
         for transport_only in TRANSPORT_SETTINGS:
             data["llm"].pop(transport_only, None)
+        for (section, key), default in OMITTED_AT_DEFAULT.items():
+            if data[section].get(key) == default:
+                del data[section][key]
         if data["llm"]["model"]:
             data["llm"]["model"] = display_model(data["llm"]["model"])
         return json.dumps(data, sort_keys=True, separators=(",", ":"))
@@ -204,6 +239,25 @@ def config_root(path: Path) -> Path:
     else the file's own folder."""
     folder = Path(path).resolve().parent
     return folder.parent if folder.name == "configs" else folder
+
+
+DEFAULT_CONFIG = Path("configs/apor.yaml")
+
+
+def load_run_config(spec: Path | str | None) -> RunConfig:
+    """The config a command names: a YAML file; else (no file of that name) a bundled preset by
+    name (`mini`, `apor`); with no `--config`, configs/apor.yaml of the current folder if there is
+    one, else the bundled `apor` preset. A bundled preset reads the inputs shipped with the
+    package and writes datasets/ (and the response cache) under the current folder."""
+    from apor.bundled import bundled_preset, preset_names
+
+    path = Path(spec) if spec is not None else DEFAULT_CONFIG
+    if path.exists():
+        return load_config(path)
+    preset = bundled_preset(str(spec) if spec is not None else DEFAULT_CONFIG.stem)
+    if preset is None:
+        raise InputError(path, None, f"config file not found (bundled presets: {', '.join(preset_names())})")
+    return load_config(preset).model_copy(update={"output_root": Path.cwd()})
 
 
 def load_config(path: Path) -> RunConfig:

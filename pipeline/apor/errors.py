@@ -11,6 +11,11 @@ class AporError(Exception):
     """Any expected failure: bad input, an unreachable server, an invalid dataset."""
 
 
+class DataInvalid(AporError):
+    """Data that was read is not valid: a dataset breaking its invariants, predictions that
+    cannot be scored, a committed schema that is stale."""
+
+
 class InputError(AporError):
     """A bad input file: names the file and the field."""
 

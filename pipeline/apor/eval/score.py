@@ -31,7 +31,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from apor.errors import AporError, InputError
+from apor.errors import DataInvalid, InputError
 from apor.eval.metrics import (
     ScenarioScore,
     Triplet,
@@ -58,7 +58,7 @@ class Problem:
     examples: tuple[str, ...]
 
 
-class InvalidPredictionsError(AporError):
+class InvalidPredictionsError(DataInvalid):
     """A predictions file that cannot be scored; lists every kind of problem found."""
 
     def __init__(self, path: Path | str, problems: Sequence[Problem]):

@@ -390,7 +390,8 @@ class LLMClient:
         self.stats.requests += 1
         per_purpose = self.stats.purpose(request.purpose)
         per_purpose.requests += 1
-        messages = normalize_messages(request.messages)
+        system_role = self.settings.system_role
+        messages = normalize_messages(request.messages, system_role)
         model = await self._model()
         identity = request_identity(
             model=model,
@@ -400,6 +401,7 @@ class LLMClient:
             max_tokens=request.max_tokens,
             seed=request.seed,
             schema=request.schema,
+            system_role=system_role,
         )
         key = request_key(identity)
         while True:

@@ -25,15 +25,21 @@ ROLES = ("system", "user", "assistant")
 TURN_SEPARATOR = "\n\n"
 
 
-def normalize_messages(messages: Iterable[Mapping[str, object]]) -> list[dict[str, str]]:
+SYSTEM_ROLES = ("merge", "keep")
+
+
+def normalize_messages(messages: Iterable[Mapping[str, object]], system_role: str = "merge") -> list[dict[str, str]]:
     """Gemma-safe turns: no system role, strict user/assistant alternation, the user first.
 
-    A system turn becomes user text (so a leading system prompt is merged into the first user
-    turn), and consecutive turns of one role are merged, their texts joined by a blank line.
-    The text of every turn is kept, in order. Only `role` and `content` are kept.
+    With `system_role="merge"` a system turn becomes user text (so a leading system prompt is
+    merged into the first user turn); with "keep" (models whose template has a system role)
+    system turns stay system turns. Consecutive turns of one role are merged, their texts joined
+    by a blank line. The text of every turn is kept, in order. Only `role` and `content` are kept.
     Raises ValueError for an empty conversation, an unknown role, a non-string content, or a
     conversation whose first non-system turn is the assistant's.
     """
+    if system_role not in SYSTEM_ROLES:
+        raise ValueError(f"system_role must be one of {SYSTEM_ROLES}, got {system_role!r}")
     merged: list[dict[str, str]] = []
     for i, message in enumerate(messages):
         role, content = message.get("role"), message.get("content")
@@ -41,15 +47,17 @@ def normalize_messages(messages: Iterable[Mapping[str, object]]) -> list[dict[st
             raise ValueError(f"message {i}: unknown role {role!r} (expected one of {ROLES})")
         if not isinstance(content, str):
             raise ValueError(f"message {i}: content must be a string, got {type(content).__name__}")
-        role = "user" if role == "system" else role
+        if role == "system" and system_role == "merge":
+            role = "user"
         if merged and merged[-1]["role"] == role:
             merged[-1]["content"] += TURN_SEPARATOR + content
         else:
             merged.append({"role": role, "content": content})
     if not merged:
         raise ValueError("a conversation needs at least one message")
-    if merged[0]["role"] != "user":
-        raise ValueError("the first turn (after system text) must be the user's, not the assistant's")
+    first = next((m["role"] for m in merged if m["role"] != "system"), None)
+    if first != "user":
+        raise ValueError(f"the first turn (after system text) must be the user's, not {first or 'missing'}")
     return merged
 
 
@@ -67,13 +75,16 @@ def request_identity(
     max_tokens: int,
     seed: int,
     schema: dict | None,
+    system_role: str = "merge",
 ) -> dict[str, object]:
     """Everything that determines the answer, and nothing else (no URL, key or dialect).
 
     The schema is the logical one, not a dialect's wire format, so an answer is found again
     whichever server or dialect produced it. Numbers are normalised (0 and 0.0 hash alike).
+    `system_role` is part of the identity only when it is not the default "merge", so the keys
+    of every answer cached before the setting existed are unchanged.
     """
-    return {
+    identity: dict[str, object] = {
         "model": model,
         "messages": messages,
         "temperature": float(temperature),
@@ -82,6 +93,9 @@ def request_identity(
         "seed": int(seed),
         "schema": schema,
     }
+    if system_role != "merge":
+        identity["system_role"] = system_role
+    return identity
 
 
 def request_key(identity: Mapping[str, object]) -> str:
