@@ -38,7 +38,7 @@ from pydantic import BaseModel
 
 from apor.checks.dataset import validate_dataset
 from apor.dataset import CATALOG_NAMES, NON_DATA_DIRS, DatasetLayout, read_table
-from apor.errors import AporError, OutputError
+from apor.errors import DataInvalid, OutputError
 from apor.fidelity import FidelityReport, chart_available, render_chart
 from apor.io import (
     atomic_path,
@@ -176,7 +176,7 @@ def export_dataset(
 
     `arrangements` are the raw arrangements; the reduced variant (config.abstention_ratio) and the
     scenarios of both variants are derived here. With `validate`, the new folder is checked with
-    `validate_dataset` before it replaces the old one; a violation raises AporError and leaves the
+    `validate_dataset` before it replaces the old one; a violation raises DataInvalid and leaves the
     previous dataset in place. `preserve` names top-level entries of the old folder (logs) that
     are moved into the new one."""
     dest = Path(dest)
@@ -218,7 +218,7 @@ def export_dataset(
             if violations:
                 shown = "\n".join(f"  {v}" for v in violations[:20])
                 more = f"\n  ... and {len(violations) - 20} more" if len(violations) > 20 else ""
-                raise AporError(f"the new dataset has {len(violations)} violation(s); {dest} left unchanged:\n{shown}{more}")
+                raise DataInvalid(f"the new dataset has {len(violations)} violation(s); {dest} left unchanged:\n{shown}{more}")
         rows = parquet_rows(layout)
         for name in preserve:
             if (dest / name).exists() and not (tmp / name).exists():
