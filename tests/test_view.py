@@ -217,7 +217,7 @@ def test_predictions_refused_by_apor_score_are_refused_at_start_with_the_same_me
     frame.to_parquet(bad)
     scored = apor("score", str(bad), "--dataset", str(mini_dataset))
     viewed = apor("view", str(mini_dataset), "--port", "0", "--predictions", str(bad))
-    assert scored.returncode == viewed.returncode == 2
+    assert scored.returncode == viewed.returncode == 1  # data invalid: predictions refused
     assert "surface_id outside the scenario's surfaces" in scored.stderr
     assert viewed.stderr == scored.stderr and viewed.stdout == ""
 
