@@ -18,7 +18,7 @@ from apor.cli import EXIT_CODES, exit_code
 from apor.config import load_config, load_run_config
 from apor.errors import AporError, DataInvalid, InputError
 from apor.eval.score import InvalidPredictionsError, Problem
-from apor.llm.errors import EmbeddedServerError, EndpointDown, TransportError
+from apor.llm.errors import EmbeddedServerError, EndpointDown, EndpointSettingError, TransportError
 
 LLM_VARIABLES = ("APOR_LLM_URL", "APOR_LLM_API_KEY", "APOR_LLM_MODEL", "OPENAI_BASE_URL", "OPENAI_API_KEY")
 
@@ -51,6 +51,7 @@ def test_version():
         (InputError("configs/x.yaml", "seed", "not an integer"), 2),
         (AporError("anything else expected"), 2),
         (TransportError("one request failed"), 2),
+        (EndpointSettingError("APOR_LLM_URL entry 'gpu-box' is not an http(s) URL"), 2),
         (EndpointDown("the server is down"), 3),
         (EmbeddedServerError("llama-cpp-python is missing"), 3),
     ],
@@ -59,9 +60,9 @@ def test_exit_code_of_each_error_type(error, code):
     assert exit_code(error) == code
 
 
-def test_every_exit_code_is_distinct_and_documented():
+def test_every_exit_code_is_documented():
     codes = [code for _, code in EXIT_CODES]
-    assert len(codes) == len(set(codes)) == 3
+    assert set(codes) == {1, 2, 3}
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     for code in (0, 1, 2, 3):
         assert f"| {code} |" in readme, f"exit code {code} is not in the README's table"

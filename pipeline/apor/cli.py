@@ -15,7 +15,7 @@ from apor.config import RunConfig, load_run_config
 from apor.errors import AporError, DataInvalid
 from apor.eval.command import eval_command, score_command
 from apor.inputs import input_schemas
-from apor.llm.errors import EndpointDown
+from apor.llm.errors import EndpointDown, EndpointSettingError
 
 app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True)
 
@@ -23,6 +23,7 @@ app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on i
 #: instance of decides. 0 is success; click's own usage errors exit 2 as well.
 EXIT_CODES: tuple[tuple[type[BaseException], int], ...] = (
     (DataInvalid, 1),  # a dataset with violations, predictions refused, a stale schema
+    (EndpointSettingError, 2),  # a malformed endpoint URL is a usage error, not an outage
     (EndpointDown, 3),  # the endpoint or the embedded LLM is unavailable
     (AporError, 2),  # bad input or usage: a file and field named
 )

@@ -43,6 +43,11 @@ class EndpointDown(LLMError):
     """The endpoint cannot serve this run: stop and tell the user what to fix."""
 
 
+class EndpointSettingError(EndpointDown):
+    """A malformed endpoint URL (APOR_LLM_URL, OPENAI_BASE_URL, llm.base_urls): a usage error for
+    the exit code, raised where the endpoint is set up so that it stops a run as EndpointDown does."""
+
+
 class EmbeddedServerError(EndpointDown):
     """The embedded llama-cpp-python server could not be started (or died)."""
 

@@ -37,7 +37,7 @@ from urllib.parse import urlsplit, urlunsplit
 import httpx
 
 from apor.config import LLMSettings
-from apor.llm.errors import EmbeddedServerError, EndpointDown
+from apor.llm.errors import EmbeddedServerError, EndpointDown, EndpointSettingError
 from apor.llm.untrusted import DeadlineExceeded, ResponseTooLarge, escape_controls, fetch, safe_to_show
 
 # ------------------------------------------------------------------------------- URLs
@@ -45,16 +45,16 @@ from apor.llm.untrusted import DeadlineExceeded, ResponseTooLarge, escape_contro
 
 def normalize_base_url(url: str) -> str:
     """`http://host:8000` -> `http://host:8000/v1`; a URL that already has a path is kept.
-    EndpointDown, naming APOR_LLM_URL, for anything that is not a valid http(s) URL."""
+    EndpointSettingError, naming APOR_LLM_URL, for anything that is not a valid http(s) URL."""
     url = url.strip().rstrip("/")
     try:
         parts = urlsplit(url)
         parts.port  # noqa: B018 - raises ValueError for a port that is not a number in range
         httpx.URL(url)
     except (ValueError, httpx.InvalidURL) as exc:
-        raise EndpointDown(f"APOR_LLM_URL entry {display_url(url)!r} is not a valid URL ({exc})") from None
+        raise EndpointSettingError(f"APOR_LLM_URL entry {display_url(url)!r} is not a valid URL ({exc})") from None
     if parts.scheme not in ("http", "https") or not parts.netloc:
-        raise EndpointDown(
+        raise EndpointSettingError(
             f"APOR_LLM_URL entry {display_url(url)!r} is not an http(s) URL (example: http://gpu-box:8000/v1)"
         )
     if parts.path in ("", "/"):
