@@ -48,20 +48,24 @@ def venv(wheel, tmp_path_factory) -> Path:
     python = root / "bin" / "python"
     install = subprocess.run(
         [sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "--no-index", "--quiet", str(wheel)],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=300, env=outside_env(),
     )
     assert install.returncode == 0, install.stderr[-3000:]
     site = subprocess.run(
         [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-        capture_output=True, text=True, check=True,
+        capture_output=True, text=True, check=True, env=outside_env(),
     ).stdout.strip()
     Path(site, "_test_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     return root / "bin"
 
 
+def outside_env(**env: str) -> dict[str, str]:
+    """This environment without what could point back into the clone or at a real endpoint."""
+    return {k: v for k, v in os.environ.items() if not k.startswith(("APOR_", "OPENAI_", "PYTHON"))} | env
+
+
 def run(bin_dir: Path, *args: str, cwd: Path, **env: str) -> subprocess.CompletedProcess:
-    clean = {k: v for k, v in os.environ.items() if not k.startswith(("APOR_", "OPENAI_", "PYTHON"))}
-    return subprocess.run([str(bin_dir / "apor"), *args], capture_output=True, text=True, cwd=cwd, env=clean | env, timeout=600)
+    return subprocess.run([str(bin_dir / "apor"), *args], capture_output=True, text=True, cwd=cwd, env=outside_env(**env), timeout=600)
 
 
 def test_the_wheel_holds_the_inputs_and_the_license(wheel):
@@ -76,7 +80,7 @@ def test_the_wheel_holds_the_inputs_and_the_license(wheel):
 
 def test_every_command_works_from_the_installed_wheel(venv, tmp_path):
     imported = subprocess.run([str(venv / "python"), "-c", "import apor; print(apor.__file__)"],
-                              capture_output=True, text=True, cwd=tmp_path, check=True).stdout
+                              capture_output=True, text=True, cwd=tmp_path, env=outside_env(), check=True).stdout.strip()
     assert Path(imported).is_relative_to(venv.parent), "the wheel's apor must be the one imported"
     version = run(venv, "--version", cwd=tmp_path)
     assert version.returncode == 0 and version.stdout.startswith("apor ")
