@@ -149,7 +149,7 @@ def test_default_config_outside_a_clone_is_the_bundled_preset(tmp_path, monkeypa
     assert config.dataset_dir == tmp_path / "datasets" / config.name  # outputs: here
     assert config.path("cache").is_relative_to(tmp_path)
     assert load_run_config("mini").name == "apor-mini"
-    with pytest.raises(InputError, match="bundled presets: apor, mini"):
+    with pytest.raises(InputError, match=f"bundled presets: {', '.join(preset_names())}"):
         load_run_config("nano")
 
 
