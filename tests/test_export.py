@@ -23,7 +23,7 @@ from apor.runner import run_reduce, run_scenarios
 from apor.card import llm_record
 
 EXPECTED_FILES = {
-    "README.md", "manifest.json", "stats.json", "fidelity.png",
+    "README.md", "manifest.json", "stats.json", "croissant.json", "fidelity.png",
     "catalog/objects.parquet", "catalog/furniture.parquet", "catalog/surfaces.parquet",
     "profiles.parquet", "users.parquet", "environments.parquet", "failures.parquet",
     "arrangements/raw.parquet", "arrangements/reduced40.parquet",
@@ -86,7 +86,7 @@ def test_manifest_lists_config_versions_llm_and_every_file(tmp_path):
     assert set(manifest["versions"]) == {"apor", "pyarrow", "pandas", "pydantic", "numpy", "python"}
     assert manifest["variants"] == ["reduced40", "raw"]
     assert manifest["complexity_formula"] == COMPLEXITY_DOC
-    assert set(manifest["files"]) == EXPECTED_FILES - {"manifest.json"}
+    assert set(manifest["files"]) == EXPECTED_FILES - {"manifest.json", "README.md"}  # the card may be edited
     for rel, info in manifest["files"].items():
         path = folder / rel
         assert info["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()

@@ -401,15 +401,45 @@ def test_count_in_card_off(ds):
     line = f"| Total scenarios | {total} | 5784 |"
     assert line in card
     (ds / "README.md").write_text(card.replace(line, f"| Total scenarios | {total + 1} | 5784 |"))
-    resign(ds, "README.md")
-    assert found(validate_dataset(ds), "README.md", "differs from the card the files give")
+    [violation] = validate_dataset(ds)
+    assert violation.file == "README.md" and violation.row == "Summary (paper Table I), `reduced40` variant: Total scenarios"
+    assert violation.message == f"row is Total scenarios | {total + 1} | 5784, the files give Total scenarios | {total} | 5784"
 
 
 def test_card_config_pointing_at_a_missing_file(ds):
     card = (ds / "README.md").read_text()
     (ds / "README.md").write_text(card.replace("path: scenarios/raw/errors.parquet", "path: scenarios/raw/error.parquet", 1))
-    resign(ds, "README.md")
-    assert found(validate_dataset(ds), "README.md", "does not exist", "raw")
+    violations = validate_dataset(ds)
+    assert found(violations, "README.md", "does not exist", "raw")
+    assert found(violations, "README.md", "front matter configs is", "configs")
+
+
+def test_a_card_edited_on_the_hub_still_validates(ds):
+    # what people do to a published card: a metadata key, prose, a section, a table, reflowed cells
+    card = (ds / "README.md").read_text()
+    card = card.replace("---\n", "---\ntask_ids:\n- task-planning\nthumbnail: overview.png\n", 1)
+    card = card.replace("## Load it\n", "## Load it\n\nAdded on the Hub: see also our leaderboard.\n", 1)
+    card = card.replace("| Total scenarios |", "|   Total scenarios   |", 1)
+    card += "\n## Leaderboard\n\n| model | pa_mix |\n|---|---|\n| ours | 0.9 |\n"
+    (ds / "README.md").write_text(card)
+    (ds / ".gitattributes").write_text("*.parquet filter=lfs diff=lfs merge=lfs -text\n")  # as the Hub keeps them
+    (ds / ".cache/huggingface/download").mkdir(parents=True)
+    (ds / ".cache/huggingface/download/users.parquet.metadata").write_text("0123\n")
+    assert validate_dataset(ds) == []
+    (ds / "notes.txt").write_text("a foreign file is still one")
+    assert found(validate_dataset(ds), "manifest.json", "not listed", "notes.txt")
+
+
+def test_an_owned_card_key_or_table_cannot_be_changed(ds):
+    card = (ds / "README.md").read_text()
+    edited = card.replace("license: mit\n", "license: cc-by-4.0\n", 1)
+    edited = edited.replace("| Column | Type | Description |", "| Column | Description |", 1)
+    (ds / "README.md").write_text(edited)
+    violations = validate_dataset(ds)
+    assert found(violations, "README.md", "front matter license is 'cc-by-4.0', the files give 'mit'", "license")
+    assert found(violations, "README.md", "table (Column | Type | Description) is missing", "`catalog/furniture.parquet`")
+    (ds / "README.md").write_text(card.replace("---\n", "---\nlicense_link: https://example.org/l\n", 1))
+    assert found(validate_dataset(ds), "README.md", "the pipeline owns it", "license_link")
 
 
 def test_undocumented_column(ds):

@@ -5,9 +5,10 @@ with the same functions to check that what is on disk agrees (no import cycle be
 
 from __future__ import annotations
 
+import json
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -19,7 +20,7 @@ from apor.dataset import CATALOG_NAMES, DatasetLayout, read_table
 from apor.errors import InputError
 from apor.fidelity import FidelityReport, fidelity_report, render_markdown
 from apor.models import UNPLACED, display_model
-from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
+from apor.paper import PAPER_BIBTEX, PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, RAW, SPLITS
 
 #: Version of the file contract (column names and meanings). Bump it with any schema change.
@@ -319,11 +320,13 @@ def empty_files(layout: DatasetLayout) -> list[str]:
     return [layout.relative(p) for p in files if pq.read_metadata(p).num_rows == 0]
 
 
-def front_matter(layout: DatasetLayout, stats: Mapping, license: str, pretty_name: str) -> str:
-    """Hugging Face card metadata: one config per variant with splits clean/errors, plus the
-    arrangements of both variants; the evaluation variant is the default config. A file without
-    rows is left out (Hugging Face `datasets` cannot load an empty split: "Instruction ...
-    corresponds to no data"), and so is a config left without any split."""
+def owned_front_matter(layout: DatasetLayout, stats: Mapping, facts: CardFacts) -> dict:
+    """The card metadata the pipeline owns (config.OWNED_CARD_KEYS): the license as configured,
+    the size category and the configs, computed from the files. The configs: one per variant
+    with splits clean/errors, plus the arrangements of both variants; the evaluation variant is
+    the default config. A file without rows is left out (Hugging Face `datasets` cannot load an
+    empty split: "Instruction ... corresponds to no data"), and so is a config left without any
+    split."""
     candidates = [
         (v, [(s, layout.scenarios(v, s)) for s in SPLITS]) for v in layout.variants
     ] + [("arrangements", [(v, layout.arrangements(v)) for v in (RAW, layout.reduced_variant)])]
@@ -335,15 +338,65 @@ def front_matter(layout: DatasetLayout, stats: Mapping, license: str, pretty_nam
             configs.append({"config_name": name, "data_files": files})
     if configs and configs[0]["config_name"] == layout.reduced_variant:
         configs[0]["default"] = True
-    meta = {
-        "license": license,
-        "pretty_name": pretty_name,
-        "language": ["en"],
-        "tags": ["robotics", "object-rearrangement", "personalization", "abstention", "synthetic"],
+    licensing = {"license": facts.license, "license_name": facts.license_name, "license_link": facts.license_link}
+    return {
+        **{k: v for k, v in licensing.items() if v is not None},
         "size_categories": [_size_category(stats["by_variant"][layout.reduced_variant]["scenarios"]["total"])],
         "configs": configs,
     }
-    return yaml.safe_dump(meta, sort_keys=False, allow_unicode=True, width=1000)
+
+
+def front_matter(layout: DatasetLayout, stats: Mapping, facts: CardFacts) -> dict:
+    """The whole card metadata, Hub style: the owned license and size keys, the defaults below
+    with the config's `card_metadata` overlay over them (it cannot hold an owned key), and
+    `configs` last."""
+    owned = owned_front_matter(layout, stats, facts)
+    configs = owned.pop("configs")
+    defaults = {
+        "pretty_name": f"APOR ({facts.config.get('name', layout.root.name)})",
+        "language": ["en"],
+        "multilinguality": ["monolingual"],
+        "task_categories": ["robotics"],
+        "annotations_creators": ["machine-generated"],
+        "language_creators": ["machine-generated"],
+        "source_datasets": ["original"],
+        "tags": ["robotics", "object-rearrangement", "personalization", "abstention", "synthetic"],
+    }
+    return {**owned, **defaults, **facts.card_metadata, "configs": configs}
+
+
+def split_card(card: str) -> tuple[str, str]:
+    """(front matter YAML, Markdown body); ValueError when the card has no front matter."""
+    if not card.startswith("---\n") or "\n---\n" not in card[3:]:
+        raise ValueError("no YAML front matter")
+    end = card.index("\n---\n", 3)
+    return card[4 : end + 1], card[end + 5 :]
+
+
+TableKey = tuple[str, tuple[str, ...]]
+
+
+def card_tables(body: str) -> dict[TableKey, list[tuple[str, ...]]]:
+    """Every Markdown table of a card body, keyed by (the heading above it, its header cells), as
+    rows of cells with whitespace normalised; tables inside code fences are not tables. This is
+    how the validator compares the facts of two cards whatever prose surrounds them."""
+    tables: dict[TableKey, list[tuple[str, ...]]] = {}
+    heading, fenced, current = "", False, None
+    for line in body.splitlines():
+        stripped = line.strip()
+        if stripped.startswith("```"):
+            fenced = not fenced
+        if fenced or not stripped.startswith("|"):
+            current = None
+            if not fenced and stripped.startswith("#"):
+                heading = " ".join(stripped.lstrip("#").split())
+            continue
+        cells = tuple(" ".join(c.split()) for c in stripped.strip("|").split("|"))
+        if current is None:
+            current = tables.setdefault((heading, cells), [])
+        elif not all(set(c) <= set("-: ") for c in cells):  # the |---|---| line
+            current.append(cells)
+    return tables
 
 
 def parquet_columns(layout: DatasetLayout) -> dict[str, list[dict[str, str | None]]]:
@@ -384,6 +437,23 @@ class CardFacts:
     llm: Mapping[str, str]
     license: str
     complexity_doc: str
+    license_name: str | None = None
+    license_link: str | None = None
+    #: the config's card_metadata overlay; not in the manifest (the validator checks owned keys only)
+    card_metadata: Mapping[str, object] = field(default_factory=dict)
+
+    @classmethod
+    def from_config(cls, config, llm: Mapping[str, str], complexity_doc: str) -> CardFacts:  # config: RunConfig
+        return cls(
+            config=json.loads(config.canonical_json()),
+            config_hash=config.config_hash(),
+            llm=llm,
+            license=config.license,
+            complexity_doc=complexity_doc,
+            license_name=config.license_name,
+            license_link=config.license_link,
+            card_metadata=dict(config.card_metadata),
+        )
 
     @classmethod
     def from_manifest(cls, manifest: Mapping) -> CardFacts:
@@ -393,6 +463,8 @@ class CardFacts:
             llm=llm_record(manifest["llm"]),
             license=str(manifest.get("license")),
             complexity_doc=str(manifest.get("complexity_formula")),
+            license_name=manifest.get("license_name"),
+            license_link=manifest.get("license_link"),
         )
 
 
@@ -473,10 +545,11 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         else:
             column_groups.append(([rel], cols))
     rows = parquet_rows(layout)
-    pretty_name = f"APOR ({config.get('name', layout.root.name)})"
+    meta = front_matter(layout, stats, facts)
     return _card_environment().get_template("dataset_card.md.j2").render(
-        front_matter=front_matter(layout, stats, license, pretty_name),
-        pretty_name=pretty_name,
+        front_matter=yaml.safe_dump(meta, sort_keys=False, allow_unicode=True, width=1000),
+        pretty_name=meta["pretty_name"],
+        citation=PAPER_BIBTEX,
         name=config.get("name", layout.root.name),
         reduced=reduced,
         ratio=config.get("abstention_ratio"),
@@ -485,6 +558,8 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         config_hash=config_hash,
         llm=llm,
         license=license,
+        license_name=facts.license_name,
+        license_link=facts.license_link,
         schema_version=stats["schema_version"],
         stats=stats,
         generation=stats["generation"],

@@ -12,9 +12,9 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from apor.errors import InputError, SettingError, format_validation_error
 from apor.models import ROOMS, Room, display_model
@@ -155,6 +155,13 @@ DATASET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 #: Far below the 255 bytes of a file name, leaving room for `.<name>.new-12345678` and `<name>.eval`.
 MAX_NAME_LENGTH = 64
 
+#: Card front-matter keys the pipeline computes (from the files, or from the license settings),
+#: which a `card_metadata` overlay may not set; it may add or replace any other key.
+OWNED_CARD_KEYS: tuple[str, ...] = ("configs", "size_categories", "dataset_info", "license", "license_name", "license_link")
+#: How the dataset is published, not what it holds: left out of the config hash.
+PUBLICATION_SETTINGS: tuple[str, ...] = ("license", "license_name", "license_link", "card_metadata")
+LICENSE_ID = re.compile(r"[a-z0-9][a-z0-9.+-]*")
+
 # Settings added after datasets were published, left out of the canonical config at the value
 # that reproduces the earlier behaviour: existing config hashes, and so every file, stay the same.
 OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {("llm", "system_role"): "merge"}
@@ -175,6 +182,14 @@ class RunConfig(Settings):
     generation: GenerationSettings = Field(default_factory=GenerationSettings)
     llm: LLMSettings = Field(default_factory=LLMSettings)
     paths: PathSettings = Field(default_factory=PathSettings)
+    license: str = Field("mit", description="The dataset's license: a Hugging Face license id (mit, cc-by-4.0, other, ...).")
+    license_name: str | None = Field(None, description="Short name of the license when `license` is other.")
+    license_link: str | None = Field(None, description="Link to the license text: needed when `license` is other.")
+    card_metadata: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Extra dataset-card front matter (task_ids, tags, pretty_name, ...) merged over the "
+        f"defaults; the computed keys ({', '.join(OWNED_CARD_KEYS)}) are refused.",
+    )
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_config.")
     output_root: Path | None = Field(
         None, exclude=True, description="Where relative datasets/ and cache paths resolve, if not the root."
@@ -193,6 +208,28 @@ class RunConfig(Settings):
         if len(name) > MAX_NAME_LENGTH:
             raise ValueError(f"a dataset name has at most {MAX_NAME_LENGTH} characters, this one {len(name)}")
         return name
+
+    @field_validator("license")
+    @classmethod
+    def _license_id(cls, license: str) -> str:
+        if not LICENSE_ID.fullmatch(license):
+            raise ValueError(f"{license!r} is not a license id (lower case, as on the Hub: mit, cc-by-4.0, apache-2.0, other)")
+        return license
+
+    @field_validator("card_metadata")
+    @classmethod
+    def _overlay_keys(cls, overlay: dict[str, Any]) -> dict[str, Any]:
+        for key in overlay:
+            if key in OWNED_CARD_KEYS:
+                how = "set it with the config's own license fields" if key.startswith("license") else "computed from the files"
+                raise ValueError(f"{key!r} is owned by the pipeline ({how}); card_metadata may not set it")
+        return overlay
+
+    @model_validator(mode="after")
+    def _other_license_is_named(self) -> RunConfig:
+        if self.license == "other" and not (self.license_name and self.license_link):
+            raise ValueError("license 'other' needs license_name and license_link (the Hub shows them)")
+        return self
 
     @field_validator("rooms")
     @classmethod
@@ -217,10 +254,11 @@ class RunConfig(Settings):
         return reduced_variant_name(self.abstention_ratio)
 
     def canonical_json(self) -> str:
-        """What determines the data: the config without where things live (root, paths) and
-        without how the endpoint is reached (TRANSPORT_SETTINGS), so the hash is the same on
-        every machine and does not change with a timeout."""
-        data = self.model_dump(mode="json", exclude={"root", "output_root", "paths"})
+        """What determines the data: the config without where things live (root, paths),
+        without how the endpoint is reached (TRANSPORT_SETTINGS) and without how the dataset is
+        published (PUBLICATION_SETTINGS), so the hash is the same on every machine and does not
+        change with a timeout or a license."""
+        data = self.model_dump(mode="json", exclude={"root", "output_root", "paths", *PUBLICATION_SETTINGS})
         for transport_only in TRANSPORT_SETTINGS:
             data["llm"].pop(transport_only, None)
         for (section, key), default in OMITTED_AT_DEFAULT.items():

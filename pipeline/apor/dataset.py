@@ -34,6 +34,9 @@ CATALOG_NAMES: tuple[str, ...] = ("furniture", "objects", "surfaces")
 #: Top-level folders of a dataset that hold no data files: not checksummed, not validated, and
 #: carried over when a re-export replaces the folder (a rerun must not lose anyone's reviews).
 NON_DATA_DIRS: tuple[str, ...] = ("logs", "reviews")
+#: What the Hugging Face Hub's tools leave in a published folder (the repository's .gitattributes,
+#: `hf download --local-dir`'s metadata): not data, so a downloaded copy validates as it is.
+HUB_TOOLING: tuple[str, ...] = (".gitattributes", ".cache/huggingface")
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -91,6 +94,11 @@ class DatasetLayout:
         return self.root / "stats.json"
 
     @property
+    def croissant(self) -> Path:
+        """The Croissant (JSON-LD) description of the folder, apor/croissant.py."""
+        return self.root / "croissant.json"
+
+    @property
     def fidelity_chart(self) -> Path:
         """The card's profile-fidelity chart (written when matplotlib, the `report` extra, is installed)."""
         return self.root / "fidelity.png"
@@ -135,6 +143,10 @@ class DatasetLayout:
     @property
     def reviews_db(self) -> Path:
         return self.reviews_dir / "reviews.sqlite"
+
+    def is_hub_tooling(self, path: Path) -> bool:
+        rel = self.relative(path)
+        return any(rel == name or rel.startswith(f"{name}/") for name in HUB_TOOLING)
 
     def is_non_data(self, path: Path) -> bool:
         """True for a file under one of the NON_DATA_DIRS (logs/, reviews/)."""

@@ -43,3 +43,13 @@ PROFILE_NAMES: dict[str, str] = {
     for pid in ("room", "frequency", "exclusionist", "cluttercore", "taxonomic",
                 "efficient", "thematic", "ladybug", "lowreach", "highreach")
 }
+
+
+#: How to cite the paper (its LaTeX names the title and authors; no venue or year is printed).
+PAPER_BIBTEX = """@misc{collin_ayub_apollo,
+  title        = {Abstention-Aware Personalized Object Rearrangement via Uncertainty-Guided {LLM} Assistance},
+  author       = {Collin, Sam and Ayub, Ali},
+  institution  = {Concordia University, Montreal, Canada},
+  howpublished = {\\url{https://github.com/PaInt-Lab/APOLLO}},
+  note         = {Introduces the APOLLO framework and the APOR benchmark}
+}"""

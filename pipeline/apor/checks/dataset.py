@@ -4,7 +4,8 @@
 dataset): the file, the row (an id where there is one) and what is wrong. What it checks:
 
 - manifest.json: every file of the layout is listed, and every listed file exists with its row
-  count, size and sha256; no other file lies in the folder (logs/ aside); the config hash is the
+  count, size and sha256; no other file lies in the folder (logs/, reviews/ and the editable
+  README.md aside); the config hash is the
   sha256 of the canonical config it records, and its name is that config's;
 - schemas: environments, arrangements, failures and scenarios have the contract's columns;
 - identifiers: user `<profile_id>-<n>`, env `<user_id>-<room>`, arrangement `<env_id>-a<index>`,
@@ -22,14 +23,18 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
   scored), the mode's shape (k, n_errors, partial size, feasibility), paired error/correct
   scenarios share their k objects and actionable set, every feasible mode present,
   and the raw/reduced versions of a scenario share their partial scene;
-- stats.json and README.md: equal to what the files give (recomputed, re-rendered; stats.json's
-  `fidelity` is the profile-fidelity report of the files, apor/fidelity.py), every column
-  documented, the card's data_files point at existing files, a fidelity chart is in the manifest.
+- stats.json: equal to what the files give (recomputed; its `fidelity` is the profile-fidelity
+  report of the files, apor/fidelity.py); a fidelity chart is in the manifest;
+- README.md, the dataset card, which may be edited after export: its facts, not its bytes. The
+  front matter's owned keys (configs, size category, license) are what the files and manifest
+  give and its data_files exist; every table the pipeline writes (figures, profiles, modes,
+  files, columns) is there under its heading with the same rows; every column is documented.
+  Keys, prose, sections and tables added later are accepted;
+- croissant.json: what the files give (apor/croissant.py: record sets, distribution sha256).
 """
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import json
 import re
@@ -46,11 +51,17 @@ from pydantic import BaseModel, ValidationError
 
 from apor.card import (
     CardFacts,
+    card_tables,
     compute_stats,
+    owned_front_matter,
     parquet_columns,
     render_card,
+    split_card,
     undocumented_columns,
 )
+from apor.config import OWNED_CARD_KEYS
+from apor.croissant import croissant
+from apor.croissant import description as croissant_description
 from apor.dataset import CATALOG_NAMES, DatasetLayout
 from apor.errors import AporError
 from apor.io import arrow_schema, sha256_file
@@ -311,13 +322,15 @@ class _Validator:
                     continue  # reported when the file is read
                 if info.get("rows") != rows:
                     self.bad(lay.manifest, rel, f"rows {info.get('rows')} != {rows} in the file")
-        required = [lay.relative(p) for p in lay.data_files()] + [lay.relative(lay.stats), lay.relative(lay.readme)]
+        required = [lay.relative(p) for p in lay.data_files()] + [lay.relative(lay.stats), lay.relative(lay.croissant)]
         for rel in required:
             if rel not in files:
                 self.bad(lay.manifest, rel, "file is not listed")
         for path in sorted(self.root.rglob("*")):
             rel = path.relative_to(self.root).as_posix()
-            if path.is_dir() or path == lay.manifest or lay.is_non_data(path):  # run logs, reviews: not data
+            # run logs, reviews and the Hub's tooling are not data; README.md is the editable card,
+            # checked for its facts
+            if path.is_dir() or path in (lay.manifest, lay.readme) or lay.is_non_data(path) or lay.is_hub_tooling(path):
                 continue
             if rel not in files and rel not in required:
                 self.bad(lay.manifest, rel, "file in the folder is not listed (stale or foreign?)")
@@ -668,29 +681,65 @@ class _Validator:
         except OSError:
             self.bad(lay.readme, None, "file is missing")
             return
-        self.check_front_matter(card)
+        try:
+            yaml_text, body = split_card(card)
+            meta = yaml.safe_load(yaml_text) or {}
+        except (ValueError, yaml.YAMLError) as exc:
+            self.bad(lay.readme, None, f"front matter: {exc}")
+            return
+        if not isinstance(meta, dict):
+            self.bad(lay.readme, None, "front matter is not a YAML mapping")
+            return
+        self.check_front_matter(meta)
         m = self.manifest
         if not isinstance(m.get("config"), dict) or not isinstance(m.get("llm"), dict):
             return
-        expected = render_card(lay, stats=stats, facts=CardFacts.from_manifest(m))
-        if card != expected:
-            diff = [
-                line for line in difflib.unified_diff(card.splitlines(), expected.splitlines(), lineterm="", n=0)
-                if line[:1] in "+-" and not line.startswith(("+++", "---"))
-            ]
-            self.bad(lay.readme, None, "differs from the card the files give: " + " | ".join(diff[:6]))
+        facts = CardFacts.from_manifest(m)
+        self.check_croissant(croissant(lay, facts, croissant_description(facts, stats)))
+        owned = owned_front_matter(lay, stats, facts)
+        for key, want in owned.items():
+            if meta.get(key) != want:
+                self.bad(lay.readme, key, f"front matter {key} is {meta.get(key)!r}, the files give {want!r}")
+        for key in OWNED_CARD_KEYS:
+            if key in meta and key not in owned:
+                self.bad(lay.readme, key, f"front matter {key} is set, but the pipeline owns it and the manifest has none")
+        self.check_card_tables(card_tables(body), card_tables(split_card(render_card(lay, stats=stats, facts=facts))[1]))
 
-    def check_front_matter(self, card: str) -> None:
+    def check_croissant(self, want: dict) -> None:
+        """croissant.json is what the files give (the record sets, the distribution's sha256)."""
         lay = self.layout
-        if not card.startswith("---\n") or "\n---\n" not in card[4:]:
-            self.bad(lay.readme, None, "no YAML front matter")
-            return
         try:
-            meta = yaml.safe_load(card[4 : card.index("\n---\n", 4)])
-        except yaml.YAMLError as exc:
-            self.bad(lay.readme, None, f"front matter is not YAML ({exc})")
+            have = json.loads(lay.croissant.read_text(encoding="utf-8"))
+        except OSError:
+            self.bad(lay.croissant, None, "file is missing")
             return
-        configs = (meta or {}).get("configs") or []
+        except ValueError as exc:
+            self.bad(lay.croissant, None, f"not valid JSON ({exc})")
+            return
+        for key, found, expected in _differences(have, json.loads(json.dumps(want)))[:20]:
+            self.bad(lay.croissant, key, f"is {found!r}, the files give {expected!r}")
+
+    def check_card_tables(self, have: dict, want: dict) -> None:
+        """Every table the pipeline writes (figures, columns, files) is in the card with the same
+        rows; tables, rows and prose added by hand are accepted."""
+        lay = self.layout
+        for (heading, header), rows in want.items():
+            found = have.get((heading, header))
+            if found is None:
+                self.bad(lay.readme, heading, f"table ({' | '.join(header)}) is missing")
+                continue
+            by_first = {row[0]: row for row in found}
+            for row in rows:
+                if row in found:
+                    continue
+                if row[0] in by_first:
+                    self.bad(lay.readme, f"{heading}: {row[0]}", f"row is {' | '.join(by_first[row[0]])}, the files give {' | '.join(row)}")
+                else:
+                    self.bad(lay.readme, f"{heading}: {row[0]}", f"row is missing (the files give {' | '.join(row)})")
+
+    def check_front_matter(self, meta: dict) -> None:
+        lay = self.layout
+        configs = meta.get("configs") or []
         names = {c.get("config_name") for c in configs}
         for variant in lay.variants:
             has_rows = any(

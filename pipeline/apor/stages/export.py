@@ -39,6 +39,8 @@ from pydantic import BaseModel
 from apor.checks.dataset import validate_dataset
 from apor.dataset import CATALOG_NAMES, NON_DATA_DIRS, DatasetLayout, read_table
 from apor.errors import DataInvalid, OutputError
+from apor.croissant import croissant
+from apor.croissant import description as croissant_description
 from apor.fidelity import FidelityReport, chart_available, render_chart
 from apor.io import (
     atomic_path,
@@ -69,7 +71,6 @@ from apor.card import (
 )
 from apor.stages.scenarios import build_scenarios, canonical_order
 
-DEFAULT_LICENSE = "mit"
 #: Top-level entries of an existing dataset folder that a re-export carries over (not data files).
 DEFAULT_PRESERVE: tuple[str, ...] = NON_DATA_DIRS
 VERSIONED_PACKAGES: tuple[str, ...] = ("apor", "pyarrow", "pandas", "pydantic", "numpy")
@@ -106,7 +107,9 @@ def chunked_table(records: Sequence[BaseModel], model: type[BaseModel]) -> pa.Ta
 
 
 def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[str, str] | None = None) -> dict:
-    """Written last: lists every other file (Parquet, stats.json, README.md) with rows and sha256."""
+    """Written last: lists the data files (Parquet, stats.json, croissant.json, the fidelity
+    chart) with rows and sha256; not README.md, which may be edited after export (the validator
+    checks its facts)."""
     files: dict[str, dict] = {}
     for path in layout.data_files():
         files[layout.relative(path)] = {
@@ -115,7 +118,7 @@ def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[st
             "sha256": sha256_file(path),
         }
     chart = [layout.fidelity_chart] if layout.fidelity_chart.exists() else []
-    for path in (layout.stats, layout.readme, *chart):
+    for path in (layout.stats, layout.croissant, *chart):
         files[layout.relative(path)] = {"rows": None, "bytes": path.stat().st_size, "sha256": sha256_file(path)}
     return {
         "schema_version": SCHEMA_VERSION,
@@ -126,6 +129,8 @@ def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[st
         "config_hash": facts.config_hash,
         "llm": dict(facts.llm),
         "license": facts.license,
+        **({"license_name": facts.license_name} if facts.license_name else {}),
+        **({"license_link": facts.license_link} if facts.license_link else {}),
         "complexity_formula": facts.complexity_doc,
         "versions": dict(versions) if versions is not None else package_versions(),
         "files": files,
@@ -133,14 +138,15 @@ def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[st
 
 
 def write_metadata(layout: DatasetLayout, facts: CardFacts) -> dict:
-    """stats.json, the fidelity chart (with matplotlib), README.md and manifest.json of the Parquet
-    files already in `layout`."""
+    """stats.json, the fidelity chart (with matplotlib), README.md, croissant.json and
+    manifest.json of the Parquet files already in `layout`."""
     stats = compute_stats(layout)
     write_json(stats, layout.stats)
     if chart_available():
         with atomic_path(layout.fidelity_chart) as tmp:
             render_chart(FidelityReport.from_json(stats["fidelity"]), tmp)
     write_text(render_card(layout, stats=stats, facts=facts), layout.readme)
+    write_json(croissant(layout, facts, croissant_description(facts, stats)), layout.croissant)
     write_json(build_manifest(layout, facts), layout.manifest)
     return stats
 
@@ -168,7 +174,6 @@ def export_dataset(
     failures: pa.Table | Sequence[GenerationFailure],
     llm: Mapping[str, object],
     complexity_doc: str,
-    license: str = DEFAULT_LICENSE,
     preserve: Sequence[str] = DEFAULT_PRESERVE,
     validate: bool = True,
 ) -> ExportResult:
@@ -180,9 +185,7 @@ def export_dataset(
     previous dataset in place. `preserve` names top-level entries of the old folder (logs) that
     are moved into the new one."""
     dest = Path(dest)
-    llm_info = llm_record(llm)
-    config_json = json.loads(config.canonical_json())
-    config_hash = config.config_hash()
+    facts = CardFacts.from_config(config, llm_record(llm), complexity_doc)
     env_table = _as_table(environments, Environment)
     env_records = [Environment.model_validate(r) for r in env_table.to_pylist()]
     raw = canonical_order(arrangements)
@@ -211,7 +214,6 @@ def export_dataset(
             write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
             write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
             del splits
-        facts = CardFacts(config_json, config_hash, llm_info, license, complexity_doc)
         stats = write_metadata(layout, facts)
         if validate:
             violations = validate_dataset(tmp)
@@ -291,8 +293,9 @@ def _swap_into_place(new: Path, dest: Path) -> None:
 
 def refresh_metadata(layout: DatasetLayout, config) -> bool:
     """Rewrite stats.json, README.md and manifest.json after a standalone stage, when every data
-    file of the layout exists. The LLM record, license and complexity formula are kept from the
-    existing manifest (or, without one, taken from the arrangements' provenance and stage 2)."""
+    file of the layout exists. The LLM record and complexity formula are kept from the existing
+    manifest (or, without one, taken from the arrangements' provenance and stage 2); the license
+    and card metadata come from the config."""
     if not all(p.exists() for p in layout.data_files()):
         return False
     try:
@@ -316,12 +319,5 @@ def refresh_metadata(layout: DatasetLayout, config) -> bool:
         from apor.stages.environments import COMPLEXITY_DOC
 
         complexity_doc = COMPLEXITY_DOC
-    facts = CardFacts(
-        config=json.loads(config.canonical_json()),
-        config_hash=config.config_hash(),
-        llm=llm_record(llm),
-        license=str(previous.get("license") or DEFAULT_LICENSE),
-        complexity_doc=complexity_doc,
-    )
-    write_metadata(layout, facts)
+    write_metadata(layout, CardFacts.from_config(config, llm_record(llm), complexity_doc))
     return True
