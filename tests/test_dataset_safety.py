@@ -19,7 +19,9 @@ from apor.checks.dataset import validate_dataset
 from apor.config import MAX_NAME_LENGTH, load_config
 from apor.errors import InputError, OutputError
 from apor.locking import dataset_lock, lock_path
+from fault_server import FaultConfig, FaultServer
 from project_copy import copy_project
+from test_pipeline import with_fast_retries
 
 
 def _config_named(project: Path, name: str) -> Path:
@@ -114,6 +116,59 @@ def test_apor_run_into_a_foreign_folder_stops_before_generation(tmp_path, closed
                 env=dict(os.environ, APOR_LLM_URL=closed_port_url, APOR_LLM_MODEL="m"))
     assert run.returncode == 2 and "not an APOR dataset" in run.stderr, run.stderr
     assert (foreign / "keep.txt").read_text() == "mine"
+
+
+def test_apor_run_replaces_the_folder_the_stage_commands_left(tmp_path):
+    """`apor catalogs`, `environments` and `generate` write no manifest; every entry they leave is
+    a path of the dataset layout, so `apor run` may replace their folder."""
+    project = copy_project(tmp_path)
+    with_fast_retries(project, dialect="json_schema")
+    mini = str(project / "configs/mini.yaml")
+    dataset = project / "datasets/apor-mini"
+    with FaultServer(FaultConfig()) as server:
+        env = dict(os.environ, APOR_LLM_URL=server.url, APOR_LLM_MODEL=server.model)
+        for stage in ("catalogs", "environments", "generate"):
+            assert _apor(stage, "--config", mini, env=env).returncode == 0
+        assert not (dataset / "manifest.json").exists() and (dataset / "arrangements/raw.parquet").exists()
+        run = _apor("run", "--config", mini, "--no-progress", env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert validate_dataset(dataset) == []
+
+
+@pytest.mark.parametrize("foreign", ["notes.txt", "catalog/notes.txt", "scenarios/raw/clean.csv", "empty_folder/"])
+def test_a_stage_folder_holding_anything_outside_the_layout_is_refused(tmp_path, closed_port_url, foreign):
+    project = copy_project(tmp_path)
+    mini = str(project / "configs/mini.yaml")
+    assert _apor("catalogs", "--config", mini).returncode == 0
+    dataset = project / "datasets/apor-mini"
+    entry = dataset / foreign
+    entry.parent.mkdir(parents=True, exist_ok=True)
+    if foreign.endswith("/"):
+        entry.mkdir()
+    else:
+        entry.write_text("mine")
+    before = sorted(p.relative_to(dataset).as_posix() for p in dataset.rglob("*"))
+    run = _apor("run", "--config", mini, "--no-progress",
+                env=dict(os.environ, APOR_LLM_URL=closed_port_url, APOR_LLM_MODEL="m"))
+    assert run.returncode == 2 and "not an APOR dataset" in run.stderr, run.stderr
+    assert foreign.rstrip("/") in run.stderr, run.stderr
+    assert sorted(p.relative_to(dataset).as_posix() for p in dataset.rglob("*")) == before
+    if not foreign.endswith("/"):
+        assert entry.read_text() == "mine"
+
+
+def test_a_symlink_inside_a_stage_folder_is_refused(tmp_path, closed_port_url):
+    project = copy_project(tmp_path)
+    mini = str(project / "configs/mini.yaml")
+    assert _apor("catalogs", "--config", mini).returncode == 0
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("mine")
+    (project / "datasets/apor-mini/profiles.parquet").symlink_to(elsewhere / "keep.txt")
+    run = _apor("run", "--config", mini, "--no-progress",
+                env=dict(os.environ, APOR_LLM_URL=closed_port_url, APOR_LLM_MODEL="m"))
+    assert run.returncode == 2 and "not an APOR dataset" in run.stderr, run.stderr
+    assert (elsewhere / "keep.txt").read_text() == "mine"
 
 
 # ---------------------------------------------------------------- item 2: the lock and the layout

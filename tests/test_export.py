@@ -7,6 +7,7 @@ import importlib.resources
 import json
 import random
 import re
+import sys
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -255,3 +256,30 @@ def test_changing_the_ratio_with_the_stage_runners_is_reported_as_stale_files(tm
     assert {v.row for v in violations} == {
         "arrangements/reduced40.parquet", "scenarios/reduced40/clean.parquet", "scenarios/reduced40/errors.parquet"}
     assert all("not listed" in v.message for v in violations)
+
+
+@pytest.fixture
+def without_matplotlib(monkeypatch):
+    """As if the `report` extra were not installed: `import matplotlib` raises ImportError."""
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+
+
+def test_without_matplotlib_the_export_writes_no_chart_and_nothing_names_one(tmp_path, without_matplotlib):
+    folder = write_dataset(tmp_path).path
+    assert snapshot(folder).keys() == EXPECTED_FILES - {"fidelity.png"}
+    assert "fidelity.png" not in json.loads((folder / "manifest.json").read_text())["files"]
+    assert "fidelity.png" not in (folder / "README.md").read_text()
+    assert validate_dataset(folder) == []
+
+
+def test_a_chart_left_from_an_export_with_matplotlib_goes_when_a_stage_refreshes_without_it(tmp_path, monkeypatch):
+    """The old chart draws the old stats: a card refreshed without matplotlib must not show it."""
+    folder = write_dataset(tmp_path).path
+    assert (folder / "fidelity.png").exists()
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    run_reduce(fixture_config(tmp_path))
+    assert not (folder / "fidelity.png").exists()
+    assert "fidelity.png" not in json.loads((folder / "manifest.json").read_text())["files"]
+    assert "fidelity.png" not in (folder / "README.md").read_text()

@@ -161,7 +161,7 @@ def _unshare_available() -> bool:
 def _in_small_tmpfs(datasets: Path, size_kib: int, commands: str, server: FaultServer) -> subprocess.CompletedProcess:
     """Run shell `commands` with `datasets` on a fresh tmpfs of `size_kib` (a private mount
     namespace, so nothing outside sees it), then list what is left half-written in it."""
-    if shutil.which("unshare") is None or subprocess.run(["unshare", "-rm", "true"], capture_output=True).returncode:
+    if not _unshare_available():
         pytest.skip("needs `unshare -rm` to mount a small tmpfs")
     script = (
         f"mount -t tmpfs -o size={size_kib}k tmpfs {datasets} || exit 99\n{commands}\ncode=$?\n"

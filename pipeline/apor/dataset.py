@@ -15,6 +15,7 @@ The exporter, the stage runners, the validator and the loader all go through `Da
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -178,6 +179,30 @@ class DatasetLayout:
         except (OSError, ValueError):
             return False
         return isinstance(manifest, dict) and "schema_version" in manifest and isinstance(manifest.get("files"), dict)
+
+    def foreign_entries(self) -> list[str]:
+        """Relative paths of the folder's entries that are not paths of this layout (data files,
+        metadata files, the folders holding them), symlinks included: what a folder the stage
+        commands left (no manifest yet) must not hold for an export to replace it. logs/ and
+        reviews/ count as the layout's whatever they hold: a re-export carries them over."""
+        metadata = (self.readme, self.manifest, self.stats, self.croissant, self.fidelity_chart)
+        files = {self.relative(p) for p in (*self.data_files(), *metadata)}
+        folders = {parent.as_posix() for rel in files for parent in Path(rel).parents} - {"."}
+        foreign = []
+        for here, dirnames, filenames in os.walk(self.root):  # never follows a symlink
+            at_root = Path(here) == self.root
+            for name in sorted(dirnames):
+                rel = self.relative(Path(here) / name)
+                if at_root and name in NON_DATA_DIRS:
+                    dirnames.remove(name)
+                elif rel not in folders or (Path(here) / name).is_symlink():
+                    foreign.append(rel)
+                    dirnames.remove(name)
+            for name in sorted(filenames):
+                rel = self.relative(Path(here) / name)
+                if not (at_root and name in NON_DATA_DIRS) and (rel not in files or (Path(here) / name).is_symlink()):
+                    foreign.append(rel)
+        return sorted(foreign)
 
     def relative(self, path: Path) -> str:
         """`scenarios/reduced40/clean.parquet`: how files are named in the manifest and the card."""

@@ -212,7 +212,7 @@ def run_all(config: RunConfig, progress: bool = True) -> ExportResult:
     under the dataset's lock; a folder the export may not replace is refused before generation."""
     world = build_world(config)  # bad input is refused before the lock file is made
     with dataset_lock(config.dataset_dir):
-        ensure_replaceable(config.dataset_dir)
+        ensure_replaceable(DatasetLayout.from_config(config))
         return _generate_and_export(config, world, progress)
 
 

@@ -24,7 +24,7 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
   scenarios share their k objects and actionable set, every feasible mode present,
   and the raw/reduced versions of a scenario share their partial scene;
 - stats.json: equal to what the files give (recomputed; its `fidelity` is the profile-fidelity
-  report of the files, apor/fidelity.py); a fidelity chart is in the manifest;
+  report of the files, apor/fidelity.py); a fidelity chart, when there is one, is in the manifest;
 - README.md, the dataset card, which may be edited after export: its facts, not its bytes. The
   front matter's owned keys (configs, size category, license) are what the files and manifest
   give and its data_files exist; every table the pipeline writes (figures, profiles, modes,

@@ -138,13 +138,16 @@ def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[st
 
 
 def write_metadata(layout: DatasetLayout, facts: CardFacts) -> dict:
-    """stats.json, the fidelity chart (with matplotlib), README.md, croissant.json and
-    manifest.json of the Parquet files already in `layout`."""
+    """stats.json, the fidelity chart (with matplotlib; without it, no chart, and neither the card
+    nor the manifest names one), README.md, croissant.json and manifest.json of the Parquet files
+    already in `layout`."""
     stats = compute_stats(layout)
     write_json(stats, layout.stats)
     if chart_available():
         with atomic_path(layout.fidelity_chart) as tmp:
             render_chart(FidelityReport.from_json(stats["fidelity"]), tmp)
+    else:  # a chart left by an earlier export draws other stats
+        layout.fidelity_chart.unlink(missing_ok=True)
     write_text(render_card(layout, stats=stats, facts=facts), layout.readme)
     write_json(croissant(layout, facts, croissant_description(facts, stats)), layout.croissant)
     write_json(build_manifest(layout, facts), layout.manifest)
@@ -194,7 +197,7 @@ def export_dataset(
 
     dest.parent.mkdir(parents=True, exist_ok=True)
     recover_interrupted_swap(dest)
-    ensure_replaceable(dest)
+    ensure_replaceable(DatasetLayout(dest, config.reduced_variant))
     tmp = _sibling(dest, "new")
     tmp.mkdir()
     try:
@@ -235,15 +238,23 @@ def export_dataset(
     return ExportResult(path=dest, rows=rows, stats=stats)
 
 
-def ensure_replaceable(dest: Path) -> None:
-    """Raise OutputError unless `dest` is absent or an APOR dataset (a real folder holding a
-    manifest): the export replaces the whole folder and must never take anything else with it."""
+def ensure_replaceable(layout: DatasetLayout) -> None:
+    """Raise OutputError unless `layout.root` is absent, an APOR dataset (a real folder holding a
+    manifest) or a real folder holding only paths of the layout (what the stage commands leave
+    before any export): the export replaces the whole folder and must never take anything else
+    with it."""
+    dest = layout.root
     if not dest.exists() and not dest.is_symlink():
         return
-    if dest.is_symlink() or not dest.is_dir() or not DatasetLayout(dest).holds_manifest():
+    if dest.is_symlink() or not dest.is_dir():
+        raise OutputError(f"{dest} is not a folder but a symlink or a file; the export replaces the whole folder, "
+                          "so move it away or choose another dataset name")
+    foreign = [] if layout.holds_manifest() else layout.foreign_entries()
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
         raise OutputError(
-            f"{dest} exists and is not an APOR dataset folder (no manifest.json); the export replaces "
-            "the whole folder, so move it away or choose another dataset name"
+            f"{dest} exists and is not an APOR dataset folder (no manifest.json, and {shown} is no file of the "
+            "dataset layout); the export replaces the whole folder, so move it away or choose another dataset name"
         )
 
 
