@@ -10,6 +10,8 @@ import pytest
 from dataset_fixtures import goal_predictions
 from dataset_fixtures import write_dataset
 
+from apor.schema import DEFAULT_REDUCED
+
 
 def _score(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "apor", "score", *args], capture_output=True, text=True, timeout=300)
@@ -64,3 +66,16 @@ def test_a_hostile_predictions_file_is_one_line_naming_it(tmp_path, case):
     assert run.returncode == 2, run.stderr
     assert "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) == 1, run.stderr
     assert name in run.stderr
+
+
+def test_a_damaged_scenario_file_is_one_line_naming_it(tmp_path):
+    dataset = write_dataset(tmp_path).path
+    predictions = tmp_path / "perfect.csv"
+    goal_predictions(dataset).to_csv(predictions, index=False)
+    clean = dataset / "scenarios" / DEFAULT_REDUCED / "clean.parquet"
+    clean.write_bytes(b"PAR1 not a footer")
+    run = _score(str(predictions), "--dataset", str(dataset))
+    assert run.returncode == 2, run.stderr
+    assert "clean.parquet" in run.stderr
+    assert "Traceback" not in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1

@@ -25,9 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
-import pyarrow.parquet as pq
 
-from apor.dataset import DatasetLayout
+from apor.dataset import DatasetLayout, read_table
 from apor.errors import AporError, InputError
 from apor.eval.apollo import best_tau, sweep
 from apor.eval.config import EvalConfig
@@ -73,7 +72,7 @@ def surface_descriptions(layout: DatasetLayout) -> dict[str, str]:
     path = layout.catalog("surfaces")
     if not path.is_file():
         return {}
-    t = pq.read_table(path, columns=["surface_id", "kind", "level", "enclosed"]).to_pylist()
+    t = read_table(path, ["surface_id", "kind", "level", "enclosed"]).to_pylist()
     return {r["surface_id"]: f"{r['kind'].replace('_', ' ')}, {r['level']}, {'enclosed' if r['enclosed'] else 'open'}" for r in t}
 
 
@@ -82,7 +81,7 @@ def object_descriptions(layout: DatasetLayout) -> dict[str, str]:
     path = layout.catalog("objects")
     if not path.is_file():
         return {}
-    t = pq.read_table(path, columns=["object_id", "category"]).to_pylist()
+    t = read_table(path, ["object_id", "category"]).to_pylist()
     return {r["object_id"]: str(r["category"]).replace("_", " ") for r in t}
 
 

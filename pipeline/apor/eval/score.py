@@ -31,6 +31,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from apor.dataset import read_table
 from apor.errors import DataInvalid, InputError
 from apor.eval.metrics import (
     ScenarioScore,
@@ -87,7 +88,7 @@ def load_scenarios(dataset_dir: Path | str, variant: str = DEFAULT_REDUCED) -> d
 
 def read_scenario_file(path: Path) -> list[Scenario]:
     """The rows of one scenario Parquet file as Scenario records (extra columns are ignored)."""
-    table = pq.read_table(path)
+    table = read_table(path)
     fields = list(Scenario.model_fields)
     absent = [f for f in fields if f not in table.column_names]
     if absent:
