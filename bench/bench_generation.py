@@ -7,7 +7,7 @@
 
 overhead: the full stage 3 (prompts, schema, validation, cache writes, concurrency) for the
 paper-scale config against the fault-free instant test server on 127.0.0.1, versus a bare
-httpx loop replaying exactly the same request bodies at the same concurrency. Prints both wall
+httpx2 loop replaying exactly the same request bodies at the same concurrency. Prints both wall
 times, their ratio, and our client-side time per request. Aim: paper scale under 60 s.
 
 utilisation: completion tokens/s through the pipeline divided by completion tokens/s of a bare
@@ -41,7 +41,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-import httpx
+import httpx2
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -71,11 +71,11 @@ def sent_bodies(config: RunConfig, dialect: str) -> list[dict]:
 
 
 async def bare_loop(url: str, bodies: list[dict], concurrency: int) -> tuple[float, int]:
-    """Send every body with plain httpx at `concurrency`; (wall seconds, completion tokens)."""
+    """Send every body with plain httpx2 at `concurrency`; (wall seconds, completion tokens)."""
     queue = list(bodies)
     tokens = 0
 
-    async def worker(client: httpx.AsyncClient) -> None:
+    async def worker(client: httpx2.AsyncClient) -> None:
         nonlocal tokens
         while queue:
             body = queue.pop(0)  # the pipeline's order: llama.cpp reuses the previous prompt's prefix
@@ -84,7 +84,7 @@ async def bare_loop(url: str, bodies: list[dict], concurrency: int) -> tuple[flo
             tokens += response.json().get("usage", {}).get("completion_tokens", 0)
 
     start = time.perf_counter()
-    async with httpx.AsyncClient(timeout=600) as client:
+    async with httpx2.AsyncClient(timeout=600) as client:
         await asyncio.gather(*(worker(client) for _ in range(concurrency)))
     return time.perf_counter() - start, tokens
 
@@ -103,7 +103,7 @@ def overhead() -> None:
     n = len(result.arrangements) + len(result.failures)
     print(f"paper-scale generation: {n} arrangements, {n_requests} requests, instant server on 127.0.0.1")
     print(f"  pipeline wall time        {ours:8.2f} s   (aim < 60 s)")
-    print(f"  bare httpx loop, same bodies {bare:5.2f} s")
+    print(f"  bare httpx2 loop, same bodies {bare:5.2f} s")
     print(f"  ratio pipeline / bare     {ours / bare:8.2f}")
     print(f"  client-side time/request  {(ours - bare) / max(n_requests, 1) * 1000:8.2f} ms (pipeline minus bare, per request)")
 

@@ -23,7 +23,7 @@ import threading
 import time
 from pathlib import Path
 
-import httpx
+import httpx2
 import pandas as pd
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
@@ -124,7 +124,7 @@ def main(requests: int, workdir: Path) -> None:
         print(f"paper-scale dataset: {len(data.arrangements[RAW])} arrangements, "
               f"{sum(len(v) for v in data.scenario_keys.values())} scenarios (built in {built:.1f} s); "
               f"viewer start-up {plain:.1f} s (reads every file), {scored:.1f} s with --predictions (scored as apor score does)")
-        with httpx.Client(base_url=url, timeout=60) as client:
+        with httpx2.Client(base_url=url, timeout=60) as client:
             for name, (path, read) in pages.items():
                 assert client.get(path).status_code == 200, path
                 render = median_ms(requests, lambda: client.get(path).raise_for_status())

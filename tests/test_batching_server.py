@@ -6,7 +6,7 @@ import json
 import threading
 import time
 
-import httpx
+import httpx2
 import pytest
 from batching_server import ContinuousBatch, batching_server
 from fault_server import keyed_enum_schema
@@ -33,7 +33,7 @@ def wait_until(condition, what: str) -> None:
 
 def test_answers_are_the_fault_servers_and_every_token_is_accounted_for():
     with batching_server(capacity_tps=1e6, per_request_tps=1e5) as server:
-        answers = [httpx.post(f"{server.url}/chat/completions", json=body(i)).json() for i in range(5)]
+        answers = [httpx2.post(f"{server.url}/chat/completions", json=body(i)).json() for i in range(5)]
         pacer = server.pacer
     assert all(set(json.loads(a["choices"][0]["message"]["content"])) == {"mug", "book"} for a in answers)
     assert pacer.answered == 5 and pacer.tokens == sum(a["usage"]["completion_tokens"] for a in answers)
@@ -48,7 +48,7 @@ def test_above_n_decoding_it_answers_429_with_retry_after():
         for thread in blocked:
             thread.start()
         wait_until(lambda: server.pacer.peak_in_flight == 2, "two requests decoding")
-        refused = httpx.post(url, json=body(9))
+        refused = httpx2.post(url, json=body(9))
         assert refused.status_code == 429 and refused.headers["retry-after"] == "3"
         assert server.stats.faults["overloaded"] == 1 and server.pacer.rejected == 1
     for thread in blocked:
@@ -58,8 +58,8 @@ def test_above_n_decoding_it_answers_429_with_retry_after():
 
 def post_quietly(url: str, payload: dict) -> None:
     try:
-        httpx.post(url, json=payload, timeout=60)
-    except httpx.HTTPError:
+        httpx2.post(url, json=payload, timeout=60)
+    except httpx2.HTTPError:
         pass  # the server stopped while it decoded
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-import httpx
+import httpx2
 import pytest
 from batching_server import batching_server
 from fault_server import keyed_enum_schema
@@ -432,7 +432,7 @@ def test_a_refused_api_key_is_endpoint_down_without_the_key(fault_server, tmp_pa
 def test_gemma_role_rules_hold_on_the_wire(fault_server, tmp_path):
     server = fault_server(gemma_roles=True)
     raw = {"model": "fault-model", "messages": [{"role": "system", "content": "s"}, {"role": "user", "content": "u"}]}
-    assert httpx.post(f"{server.url}/chat/completions", json=raw).status_code == 400  # the server does check
+    assert httpx2.post(f"{server.url}/chat/completions", json=raw).status_code == 400  # the server does check
     request = ChatRequest(
         messages=[
             {"role": "system", "content": "Rules."},
@@ -491,14 +491,15 @@ def test_by_default_the_in_flight_limit_grows_on_a_batching_server_within_its_ma
         run(complete_all([req(i) for i in range(400)]))
         peak, url = server.pacer.peak_in_flight, server.url
     limit = run.client._slots.limits[url]
-    # The first window (8 in flight, every request waiting for a slot) doubles the limit; what
-    # follows depends on this machine's load (a busy client shows as latency), never above 24.
-    assert limit.policy.initial < peak <= 24 and limit.decisions["double"] >= 1
+    # The first window (16 in flight, every request waiting for a slot) grows the limit (x4, to
+    # the maximum); what follows depends on this machine's load (a busy client shows as
+    # latency), never above 24.
+    assert limit.policy.initial < peak <= 24 and limit.decisions["slow start"] >= 1
     assert run.stats.in_flight_limit == limit.limit and run.stats.failed_requests == 0
 
 
 def test_overload_answers_back_the_limit_off_and_every_request_is_answered(tmp_path):
-    # 0.2 s an answer: the first 8 requests (the initial limit) overlap at the server, which
+    # 0.2 s an answer: the first 16 requests (the initial limit) overlap at the server, which
     # refuses those above 4.
     server = batching_server(capacity_tps=1e6, per_request_tps=100, overload_above=4, retry_after="0")
     with server:

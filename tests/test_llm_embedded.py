@@ -12,7 +12,7 @@ import textwrap
 import time
 from pathlib import Path
 
-import httpx
+import httpx2
 import pytest
 from fault_server import keyed_enum_schema
 
@@ -185,7 +185,7 @@ def test_serve_forever_serves_until_ctrl_c():
         line = proc.stdout.readline()
         assert line.startswith("Serving gemma-3-270m-q4_k_m"), line + proc.stderr.read() if proc.poll() is not None else line
         url = line.rsplit(" at ", 1)[1].strip()
-        listed = httpx.get(f"{url}/models", timeout=30).json()
+        listed = httpx2.get(f"{url}/models", timeout=30).json()
         assert [m["id"] for m in listed["data"]] == ["gemma-3-270m-q4_k_m"]
         [server_pid] = children_of(proc.pid)
         proc.send_signal(signal.SIGINT)

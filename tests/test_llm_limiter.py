@@ -42,18 +42,30 @@ def knee(at: int) -> Callable[[int], float]:
     return lambda in_flight: 0.01 * max(1.0, in_flight / at)
 
 
-def test_slow_start_doubles_while_the_throughput_rises():
-    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=4, maximum=256)))
-    assert clients.windows(7, 0.01) == [
-        ("double", 8), ("double", 16), ("double", 32), ("double", 64), ("double", 128), ("double", 256), ("hold", 256)
-    ]
+def test_slow_start_grows_while_the_throughput_rises():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=4, slow_start_growth=2, maximum=256)))
+    assert clients.windows(7, 0.01) == [("slow start", n) for n in (8, 16, 32, 64, 128, 256)] + [("hold", 256)]
 
 
-def test_a_doubling_that_brings_no_throughput_is_reverted_and_held():
-    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, maximum=256)))
+def test_by_default_slow_start_reaches_the_maximum_in_two_windows():
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=256)))
+    assert clients.windows(3, 0.01) == [("slow start", 64), ("slow start", 256), ("hold", 256)]
+
+
+def test_a_growth_that_brings_no_throughput_is_reverted_and_held():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, slow_start_growth=2, maximum=256)))
     assert clients.windows(5, knee(at=32)) == [
-        ("double", 16), ("double", 32), ("double", 64), ("revert", 32), ("hold", 32)
+        ("slow start", 16), ("slow start", 32), ("slow start", 64), ("revert", 32), ("hold", 32)
     ]
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, maximum=256)))  # x4 overshoots further
+    assert clients.windows(4, knee(at=32)) == [("slow start", 32), ("slow start", 128), ("revert", 32), ("hold", 32)]
+
+
+def test_a_growth_the_demand_filled_only_in_part_is_judged_by_the_concurrency_it_added():
+    # 140 clients: the growth from 128 to 256 adds 12 requests in flight (+9 %) and, on a server
+    # without a knee, +9 % throughput: short of 10 %, but far more than 10 % of what it added.
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=128, maximum=256)), demand=140)
+    assert clients.windows(3, 0.01) == [("slow start", 256), ("hold", 256), ("hold", 256)]
 
 
 def test_at_the_ceiling_it_probes_higher_now_and_then_and_keeps_what_helps():
@@ -71,12 +83,20 @@ def test_demand_below_the_limit_holds_it():
 
 
 def test_latency_per_token_beyond_the_tolerance_shrinks_the_limit():
-    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=16, latency_tolerance=2.0, latency_back_off=0.9)))
-    assert clients.windows(2, 0.01) == [("double", 32), ("double", 64)]
-    assert clients.window(0.015) == Decision("double", 128)  # 1.5 x the best: still sane, and throughput rose
+    policy = LimitPolicy(initial=16, slow_start_growth=2, maximum=128, latency_tolerance=2.0, latency_back_off=0.9)
+    clients = Clients(ConcurrencyLimit(policy))
+    assert clients.windows(2, 0.01) == [("slow start", 32), ("slow start", 64)]
+    assert clients.window(0.015) == Decision("slow start", 128)  # 1.5 x the best: still sane, and throughput rose
+    assert clients.window(0.015) == Decision("hold", 128)  # the growth paid: kept, at the maximum
     assert clients.window(0.05) == Decision("shrink", math.floor(128 * 0.9))  # 5 x the best
     # The shrunk limit is the new ceiling: no more growth while the latency stays there.
     assert clients.windows(2, 0.02) == [("hold", 115)] * 2
+
+
+def test_a_growth_that_overshoots_is_reverted_before_the_latency_guard_shrinks():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=16, slow_start_growth=2)))
+    assert clients.windows(2, 0.01) == [("slow start", 32), ("slow start", 64)]
+    assert clients.window(0.05) == Decision("revert", 32)  # 5 x the best and less throughput: one step back
 
 
 def test_an_overload_signal_backs_off_once_per_episode():
@@ -91,6 +111,14 @@ def test_an_overload_signal_backs_off_once_per_episode():
     later = [limit.start(2.0) for _ in range(20)]
     assert limit.overloaded(later[-1], 2.5) == Decision("back off", 15)  # 0.75 x 20 in flight
     assert limit.decisions["back off"] == 2
+
+
+def test_a_back_off_starts_from_what_is_in_flight_at_the_signal_not_at_the_request_start():
+    # Requests reach the server in another order than they started: the first one started may
+    # be the one refused, when 40 are out.
+    limit = ConcurrencyLimit(LimitPolicy(initial=40, back_off=0.75))
+    in_flight = [limit.start(0.0) for _ in range(40)]
+    assert limit.overloaded(in_flight[0], 0.1) == Decision("back off", 30)
 
 
 def test_after_a_back_off_it_steps_up_to_just_below_where_the_overload_began():
@@ -131,7 +159,7 @@ def test_a_fixed_limit_never_moves():
 def test_the_limit_stays_within_minimum_and_maximum():
     limit = ConcurrencyLimit(LimitPolicy(initial=2, minimum=2, maximum=6))
     clients = Clients(limit)
-    assert clients.windows(3, 0.01) == [("double", 4), ("double", 6), ("hold", 6)]
+    assert clients.windows(3, 0.01) == [("slow start", 6), ("hold", 6), ("hold", 6)]
     for ticket in clients.out:
         limit.ended(ticket, clients.now)
     tickets = [limit.start(clients.now) for _ in range(3)]

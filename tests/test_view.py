@@ -12,7 +12,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import httpx
+import httpx2
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
@@ -35,7 +35,7 @@ def viewer(mini_dataset: Path):
 
 @pytest.fixture(scope="module")
 def http(viewer: Viewer):
-    with httpx.Client(base_url=viewer.url, follow_redirects=False, timeout=30) as client:
+    with httpx2.Client(base_url=viewer.url, follow_redirects=False, timeout=30) as client:
         yield client
 
 
@@ -71,7 +71,7 @@ def test_index_lists_every_profile_with_its_summary_and_users(http, mini_dataset
     assert f"<b>{html.escape(verdict(fidelity))}</b>" in page.text and 'src="/fidelity/fidelity.png"' in page.text
     for p in fidelity.profiles.values():
         assert f"<td>{p.name}</td>" in page.text and f"{p.signatures_passed} / {p.signatures_total}" in page.text
-    chart = httpx.get(f"{http.base_url}fidelity/fidelity.png")
+    chart = httpx2.get(f"{http.base_url}fidelity/fidelity.png")
     assert chart.status_code == 200 and chart.content == (mini_dataset / "fidelity.png").read_bytes()
 
 
@@ -191,7 +191,7 @@ def test_predictions_colour_objects_and_show_the_scorers_numbers(mini_dataset, r
     path = _predictions(mini_dataset, tmp_path / "predictions.parquet")
     report = score_predictions(mini_dataset, path, variant=REDUCED)
     scores = {s.scenario_id: s for s in report.scenarios}
-    with Viewer(mini_dataset, "--predictions", str(path)) as v, httpx.Client(base_url=v.url) as http:
+    with Viewer(mini_dataset, "--predictions", str(path)) as v, httpx2.Client(base_url=v.url) as http:
         for s in records["scenarios"]["clean"][:6] + records["scenarios"]["errors"][:3]:
             page = http.get(f"/scenario/{s.scenario_id}").text
             score = scores[s.scenario_id]
@@ -266,12 +266,12 @@ def test_two_reviewers_at_once_lose_nothing_and_the_dataset_stays_valid(mini_dat
             reviewer, arrangement_id, verdict = item
             url = (first if reviewer == "ann" else second).url
             body = {"arrangement_id": arrangement_id, "reviewer": reviewer, "verdict": verdict, "note": f"n {arrangement_id}"}
-            return httpx.post(f"{url}api/reviews", json=body, timeout=60).status_code
+            return httpx2.post(f"{url}api/reviews", json=body, timeout=60).status_code
 
         with ThreadPoolExecutor(16) as pool:
             statuses = list(pool.map(post, sent * 2))  # everything twice: append-only keeps both
         assert statuses == [201] * len(sent) * 2
-        stored = httpx.get(f"{first.url}api/reviews").json()
+        stored = httpx2.get(f"{first.url}api/reviews").json()
     assert sorted((r["reviewer"], r["arrangement_id"], r["verdict"]) for r in stored) == sorted(sent * 2)
     assert (dataset / "reviews" / "reviews.sqlite").is_file()
     assert validate_dataset(dataset) == []
@@ -294,8 +294,8 @@ def test_reviews_export_writes_the_stored_rows(mini_dataset, tmp_path):
     with Viewer(dataset) as v:
         for verdict in ("implausible", "plausible"):
             body = {"arrangement_id": "exclusionist-1-kitchen-a1", "reviewer": "cy", "verdict": verdict, "note": "shelf"}
-            assert httpx.post(f"{v.url}api/reviews", json=body).status_code == 201
-        index = httpx.get(v.url).text
+            assert httpx2.post(f"{v.url}api/reviews", json=body).status_code == 201
+        index = httpx2.get(v.url).text
     assert "<td>exclusionist</td>" in index and "100 %" in index  # the latest verdict counts
     run = apor("reviews", "export", str(dataset), "--out", str(out))
     assert run.returncode == 0, run.stderr
@@ -317,7 +317,7 @@ def test_reviews_export_writes_the_stored_rows(mini_dataset, tmp_path):
 def test_host_option_binds_the_address_given(mini_dataset):
     with Viewer(mini_dataset, "--host", "127.0.0.2") as v:
         assert v.url.startswith("http://127.0.0.2:")
-        assert httpx.get(v.url).status_code == 200
+        assert httpx2.get(v.url).status_code == 200
 
 
 def test_browsing_writes_nothing_into_the_dataset(mini_dataset, tmp_path):
@@ -325,7 +325,7 @@ def test_browsing_writes_nothing_into_the_dataset(mini_dataset, tmp_path):
     before = sorted(p.relative_to(dataset) for p in dataset.rglob("*"))
     with Viewer(dataset) as v:
         for url in ("", "review?reviewer=ann", "arrangement/room-1-kitchen-a0"):
-            assert httpx.get(v.url + url).status_code == 200
+            assert httpx2.get(v.url + url).status_code == 200
     assert sorted(p.relative_to(dataset) for p in dataset.rglob("*")) == before
 
 
@@ -334,9 +334,9 @@ def test_a_review_that_cannot_be_stored_gets_503_naming_the_store(mini_dataset, 
     (dataset / "reviews").write_text("a file where the reviews folder should be")
     with Viewer(dataset) as v:
         body = {"arrangement_id": "room-1-kitchen-a0", "reviewer": "ann", "verdict": "plausible"}
-        answer = httpx.post(f"{v.url}api/reviews", json=body)
+        answer = httpx2.post(f"{v.url}api/reviews", json=body)
         assert answer.status_code == 503 and "reviews/reviews.sqlite" in answer.json()["error"]
-        assert httpx.get(v.url).status_code == 200  # browsing goes on
+        assert httpx2.get(v.url).status_code == 200  # browsing goes on
 
 
 @pytest.mark.parametrize(
@@ -368,13 +368,13 @@ def test_a_damaged_review_store_is_one_line_and_the_viewer_shows_it(mini_dataset
     assert not (tmp_path / "f.json").exists() and not (tmp_path / "r.parquet").exists()
     with Viewer(dataset) as v:
         for path in ("", "review?reviewer=ann"):
-            page = httpx.get(v.url + path)
+            page = httpx2.get(v.url + path)
             assert page.status_code == 503 and html.escape(f"{store}: the review store is damaged") in page.text
-        listed = httpx.get(f"{v.url}api/reviews")
+        listed = httpx2.get(f"{v.url}api/reviews")
         assert listed.status_code == 503 and listed.json()["error"].startswith(f"{store}: the review store is damaged")
         body = {"arrangement_id": "room-1-kitchen-a0", "reviewer": "ann", "verdict": "plausible"}
-        assert httpx.post(f"{v.url}api/reviews", json=body).status_code == 503
-        assert httpx.get(f"{v.url}arrangement/room-1-kitchen-a0").status_code == 200  # browsing goes on
+        assert httpx2.post(f"{v.url}api/reviews", json=body).status_code == 503
+        assert httpx2.get(f"{v.url}arrangement/room-1-kitchen-a0").status_code == 200  # browsing goes on
     assert store.read_text() == "garbage"
 
 
@@ -385,7 +385,7 @@ def test_reviews_of_arrangements_a_rerun_regenerated_are_stale(tmp_path):
     with Viewer(dataset) as v:
         for arrangement_id in ("room-1-kitchen-a0", "room-1-kitchen-a1"):
             body = {"arrangement_id": arrangement_id, "reviewer": "ann", "verdict": "plausible"}
-            assert httpx.post(f"{v.url}api/reviews", json=body).status_code == 201
+            assert httpx2.post(f"{v.url}api/reviews", json=body).status_code == 201
     assert "## Human reviews" in apor("fidelity", str(dataset)).stdout
 
     mini = tmp_path / "project" / "configs/mini.yaml"
@@ -404,5 +404,5 @@ def test_reviews_of_arrangements_a_rerun_regenerated_are_stale(tmp_path):
     written = json.loads((tmp_path / "f.json").read_text())
     assert written["reviews"] == {} and written["stale_reviews"] == 2
     with Viewer(dataset) as v:
-        assert "Not counted: 2 stale review(s)" in httpx.get(v.url).text
-        assert "room-1-kitchen-a0" in httpx.get(f"{v.url}review?reviewer=ann&profile=room").text  # to review again
+        assert "Not counted: 2 stale review(s)" in httpx2.get(v.url).text
+        assert "room-1-kitchen-a0" in httpx2.get(f"{v.url}review?reviewer=ann&profile=room").text  # to review again

@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-import httpx
+import httpx2
 from pydantic import BaseModel, Field, ValidationError
 
 from apor.config import LLMSettings
@@ -327,7 +327,7 @@ class LLMClient:
         self.stats = ClientStats()
         self.probe_report: ProbeReport | None = None
         self._secret = settings.api_key
-        self._http: httpx.AsyncClient | None = None
+        self._http: httpx2.AsyncClient | None = None
         self._started = False
         self._ready = False
         self._lock = asyncio.Lock()
@@ -495,16 +495,16 @@ class LLMClient:
             served_model=result.served_model,
         )
 
-    def _client(self) -> httpx.AsyncClient:
+    def _client(self) -> httpx2.AsyncClient:
         if self._http is None:
             total = self.settings.request_timeout_s
-            timeout = httpx.Timeout(total, connect=min(10.0, total), pool=None)
+            timeout = httpx2.Timeout(total, connect=min(10.0, total), pool=None)
             urls = max(1, len(self.endpoint.base_urls) or len(self.settings.base_urls))
             connections = self.endpoint.max_in_flight * urls + 2  # + the probe's
-            limits = httpx.Limits(max_connections=connections, max_keepalive_connections=None)
+            limits = httpx2.Limits(max_connections=connections, max_keepalive_connections=None)
             # Proxy variables must not capture requests to the embedded server on 127.0.0.1.
             trust_env = self.endpoint.kind != "embedded"
-            self._http = httpx.AsyncClient(timeout=timeout, limits=limits, trust_env=trust_env)
+            self._http = httpx2.AsyncClient(timeout=timeout, limits=limits, trust_env=trust_env)
         return self._http
 
     async def _start_endpoint(self) -> None:
@@ -626,12 +626,12 @@ class LLMClient:
                 deadline_s=settings.request_timeout_s,
                 max_bytes=settings.max_response_bytes,
             )
-        except (httpx.TimeoutException, DeadlineExceeded) as exc:
+        except (httpx2.TimeoutException, DeadlineExceeded) as exc:
             detail = f"timed out after {settings.request_timeout_s:g} s ({type(exc).__name__})"
             return _Failure(detail, "retry", overload=True)
         except ResponseTooLarge as exc:
             return _Failure(f"{self._untrusted(str(exc))} (llm.max_response_bytes)", "retry")
-        except httpx.TransportError as exc:
+        except httpx2.TransportError as exc:
             text = str(exc)
             detail = self._untrusted(f"{type(exc).__name__}: {text}" if text else type(exc).__name__)
             return _Failure(detail, "retry", overload=True)
@@ -801,7 +801,7 @@ def _refuses_dialect(failure: _Failure, dialect: str, url: str) -> _Failure | No
     return None
 
 
-def _error_detail(response: httpx.Response) -> str:
+def _error_detail(response: httpx2.Response) -> str:
     """The server's error message: OpenAI-style {"error": {"message"}}, FastAPI {"detail"}, or text."""
     text = response.text
     try:
@@ -827,7 +827,7 @@ def _says_model_missing(detail: str) -> bool:
     return "model" in d and ("not found" in d or "does not exist" in d or "not exist" in d or "unknown model" in d)
 
 
-def _retry_after(response: httpx.Response) -> float | None:
+def _retry_after(response: httpx2.Response) -> float | None:
     value = response.headers.get("retry-after")
     if value is None:
         return None

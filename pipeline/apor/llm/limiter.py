@@ -20,23 +20,34 @@ limited it (the server, the network, its own CPU), and it holds from the first m
 window, before the answers of its own requests arrive.
 
 Decisions when a window closes, in this order:
+- after a multiplicative growth ("slow start" or "probe") that did not raise the throughput by
+  `min_gain` x the concurrency it added (a full doubling of the requests in flight must bring
+  10 %; one the demand filled by 10 % only, 1 %): "revert" to the limit before it, which
+  becomes the ceiling, and leave slow start;
 - latency per token above `latency_tolerance` x the best window's: "shrink" to
   `latency_back_off` x the concurrency the window actually had, which becomes the ceiling; the
   best latency is raised by the same factor, so a server slowed down by other users' load
-  settles at a lower limit instead of pushing it to the minimum;
-- after a multiplicative growth ("double" in slow start, or a "probe") that did not raise the
-  throughput by `min_gain`: "revert" to the limit before it, which becomes the ceiling, and
-  leave slow start;
-- the window reached the limit (at some moment `limit` requests were in flight): "double" in
-  slow start; after it "step" halfway to the ceiling (+1 at least; +1 when there is none), so
-  a back-off is made good in a few windows, and at the ceiling, every `probe_every` windows,
-  "probe" `probe_growth` x above it;
+  settles at a lower limit instead of pushing it to the minimum (after an overshooting growth
+  the revert comes first: back to the limit known to be good, in one step);
+- the window reached the limit (at some moment `limit` requests were in flight): "slow start"
+  multiplies it by `slow_start_growth`; after slow start, "step" halfway to the ceiling (+1 at
+  least; +1 when there is none), so a back-off is made good in a few windows, and at the
+  ceiling, every `probe_every` windows, "probe" `probe_growth` x above it;
 - otherwise "hold" (the demand, not the server, was the bound).
 
 Overload (HTTP 429 or 503, a timeout, a reset connection) of a request started after the last
-back-off: "back off" to `back_off` x min(limit, its in-flight count at start), with the ceiling
-just below that count, and leave slow start. Requests that were already in flight together at
-the first signal back off once, not once each.
+back-off: "back off" to `back_off` x min(limit, requests in flight at the signal, itself
+included), with the ceiling just below that count, and leave slow start. Requests that were
+already in flight together at the first signal back off once, not once each. The count at the
+signal, not at the request's start: requests reach the server in another order than they were
+started (each opens its own connection), so the one refused may have started with far fewer
+out than the server held.
+
+Why slow start starts at 16 and quadruples: a run's critical path begins when its last chain
+of requests gets its first slot, so every window spent below the server's knee delays the end.
+From 16, x4 reaches 256 in two windows (x2 from 8 needed five: 0.71 of the best fixed limit at
+paper scale against tests/batching_server.py, 0.87 with x4 from 16; README "Benchmarks").
+An overshoot costs one window: the revert or the latency guard takes it back.
 
 A fixed policy (minimum = maximum) learns nothing and decides nothing.
 """
@@ -50,11 +61,12 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class LimitPolicy:
-    initial: int = 8
+    initial: int = 16
+    slow_start_growth: int = 4  # x the limit per slow-start window
     minimum: int = 1
     maximum: int = 256
     min_samples: int = 8  # answers per window at the least (fewer are noise)
-    min_gain: float = 0.1  # a doubling must raise the throughput by 10 % to be kept
+    min_gain: float = 0.1  # a growth must turn 10 % of the concurrency it added into throughput
     latency_tolerance: float = 2.0  # latency per token at most 2 x the best window's
     latency_back_off: float = 0.9
     back_off: float = 0.75  # on overload signals
@@ -76,15 +88,14 @@ class LimitPolicy:
 
 @dataclass(frozen=True)
 class Ticket:
-    """One started request: the window it belongs to and the requests in flight at its start."""
+    """One started request: the window it belongs to."""
 
     epoch: int
-    in_flight: int
 
 
 @dataclass(frozen=True)
 class Decision:
-    action: str  # "double" | "step" | "probe" | "hold" | "revert" | "shrink" | "back off"
+    action: str  # "slow start" | "step" | "probe" | "hold" | "revert" | "shrink" | "back off"
     limit: int  # the limit after it
 
 
@@ -104,8 +115,8 @@ class ConcurrencyLimit:
         self._ceiling: int | None = None  # the limit known to be enough (None: not yet)
         self._held_at_ceiling = 0
         self._best_latency: float | None = None  # best window's latency per token
-        self._last_throughput: float | None = None
-        self._before_growth: int | None = None  # the limit before a double or probe, to revert to
+        self._last: tuple[float, float] | None = None  # the last window's (throughput, concurrency)
+        self._before_growth: int | None = None  # the limit before a slow start or probe, to revert to
         self._window: list[tuple[float, int]] = []  # (latency_s, completion tokens) of its own requests
         self._window_started: float | None = None  # set by the first start()
         self._last_event = 0.0
@@ -122,7 +133,7 @@ class ConcurrencyLimit:
         self._account(now)
         self.in_flight += 1
         self._peak = max(self._peak, self.in_flight)
-        return Ticket(self._epoch, self.in_flight)
+        return Ticket(self._epoch)
 
     def ended(self, ticket: Ticket, now: float) -> None:
         """A request ended in a way that says nothing about load (an HTTP 400 or 500, a cancel)."""
@@ -143,10 +154,10 @@ class ConcurrencyLimit:
     def overloaded(self, ticket: Ticket, now: float) -> Decision | None:
         """A request met an overload signal (429, 503, timeout, reset); the back-off, if any."""
         self._account(now)
+        concurrency = min(self.limit, self.in_flight)  # this request and the others still out
         self.in_flight -= 1
         if self._fixed or ticket.epoch < self._backoff_epoch:
             return None  # in flight before the last back-off: that episode was answered already
-        concurrency = min(self.limit, ticket.in_flight)
         self._slow_start = False
         self._ceiling = self._clamp(concurrency - 1)
         decision = self._decide("back off", math.floor(concurrency * self.policy.back_off), now)
@@ -163,25 +174,25 @@ class ConcurrencyLimit:
         elapsed = now - self._window_started
         concurrency = self._area / elapsed if elapsed > 0 else float(self.in_flight)
         throughput = concurrency / latency_per_token if latency_per_token > 0 else math.inf
-        last_throughput, before_growth = self._last_throughput, self._before_growth
-        self._last_throughput = throughput
+        last, before_growth = self._last, self._before_growth
+        self._last = (throughput, concurrency)
         if self._best_latency is None or latency_per_token < self._best_latency:
             self._best_latency = latency_per_token
+        gained = last is not None and throughput >= last[0] * (1 + p.min_gain * max(0.0, concurrency / last[1] - 1))
+        if before_growth is not None and not gained:
+            self._slow_start = False
+            self._ceiling = before_growth
+            return self._decide("revert", before_growth, now)
         if latency_per_token > p.latency_tolerance * self._best_latency:
             self._slow_start = False
             self._best_latency /= p.latency_back_off
             decision = self._decide("shrink", math.floor(min(self.limit, concurrency) * p.latency_back_off), now)
             self._ceiling = decision.limit
             return decision
-        gained = last_throughput is not None and throughput >= last_throughput * (1 + p.min_gain)
-        if before_growth is not None and not gained:
-            self._slow_start = False
-            self._ceiling = before_growth
-            return self._decide("revert", before_growth, now)
         if self._peak < self.limit or self.limit >= p.maximum:
             return self._decide("hold", self.limit, now)
         if self._slow_start:
-            return self._grow("double", self.limit * 2, now)
+            return self._grow("slow start", self.limit * p.slow_start_growth, now)
         if self._ceiling is None or self.limit < self._ceiling:
             halfway = (self._ceiling - self.limit + 1) // 2 if self._ceiling is not None else 1
             return self._decide("step", self.limit + max(1, halfway), now)

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Protocol, runtime_checkable
 from urllib.parse import urlsplit, urlunsplit
 
-import httpx
+import httpx2
 
 from apor.config import LLMSettings
 from apor.llm.errors import EmbeddedServerError, EndpointDown, EndpointSettingError
@@ -50,8 +50,8 @@ def normalize_base_url(url: str) -> str:
     try:
         parts = urlsplit(url)
         parts.port  # noqa: B018 - raises ValueError for a port that is not a number in range
-        httpx.URL(url)
-    except (ValueError, httpx.InvalidURL) as exc:
+        httpx2.URL(url)
+    except (ValueError, httpx2.InvalidURL) as exc:
         raise EndpointSettingError(f"APOR_LLM_URL entry {display_url(url)!r} is not a valid URL ({exc})") from None
     if parts.scheme not in ("http", "https") or not parts.netloc:
         raise EndpointSettingError(
@@ -120,7 +120,7 @@ class ListedModels:
 
 
 async def list_models(
-    http: httpx.AsyncClient,
+    http: httpx2.AsyncClient,
     base_url: str,
     headers: dict[str, str],
     *,
@@ -139,12 +139,12 @@ async def list_models(
             response = await fetch(
                 http, "GET", f"{base_url}/models", headers=headers, deadline_s=deadline_s, max_bytes=max_bytes
             )
-        except (httpx.TimeoutException, DeadlineExceeded):
+        except (httpx2.TimeoutException, DeadlineExceeded):
             last = ListedModels(None, detail="timed out")
             continue
         except ResponseTooLarge as exc:
             return ListedModels(200, detail=f"GET /models: {exc}")
-        except httpx.TransportError as exc:
+        except httpx2.TransportError as exc:
             last = ListedModels(None, detail=f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__)
             continue
         if response.status_code == 200:
@@ -222,8 +222,8 @@ class RemoteEndpoint:
         if self._started:
             return
         settings = self._settings
-        timeout = httpx.Timeout(min(30.0, settings.request_timeout_s))
-        async with httpx.AsyncClient(timeout=timeout) as http:
+        timeout = httpx2.Timeout(min(30.0, settings.request_timeout_s))
+        async with httpx2.AsyncClient(timeout=timeout) as http:
             for url in self._urls:
                 listed = await list_models(
                     http,
@@ -520,7 +520,7 @@ class EmbeddedServer:
         assert self.process is not None
         deadline = self._spawned_at + self.startup_timeout_s
         url = self.base_urls[0]
-        async with httpx.AsyncClient(timeout=httpx.Timeout(5.0), trust_env=False) as http:
+        async with httpx2.AsyncClient(timeout=httpx2.Timeout(5.0), trust_env=False) as http:
             while True:
                 code = self.process.poll()
                 if code is not None:
@@ -533,7 +533,7 @@ class EmbeddedServer:
                     if response.status_code == 200:
                         self.startup_s = time.perf_counter() - self._spawned_at
                         return
-                except httpx.HTTPError:
+                except httpx2.HTTPError:
                     pass
                 if time.perf_counter() > deadline:
                     raise EmbeddedServerError(

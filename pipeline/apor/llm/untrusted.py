@@ -1,7 +1,7 @@
 """What a server sends is untrusted: read it within bounds, and make its text safe to show.
 
 - `fetch` is one HTTP exchange bounded as a whole: the deadline covers connecting, sending and
-  reading the entire body (httpx's own timeouts apply to each read, so a server trickling one
+  reading the entire body (httpx2's own timeouts apply to each read, so a server trickling one
   byte a second would otherwise hold a request forever), and the body may not exceed a byte
   limit, raw or decompressed. Only gzip is accepted as a content encoding, and it is inflated
   here with a bounded output, so a decompression bomb never grows past the limit in memory.
@@ -21,7 +21,7 @@ import zlib
 from dataclasses import dataclass
 from urllib.parse import quote
 
-import httpx
+import httpx2
 
 ACCEPTED_ENCODING = "gzip"
 
@@ -42,7 +42,7 @@ class Reply:
     """A complete HTTP response whose body was read within the limits."""
 
     status_code: int
-    headers: httpx.Headers
+    headers: httpx2.Headers
     content: bytes
 
     @property
@@ -55,13 +55,13 @@ class Reply:
 
 
 async def fetch(
-    http: httpx.AsyncClient, method: str, url: str, *, deadline_s: float, max_bytes: int, **kwargs: object
+    http: httpx2.AsyncClient, method: str, url: str, *, deadline_s: float, max_bytes: int, **kwargs: object
 ) -> Reply:
     """One request, its whole response read within `deadline_s` seconds and `max_bytes` bytes.
 
-    Raises DeadlineExceeded, ResponseTooLarge, or httpx.TransportError (connection errors and
-    httpx's per-read timeouts)."""
-    headers = httpx.Headers(kwargs.pop("headers", None) or {})  # type: ignore[arg-type]
+    Raises DeadlineExceeded, ResponseTooLarge, or httpx2.TransportError (connection errors and
+    httpx2's per-read timeouts)."""
+    headers = httpx2.Headers(kwargs.pop("headers", None) or {})  # type: ignore[arg-type]
     headers["Accept-Encoding"] = ACCEPTED_ENCODING
     try:
         async with asyncio.timeout(deadline_s):
@@ -72,7 +72,7 @@ async def fetch(
     return Reply(response.status_code, response.headers, content)
 
 
-async def _read_body(response: httpx.Response, max_bytes: int) -> bytes:
+async def _read_body(response: httpx2.Response, max_bytes: int) -> bytes:
     declared = response.headers.get("content-length", "")
     if declared.isdigit() and int(declared) > max_bytes:
         raise ResponseTooLarge(f"the answer announces {int(declared):,} bytes, more than the limit of {max_bytes:,} bytes")
