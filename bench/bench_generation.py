@@ -23,8 +23,8 @@ Every run must produce the same arrangements (answers do not depend on the concu
 
 answer-tokens: the same arrangements (10 objects each) on the embedded server with the JSON
 grammar llama-cpp-python builds from the schema (an optional space after every separator)
-and with the compact one (no space): answer tokens per object and seconds per arrangement of
-both, and their ratios.
+and with the compact one (no space): answer tokens per object and wall time of both, and their
+ratios. With --mini: the whole mini preset's stage 3 (what `make apor-mini` waits for).
 """
 
 from __future__ import annotations
@@ -155,29 +155,38 @@ def utilisation(arrangements: int) -> None:
     print(f"  utilisation (pipeline tok/s / bare tok/s) = {(ours_tokens / ours) / (bare_tokens / bare):.3f}   (aim >= 0.95)")
 
 
-def answer_tokens(arrangements: int) -> None:
+def mini_config(server: EmbeddedServer) -> RunConfig:
+    """The whole mini preset (every profile, its re-prompts and restarts) on `server`."""
+    return fresh_config("mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object",
+                        concurrency=1)
+
+
+def answer_tokens(arrangements: int, whole_mini: bool) -> None:
     """The same arrangements on the embedded server with the JSON grammar llama-cpp-python builds
-    from a schema (an optional space at every separator) and with the compact one (none)."""
+    from a schema (an optional space at every separator) and with the compact one (none); with
+    `whole_mini`, `make apor-mini`'s stage 3 instead of `arrangements` in one kitchen."""
     figures = {}
     for compact in (False, True):
         server = EmbeddedServer.from_settings(LLMSettings(), compact_json=compact)
         asyncio.run(server.start())
         try:
             warm_up(server)
+            config = mini_config(server) if whole_mini else embedded_config(server, arrangements)
             start = time.perf_counter()
-            result = generate(embedded_config(server, arrangements), progress=False).result
+            result = generate(config, progress=False).result
             wall = time.perf_counter() - start
         finally:
             server.stop()
         objects = sum(len(a.placements) for a in result.arrangements)
         tokens = sum(a.provenance.completion_tokens for a in result.arrangements)
-        figures[compact] = tokens / max(objects, 1), wall / arrangements
+        done = len(result.arrangements)
+        figures[compact] = tokens / max(objects, 1), wall
         print(f"  {'compact' if compact else 'spaced':<8} {tokens} answer tokens for {objects} objects = "
-              f"{tokens / max(objects, 1):5.2f} per object; {wall / arrangements:5.1f} s per arrangement; "
-              f"{len(result.failures)} failed, {sum(bool(a.provenance.flags) for a in result.arrangements)} "
-              f"with soft misses, of {arrangements}")
+              f"{tokens / max(objects, 1):5.2f} per object; {wall:6.1f} s in all, {wall / max(done, 1):5.1f} s per "
+              f"arrangement; {len(result.failures)} failed, {sum(bool(a.provenance.flags) for a in result.arrangements)} "
+              f"with soft misses, {done} arrangements")
     print(f"  compact / spaced: tokens per object {figures[True][0] / figures[False][0]:.2f}, "
-          f"time per arrangement {figures[True][1] / figures[False][1]:.2f}")
+          f"wall time {figures[True][1] / figures[False][1]:.2f}")
 
 
 def simulated_run(capacity: float, per_request: float, concurrency: int | None, overload_above: int | None) -> dict:
@@ -268,6 +277,7 @@ if __name__ == "__main__":
     parser.add_argument("what", choices=["overhead", "utilisation", "gpu-sim", "answer-tokens"], nargs="?",
                         default="overhead")
     parser.add_argument("--arrangements", type=int, default=4, help="utilisation, answer-tokens: arrangements")
+    parser.add_argument("--mini", action="store_true", help="answer-tokens: the whole mini preset's stage 3 instead")
     parser.add_argument("--capacity", type=float, default=20_000, help="gpu-sim: server tokens/s in all")
     parser.add_argument("--per-request", type=float, default=200, help="gpu-sim: tokens/s of one request at most")
     args = parser.parse_args()
@@ -276,6 +286,6 @@ if __name__ == "__main__":
     elif args.what == "utilisation":
         utilisation(args.arrangements)
     elif args.what == "answer-tokens":
-        answer_tokens(args.arrangements)
+        answer_tokens(args.arrangements, args.mini)
     else:
         gpu_sim(args.capacity, args.per_request)
