@@ -138,7 +138,16 @@ def test_system_role_joins_the_config_hash_only_when_not_the_default(tmp_path):
 
 
 def test_bundled_presets_are_the_clones_own():
-    assert preset_names() == sorted(p.stem for p in (ROOT / "configs").glob("*.yaml"))
+    assert preset_names() == sorted(p.stem for p in (ROOT / "configs").glob("*.yaml") if p.stem != "eval")
+
+
+def test_the_bundled_eval_config_is_not_a_run_preset(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert "eval" not in preset_names()
+    with pytest.raises(InputError, match=r"eval config is for `apor eval --config`, not a run preset; bundled presets"):
+        load_run_config("eval")
+    run = apor("run", "--config", "eval.yaml", cwd=tmp_path)
+    assert run.returncode == 2 and "not a run preset" in run.stderr and "Traceback" not in run.stderr
 
 
 def test_default_config_outside_a_clone_is_the_bundled_preset(tmp_path, monkeypatch):

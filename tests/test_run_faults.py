@@ -99,8 +99,9 @@ def test_a_second_run_of_a_live_config_refuses_and_the_first_completes(project, 
     assert again.returncode == 0, again.stderr[-3000:]
 
 
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "Ctrl-C"])
 @pytest.mark.parametrize("command, stem", [("run", "clean.parquet"), ("reduce", "reduced40.parquet")])
-def test_sigterm_mid_write_cleans_up_like_sigint(project, server, tmp_path, command, stem):
+def test_a_stop_mid_write_cleans_up_and_exits_with_the_shells_code(project, server, tmp_path, command, stem, stop):
     config = load_config(project / "configs/mini.yaml")
     if command == "reduce":
         assert _apor(project, server).returncode == 0
@@ -112,9 +113,9 @@ def test_sigterm_mid_write_cleans_up_like_sigint(project, server, tmp_path, comm
     datasets = config.dataset_dir.parent
     assert any(p.name.endswith(".tmp") for p in datasets.rglob("*")), "the stop is not inside a write"
 
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(stop)
     out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err, err[-3000:]
+    assert proc.returncode == 128 + stop and "Traceback" not in err, err[-3000:]  # 143, 130
     assert _leftovers(datasets) == []
     if before is None:
         assert not config.dataset_dir.exists()

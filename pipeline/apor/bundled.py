@@ -24,16 +24,22 @@ def bundled_dir(name: str) -> Path:
     return BUNDLED / name
 
 
+#: configs/ also holds the eval config (`apor eval --config`), which is not a run preset.
+EVAL_CONFIG_NAME = "eval"
+
+
 def preset_names() -> list[str]:
-    return sorted(p.stem for p in bundled_dir("configs").glob("*.yaml"))
+    """The bundled run presets (`apor run --config NAME`)."""
+    return sorted(p.stem for p in bundled_dir("configs").glob("*.yaml") if p.stem != EVAL_CONFIG_NAME)
 
 
 def bundled_preset(name: str) -> Path | None:
     """The bundled preset `name` (`mini` or `mini.yaml`), None when there is no such preset."""
     if "/" in name or "\\" in name:
         return None  # a path, not a name
-    path = bundled_dir("configs") / f"{name.removesuffix('.yaml')}.yaml"
-    return path if path.is_file() else None
+    stem = name.removesuffix(".yaml")
+    path = bundled_dir("configs") / f"{stem}.yaml"
+    return path if stem != EVAL_CONFIG_NAME and path.is_file() else None
 
 
 def init_project(dest: Path) -> list[Path]:

@@ -287,14 +287,16 @@ def load_run_config(spec: Path | str | None) -> RunConfig:
     name (`mini`, `apor`); with no `--config`, configs/apor.yaml of the current folder if there is
     one, else the bundled `apor` preset. A bundled preset reads the inputs shipped with the
     package and writes datasets/ (and the response cache) under the current folder."""
-    from apor.bundled import bundled_preset, preset_names
+    from apor.bundled import EVAL_CONFIG_NAME, bundled_preset, preset_names
 
     path = Path(spec) if spec is not None else DEFAULT_CONFIG
     if path.exists():
         return load_config(path)
     preset = bundled_preset(str(spec) if spec is not None else DEFAULT_CONFIG.stem)
     if preset is None:
-        raise InputError(path, None, f"config file not found (bundled presets: {', '.join(preset_names())})")
+        eval_config = str(spec).removesuffix(".yaml") == EVAL_CONFIG_NAME
+        hint = "the bundled eval config is for `apor eval --config`, not a run preset; " if eval_config else ""
+        raise InputError(path, None, f"config file not found ({hint}bundled presets: {', '.join(preset_names())})")
     return load_config(preset).model_copy(update={"output_root": Path.cwd()})
 
 
