@@ -144,7 +144,7 @@ def test_bundled_presets_are_the_clones_own():
 def test_the_bundled_eval_config_is_not_a_run_preset(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert "eval" not in preset_names()
-    with pytest.raises(InputError, match=r"eval config is for `apor eval --config`, not a run preset; bundled presets"):
+    with pytest.raises(InputError, match=r"eval.yaml is an eval config \(`apor eval --config configs/eval.yaml`\), not a run preset; bundled presets"):
         load_run_config("eval")
     run = apor("run", "--config", "eval.yaml", cwd=tmp_path)
     assert run.returncode == 2 and "not a run preset" in run.stderr and "Traceback" not in run.stderr

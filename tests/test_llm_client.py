@@ -509,7 +509,7 @@ def test_overload_answers_back_the_limit_off_and_every_request_is_answered(tmp_p
     limit = run.client._slots.limits[url]
     assert len({r.request_hash for r in results}) == 60 and run.stats.failed_requests == 0
     assert refused >= 1 and limit.decisions["back off"] >= 1
-    assert limit.limit < limit.policy.initial  # it came down, and at most probes one above the ceiling
+    assert limit.limit < limit.policy.initial  # it came down (a probe goes at most 1.25 x above the ceiling)
 
 
 def test_a_pinned_concurrency_is_never_exceeded_nor_adapted(tmp_path):

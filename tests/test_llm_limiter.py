@@ -68,6 +68,25 @@ def test_a_growth_the_demand_filled_only_in_part_is_judged_by_the_concurrency_it
     assert clients.windows(3, 0.01) == [("slow start", 256), ("hold", 256), ("hold", 256)]
 
 
+def test_a_growth_the_demand_leaves_unused_waits_to_be_judged():
+    # 16 clients fill the initial limit, so it grows to 64; the next windows carry the same 16
+    # (a hair slower: noise) and say nothing of 64. When the demand comes, the growth is judged.
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=256)), demand=16)
+    assert clients.window(0.01) == Decision("slow start", 64)
+    assert clients.windows(3, 0.01001) == [("hold", 64)] * 3
+    clients.demand = 10_000
+    assert clients.windows(2, 0.01) == [("slow start", 256), ("hold", 256)]
+
+
+def test_answers_all_at_one_instant_are_a_window_too():
+    limit = ConcurrencyLimit(LimitPolicy(initial=8, slow_start_growth=2))
+    for _ in range(3):  # a limit's worth of requests sent and answered at the same moment, three times
+        for ticket in [limit.start(1.0) for _ in range(limit.limit)]:
+            limit.answered(ticket, 0.5, TOKENS, 1.0)
+    # no time elapsed: each window's concurrency is its peak (once a division by zero)
+    assert limit.limit == 64 and limit.decisions["slow start"] == 3
+
+
 def test_at_the_ceiling_it_probes_higher_now_and_then_and_keeps_what_helps():
     clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, maximum=256, probe_every=3)))
     while clients.window(knee(at=32)).action != "revert":
@@ -170,6 +189,9 @@ def test_the_limit_stays_within_minimum_and_maximum():
 def test_policies_are_checked():
     with pytest.raises(ValueError):
         LimitPolicy(initial=300, maximum=256)
+    for growth in ({"slow_start_growth": 1}, {"slow_start_growth": 2.5}, {"probe_growth": 1.0}):
+        with pytest.raises(ValueError, match="growth"):
+            LimitPolicy(**growth)
     assert LimitPolicy.adaptive(maximum=4).initial == 4
 
 

@@ -340,7 +340,7 @@ def main() -> None:
     try:
         app()
     except (SystemExit, KeyboardInterrupt):
-        if terminated():  # the shell's code for "ended by SIGTERM", not click's 1 for an abort
+        if terminated():  # the shell's code for "ended by SIGTERM" (typer already exits 130 on Ctrl-C)
             sys.exit(128 + signal.SIGTERM)
         raise
     except AporError as exc:

@@ -295,7 +295,7 @@ def load_run_config(spec: Path | str | None) -> RunConfig:
     preset = bundled_preset(str(spec) if spec is not None else DEFAULT_CONFIG.stem)
     if preset is None:
         eval_config = str(spec).removesuffix(".yaml") == EVAL_CONFIG_NAME
-        hint = "the bundled eval config is for `apor eval --config`, not a run preset; " if eval_config else ""
+        hint = "eval.yaml is an eval config (`apor eval --config configs/eval.yaml`), not a run preset; " if eval_config else ""
         raise InputError(path, None, f"config file not found ({hint}bundled presets: {', '.join(preset_names())})")
     return load_config(preset).model_copy(update={"output_root": Path.cwd()})
 

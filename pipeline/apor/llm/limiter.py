@@ -20,20 +20,22 @@ limited it (the server, the network, its own CPU), and it holds from the first m
 window, before the answers of its own requests arrive.
 
 Decisions when a window closes, in this order:
+- after a multiplicative growth whose room the demand did not use (the window's concurrency not
+  above the limit before it): "hold", and the growth waits for a window that uses it;
 - after a multiplicative growth ("slow start" or "probe") that did not raise the throughput by
   `min_gain` x the concurrency it added (a full doubling of the requests in flight must bring
   10 %; one the demand filled by 10 % only, 1 %): "revert" to the limit before it, which
   becomes the ceiling, and leave slow start;
 - latency per token above `latency_tolerance` x the best window's: "shrink" to
-  `latency_back_off` x the concurrency the window actually had, which becomes the ceiling; the
-  best latency is raised by the same factor, so a server slowed down by other users' load
-  settles at a lower limit instead of pushing it to the minimum (after an overshooting growth
-  the revert comes first: back to the limit known to be good, in one step);
+  `latency_back_off` x the concurrency the window actually had, which becomes the ceiling, and
+  leave slow start; the best latency is raised by the same factor, so a server slowed down by
+  other users' load settles at a lower limit instead of pushing it to the minimum (after an
+  overshooting growth the revert comes first: back to the limit known to be good, in one step);
 - the window reached the limit (at some moment `limit` requests were in flight): "slow start"
   multiplies it by `slow_start_growth`; after slow start, "step" halfway to the ceiling (+1 at
   least; +1 when there is none), so a back-off is made good in a few windows, and at the
   ceiling, every `probe_every` windows, "probe" `probe_growth` x above it;
-- otherwise "hold" (the demand, not the server, was the bound).
+- otherwise "hold": the demand, not the server, was the bound, or the limit is at `maximum`.
 
 Overload (HTTP 429 or 503, a timeout, a reset connection) of a request started after the last
 back-off: "back off" to `back_off` x min(limit, requests in flight at the signal, itself
@@ -76,6 +78,8 @@ class LimitPolicy:
     def __post_init__(self) -> None:
         if not 1 <= self.minimum <= self.initial <= self.maximum:
             raise ValueError(f"need 1 <= minimum <= initial <= maximum, got {self}")
+        if not (isinstance(self.slow_start_growth, int) and self.slow_start_growth >= 2 and self.probe_growth > 1):
+            raise ValueError(f"need an integer slow_start_growth >= 2 and probe_growth > 1, got {self}")
 
     @classmethod
     def fixed(cls, limit: int) -> LimitPolicy:
@@ -172,13 +176,19 @@ class ConcurrencyLimit:
         latency_per_token = sum(latencies) / sum(tokens)
         assert self._window_started is not None  # the window's requests started
         elapsed = now - self._window_started
-        concurrency = self._area / elapsed if elapsed > 0 else float(self.in_flight)
+        concurrency = self._area / elapsed if elapsed > 0 else float(self._peak)
         throughput = concurrency / latency_per_token if latency_per_token > 0 else math.inf
         last, before_growth = self._last, self._before_growth
-        self._last = (throughput, concurrency)
         if self._best_latency is None or latency_per_token < self._best_latency:
             self._best_latency = latency_per_token
-        gained = last is not None and throughput >= last[0] * (1 + p.min_gain * max(0.0, concurrency / last[1] - 1))
+        if before_growth is not None and concurrency <= before_growth:
+            # The demand did not use the room the growth made: it is judged by a window that does.
+            decision = self._decide("hold", self.limit, now)
+            self._before_growth = before_growth
+            return decision
+        self._last = (throughput, concurrency)
+        added = max(0.0, concurrency / last[1] - 1) if last is not None and last[1] > 0 else 0.0
+        gained = last is not None and throughput >= last[0] * (1 + p.min_gain * added)
         if before_growth is not None and not gained:
             self._slow_start = False
             self._ceiling = before_growth
