@@ -24,13 +24,13 @@ import time
 from pathlib import Path
 
 import httpx2
-import pandas as pd
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from dataset_fixtures import goal_predictions  # noqa: E402
 from fault_server import FaultConfig, FaultServer  # noqa: E402
 from project_copy import copy_project  # noqa: E402
 
@@ -51,20 +51,6 @@ def paper_dataset(workdir: Path) -> Path:
     return config.dataset_dir
 
 
-def goal_predictions(dataset: Path, variant: str) -> Path:
-    """The goal surface for every actionable object: what a perfect model predicts."""
-    frames = [pd.read_parquet(dataset / "scenarios" / variant / f"{split}.parquet", columns=["scenario_id", "actionable", "goal"])
-              for split in ("clean", "errors")]
-    rows = []
-    for frame in frames:
-        for sid, actionable, goal in zip(frame.scenario_id, frame.actionable, frame.goal):
-            where = {g["instance_id"]: g["surface_id"] for g in goal}
-            rows += [(sid, a["instance_id"], where[a["instance_id"]]) for a in actionable]
-    out = dataset.parent / "goal_predictions.parquet"
-    pd.DataFrame(rows, columns=["scenario_id", "instance_id", "surface_id"]).to_parquet(out)
-    return out
-
-
 def median_ms(n: int, fn) -> float:
     times = []
     for _ in range(n):
@@ -78,7 +64,8 @@ def main(requests: int, workdir: Path) -> None:
     t0 = time.perf_counter()
     dataset = paper_dataset(workdir)
     built = time.perf_counter() - t0
-    predictions = goal_predictions(dataset, DatasetLayout.discover(dataset).reduced_variant)
+    predictions = dataset.parent / "goal_predictions.parquet"
+    goal_predictions(dataset, DatasetLayout.discover(dataset).reduced_variant).to_parquet(predictions)
 
     t0 = time.perf_counter()
     create_app(dataset)

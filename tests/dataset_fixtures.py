@@ -193,7 +193,8 @@ def goal_predictions(dataset: Path, variant: str = "reduced40") -> pd.DataFrame:
     """A perfect predictions file for `apor score`: the goal surface of every actionable object."""
     rows = []
     for split in ("clean", "errors"):
-        frame = pd.read_parquet(dataset / f"scenarios/{variant}/{split}.parquet")
+        frame = pd.read_parquet(dataset / f"scenarios/{variant}/{split}.parquet",
+                                columns=["scenario_id", "actionable", "goal"])  # not the large history
         for scenario in frame.itertuples():
             goal = {g["instance_id"]: g["surface_id"] for g in scenario.goal}
             rows += [(scenario.scenario_id, a["instance_id"], goal[a["instance_id"]]) for a in scenario.actionable]

@@ -14,7 +14,7 @@ Answers are generated from the request's JSON Schema (found in the dialect's res
 or, when the server does not constrain the answer, in the prompt text), picking values with a
 generator seeded by the hash of the request body: the same request always gets the same answer,
 like llama.cpp with a fixed seed. So an arrangement answer is uniformly random over the room's
-surfaces and UNPLACED. An `answerer` (FaultServer(config, answerer)) may answer instead, from the
+surfaces and UNPLACED. An `answerer` (FaultServer(config, answerer=answerer)) may answer instead, from the
 messages and the schema (tests/simulated_users.py: a rule-following user of each profile).
 
 Two kinds of faults:
@@ -136,6 +136,23 @@ def body_hash(body: object) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
+def completion_body(content: str, model: object, digest: str, finish_reason: str = "stop", prompt_tokens: int = 1,
+                    completion_tokens: int = 1) -> dict:
+    """An OpenAI chat completion answering `content`."""
+    return {
+        "id": f"chatcmpl-{digest[:12]}",
+        "object": "chat.completion",
+        "created": 0,
+        "model": model,
+        "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": finish_reason}],
+        "usage": {
+            "prompt_tokens": prompt_tokens,
+            "completion_tokens": completion_tokens,
+            "total_tokens": prompt_tokens + completion_tokens,
+        },
+    }
+
+
 def _unit(text: str) -> float:
     """A number in [0, 1) fixed by `text`."""
     return int(hashlib.sha256(text.encode()).hexdigest()[:16], 16) / 2**64
@@ -239,14 +256,29 @@ class _Handler(BaseHTTPRequestHandler):
     # -- plumbing
 
     def _send_json(self, status: int, payload: object, headers: dict[str, str] | None = None) -> None:
-        data = json.dumps(payload).encode()
+        self._send_bytes(status, json.dumps(payload).encode(), headers)
+
+    def _send_bytes(self, status: int, data: bytes, headers: dict[str, str] | None = None, chunked: bool = False) -> None:
         self.send_response(status)
         self.send_header("Content-Type", "application/json")
-        self.send_header("Content-Length", str(len(data)))
         for k, v in (headers or {}).items():
             self.send_header(k, v)
+        if chunked:
+            self.send_header("Transfer-Encoding", "chunked")
+        else:
+            self.send_header("Content-Length", str(len(data)))
         self.end_headers()
-        self.wfile.write(data)
+        try:
+            if not chunked:
+                self.wfile.write(data)
+                return
+            step = 2**16
+            for i in range(0, len(data), step):
+                piece = data[i : i + step]
+                self.wfile.write(f"{len(piece):x}\r\n".encode() + piece + b"\r\n")
+            self.wfile.write(b"0\r\n\r\n")
+        except OSError:  # the client hung up early (its deadline, or a body it refuses to read)
+            self.close_connection = True
 
     def _error(self, status: int, message: str, headers: dict[str, str] | None = None) -> None:
         if self.server.config.echo_auth_in_errors:
@@ -374,23 +406,8 @@ class _Handler(BaseHTTPRequestHandler):
             server.stats.answered_per_body[digest] += 1
             if applied:
                 server.stats.faults[applied] += 1
-        self._send_json(
-            200,
-            {
-                "id": f"chatcmpl-{digest[:12]}",
-                "object": "chat.completion",
-                "created": 0,
-                "model": body.get("model"),
-                "choices": [
-                    {"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": finish_reason}
-                ],
-                "usage": {
-                    "prompt_tokens": prompt_tokens,
-                    "completion_tokens": completion_tokens,
-                    "total_tokens": prompt_tokens + completion_tokens,
-                },
-            },
-        )
+        self._send_json(200, completion_body(content, body.get("model"), digest, finish_reason, prompt_tokens,
+                                             completion_tokens))
 
     def _answer(self, body: dict, messages: list, fmt: dict, digest: str) -> tuple[str, str, str | None]:
         """(content, finish_reason, answer fault applied)."""

@@ -41,7 +41,7 @@ from functools import cache
 from typing import Literal
 from urllib.parse import quote
 
-from fault_server import FaultConfig, FaultServer, _Handler, _Server
+from fault_server import FaultConfig, FaultServer, _Handler, _Server, completion_body
 
 ESCAPES = "\x1b[31mred\x1b[0m \x1b]0;owned-title\x07 \x1b]8;;http://evil.example/\x07link\x1b]8;;\x07 \u202eevil\x9b2J"
 
@@ -124,12 +124,12 @@ class _HostileHandler(_Handler):
             server.hostile.bodies.append(json.dumps(body).encode())
         kind = hostility.kind
         if kind == "trickle":
-            self._trickle(self._completion(json.dumps({"mug": "shelf_a.top"}), body.get("model")))
+            self._trickle(json.dumps(completion_body(json.dumps({"mug": "shelf_a.top"}), body.get("model"), digest)).encode())
         elif kind == "gzip_bomb":
             self._send_bytes(200, gzip_bomb(hostility.bomb_bytes), {"Content-Encoding": "gzip"})
         elif kind == "huge":
-            payload = self._completion("x" * hostility.huge_bytes, body.get("model"))
-            self._send_bytes(200, payload, chunked=hostility.chunked)
+            payload = completion_body("x" * hostility.huge_bytes, body.get("model"), digest)
+            self._send_bytes(200, json.dumps(payload).encode(), chunked=hostility.chunked)
         elif kind == "wrong_shape":
             self._send_json(200, WRONG_SHAPES[hostility.shape])
         elif kind == "echo_key" and self._attempt(digest) == 1:
@@ -170,39 +170,6 @@ class _HostileHandler(_Handler):
         super()._send_json(status, payload, headers)
 
     # -- plumbing
-
-    @staticmethod
-    def _completion(content: str, model: object) -> bytes:
-        return json.dumps(
-            {
-                "object": "chat.completion",
-                "model": model,
-                "choices": [{"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}],
-                "usage": {"prompt_tokens": 1, "completion_tokens": 1},
-            }
-        ).encode()
-
-    def _send_bytes(self, status: int, data: bytes, headers: dict[str, str] | None = None, chunked: bool = False) -> None:
-        self.send_response(status)
-        self.send_header("Content-Type", "application/json")
-        for k, v in (headers or {}).items():
-            self.send_header(k, v)
-        if chunked:
-            self.send_header("Transfer-Encoding", "chunked")
-        else:
-            self.send_header("Content-Length", str(len(data)))
-        self.end_headers()
-        try:
-            if not chunked:
-                self.wfile.write(data)
-                return
-            step = 2**16
-            for i in range(0, len(data), step):
-                piece = data[i : i + step]
-                self.wfile.write(f"{len(piece):x}\r\n".encode() + piece + b"\r\n")
-            self.wfile.write(b"0\r\n\r\n")
-        except OSError:  # the client hung up early, as it should on a body this size
-            self.close_connection = True
 
     def _trickle(self, data: bytes) -> None:
         self.send_response(200)

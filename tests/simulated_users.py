@@ -14,7 +14,6 @@ hold; nothing here reads the signatures themselves.
 
 from __future__ import annotations
 
-import hashlib
 import re
 from collections import defaultdict
 from collections.abc import Callable
@@ -24,7 +23,7 @@ from pathlib import Path
 
 from apor.inputs import load_catalog, load_profiles
 from apor.models import UNPLACED, canonical_object_id
-from fault_server import FaultConfig, FaultServer
+from fault_server import FaultConfig, FaultServer, _unit
 
 ROOT = Path(__file__).resolve().parents[1]
 OBJECTS_HEADER = "Objects to arrange now"
@@ -33,10 +32,6 @@ _PERSONA = re.compile(r"^You are (?P<name>[^:]+):", re.M)
 _ROOM = re.compile(r"^The room is a (?P<room>[a-z ]+) with this furniture", re.M)
 _SURFACE = re.compile(r"^  - (?P<id>[a-z0-9_]+\.[a-z0-9_]+): [a-z ]+, (?P<level>low|mid|high), (?P<open>open|enclosed)$", re.M)
 _OBJECT = re.compile(r"^- (?P<id>[a-z0-9_]+(?:#[0-9]+)?): ", re.M)
-
-
-def _unit(text: str) -> float:
-    return int(hashlib.sha256(text.encode()).hexdigest()[:16], 16) / 2**64
 
 
 @dataclass(frozen=True)
