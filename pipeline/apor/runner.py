@@ -89,7 +89,6 @@ def run_environments(config: RunConfig) -> dict[str, int]:
 
 @dataclass(frozen=True)
 class Generated:
-    world: World
     result: GenerationResult
     llm_info: dict[str, str]
 
@@ -133,7 +132,7 @@ def generate(config: RunConfig, progress: bool = True, world: World | None = Non
     check_writable(config.dataset_dir.parent)
     check_writable(config.path("cache").parent)
     result = asyncio.run(_generate(config, world, progress))
-    return Generated(world=world, result=result, llm_info=llm_info(result, config.llm))
+    return Generated(result=result, llm_info=llm_info(result, config.llm))
 
 
 def write_generation_log(result: GenerationResult, path: Path) -> None:
@@ -218,7 +217,6 @@ def run_all(config: RunConfig, progress: bool = True) -> ExportResult:
 
 def _generate_and_export(config: RunConfig, world: World, progress: bool) -> ExportResult:
     generated = generate(config, progress, world)
-    world = generated.world
     result = export_dataset(
         config.dataset_dir,
         config=config,

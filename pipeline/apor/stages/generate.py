@@ -21,7 +21,7 @@ from apor.config import RunConfig
 from apor.errors import AporError
 from apor.inputs import Catalog
 from apor.llm.client import ChatRequest, ChatResult, LLMClient
-from apor.llm.conversation import Verdict, converse, user_turn
+from apor.llm.conversation import Outcome, Verdict, converse, user_turn
 from apor.llm.prompts import PromptLibrary
 from apor.models import (
     UNPLACED,
@@ -131,11 +131,10 @@ class ArrangementGenerator:
         pool = self.pool(arrangement_id, env.room)
         asked = _ArrangementTask(self, task, arrangement_id, pool, self.prompt(task, pool, history))
         outcome = await converse(self.client, asked)
-        timing = _timing(arrangement_id, outcome.results)
+        timing = Timing(arrangement_id, latency_s=outcome.latency_s, requests_cached=outcome.cached,
+                        requests_total=len(outcome.results))
         if outcome.ok:
-            placements, misses = outcome.value
-            kept, attempts = outcome.kept, outcome.attempts
-            return self._arrangement(task, index, pool, placements, kept, attempts, misses, outcome.results), timing
+            return self._arrangement(task, arrangement_id, index, pool, outcome), timing
         failure = GenerationFailure(
             arrangement_id=arrangement_id,
             env_id=env.env_id,
@@ -151,18 +150,16 @@ class ArrangementGenerator:
     def _arrangement(
         self,
         task: EnvironmentTask,
+        arrangement_id: str,
         index: int,
         pool: Sequence[ObjectInstance],
-        placements: dict[str, str],
-        kept: ChatResult,
-        attempts: int,
-        flags: list[str],
-        results: Sequence[ChatResult],
+        outcome: Outcome[tuple[dict[str, str], list[str]]],
     ) -> Arrangement:
         """The arrangement of the kept answer; token usage counts every answer it took."""
-        env = task.environment
+        env, kept, results = task.environment, outcome.kept, outcome.results
+        placements, flags = outcome.value
         return Arrangement(
-            arrangement_id=f"{env.env_id}-a{index}",
+            arrangement_id=arrangement_id,
             env_id=env.env_id,
             user_id=env.user_id,
             profile_id=env.profile_id,
@@ -176,7 +173,7 @@ class ArrangementGenerator:
                 model=display_model(kept.answered_by),
                 dialect=kept.dialect,
                 request_hash=kept.request_hash,
-                attempts=attempts,
+                attempts=outcome.attempts,
                 flags=flags,
                 prompt_tokens=sum(r.prompt_tokens for r in results),
                 completion_tokens=sum(r.completion_tokens for r in results),
@@ -205,9 +202,7 @@ class _ArrangementTask:
         pool: Sequence[ObjectInstance], prompt: str,
     ):
         env, llm, g = task.environment, generator.config.llm, generator.config.generation
-        self.generator, self.profile, self.arrangement_id, self.pool, self.prompt = (
-            generator, task.profile, arrangement_id, pool, prompt
-        )
+        self.generator, self.arrangement_id, self.pool, self.prompt = generator, arrangement_id, pool, prompt
         self.max_repairs, self.max_restarts = g.max_repairs, g.max_restarts
         self.schema = answer_schema(pool, env.surface_ids, llm.rationale_max_chars if llm.rationale else None)
         self.room_surfaces = {s: generator.surfaces[s] for s in env.surface_ids}
@@ -231,15 +226,6 @@ class _ArrangementTask:
 
     def repair_turn(self, verdict: Verdict) -> str:
         return self.generator.prompts.render("repair.md.j2", problems=verdict.problems)
-
-
-def _timing(arrangement_id: str, results: Sequence[ChatResult]) -> Timing:
-    return Timing(
-        arrangement_id,
-        latency_s=sum(r.latency_s for r in results),
-        requests_cached=sum(r.cached for r in results),
-        requests_total=len(results),
-    )
 
 
 def _first_leaf(group: BaseExceptionGroup) -> BaseException:
