@@ -16,6 +16,7 @@ from pathlib import Path
 import typer
 
 from apor.errors import AporError
+from apor.eval.config import DEFAULT_EVAL_CONFIG
 
 
 class OptionError(AporError):
@@ -41,7 +42,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def eval_command(
     dataset: Path | None = typer.Option(None, "--dataset", "-d", help="An exported dataset folder (datasets/<name>)."),
-    config: Path = typer.Option(Path("configs/eval.yaml"), "--config", "-c", help="The eval config (EvalConfig)."),
+    config: Path = typer.Option(DEFAULT_EVAL_CONFIG, "--config", "-c", help="The eval config (EvalConfig)."),
     models: str | None = typer.Option(None, "--models", "-m", help="Comma-separated model names (see --list-models)."),
     seeds: str | None = typer.Option(None, "--seeds", help="Seeds: a range (42-46) or a list (42,43)."),
     limit: int | None = typer.Option(None, "--limit", "-n", min=1, help="Only the first N target arrangements (profile-interleaved)."),

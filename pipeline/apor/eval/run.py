@@ -33,7 +33,7 @@ from apor.eval.config import EvalConfig
 from apor.eval.layout import EvalLayout
 from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
 from apor.eval.report.files import write_eval, write_sweep
-from apor.eval.score import ScoreReport, load_scenarios, profile_names_of, score_answers
+from apor.eval.score import ScoreReport, answers_by_scenario, load_scenarios, profile_names_of, score_answers
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.models import Scenario
@@ -215,7 +215,7 @@ def run_eval(
     }
     swept = None
     if "pem" in runs and "cslm" in runs:
-        pem_frame = pd.concat([runs["pem"][s].predictions for s in config.seeds], ignore_index=True)
+        pem_frame = context.model("pem").trained(inputs.scenarios).frame  # every seed's rows, as trained
         swept = sweep(inputs.scenarios, pem_frame, answers_by_scenario(runs["cslm"][config.seeds[0]].predictions))
     result = EvalResult(inputs, config, layout, runs, reports, metrics_frame(runs, reports), {}, swept)
     result.runtime = [row for m, by_seed in runs.items() for row in context.model(m).runtime(by_seed)]
@@ -223,13 +223,6 @@ def run_eval(
     result.summary = summary(result, llm)
     write_eval(result)
     return result
-
-
-def answers_by_scenario(frame: pd.DataFrame) -> dict[str, dict[str, str]]:
-    out: dict[str, dict[str, str]] = {}
-    for sid, iid, surface in zip(frame["scenario_id"], frame["instance_id"], frame["surface_id"]):
-        out.setdefault(sid, {})[iid] = surface
-    return out
 
 
 def summary(result: EvalResult, llm: dict | None) -> dict[str, object]:

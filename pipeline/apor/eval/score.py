@@ -357,6 +357,14 @@ def score_frame(
     )
 
 
+def answers_by_scenario(answers: pd.DataFrame) -> dict[str, dict[str, str]]:
+    """{scenario_id: {instance_id: surface_id}} of a frame with PREDICTION_COLUMNS."""
+    out: dict[str, dict[str, str]] = {}
+    for sid, iid, surface in zip(*(answers[c].tolist() for c in PREDICTION_COLUMNS)):
+        out.setdefault(sid, {})[iid] = surface
+    return out
+
+
 def score_answers(
     scenarios: Mapping[str, Sequence[Scenario]],
     answers: pd.DataFrame,
@@ -369,9 +377,7 @@ def score_answers(
     """Every scenario of `scenarios` scored from a model's own answer rows (PREDICTION_COLUMNS):
     an actionable object without a row counts as wrong (`apor eval`; files from outside go
     through the strict `score_frame`)."""
-    answered: dict[str, dict[str, str]] = {}
-    for sid, iid, surface in zip(*(answers[c].tolist() for c in PREDICTION_COLUMNS)):
-        answered.setdefault(sid, {})[iid] = surface
+    answered = answers_by_scenario(answers)
     scores: list[ScenarioScore] = []
     missing = 0
     for split, rows in scenarios.items():
