@@ -20,8 +20,9 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 from starlette.templating import Jinja2Templates
 
+from apor.dataset import RAW
 from apor.errors import AporError, ReviewsUnreadable
-from apor.reviews import ReviewStore, arrangement_hashes
+from apor.reviews import ReviewStore
 from apor.view import api, pages
 from apor.view.data import DatasetView
 from apor.view.predictions import Predictions
@@ -69,7 +70,8 @@ def create_app(dataset: Path | str, predictions: Path | str | None = None, varia
     app.state.data = data
     app.state.templates = templates
     app.state.reviews = ReviewStore.of(data.layout)
-    app.state.review_hashes = arrangement_hashes(data.layout)
+    # what reviews.arrangement_hashes reads from the file, taken from the arrangements loaded above
+    app.state.review_hashes = {aid: a.provenance.request_hash for aid, a in data.arrangements[RAW].items()}
     app.state.fidelity_charts = fidelity_charts(data)
     app.state.predictions = (
         Predictions.load(data.layout.root, Path(predictions), variant or data.reduced) if predictions else None

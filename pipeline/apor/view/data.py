@@ -18,7 +18,9 @@ from urllib.parse import quote
 
 import pyarrow as pa
 
-from apor.dataset import RAW, SPLITS, DatasetLayout, read_arrangements, read_environments, read_records, read_table
+from apor.dataset import (
+    RAW, SPLITS, DatasetLayout, read_arrangements, read_environments, read_failures, read_records, read_table,
+)
 from apor.errors import InputError
 from apor.models import Arrangement, Environment, GenerationFailure, Profile, Scenario, User, canonical_object_id
 
@@ -121,7 +123,7 @@ class DatasetView:
         self.profiles = {p.id: p for p in read_records(layout.profiles, Profile)}
         self.users = {u.user_id: u for u in read_records(layout.users, User)}
         self.environments = {e.env_id: e for e in read_environments(layout)}
-        self.failures = read_records(layout.failures, GenerationFailure)
+        self.failures = read_failures(layout)
         for env in self.environments.values():
             unknown = [s for s in env.surface_ids if s not in self.surfaces] + [f for f in env.furniture_ids if f not in self.furniture]
             if unknown:
@@ -219,25 +221,22 @@ class DatasetView:
 
     # -------------------------------------------------------------- filters
 
-    @property
+    @cached_property
     def rooms(self) -> list[str]:
         return sorted({e.room for e in self.environments.values()})
 
-    @property
+    @cached_property
     def modes(self) -> list[str]:
         return sorted({k.mode for keys in self.scenario_keys.values() for k in keys.values()})
 
     def filter_arrangements(
-        self, variant: str, *, profile: str = "", room: str = "", user: str = "", env: str = "",
-        object_id: str = "", surface: str = "",
+        self, variant: str, *, profile: str = "", room: str = "", user: str = "", object_id: str = "", surface: str = "",
     ) -> list[Arrangement]:
         """Arrangements of `variant` matching every non-empty filter. `object_id` matches any of its
         instances, `surface` a surface id or a furniture id (any of its surfaces)."""
         out = []
         for a in self.arrangements.get(variant, {}).values():
             if (profile and a.profile_id != profile) or (room and a.room != room) or (user and a.user_id != user):
-                continue
-            if env and a.env_id != env:
                 continue
             if object_id and all(canonical_object_id(p.instance_id) != object_id for p in a.placements):
                 continue

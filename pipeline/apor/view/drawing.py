@@ -48,11 +48,6 @@ class Drawing:
     unplaced: list[Item]
     elsewhere: list[Item] = field(default_factory=list)  # on a surface this environment lacks (an invalid row)
 
-    @property
-    def n_items(self) -> int:
-        on_surfaces = sum(len(s.items) for p in self.pieces for _, level in p.levels for s in level)
-        return on_surfaces + len(self.unplaced) + len(self.elsewhere)
-
 
 def object_title(info: ObjectInfo | None, object_id: str) -> str:
     """`Coffee Mug (kitchenware, white)`: the tooltip of an object chip."""
