@@ -18,7 +18,7 @@ from jinja2 import PackageLoader, StrictUndefined
 
 from apor.dataset import CATALOG_NAMES, DatasetLayout, read_table
 from apor.errors import InputError
-from apor.fidelity import FidelityReport, fidelity_report, render_markdown
+from apor.fidelity import FidelityReport, fidelity_report, fmt, ratio, render_markdown
 from apor.models import UNPLACED, display_model
 from apor.paper import PAPER_BIBTEX, PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, RAW, SPLITS
@@ -176,10 +176,6 @@ def llm_record(llm: Mapping[str, object] | None) -> dict[str, str]:
     return record
 
 
-def _ratio(num: int, den: int) -> float | None:
-    return round(num / den, 6) if den else None
-
-
 def _span(values: Sequence[int | float]) -> dict[str, int | float | None]:
     return {"min": min(values) if values else None, "max": max(values) if values else None}
 
@@ -223,13 +219,13 @@ def _variant_stats(layout: DatasetLayout, variant: str) -> dict:
         "arrangements": len(arrangements),
         "objects": n_objects,
         "unplaced": n_unplaced,
-        "unplaced_ratio": _ratio(n_unplaced, n_objects),
+        "unplaced_ratio": ratio(n_unplaced, n_objects),
         "scenarios": {"clean": clean, "errors": errors, "total": clean + errors},
         "modes": {m: modes[m] for m in MODES},
         "other_modes": {m: n for m, n in sorted(modes.items()) if m not in MODES},
-        "gt_unplaced_ratio": _ratio(totals["unplaced"], totals["actionable"]),
+        "gt_unplaced_ratio": ratio(totals["unplaced"], totals["actionable"]),
         "profiles": {
-            p: {"clean": c["clean"], "errors": c["errors"], "unp_ratio": _ratio(c["unplaced"], c["actionable"])}
+            p: {"clean": c["clean"], "errors": c["errors"], "unp_ratio": ratio(c["unplaced"], c["actionable"])}
             for p, c in sorted(per_profile.items())
         },
     }
@@ -291,19 +287,11 @@ UNPLACED_SHARE_OF_ALL_OBJECTS = "GT-unplaced ratio (share of all objects)"  # st
 UNPLACED_SHARE_OF_ACTIONABLE = "GT-unplaced ratio (pooled actionable objects, clean)"  # stats: gt_unplaced_ratio
 
 
-def _fmt(value: object, digits: int = 2) -> str:
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}"
-    return str(value)
-
-
 def _fmt_span(span: Mapping[str, object], digits: int = 2) -> str:
     lo, hi = span.get("min"), span.get("max")
     if lo is None:
         return "–"
-    return _fmt(lo, digits) if lo == hi else f"{_fmt(lo, digits)}–{_fmt(hi, digits)}"
+    return fmt(lo, digits) if lo == hi else f"{fmt(lo, digits)}–{fmt(hi, digits)}"
 
 
 def _size_category(n: int) -> str:
@@ -485,27 +473,27 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
     except InputError:  # an unreadable profiles.parquet: the card names profiles by id
         pass
     global_rows = [
-        ("Profiles", _fmt(g["profiles"]), PAPER_GLOBAL["profiles"]),
-        ("Room types", _fmt(g["room_types"]), PAPER_GLOBAL["room_types"]),
+        ("Profiles", fmt(g["profiles"]), PAPER_GLOBAL["profiles"]),
+        ("Room types", fmt(g["room_types"]), PAPER_GLOBAL["room_types"]),
         ("Users per profile", _fmt_span(g["users_per_profile"]), PAPER_GLOBAL["users_per_profile"]),
-        ("Users total", _fmt(g["users"]), PAPER_GLOBAL["users"]),
-        ("Furniture total (catalog)", _fmt(g["furniture_catalog"]), PAPER_GLOBAL["furniture_catalog"]),
+        ("Users total", fmt(g["users"]), PAPER_GLOBAL["users"]),
+        ("Furniture total (catalog)", fmt(g["furniture_catalog"]), PAPER_GLOBAL["furniture_catalog"]),
         ("Furniture per environment", _fmt_span(g["furniture_per_env"]), PAPER_GLOBAL["furniture_per_env"]),
-        ("Environments", _fmt(g["environments"]), PAPER_GLOBAL["environments"]),
+        ("Environments", fmt(g["environments"]), PAPER_GLOBAL["environments"]),
         ("Arrangements per (u, e)", _fmt_span(g["arrangements_per_env"]), PAPER_GLOBAL["arrangements_per_env"]),
-        ("Arrangements total", _fmt(g["arrangements"]), PAPER_GLOBAL["arrangements"]),
+        ("Arrangements total", fmt(g["arrangements"]), PAPER_GLOBAL["arrangements"]),
         ("Env. complexity score (observed range)", _fmt_span(g["complexity"]), PAPER_GLOBAL["complexity"]),
-        ("Object vocabulary (catalog)", _fmt(g["object_vocabulary"]), PAPER_GLOBAL["object_vocabulary"]),
+        ("Object vocabulary (catalog)", fmt(g["object_vocabulary"]), PAPER_GLOBAL["object_vocabulary"]),
         (
             "Objects per arrangement",
-            f"up to {_fmt(g['objects_per_arrangement']['max'])}",
+            f"up to {fmt(g['objects_per_arrangement']['max'])}",
             PAPER_GLOBAL["objects_per_arrangement"],
         ),
-        ("Scenarios (w/out errors)", _fmt(rv["scenarios"]["clean"]), PAPER_GLOBAL["scenarios_clean"]),
-        ("Scenarios (w/ errors)", _fmt(rv["scenarios"]["errors"]), PAPER_GLOBAL["scenarios_errors"]),
-        ("Total scenarios", _fmt(rv["scenarios"]["total"]), PAPER_GLOBAL["scenarios_total"]),
-        (f"Overall {UNPLACED_SHARE_OF_ALL_OBJECTS}", _fmt(rv["unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
-        (UNPLACED_SHARE_OF_ACTIONABLE, _fmt(rv["gt_unplaced_ratio"]), "–"),
+        ("Scenarios (w/out errors)", fmt(rv["scenarios"]["clean"]), PAPER_GLOBAL["scenarios_clean"]),
+        ("Scenarios (w/ errors)", fmt(rv["scenarios"]["errors"]), PAPER_GLOBAL["scenarios_errors"]),
+        ("Total scenarios", fmt(rv["scenarios"]["total"]), PAPER_GLOBAL["scenarios_total"]),
+        (f"Overall {UNPLACED_SHARE_OF_ALL_OBJECTS}", fmt(rv["unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
+        (UNPLACED_SHARE_OF_ACTIONABLE, fmt(rv["gt_unplaced_ratio"]), "–"),
     ]
     profile_rows = []
     for pid in sorted(set(rv["profiles"]) | set(profile_names)):
@@ -515,25 +503,25 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
             (
                 profile_names.get(pid) or pid,
                 pid,
-                _fmt(ours["clean"]),
-                _fmt(ours["unp_ratio"]),
+                fmt(ours["clean"]),
+                fmt(ours["unp_ratio"]),
                 str(paper[1]) if paper else "–",
                 f"{paper[2]:.2f}" if paper else "–",
             )
         )
     mode_rows = [
-        (m, *(_fmt(stats["by_variant"][v]["modes"][m]) for v in layout.variants)) for m in MODES
+        (m, *(fmt(stats["by_variant"][v]["modes"][m]) for v in layout.variants)) for m in MODES
     ]
     variant_rows = [
         (
             v,
-            _fmt(stats["by_variant"][v]["arrangements"]),
-            _fmt(stats["by_variant"][v]["objects"]),
-            _fmt(stats["by_variant"][v]["unplaced"]),
-            _fmt(stats["by_variant"][v]["unplaced_ratio"], 3),
-            _fmt(stats["by_variant"][v]["scenarios"]["clean"]),
-            _fmt(stats["by_variant"][v]["scenarios"]["errors"]),
-            _fmt(stats["by_variant"][v]["gt_unplaced_ratio"], 3),
+            fmt(stats["by_variant"][v]["arrangements"]),
+            fmt(stats["by_variant"][v]["objects"]),
+            fmt(stats["by_variant"][v]["unplaced"]),
+            fmt(stats["by_variant"][v]["unplaced_ratio"], 3),
+            fmt(stats["by_variant"][v]["scenarios"]["clean"]),
+            fmt(stats["by_variant"][v]["scenarios"]["errors"]),
+            fmt(stats["by_variant"][v]["gt_unplaced_ratio"], 3),
         )
         for v in layout.variants
     ]

@@ -122,24 +122,25 @@ class Tally:
         return {
             "arrangements": self.arrangements,
             "objects": self.objects,
-            "unplaced_ratio": _ratio(self.unplaced, self.objects),
-            "low_share": _ratio(self.low, placed),
-            "mid_share": _ratio(self.mid, placed),
-            "high_share": _ratio(self.high, placed),
-            "enclosed_share": _ratio(self.enclosed, placed),
-            "distinct_surfaces": _ratio(self.surfaces_used, self.arrangements),
+            "unplaced_ratio": ratio(self.unplaced, self.objects),
+            "low_share": ratio(self.low, placed),
+            "mid_share": ratio(self.mid, placed),
+            "high_share": ratio(self.high, placed),
+            "enclosed_share": ratio(self.enclosed, placed),
+            "distinct_surfaces": ratio(self.surfaces_used, self.arrangements),
             "degenerate": self.degenerate,
-            "degenerate_share": _ratio(self.degenerate, self.arrangements),
-            "category_purity": _ratio(self.purity_sum, self.groups),
-            "lone_object_share": _ratio(self.lone, placed),
-            "consistency": _ratio(self.same_pairs, self.pairs),
-            "off_room_unplaced_ratio": _ratio(self.off_room_unplaced, self.off_room),
-            "in_room_unplaced_ratio": _ratio(self.in_room_unplaced, self.in_room),
-            "spare_unplaced_ratio": _ratio(self.spares_unplaced, self.spares),
+            "degenerate_share": ratio(self.degenerate, self.arrangements),
+            "category_purity": ratio(self.purity_sum, self.groups),
+            "lone_object_share": ratio(self.lone, placed),
+            "consistency": ratio(self.same_pairs, self.pairs),
+            "off_room_unplaced_ratio": ratio(self.off_room_unplaced, self.off_room),
+            "in_room_unplaced_ratio": ratio(self.in_room_unplaced, self.in_room),
+            "spare_unplaced_ratio": ratio(self.spares_unplaced, self.spares),
         }
 
 
-def _ratio(num: float, den: float) -> float | None:
+def ratio(num: float, den: float) -> float | None:
+    """num / den to 6 decimals, None when there is nothing to divide by (the card's figures too)."""
     return round(num / den, 6) if den else None
 
 
@@ -426,7 +427,7 @@ def compute_fidelity(
             f = per_profile[pid].figures()
             unp, act = actionable.get(variant, {}).get(pid, (0, 0))
             head = {k: f.pop(k) for k in ("arrangements", "objects", "unplaced_ratio")}
-            figures[pid][variant] = {**head, "unp_ratio_actionable": _ratio(unp, act), **f}
+            figures[pid][variant] = {**head, "unp_ratio_actionable": ratio(unp, act), **f}
     declared = {p.id: p.signatures for p in profiles}
     results = {}
     for pid in profile_ids:
@@ -444,10 +445,10 @@ def compute_fidelity(
     act = sum(n for _, n in actionable.get(reduced, {}).values())
     signatures = [s for p in results.values() for s in p.signatures]
     overall = {
-        "gt_unplaced_ratio_all_objects": _ratio(totals[reduced].unplaced, totals[reduced].objects),
-        "gt_unplaced_ratio_actionable": _ratio(unp, act),
+        "gt_unplaced_ratio_all_objects": ratio(totals[reduced].unplaced, totals[reduced].objects),
+        "gt_unplaced_ratio_actionable": ratio(unp, act),
         "paper_gt_unplaced_ratio": float(PAPER_GLOBAL["gt_unplaced_ratio"]),
-        "raw_unplaced_ratio": _ratio(totals[RAW].unplaced, totals[RAW].objects),
+        "raw_unplaced_ratio": ratio(totals[RAW].unplaced, totals[RAW].objects),
         "arrangements": totals[RAW].arrangements,
         "degenerate_arrangements": totals[RAW].degenerate,
         "signatures_passed": sum(s.passed is True for s in signatures),
@@ -598,11 +599,12 @@ TABLE_FIGURES: tuple[tuple[str, str], ...] = (
 )
 
 
-def _fmt(value: object) -> str:
+def fmt(value: object, digits: int = 2) -> str:
+    """A figure as the card's tables print it: "–" for none, floats to `digits` decimals."""
     if value is None:
         return "–"
     if isinstance(value, float):
-        return f"{value:.2f}"
+        return f"{value:.{digits}f}"
     return str(value)
 
 
@@ -613,12 +615,12 @@ def _mark(passed: bool | None) -> str:
 def verdict(report: FidelityReport) -> str:
     """One line: how faithful the dataset is to its profiles (printed at the end of `apor run`)."""
     o, s = report.overall, report.separability
-    sep = f"separability {_fmt(s.accuracy)} (chance {_fmt(s.chance)})" if s.accuracy is not None else "separability n/a"
+    sep = f"separability {fmt(s.accuracy)} (chance {fmt(s.chance)})" if s.accuracy is not None else "separability n/a"
     return (
         f"profile fidelity: {o['signatures_passed']}/{o['signatures_total']} signatures pass"
         f" ({o['profiles_passing_all']} of {o['profiles']} profiles pass all), {sep},"
         f" {o['degenerate_arrangements']} of {o['arrangements']} arrangements degenerate,"
-        f" GT-unplaced {_fmt(o['gt_unplaced_ratio_all_objects'])} of all objects (paper {o['paper_gt_unplaced_ratio']:.2f})"
+        f" GT-unplaced {fmt(o['gt_unplaced_ratio_all_objects'])} of all objects (paper {o['paper_gt_unplaced_ratio']:.2f})"
     )
 
 
@@ -641,7 +643,7 @@ def render_markdown(report: FidelityReport, chart: str | None = None) -> str:
         lines += [f"![Profile fidelity: signatures per profile]({chart})", ""]
     lines += ["| Profile | Signatures passed | Signatures |", "|---|---:|---|"]
     for p in report.profiles.values():
-        sigs = "; ".join(f"{x.name} {_fmt(x.value)} {x.expected}: {_mark(x.passed)}" for x in p.signatures) or "none declared"
+        sigs = "; ".join(f"{x.name} {fmt(x.value)} {x.expected}: {_mark(x.passed)}" for x in p.signatures) or "none declared"
         lines.append(f"| {p.name} | {p.signatures_passed}/{p.signatures_total} | {sigs} |")
     lines += [
         "",
@@ -654,8 +656,8 @@ def render_markdown(report: FidelityReport, chart: str | None = None) -> str:
     for p in report.profiles.values():
         r, w = p.by_variant[reduced], p.by_variant[RAW]
         lines.append(
-            f"| {p.name} | {_fmt(r['unp_ratio_actionable'])} | {_fmt(p.paper_unp_ratio)} | "
-            f"{_fmt(w['unp_ratio_actionable'])} | {_fmt(w['unplaced_ratio'])} |"
+            f"| {p.name} | {fmt(r['unp_ratio_actionable'])} | {fmt(p.paper_unp_ratio)} | "
+            f"{fmt(w['unp_ratio_actionable'])} | {fmt(w['unplaced_ratio'])} |"
         )
     for variant in (RAW, reduced):
         lines += [
@@ -668,19 +670,19 @@ def render_markdown(report: FidelityReport, chart: str | None = None) -> str:
         ]
         for p in report.profiles.values():
             f = p.by_variant[variant]
-            lines.append(f"| {p.name} | " + " | ".join(_fmt(f[name]) for name, _ in TABLE_FIGURES) + " |")
+            lines.append(f"| {p.name} | " + " | ".join(fmt(f[name]) for name, _ in TABLE_FIGURES) + " |")
     lines += [
         "",
         "Overall:",
         "",
         f"- GT-unplaced ratio, share of all objects of the `{reduced}` arrangements (the paper's 0.17 fits this"
-        f" definition): {_fmt(o['gt_unplaced_ratio_all_objects'])} (paper {o['paper_gt_unplaced_ratio']:.2f})",
+        f" definition): {fmt(o['gt_unplaced_ratio_all_objects'])} (paper {o['paper_gt_unplaced_ratio']:.2f})",
         f"- GT-unplaced ratio, pooled actionable objects of the `{reduced}` clean scenarios:"
-        f" {_fmt(o['gt_unplaced_ratio_actionable'])}",
-        f"- Unplaced share of all objects of the `raw` arrangements: {_fmt(o['raw_unplaced_ratio'])}",
+        f" {fmt(o['gt_unplaced_ratio_actionable'])}",
+        f"- Unplaced share of all objects of the `raw` arrangements: {fmt(o['raw_unplaced_ratio'])}",
         f"- Degenerate `raw` arrangements: {o['degenerate_arrangements']} of {o['arrangements']}",
         f"- Profile separability ({s.scheme}, nearest centroid over {', '.join(s.features)}):"
-        f" accuracy {_fmt(s.accuracy)} against chance {_fmt(s.chance)}",
+        f" accuracy {fmt(s.accuracy)} against chance {fmt(s.chance)}",
     ]
     return "\n".join(lines) + "\n"
 
@@ -702,7 +704,7 @@ def render_chart(report: FidelityReport, path: Path) -> None:
         for s in p.signatures:
             j = names.index(s.name)
             codes[i, j] = {True: 1, False: 2, None: 3}[s.passed]
-            ax.text(j, i, _fmt(s.value), ha="center", va="center", fontsize=8)
+            ax.text(j, i, fmt(s.value), ha="center", va="center", fontsize=8)
     colours = ListedColormap(["#ffffff", "#9fd89f", "#f2a0a0", "#d9d9d9"])
     ax.imshow(codes, cmap=colours, vmin=0, vmax=3, aspect="auto")
     ax.set_xticks(range(len(names)), [n.replace("_", " ") for n in names], rotation=35, ha="right", fontsize=8)
