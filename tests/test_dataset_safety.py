@@ -249,3 +249,17 @@ def test_run_logs_and_reviews_are_not_data(tmp_path):
     (dataset / "reviews").mkdir()
     (dataset / "reviews/reviews.sqlite").write_bytes(b"reviews")
     assert validate_dataset(dataset) == []
+
+
+def test_a_row_that_is_not_a_record_is_one_error_naming_file_row_and_field(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from apor.dataset import read_records
+    from apor.models import Environment
+
+    path = tmp_path / "environments.parquet"
+    pq.write_table(pa.Table.from_pylist([{"env_id": "e1", "room": 7}]), path)
+    with pytest.raises(InputError) as err:
+        read_records(path, Environment)
+    assert str(path) in str(err.value) and "row 0" in str(err.value)

@@ -23,9 +23,9 @@ from typing import TypeVar
 
 import pyarrow as pa
 import pyarrow.parquet as pq
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
-from apor.errors import InputError
+from apor.errors import InputError, format_validation_error
 from apor.models import Arrangement, Environment, GenerationFailure
 from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
 
@@ -245,12 +245,17 @@ def row_to_record(row: dict, model: type[M]) -> M:
     return model.model_validate(data)
 
 
-def table_records(table: pa.Table, model: type[M]) -> list[M]:
-    return [row_to_record(row, model) for row in table.to_pylist()]
-
-
 def read_records(path: Path, model: type[M]) -> list[M]:
-    return table_records(read_table(path), model)
+    """The rows of `path` as records; a row that is not a valid record is an InputError naming
+    the file, the field and the row."""
+    records = []
+    for i, row in enumerate(read_table(path).to_pylist()):
+        try:
+            records.append(row_to_record(row, model))
+        except ValidationError as exc:
+            where, message = format_validation_error(exc)
+            raise InputError(path, where, f"row {i}: {message}") from None
+    return records
 
 
 def read_arrangements(layout: DatasetLayout, variant: str) -> list[Arrangement]:

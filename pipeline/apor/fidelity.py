@@ -40,10 +40,9 @@ from typing import Protocol
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from pydantic import ValidationError
 
-from apor.dataset import DatasetLayout, read_schema, read_table
-from apor.errors import InputError, format_validation_error
+from apor.dataset import DatasetLayout, read_records, read_schema, read_table
+from apor.errors import InputError
 from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound, canonical_object_id
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import RAW
@@ -506,18 +505,6 @@ def separate(rows: Sequence[tuple[ArrangementRow, Tally]]) -> Separability:
 # ------------------------------------------------------------------ from a dataset folder
 
 
-def _profiles(layout: DatasetLayout) -> list[Profile]:
-    table = read_table(layout.profiles)
-    profiles = []
-    for i, row in enumerate(table.to_pylist()):
-        try:
-            profiles.append(Profile.model_validate(row))
-        except ValidationError as exc:
-            where, message = format_validation_error(exc)
-            raise InputError(layout.profiles, where, f"row {i} ({row.get('id')}): {message}") from None
-    return profiles
-
-
 def _required(layout: DatasetLayout, paths: Iterable[Path]) -> None:
     for path in paths:
         if not path.is_file():
@@ -579,7 +566,7 @@ def fidelity_report(path: Path | str | DatasetLayout) -> FidelityReport:
     for v in variants:
         unplaced_of = {a.arrangement_id: sum(s == UNPLACED for _, s in a.placements) for a in arrangements[v]}
         actionable[v] = _actionable(layout, v, unplaced_of)
-    return compute_fidelity(arrangements, _profiles(layout), surfaces, objects, actionable, variants)
+    return compute_fidelity(arrangements, read_records(layout.profiles, Profile), surfaces, objects, actionable, variants)
 
 
 # ------------------------------------------------------------------ rendering
