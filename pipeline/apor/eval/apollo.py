@@ -133,7 +133,7 @@ async def run_apollo(
     """APOLLO on `scenarios` with PEM's decisions of one seed (`pem_decisions(frame, seed)`)."""
     loop = asyncio.get_running_loop()
     start = loop.time()
-    gate = asyncio.Semaphore(concurrency or max(cslm.settings.concurrency or 1, cslm.client.capacity))
+    gate = asyncio.Semaphore(concurrency or cslm.scenarios_at_once())
     usage: dict[str, tuple[str, ...]] = {}
 
     async def one(s: Scenario) -> ApolloScenario:

@@ -512,6 +512,11 @@ class CSLM:
         placement = await self.place_objects(scenario, summary, [a.instance_id for a in scenario.actionable])
         return ScenarioPrediction(scenario.scenario_id, summary, placement, rules_keys, self.merge_key(rules_keys))
 
+    def scenarios_at_once(self) -> int:
+        """Scenarios in progress together by default: the run's llm.concurrency, at least the
+        endpoint's capacity (CSLM and APOLLO alike)."""
+        return max(self.settings.concurrency or 1, self.client.capacity)
+
     def latency(self) -> dict[str, float]:
         """key -> latency of every step run so far."""
         return {k: r.latency_s for k, r in self.records.items()}
@@ -574,11 +579,11 @@ class CSLMRun:
 
 
 async def run_cslm(cslm: CSLM, scenarios: Sequence[Scenario], concurrency: int | None = None) -> CSLMRun:
-    """`cslm.predict` on every scenario, at most `concurrency` scenarios at once (default: the
-    run's llm.concurrency, at least the endpoint's capacity)."""
+    """`cslm.predict` on every scenario, at most `concurrency` scenarios at once (default:
+    `cslm.scenarios_at_once()`)."""
     loop = asyncio.get_running_loop()
     start = loop.time()
-    gate = asyncio.Semaphore(concurrency or max(cslm.settings.concurrency or 1, cslm.client.capacity))
+    gate = asyncio.Semaphore(concurrency or cslm.scenarios_at_once())
 
     async def one(s: Scenario) -> ScenarioPrediction:
         async with gate:
