@@ -31,6 +31,11 @@ def _first_env(names: tuple[str, ...]) -> str | None:
     return next((value for name in names if (value := os.environ.get(name))), None)
 
 
+def split_urls(text: str) -> list[str]:
+    """A URL variable's comma-separated list, each without spaces or a trailing slash."""
+    return [u.strip().rstrip("/") for u in text.split(",") if u.strip()]
+
+
 class Settings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -108,7 +113,7 @@ class LLMSettings(Settings):
         tool honours), and the model from APOR_LLM_MODEL, over what the file says."""
         updates: dict[str, object] = {}
         if urls := _first_env(URL_VARIABLES):
-            updates["base_urls"] = [u.strip().rstrip("/") for u in urls.split(",") if u.strip()]
+            updates["base_urls"] = split_urls(urls)
         if model := os.environ.get("APOR_LLM_MODEL"):
             updates["model"] = model
         return self.model_copy(update=updates)

@@ -26,7 +26,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from apor.config import LLMSettings, RunConfig, config_root, load_config
+from apor.config import LLMSettings, RunConfig, config_root, load_config, split_urls
 from apor.errors import InputError, format_validation_error
 from apor.yamlfile import read_yaml
 
@@ -113,7 +113,7 @@ class EvalConfig(_Settings):
         """The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else `llm`, else `generation`."""
         updates: dict[str, object] = {k: v for k, v in self.llm.model_dump().items() if v is not None}
         if urls := os.environ.get("APOR_EVAL_LLM_URL"):
-            updates["base_urls"] = [u.strip().rstrip("/") for u in urls.split(",") if u.strip()]
+            updates["base_urls"] = split_urls(urls)
         if model := os.environ.get("APOR_EVAL_LLM_MODEL"):
             updates["model"] = model
         if "base_urls" in updates and "model" not in updates:
