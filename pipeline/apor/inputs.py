@@ -130,10 +130,11 @@ def check_run_rules(catalog: Catalog, profiles: list[Profile], *, rooms: list[st
     rooms_path = catalogs_dir / ROOMS_FILE
     if missing := [r for r in rooms if r not in catalog.rooms]:
         raise InputError(rooms_path, "rooms", f"no rule for room(s) {missing}, which the run config lists")
+    surfaces = {room: [s for t in catalog.rooms[room].allowed for p in catalog.pieces_of_type(t) for s in p.surfaces]
+                for room in rooms}
     for profile in profiles:
         for room in rooms:
-            surfaces = [s for t in catalog.rooms[room].allowed for p in catalog.pieces_of_type(t) for s in p.surfaces]
-            if not any(profile.signatures.allows(s) for s in surfaces):
+            if not any(profile.signatures.allows(s) for s in surfaces[room]):
                 raise InputError(
                     profiles_dir / f"{profile.id}.yaml", "signatures",
                     f"no surface of the furniture a {room} may hold is one these signatures let the user use",
