@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel, ValidationError
 
-from apor.errors import InputError, format_validation_error
+from apor.errors import InputError, OutputError, format_validation_error
 from apor.models import Arrangement, Environment, GenerationFailure
 from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
 
@@ -211,6 +211,44 @@ class DatasetLayout:
     def _check_variant(self, variant: str) -> None:
         if variant not in (RAW, self.reduced_variant):
             raise ValueError(f"unknown variant {variant!r}; this dataset has {RAW} and {self.reduced_variant}")
+
+
+# ------------------------------------------------------------------ outputs beside a dataset
+
+
+def is_dataset_folder(folder: Path) -> bool:
+    """Whether `folder` is an APOR dataset: exported (its manifest lists `variants`) or as the stage
+    commands leave it before any export (one of the layout's first files is there)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return False
+    layout = DatasetLayout(folder)
+    try:
+        manifest = json.loads(layout.manifest.read_text(encoding="utf-8"))
+        if isinstance(manifest, dict) and "variants" in manifest:
+            return True
+    except (OSError, ValueError):
+        pass
+    return any(p.exists() for p in (layout.catalog_dir, layout.profiles, layout.arrangements(RAW)))
+
+
+def enclosing_dataset(path: Path) -> Path | None:
+    """The dataset folder that `path` is, or lies anywhere inside (symbolic links resolved, so a
+    link into a dataset counts), or None."""
+    resolved = Path(path).resolve()
+    return next((folder for folder in (resolved, *resolved.parents) if is_dataset_folder(folder)), None)
+
+
+def refuse_output_in_dataset(path: Path, option: str) -> None:
+    """Raise OutputError when an output path (`option` names the flag, e.g. `--out`) is a dataset
+    folder or inside one: a dataset's files are its manifest's, and its reviews/ are human work,
+    so no command writes anything else there."""
+    dataset = enclosing_dataset(path)
+    if dataset is not None:
+        raise OutputError(
+            f"{option} {path} is inside the dataset {dataset}; a command never writes into a dataset folder "
+            "(its files are checksummed and its reviews are human work), so choose a path outside it"
+        )
 
 
 # ------------------------------------------------------------------ records <-> Parquet
