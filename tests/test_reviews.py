@@ -1,15 +1,26 @@
-"""The review store (append-only SQLite, WAL) and the per-profile summary."""
+"""The review store (append-only SQLite, WAL) and the per-profile summary: rows that are not valid
+reviews skipped and reported, reviewer names normalised, control characters refused."""
 
 from __future__ import annotations
 
 import sqlite3
+from contextlib import closing
 from datetime import datetime, timedelta, timezone
 
 import pytest
+from pydantic import ValidationError
 
-from apor.errors import ReviewsUnreadable
+from apor.errors import ReviewsUnreadable, format_validation_error
 from apor.models import Review
-from apor.reviews import ReviewStore, current_reviews, latest_verdicts, summarize_reviews
+from apor.reviews import (
+    ReviewStore,
+    SkippedRow,
+    current_reviews,
+    latest_verdicts,
+    render_reviews_markdown,
+    skipped_note,
+    summarize_reviews,
+)
 
 T0 = datetime(2026, 12, 15, 9, 0, tzinfo=timezone.utc)
 
@@ -109,3 +120,87 @@ def test_a_damaged_store_is_one_error_naming_it_and_saying_to_move_it_away(tmp_p
         message = str(info.value)
         assert message.startswith(f"{path}: the review store is damaged (") and f"mv {path} {path}.damaged" in message
         assert "\n" not in message
+
+
+def insert_raw(path, **fields: object) -> None:
+    """Append a row as another program could (not through ReviewStore): the verdict CHECK ignored,
+    as in a store made without it. The triggers forbid UPDATE and DELETE, not this."""
+    row = {"arrangement_id": "room-1-kitchen-a0", "profile_id": "room", "request_hash": "h0", "reviewer": "ann",
+           "verdict": "plausible", "note": "", "created_at": T0.isoformat(), **fields}
+    with closing(sqlite3.connect(path)) as db, db:
+        db.execute("PRAGMA ignore_check_constraints = ON")
+        db.execute(f"INSERT INTO reviews ({', '.join(row)}) VALUES ({', '.join('?' * len(row))})", list(row.values()))
+
+
+def test_a_stored_row_that_is_not_a_review_is_skipped_and_described(tmp_path, caplog):
+    store = ReviewStore(tmp_path / "reviews.sqlite")
+    good = [review("room-1-kitchen-a0", "ann", "plausible"), review("room-1-kitchen-a1", "bob", "unsure")]
+    store.add(good[0])
+    insert_raw(store.path, verdict="maybe", created_at="yesterday")  # row 2
+    insert_raw(store.path, created_at="yesterday")  # row 3
+    insert_raw(store.path, created_at="2026-12-15T09:00:00")  # row 4: no time zone
+    insert_raw(store.path, reviewer=b"\xffann")  # row 5: not UTF-8
+    insert_raw(store.path, reviewer="ann\x1b]52;c;aGk=\x07")  # row 6: a terminal escape
+    store.add(good[1])
+    with caplog.at_level("WARNING", logger="apor.reviews"):
+        stored = store.read()
+        assert store.reviews() == good  # what the viewer calls: never raises for such rows
+    assert stored.reviews == good
+    assert [s.row_id for s in stored.skipped] == [2, 3, 4, 5, 6]
+    reasons = [s.reason for s in stored.skipped]
+    assert reasons[0].startswith("field 'verdict': Input should be 'plausible'")
+    assert reasons[1] == "field 'created_at': Value error, not an ISO 8601 time"
+    assert reasons[2].endswith("needs a time zone") and reasons[3].startswith("field 'reviewer': ")
+    assert reasons[4] == "field 'reviewer': Value error, holds the control character U+001B, which is not allowed"
+    [warning] = caplog.messages  # once per store, not once per read (the viewer reads on every page)
+    assert warning.startswith(f"{store.path}: left out 5 stored row(s) that are not valid reviews (row 2: ")
+    assert "\x1b" not in warning and "\x07" not in warning
+    split = current_reviews(stored.reviews, {"room-1-kitchen-a0": "h0", "room-1-kitchen-a1": "h0"}, stored.skipped)
+    assert split.reviews == good and split.skipped == stored.skipped
+
+
+def test_the_reviews_section_says_how_many_rows_were_skipped_and_why():
+    skipped = [SkippedRow(7, "field 'verdict': Input should be 'plausible', 'implausible' or 'unsure'")]
+    section = render_reviews_markdown(summarize_reviews([review("room-1-kitchen-a0", "ann", "plausible")]), skipped=skipped)
+    assert ("Not counted: 1 stored row(s) that are not valid reviews (row 7: field 'verdict': Input should be "
+            "'plausible', 'implausible' or 'unsure'); the store is append-only, so they stay in it.") in section
+    many = [SkippedRow(i, "field 'created_at': Value error, not an ISO 8601 time") for i in range(1, 1001)]
+    assert len(skipped_note(many)) < 500 and "and 995 more" in skipped_note(many)  # a damaged store may hold thousands
+
+
+@pytest.mark.parametrize(
+    ("reviewer", "kind"),
+    [("alice\u200b", "format character U+200B"), ("al\x00ice", "control character U+0000"),
+     ("\x1b[31malice", "control character U+001B"), ("\u202eecila", "format character U+202E"),
+     ("\ud800", "surrogate character U+D800"), (" \u3000 ", "is empty")],
+)
+def test_a_reviewer_name_with_invisible_or_control_characters_is_refused(tmp_path, reviewer, kind):
+    store = ReviewStore(tmp_path / "reviews.sqlite")
+    with pytest.raises(ValidationError) as info:
+        store.add(review("room-1-kitchen-a0", reviewer, "plausible"))
+    assert format_validation_error(info.value)[0] == "reviewer" and kind in str(info.value)
+    assert store.reviews() == []
+
+
+def test_reviewer_names_are_normalised_so_one_person_is_one_reviewer(tmp_path):
+    store = ReviewStore(tmp_path / "reviews.sqlite")
+    stored = store.add(review("room-1-kitchen-a0", "\uff41lice ", "plausible"))  # fullwidth a, a trailing space
+    assert stored.reviewer == "alice"
+    store.add(review("room-1-kitchen-a0", "alice", "implausible", minutes=1))
+    insert_raw(store.path, arrangement_id="room-1-kitchen-a1", reviewer="a\u0301lice")  # decomposed á: NFKC composes it
+    insert_raw(store.path, arrangement_id="room-1-kitchen-a1", reviewer="alice\u200b")  # stored before names were checked
+    stored = store.read()
+    assert [r.reviewer for r in stored.reviews] == ["alice", "alice", "\u00e1lice"] and len(stored.skipped) == 1
+    room = summarize_reviews(stored.reviews)["room"]
+    assert (room.reviewers, room.verdicts, room.implausible) == (2, 2, 1)  # alice's latest verdict on a0 counts once
+
+
+def test_a_note_keeps_its_lines_and_refuses_other_control_characters(tmp_path):
+    store = ReviewStore(tmp_path / "reviews.sqlite")
+    kept = review("room-1-kitchen-a0", "ann", "plausible").model_copy(update={"note": "mug on the shelf\n\tnot the sink"})
+    assert store.add(kept) == kept
+    for note in ("beep\x07", "\x1b]0;title\x07", "nul\x00"):
+        with pytest.raises(ValidationError) as info:
+            store.add(kept.model_copy(update={"note": note}))
+        assert format_validation_error(info.value)[0] == "note"
+    assert store.reviews() == [kept]

@@ -15,24 +15,39 @@ Each review keeps the arrangement's provenance.request_hash. A rerun of the data
 other settings regenerates arrangements under the same ids; the reviews carried over then judge
 content that is gone, so the summary, the export and review mode skip them and count them as
 stale. A store that is not SQLite (damaged) is a ReviewsUnreadable naming it.
+
+A row that is not a valid review (written by hand or by another program: a verdict 'maybe', a
+created_at 'yesterday', a reviewer name with control characters) cannot be deleted (the store is
+append-only), so reading skips it: it is counted and described (`StoredReviews.skipped`, row id
+and reason), kept out of every summary and the export, and logged once as a warning naming the
+store. Reviewer names are NFKC-normalised and stripped, and may not hold control, format
+(zero-width, bidi) or surrogate characters, so `alice` is one reviewer however it was typed; notes
+may not hold control characters other than newline and tab. `add` refuses what reading would skip.
 """
 
 from __future__ import annotations
 
+import logging
 import sqlite3
 import threading
+import unicodedata
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from itertools import combinations
 from pathlib import Path
+from typing import Annotated
 
-from apor.dataset import RAW, DatasetLayout, read_table
-from apor.errors import InputError, ReviewsUnreadable
+from pydantic import AfterValidator, ValidationError, field_validator
+
+from apor.dataset import RAW, DatasetLayout, read_table, refuse_output_in_dataset
+from apor.errors import InputError, ReviewsUnreadable, format_validation_error
 from apor.io import records_table, write_parquet
 from apor.models import VERDICTS, Review
+
+log = logging.getLogger(__name__)
 
 _VERDICT_LIST = ", ".join(f"'{v}'" for v in VERDICTS)
 _SCHEMA = f"""
@@ -56,6 +71,99 @@ _COLUMNS = ("arrangement_id", "profile_id", "request_hash", "reviewer", "verdict
 _DAMAGED = (sqlite3.SQLITE_CORRUPT, sqlite3.SQLITE_NOTADB)
 
 
+# ------------------------------------------------------------------ what a stored review may hold
+
+#: Unicode categories no reviewer name may hold: invisible, so `alice` and `alice\u200b` would be
+#: two reviewers who look the same, or able to drive a terminal (ESC) or break text (NUL, surrogates).
+_REFUSED_IN_NAMES = {"Cc": "control", "Cf": "format", "Cs": "surrogate"}
+#: Notes are free text over several lines: only control and surrogate characters are refused.
+_REFUSED_IN_NOTES = {"Cc": "control", "Cs": "surrogate"}
+_NOTE_LAYOUT = "\n\t"
+
+
+def _refuse_characters(text: str, refused: Mapping[str, str], allowed: str = "") -> str:
+    """`text`, or ValueError naming the first character whose category is in `refused`."""
+    for char in text:
+        kind = refused.get(unicodedata.category(char))
+        if kind is not None and char not in allowed:
+            raise ValueError(f"holds the {kind} character U+{ord(char):04X}, which is not allowed")
+    return text
+
+
+def reviewer_name(name: str) -> str:
+    """`name` NFKC-normalised and stripped (one person is one reviewer however their keyboard or
+    input method spelled it); ValueError when it is then empty or holds a control, format
+    (zero-width, bidi) or surrogate character."""
+    name = _refuse_characters(unicodedata.normalize("NFKC", name).strip(), _REFUSED_IN_NAMES)
+    if not name:
+        raise ValueError("is empty")
+    return name
+
+
+def review_note(note: str) -> str:
+    """`note` as is; ValueError when it holds a control character other than newline and tab, or a surrogate."""
+    return _refuse_characters(note, _REFUSED_IN_NOTES, allowed=_NOTE_LAYOUT)
+
+
+class _StoredReview(Review):
+    """A Review as the store takes and gives it: the reviewer name normalised, the texts checked,
+    created_at an ISO 8601 text (what `add` writes). Its ValidationError is the record's own."""
+
+    reviewer: Annotated[str, AfterValidator(reviewer_name)]
+    note: Annotated[str, AfterValidator(review_note)]
+
+    @field_validator("created_at", mode="before")
+    @classmethod
+    def _iso_8601(cls, value: object) -> object:
+        if not isinstance(value, str):
+            return value
+        try:
+            return datetime.fromisoformat(value)
+        except ValueError:
+            raise ValueError("not an ISO 8601 time") from None  # the stored text is not echoed: it may hold anything
+
+
+def _checked(review: Mapping[str, object]) -> Review:
+    """`review` (field -> value) as a Review the store accepts; pydantic ValidationError otherwise."""
+    return Review(**dict(_StoredReview.model_validate(review)))
+
+
+def _text_or_bytes(raw: bytes) -> str | bytes:
+    """SQLite TEXT as str; bytes that are not UTF-8 stay bytes, so that row fails validation
+    (and is skipped) instead of the whole read."""
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw
+
+
+@dataclass(frozen=True)
+class SkippedRow:
+    """A stored row that is not a valid review: its id in the table and why."""
+
+    row_id: int
+    reason: str
+
+
+#: How many skipped rows a message describes one by one (a damaged store may hold thousands).
+_DESCRIBED_ROWS = 5
+
+
+def describe_skipped(skipped: Sequence[SkippedRow]) -> str:
+    """One line: how many stored rows are not valid reviews, and why (the first few)."""
+    shown = "; ".join(f"row {s.row_id}: {s.reason}" for s in skipped[:_DESCRIBED_ROWS])
+    more = f"; and {len(skipped) - _DESCRIBED_ROWS} more" if len(skipped) > _DESCRIBED_ROWS else ""
+    return f"{len(skipped)} stored row(s) that are not valid reviews ({shown}{more})"
+
+
+@dataclass(frozen=True)
+class StoredReviews:
+    """What the store holds: the valid reviews in stored order, and the rows skipped as not valid."""
+
+    reviews: list[Review]
+    skipped: tuple[SkippedRow, ...] = ()
+
+
 class ReviewStore:
     """The reviews of one dataset folder. Reading never creates anything (a dataset that nobody
     reviewed stays as exported, and a read-only one can still be browsed); the first `add`
@@ -65,6 +173,7 @@ class ReviewStore:
         self.path = Path(path)
         self._lock = threading.Lock()
         self._ready = False
+        self._reported: set[int] = set()  # skipped rows already logged (the viewer reads on every page)
 
     @classmethod
     def of(cls, layout: DatasetLayout) -> ReviewStore:
@@ -74,6 +183,7 @@ class ReviewStore:
     def _connection(self) -> Iterator[sqlite3.Connection]:
         try:
             with closing(sqlite3.connect(self.path, timeout=30, isolation_level=None)) as db:
+                db.text_factory = _text_or_bytes
                 db.execute("PRAGMA synchronous=NORMAL")
                 yield db
         except sqlite3.DatabaseError as exc:
@@ -97,8 +207,11 @@ class ReviewStore:
                     _add_request_hash(db)
                 self._ready = True
 
-    def add(self, review: Review) -> None:
-        """Append one review (committed when this returns)."""
+    def add(self, review: Review) -> Review:
+        """Append one review (committed when this returns) and return it as stored (reviewer name
+        normalised). A reviewer name or note that reading would skip raises pydantic's
+        ValidationError naming the field (`reviewer`, `note`), and nothing is written."""
+        review = _checked(review.model_dump())
         self._ensure_schema()
         row = review.model_dump()
         row["created_at"] = review.created_at.isoformat()
@@ -107,17 +220,35 @@ class ReviewStore:
                 f"INSERT INTO reviews ({', '.join(_COLUMNS)}) VALUES ({', '.join('?' * len(_COLUMNS))})",
                 [row[c] for c in _COLUMNS],
             )
+        return review
 
-    def reviews(self) -> list[Review]:
-        """Every review, in the order stored ([] before the first)."""
+    def read(self) -> StoredReviews:
+        """Every valid review in stored order, and the rows skipped as not valid (each logged as a
+        warning once per store object). Nothing before the first review."""
         if not self.path.is_file():
-            return []
+            return StoredReviews([])
         self._ensure_schema()  # the file may be another process's, created a moment ago
         with self._connection() as db:
-            rows = db.execute(f"SELECT {', '.join(_COLUMNS)} FROM reviews ORDER BY id").fetchall()
-        return [
-            Review(**dict(zip(_COLUMNS[:-1], row[:-1])), created_at=datetime.fromisoformat(row[-1])) for row in rows
-        ]
+            rows = db.execute(f"SELECT id, {', '.join(_COLUMNS)} FROM reviews ORDER BY id").fetchall()
+        reviews, skipped = [], []
+        for row_id, *values in rows:
+            try:
+                reviews.append(_checked(dict(zip(_COLUMNS, values))))
+            except ValidationError as exc:
+                skipped.append(SkippedRow(row_id, "field '{}': {}".format(*format_validation_error(exc))))
+        self._report(skipped)
+        return StoredReviews(reviews, tuple(skipped))
+
+    def reviews(self) -> list[Review]:
+        """Every valid review, in the order stored ([] before the first); see `read` for the rest."""
+        return self.read().reviews
+
+    def _report(self, skipped: list[SkippedRow]) -> None:
+        with self._lock:
+            new = [s for s in skipped if s.row_id not in self._reported]
+            self._reported.update(s.row_id for s in new)
+        if new:
+            log.warning("%s: left out %s; the store is append-only, so they stay in it", self.path, describe_skipped(new))
 
 
 def _add_request_hash(db: sqlite3.Connection) -> None:
@@ -141,30 +272,38 @@ def arrangement_hashes(layout: DatasetLayout) -> dict[str, str]:
 
 @dataclass(frozen=True)
 class CurrentReviews:
-    """The reviews of arrangements that still hold what was reviewed, and how many are stale (their
-    arrangement was regenerated with another request, or is gone)."""
+    """The reviews of arrangements that still hold what was reviewed, how many are stale (their
+    arrangement was regenerated with another request, or is gone), and the stored rows skipped as
+    not valid reviews."""
 
     reviews: list[Review]
     stale: int
+    skipped: tuple[SkippedRow, ...] = ()
 
 
-def current_reviews(reviews: Iterable[Review], hashes: Mapping[str, str]) -> CurrentReviews:
+def current_reviews(
+    reviews: Iterable[Review], hashes: Mapping[str, str], skipped: Sequence[SkippedRow] = ()
+) -> CurrentReviews:
     """`reviews` (stored order kept) split by whether `hashes` still gives their arrangement the
-    request hash they were made on."""
+    request hash they were made on; `skipped` (StoredReviews.skipped) is carried along."""
     rows = list(reviews)
     current = [r for r in rows if hashes.get(r.arrangement_id) == r.request_hash]
-    return CurrentReviews(current, len(rows) - len(current))
+    return CurrentReviews(current, len(rows) - len(current), tuple(skipped))
 
 
 def dataset_reviews(layout: DatasetLayout) -> CurrentReviews:
-    """The current and stale reviews of a dataset folder."""
-    return current_reviews(ReviewStore.of(layout).reviews(), arrangement_hashes(layout))
+    """The current and stale reviews of a dataset folder, and the rows skipped as not valid."""
+    stored = ReviewStore.of(layout).read()
+    return current_reviews(stored.reviews, arrangement_hashes(layout), stored.skipped)
 
 
 def export_reviews(dataset: Path | str, out: Path | str) -> CurrentReviews:
     """`apor reviews export`: the current reviews as Parquet (columns arrangement_id, profile_id,
-    request_hash, reviewer, verdict, note, created_at), stale ones left out; returns both.
-    Raises InputError when the dataset has no reviews yet."""
+    request_hash, reviewer, verdict, note, created_at), stale ones and rows that are not valid
+    reviews left out; returns all three. Raises OutputError, before anything is read or written,
+    when `out` lies in a dataset folder (the store itself, or a data file, would be replaced), and
+    InputError when the dataset has no reviews yet."""
+    refuse_output_in_dataset(Path(out), "--out")
     if not Path(dataset).is_dir():
         raise InputError(dataset, None, "dataset folder not found")
     layout = DatasetLayout.discover(dataset)
@@ -244,15 +383,24 @@ def summarize_reviews(reviews: Iterable[Review]) -> dict[str, ProfileReviews]:
 STALE_NOTE = "Not counted: {stale} stale review(s), of arrangements a rerun has regenerated since (or removed)."
 
 
+def skipped_note(skipped: Sequence[SkippedRow]) -> str:
+    """The line the reports show when the store holds rows that are not valid reviews."""
+    return f"Not counted: {describe_skipped(skipped)}; the store is append-only, so they stay in it."
+
+
 def _share(value: float | None) -> str:
     return "–" if value is None else f"{value:.2f}"
 
 
 def render_reviews_markdown(
-    summary: Mapping[str, ProfileReviews], names: Mapping[str, str] | None = None, stale: int = 0
+    summary: Mapping[str, ProfileReviews],
+    names: Mapping[str, str] | None = None,
+    stale: int = 0,
+    skipped: Sequence[SkippedRow] = (),
 ) -> str:
     """The "Human reviews" section `apor fidelity` prints when the dataset has reviews (never part
-    of the card or stats.json: reviews are not data and change without a re-export)."""
+    of the card or stats.json: reviews are not data and change without a re-export), saying how
+    many were not counted: stale, and stored rows that are not valid reviews (`skipped`)."""
     names = names or {}
     lines = [
         "",
@@ -262,6 +410,7 @@ def render_reviews_markdown(
         "on each arrangement). Agreement: mean share of reviewer pairs giving the same verdict, over the",
         "arrangements with at least two reviewers.",
         *([STALE_NOTE.format(stale=stale)] if stale else []),
+        *([skipped_note(skipped)] if skipped else []),
         "",
         "| Profile | Verdicts | Arrangements | Reviewers | Plausible | Implausible | Unsure | Share plausible | Agreement (arrangements) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
