@@ -219,6 +219,8 @@ def test_a_new_export_replaces_the_old_folder_and_keeps_logs_and_reviews(tmp_pat
 
 
 def test_stage_runners_reproduce_the_export_byte_for_byte(tmp_path):
+    """On an exported dataset `reduce` rebuilds everything after generation (the reduced variant and
+    the scenarios derived from the arrangements), so it repairs a damaged folder at once."""
     folder = write_dataset(tmp_path).path
     before = snapshot(folder)
     config = fixture_config(tmp_path)
@@ -230,11 +232,15 @@ def test_stage_runners_reproduce_the_export_byte_for_byte(tmp_path):
     counts = run_reduce(config)
     assert counts["arrangements"] == len(build_world().arrangements)
     assert counts["unplaced_kept"] < counts["unplaced_raw"]
-    assert validate_dataset(folder) != []  # scenarios are stale until `apor scenarios` runs
-    counts = run_scenarios(config)
-    assert counts["reduced40_clean"] == json.loads((folder / "stats.json").read_text())["by_variant"]["reduced40"]["scenarios"]["clean"]
+    assert counts["dataset"].startswith("rewrote arrangements/reduced40.parquet, scenarios/raw/clean.parquet")
     assert snapshot(folder) == before
     assert validate_dataset(folder) == []
+    counts = run_scenarios(config)
+    assert counts["reduced40_clean"] == json.loads((folder / "stats.json").read_text())["by_variant"]["reduced40"]["scenarios"]["clean"]
+    assert counts["dataset"] == "unchanged"
+    assert run_reduce(config)["dataset"] == "unchanged"
+    assert snapshot(folder) == before
+    assert leftovers(folder.parent) == [".fixture.lock"]  # the lock file stays (locking.py)
 
 
 def test_stage_runners_need_the_previous_stage(tmp_path):
@@ -247,15 +253,23 @@ def test_stage_runners_need_the_previous_stage(tmp_path):
         run_scenarios(config)
 
 
-def test_changing_the_ratio_with_the_stage_runners_is_reported_as_stale_files(tmp_path):
+def test_reduce_at_another_ratio_gives_the_dataset_a_run_at_that_ratio_gives(tmp_path):
+    """The reduced variant, its scenarios, card and manifest all change together; the old
+    variant's files go; byte for byte what the export writes with that config."""
+    expected = snapshot(write_dataset(tmp_path / "expected", abstention_ratio=0.5).path)
     write_dataset(tmp_path)
-    config = fixture_config(tmp_path, abstention_ratio=0.5)
-    run_reduce(config)
-    run_scenarios(config)
-    violations = validate_dataset(config.dataset_dir)
-    assert {v.row for v in violations} == {
-        "arrangements/reduced40.parquet", "scenarios/reduced40/clean.parquet", "scenarios/reduced40/errors.parquet"}
-    assert all("not listed" in v.message for v in violations)
+    counts = run_reduce(fixture_config(tmp_path, abstention_ratio=0.5))
+    assert "arrangements/reduced50.parquet" in counts["dataset"] and counts["dataset"].startswith("rewrote ")
+    assert snapshot(tmp_path / "datasets/fixture") == expected
+    assert validate_dataset(tmp_path / "datasets/fixture") == []
+
+
+def test_scenarios_at_another_ratio_than_the_datasets_is_refused(tmp_path):
+    folder = write_dataset(tmp_path).path
+    before = snapshot(folder)
+    with pytest.raises(AporError, match="holds the reduced40 variant.*apor reduce"):
+        run_scenarios(fixture_config(tmp_path, abstention_ratio=0.5))
+    assert snapshot(folder) == before
 
 
 @pytest.fixture

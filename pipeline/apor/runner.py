@@ -7,28 +7,40 @@ before it writes anything, so bad input never leaves partial output behind.
 from __future__ import annotations
 
 import asyncio
+import json
+from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import pyarrow as pa
 import yaml
+from pydantic import ValidationError
 
-from apor.config import LLMSettings, RunConfig
-from apor.dataset import DatasetLayout, read_arrangements, read_environments
+from apor.card import CardFacts, llm_record
+from apor.config import PUBLICATION_SETTINGS, LLMSettings, RunConfig
+from apor.dataset import DatasetLayout, read_arrangements, read_environments, read_table
 from apor.errors import AporError, InputError
 from apor.inputs import LLM_OBJECTS_FILE, Catalog, check_run_rules, load_catalog, load_model, load_profiles
 from apor.io import check_writable, records_table, write_parquet, write_text
 from apor.locking import dataset_lock
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
-from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, Scenario, User, display_model
+from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, User, display_model
 from apor.progress import progress_bar
-from apor.schema import RAW
+from apor.schema import RAW, SPLITS
 from apor.stages.catalogs import Expansion, catalog_tables, expand_catalog
 from apor.stages.environments import COMPLEXITY_DOC, build_environments, build_users
 from apor.stages.abstention import reduce_all
-from apor.stages.export import ExportResult, chunked_table, ensure_replaceable, export_dataset, refresh_metadata
-from apor.stages.scenarios import build_scenarios, canonical_order
+from apor.stages.export import (
+    ExportResult,
+    ensure_replaceable,
+    export_dataset,
+    recover_interrupted_swap,
+    restage_dataset,
+    write_scenarios,
+)
+from apor.stages.scenarios import canonical_order
 from apor.stages.generate import ArrangementGenerator, EnvironmentTask, GenerationResult, generate_arrangements
 
 
@@ -168,39 +180,119 @@ def _require(path: Path, hint: str) -> None:
         raise AporError(f"{path} not found; {hint}")
 
 
-def run_reduce(config: RunConfig) -> dict[str, int]:
-    """`apor reduce`: arrangements/raw.parquet -> arrangements/<reduced>.parquet."""
-    layout = DatasetLayout.from_config(config)
+def run_reduce(config: RunConfig) -> dict[str, int | str]:
+    """`apor reduce`: arrangements/raw.parquet -> arrangements/<reduced>.parquet at the config's
+    abstention ratio. On an exported dataset the scenarios of both variants, which derive from the
+    arrangements, are built again with it, so the dataset stays consistent (see `_apply_stage`);
+    `dataset` in the result says what happened to the folder."""
     with dataset_lock(config.dataset_dir):  # first: another run may be rewriting what is required
-        _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
-        raw = canonical_order(read_arrangements(layout, RAW))
+        current = _current_layout(config)
+        _require(current.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
+        facts = _stage_facts(current, config)
+        raw = canonical_order(read_arrangements(current, RAW))
         reduced = reduce_all(raw, config.abstention_ratio, config.seed)
-        write_parquet(records_table(reduced, Arrangement), layout.arrangements(config.reduced_variant))
-        refresh_metadata(layout, config)
+        target = DatasetLayout(current.root, config.reduced_variant)
+
+        def build(layout: DatasetLayout) -> None:
+            write_parquet(records_table(reduced, Arrangement), layout.arrangements(layout.reduced_variant))
+            if current.holds_manifest():
+                envs = read_environments(current)
+                for variant, arrangements in ((layout.reduced_variant, reduced), (RAW, raw)):
+                    write_scenarios(layout, variant, arrangements, envs, config.seed)
+
+        rebuilt = [current.arrangements(current.reduced_variant), current.root / "scenarios"] \
+            if current.holds_manifest() else [target.arrangements(target.reduced_variant)]
+        outcome = _apply_stage(current, target, facts, rebuilt, build)
     return {
         "arrangements": len(reduced),
         "unplaced_raw": sum(a.n_unplaced for a in raw),
         "unplaced_kept": sum(a.n_unplaced for a in reduced),
+        "dataset": outcome,
     }
 
 
-def run_scenarios(config: RunConfig) -> dict[str, int]:
+def run_scenarios(config: RunConfig) -> dict[str, int | str]:
     """`apor scenarios`: environments + arrangements of both variants -> scenarios/<variant>/{clean,errors}."""
-    layout = DatasetLayout.from_config(config)
-    counts: dict[str, int] = {}
+    counts: dict[str, int | str] = {}
     with dataset_lock(config.dataset_dir):  # first: another run may be rewriting what is required
-        _require(layout.environments, "build the environments first (`apor environments`)")
-        _require(layout.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
-        _require(layout.arrangements(config.reduced_variant), "run `apor reduce` first")
-        envs = read_environments(layout)
-        for variant in layout.variants:
-            splits = build_scenarios(read_arrangements(layout, variant), envs, variant, config.seed)
-            write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
-            write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
-            counts[f"{variant}_clean"] = len(splits.clean)
-            counts[f"{variant}_errors"] = len(splits.errors)
-        refresh_metadata(layout, config)
+        current = _current_layout(config)
+        if current.reduced_variant != config.reduced_variant:
+            raise AporError(
+                f"{current.root} holds the {current.reduced_variant} variant, the config asks for "
+                f"{config.reduced_variant} (abstention_ratio {config.abstention_ratio}); run `apor reduce` "
+                "first, which builds its scenarios too"
+            )
+        _require(current.environments, "build the environments first (`apor environments`)")
+        _require(current.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
+        _require(current.arrangements(current.reduced_variant), "run `apor reduce` first")
+        facts = _stage_facts(current, config)
+
+        def build(layout: DatasetLayout) -> None:
+            envs = read_environments(current)
+            for variant in layout.variants:
+                clean, errors = write_scenarios(layout, variant, read_arrangements(current, variant), envs, config.seed)
+                counts[f"{variant}_clean"], counts[f"{variant}_errors"] = clean, errors
+
+        rebuilt = [current.root / "scenarios"] if current.holds_manifest() else \
+            [current.scenarios(v, split) for v in current.variants for split in SPLITS]
+        counts["dataset"] = _apply_stage(current, current, facts, rebuilt, build)
     return counts
+
+
+def _current_layout(config: RunConfig) -> DatasetLayout:
+    """The dataset folder as it is: an exported one's layout from its manifest (its reduced variant
+    may differ from the config's), else the config's. Cleans up after an interrupted swap first."""
+    recover_interrupted_swap(config.dataset_dir)
+    configured = DatasetLayout.from_config(config)
+    return DatasetLayout.discover(config.dataset_dir) if configured.holds_manifest() else configured
+
+
+def _stage_facts(current: DatasetLayout, config: RunConfig) -> CardFacts:
+    """What the card and manifest record after a standalone stage. An exported dataset keeps what
+    its manifest records (the config that generated it, the LLM record, the complexity formula):
+    the stage changes only the abstention ratio, so the shell's APOR_LLM_MODEL, or any other setting
+    the stage does not use, never changes the record or its hash; the license and card metadata
+    come from the config. A seed other than the recorded one is refused: the stage would mix two
+    configs' draws. Before the first export the record is the config's, the model the one the
+    arrangements' provenance names."""
+    if not current.holds_manifest():
+        return CardFacts.from_config(config, llm_record(_provenance_llm(current)), COMPLEXITY_DOC)
+    manifest = json.loads(current.manifest.read_text(encoding="utf-8"))
+    try:
+        recorded = RunConfig.model_validate(manifest["config"])
+    except (KeyError, TypeError, ValidationError):
+        raise AporError(f"{current.manifest}: its config is not one this version reads; rebuild the dataset with "
+                        "`apor run`") from None
+    if recorded.config_hash() != manifest.get("config_hash"):
+        raise AporError(f"{current.manifest}: its config does not give its config_hash; rebuild the dataset with `apor run`")
+    if recorded.seed != config.seed:
+        raise AporError(f"{current.root} was generated with seed {recorded.seed}, the config has {config.seed}; "
+                        "a stage cannot mix the two: rebuild the dataset with `apor run`")
+    publication = {name: getattr(config, name) for name in PUBLICATION_SETTINGS}
+    recorded = recorded.model_copy(update={"abstention_ratio": config.abstention_ratio, **publication})
+    return CardFacts.from_config(recorded, llm_record(manifest.get("llm")), str(manifest.get("complexity_formula")))
+
+
+def _provenance_llm(layout: DatasetLayout) -> dict[str, str]:
+    """The (model, dialect) most arrangements were generated with."""
+    prov = read_table(layout.arrangements(RAW), ["provenance"]).column("provenance").to_pylist()
+    pairs = Counter((p["model"], p["dialect"]) for p in prov)
+    model, dialect = pairs.most_common(1)[0][0] if pairs else ("unknown", "unknown")
+    return {"model": model, "dialect": dialect}
+
+
+def _apply_stage(current: DatasetLayout, target: DatasetLayout, facts: CardFacts, rebuilt: Sequence[Path],
+                 build: Callable[[DatasetLayout], None]) -> str:
+    """Write a standalone stage's files and say what happened to the folder. An exported dataset,
+    or a stage folder this stage completes, is replaced all at once with its metadata and only if
+    it validates (export.restage_dataset): `unchanged` or `rewrote <files>`; a stop leaves it as it
+    was. A stage folder still missing files is written into in place, each file atomically."""
+    rest = [p for p in target.data_files() if p not in rebuilt]
+    if current.holds_manifest() or all(p.exists() for p in rest):
+        restaged = restage_dataset(current, target.reduced_variant, facts, [current.relative(p) for p in rebuilt], build)
+        return restaged.summary
+    build(target)
+    return "wrote " + ", ".join(target.relative(p) for p in rebuilt) + " (not yet a complete dataset: no manifest)"
 
 
 # ---------------------------------------------------------------- everything: `apor run`

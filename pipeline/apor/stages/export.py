@@ -14,21 +14,27 @@ previous complete dataset untouched. Nothing written holds a timestamp or an abs
 the same inputs give byte-identical files.
 
 The card, stats.json and the column documentation are computed from the files by
-apor/card.py (the validator uses the same functions). After a standalone stage (`apor reduce`,
-`apor scenarios` in runner.py) `refresh_metadata` rewrites stats.json, README.md and manifest.json.
+apor/card.py (the validator uses the same functions). A standalone stage on a dataset (`apor
+reduce`, `apor scenarios` in runner.py) goes through `restage_dataset`: a staged copy, the stage's
+files and the metadata written into it, validated and swapped in the same way, or nothing at all.
+
+No stop, crash or recovery deletes what `preserve` names (reviews/ and logs/, human work):
+`recover_interrupted_swap` gives such entries found in a stale sibling folder back to the dataset
+before anything is deleted.
 """
 
 from __future__ import annotations
 
+import filecmp
 import glob
 import importlib.metadata
-import json
+import logging
 import os
 import platform
 import secrets
 import shutil
-from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,7 +43,7 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel
 
 from apor.checks.dataset import validate_dataset
-from apor.dataset import CATALOG_NAMES, NON_DATA_DIRS, DatasetLayout, read_table
+from apor.dataset import CATALOG_NAMES, NON_DATA_DIRS, DatasetLayout
 from apor.errors import DataInvalid, OutputError
 from apor.croissant import croissant
 from apor.croissant import description as croissant_description
@@ -74,6 +80,9 @@ from apor.stages.scenarios import build_scenarios, canonical_order
 #: Top-level entries of an existing dataset folder that a re-export carries over (not data files).
 DEFAULT_PRESERVE: tuple[str, ...] = NON_DATA_DIRS
 VERSIONED_PACKAGES: tuple[str, ...] = ("apor", "pyarrow", "pandas", "pydantic", "numpy")
+
+log = logging.getLogger("apor.export")
+
 
 def package_versions() -> dict[str, str]:
     versions = {}
@@ -196,11 +205,8 @@ def export_dataset(
     by_variant = {RAW: raw, config.reduced_variant: reduced}
 
     dest.parent.mkdir(parents=True, exist_ok=True)
-    recover_interrupted_swap(dest)
-    ensure_replaceable(DatasetLayout(dest, config.reduced_variant))
-    tmp = _sibling(dest, "new")
-    tmp.mkdir()
-    try:
+    with staging_folder(dest, preserve) as tmp:
+        ensure_replaceable(DatasetLayout(dest, config.reduced_variant))
         layout = DatasetLayout(tmp, config.reduced_variant)
         if sorted(catalog) != sorted(CATALOG_NAMES):
             raise ValueError(f"catalog tables {sorted(catalog)} are not the layout's {list(CATALOG_NAMES)}")
@@ -213,28 +219,12 @@ def export_dataset(
         for variant in (RAW, config.reduced_variant):
             write_parquet(records_table(by_variant[variant], Arrangement), layout.arrangements(variant))
         for variant in layout.variants:
-            splits = build_scenarios(by_variant[variant], env_records, variant, config.seed)
-            write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
-            write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
-            del splits
+            write_scenarios(layout, variant, by_variant[variant], env_records, config.seed)
         stats = write_metadata(layout, facts)
         if validate:
-            violations = validate_dataset(tmp)
-            if violations:
-                shown = "\n".join(f"  {v}" for v in violations[:20])
-                more = f"\n  ... and {len(violations) - 20} more" if len(violations) > 20 else ""
-                raise DataInvalid(f"the new dataset has {len(violations)} violation(s); {dest} left unchanged:\n{shown}{more}")
+            refuse_violations(tmp, dest)
         rows = parquet_rows(layout)
-        for name in preserve:
-            if (dest / name).exists() and not (tmp / name).exists():
-                os.rename(dest / name, tmp / name)
-        _swap_into_place(tmp, dest)
-    except BaseException:
-        for name in preserve:  # give carried-over entries back to the old folder
-            if (tmp / name).exists() and dest.exists() and not (dest / name).exists():
-                os.rename(tmp / name, dest / name)
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        publish(tmp, dest, preserve)
     return ExportResult(path=dest, rows=rows, stats=stats)
 
 
@@ -271,20 +261,70 @@ def _siblings(dest: Path, kind: str) -> list[Path]:
     return sorted(dest.parent.glob(f".{glob.escape(dest.name)}.{kind}-" + "[0-9a-f]" * _SUFFIX_CHARS))
 
 
-def recover_interrupted_swap(dest: Path) -> None:
-    """Clean up after a run killed during an export: a half-built `.<name>.new-*` folder is
-    deleted; if the kill fell between the two renames of the swap (the dataset folder is gone,
-    its previous version is in `.<name>.old-*`), the previous version is put back first.
+def recover_interrupted_swap(dest: Path, preserve: Sequence[str] = DEFAULT_PRESERVE) -> None:
+    """Clean up after an export (or a standalone stage) stopped at any point, a SIGKILL included.
+
+    First, if the dataset folder is gone and its previous version is in `.<name>.old-*` (the stop
+    fell between the two renames of the swap), that version is put back. Then each stale
+    `.<name>.new-*` / `.<name>.old-*` folder gives back the `preserve` entries it holds (reviews/
+    and logs/, moved into the new folder just before the swap) to the dataset, and only then,
+    holding nothing but regenerable files, is deleted. Nothing preserved is ever deleted: when the
+    dataset already has an entry of that name, the stale one is kept beside the dataset as
+    `<name>.kept-<entry>-<hex>` with a warning on the log; a rename that fails raises OSError
+    before its folder is deleted.
     Only safe under the dataset's lock (locking.py): another live run's folder looks the same."""
     olds = _siblings(dest, "old")
     if olds and not dest.exists():
         os.rename(olds.pop(), dest)
     for stale in [*olds, *_siblings(dest, "new")]:
-        shutil.rmtree(stale, ignore_errors=True)
+        _discard(stale, dest, preserve)
 
 
-def _swap_into_place(new: Path, dest: Path) -> None:
-    """Rename the old folder away, the new one in, then delete the old one."""
+def _discard(stale: Path, dest: Path, preserve: Sequence[str]) -> None:
+    """Give the preserved entries of the folder `stale` back to `dest`, then delete `stale`."""
+    for name in preserve:
+        entry = stale / name
+        if not os.path.lexists(entry):
+            continue
+        target = dest / name
+        if os.path.lexists(target):
+            target = dest.parent / f"{dest.name}.kept-{name}-{secrets.token_hex(_SUFFIX_CHARS // 2)}"
+            log.warning(
+                "%s/ left in %s by an interrupted export is kept as %s, because %s has its own %s/ now: "
+                "nothing was deleted; look through it and merge or remove it yourself",
+                name, stale, target, dest, name,
+            )
+        dest.mkdir(exist_ok=True)  # the dataset itself may be gone: its reviews are still theirs
+        os.rename(entry, target)
+    shutil.rmtree(stale, ignore_errors=True)
+
+
+@contextmanager
+def staging_folder(dest: Path, preserve: Sequence[str] = DEFAULT_PRESERVE) -> Iterator[Path]:
+    """A new empty `.<name>.new-*` folder beside `dest` to build a dataset in, after any interrupted
+    swap is recovered. Whether the block swaps it in (`publish`), leaves it, or raises (a signal
+    included), the stale folders are recovered at the end: the previous dataset stays in place with
+    everything preserved, and nothing half-built is left."""
+    recover_interrupted_swap(dest, preserve)
+    tmp = _sibling(dest, "new")
+    tmp.mkdir()
+    try:
+        yield tmp
+    finally:
+        recover_interrupted_swap(dest, preserve)
+
+
+def publish(tmp: Path, dest: Path, preserve: Sequence[str] = DEFAULT_PRESERVE) -> None:
+    """Move the `preserve` entries of `dest` into the finished folder `tmp`, then swap `tmp` into
+    place. A stop anywhere in between is undone by recover_interrupted_swap."""
+    for name in preserve:
+        if os.path.lexists(dest / name) and not os.path.lexists(tmp / name):
+            os.rename(dest / name, tmp / name)
+    _swap_into_place(tmp, dest, preserve)
+
+
+def _swap_into_place(new: Path, dest: Path, preserve: Sequence[str]) -> None:
+    """Rename the old folder away, the new one in, then discard the old one."""
     old = None
     if dest.exists():
         old = _sibling(dest, "old")
@@ -296,39 +336,101 @@ def _swap_into_place(new: Path, dest: Path) -> None:
             os.rename(old, dest)
         raise
     if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        _discard(old, dest, preserve)
+
+
+def refuse_violations(folder: Path, dest: Path) -> None:
+    """Raise DataInvalid, listing the first violations, unless the built `folder` validates."""
+    violations = validate_dataset(folder)
+    if violations:
+        shown = "\n".join(f"  {v}" for v in violations[:20])
+        more = f"\n  ... and {len(violations) - 20} more" if len(violations) > 20 else ""
+        raise DataInvalid(f"the new dataset has {len(violations)} violation(s); {dest} left unchanged:\n{shown}{more}")
+
+
+def write_scenarios(
+    layout: DatasetLayout, variant: str, arrangements: Sequence[Arrangement], environments: Sequence[Environment], seed: int
+) -> tuple[int, int]:
+    """Stage 5 for one variant into `layout`: (clean, errors) rows written."""
+    splits = build_scenarios(arrangements, environments, variant, seed)
+    write_parquet(chunked_table(splits.clean, Scenario), layout.scenarios(variant, "clean"))
+    write_parquet(chunked_table(splits.errors, Scenario), layout.scenarios(variant, "errors"))
+    return len(splits.clean), len(splits.errors)
 
 
 # ------------------------------------------------------------------ after a standalone stage
 
 
-def refresh_metadata(layout: DatasetLayout, config) -> bool:
-    """Rewrite stats.json, README.md and manifest.json after a standalone stage, when every data
-    file of the layout exists. The LLM record and complexity formula are kept from the existing
-    manifest (or, without one, taken from the arrangements' provenance and stage 2); the license
-    and card metadata come from the config."""
-    if not all(p.exists() for p in layout.data_files()):
-        return False
-    try:
-        for path in layout.data_files():
-            pq.read_metadata(path)
-    except (OSError, pa.ArrowException):
-        return False  # a file of a later stage is unreadable: that stage must run again first
-    previous: dict = {}
-    try:
-        previous = json.loads(layout.manifest.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        pass
-    llm = previous.get("llm")
-    if not isinstance(llm, dict):
-        prov = read_table(layout.arrangements(RAW), ["provenance"]).column("provenance").to_pylist()
-        pairs = Counter((p["model"], p["dialect"]) for p in prov)
-        model, dialect = pairs.most_common(1)[0][0] if pairs else ("unknown", "unknown")
-        llm = {"model": model, "dialect": dialect}
-    complexity_doc = previous.get("complexity_formula")
-    if not isinstance(complexity_doc, str):
-        from apor.stages.environments import COMPLEXITY_DOC
+@dataclass(frozen=True)
+class Restaged:
+    """What `restage_dataset` did: the dataset's files whose content it changed, added or removed
+    (none: the dataset was left as it was)."""
 
-        complexity_doc = COMPLEXITY_DOC
-    write_metadata(layout, CardFacts.from_config(config, llm_record(llm), complexity_doc))
-    return True
+    path: Path
+    changed: tuple[str, ...]
+
+    @property
+    def summary(self) -> str:
+        if not self.changed:
+            return "unchanged"
+        shown = ", ".join(self.changed[:6]) + (f" and {len(self.changed) - 6} more" if len(self.changed) > 6 else "")
+        return f"rewrote {shown}"
+
+
+def restage_dataset(
+    current: DatasetLayout,
+    reduced_variant: str,
+    facts: CardFacts,
+    rebuilt: Sequence[str],
+    build: Callable[[DatasetLayout], None],
+    preserve: Sequence[str] = DEFAULT_PRESERVE,
+) -> Restaged:
+    """Apply a standalone stage to the dataset folder `current.root` all at once, or not at all.
+
+    A staged copy of the folder is made beside it (hard links where the file system has them:
+    files are only ever replaced by rename, never written in place) without the preserved entries
+    and without `rebuilt` (relative paths of files or folders the stage writes again); `build`
+    writes the stage's files into the staged layout (reduced variant `reduced_variant`); then the
+    metadata from `facts`, the validator, and the swap of `export_dataset` with the preserved
+    entries carried over. A violation raises DataInvalid and a stop at any point (SIGKILL
+    included) leaves the dataset as it was (recover_interrupted_swap). When the staged folder holds
+    exactly the files the dataset holds, nothing is swapped and `changed` is empty."""
+    dest = current.root
+    skip = {dest / name for name in (*preserve, *rebuilt)}
+    with staging_folder(dest, preserve) as tmp:
+        shutil.copytree(dest, tmp, symlinks=True, dirs_exist_ok=True, copy_function=_link_or_copy,
+                        ignore=lambda folder, names: [n for n in names if Path(folder, n) in skip])
+        staged = DatasetLayout(tmp, reduced_variant)
+        build(staged)
+        write_metadata(staged, facts)
+        refuse_violations(tmp, dest)
+        changed = _changed_files(dest, tmp, preserve)
+        if changed:
+            publish(tmp, dest, preserve)
+    return Restaged(path=dest, changed=changed)
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:  # a file system without hard links
+        shutil.copy2(src, dst)
+
+
+def _changed_files(old: Path, new: Path, preserve: Sequence[str]) -> tuple[str, ...]:
+    """Relative paths of the files (the preserved entries aside) that only one of the two folders
+    holds or that differ in content: what swapping `new` in for `old` would change."""
+    def files(root: Path) -> dict[str, Path]:
+        found = {}
+        for here, dirnames, filenames in os.walk(root):
+            if Path(here) == root:
+                dirnames[:] = [d for d in dirnames if d not in preserve]
+            found.update({(Path(here) / f).relative_to(root).as_posix(): Path(here) / f for f in filenames})
+        return found
+
+    def same(a: Path, b: Path) -> bool:
+        return os.path.samefile(a, b) or filecmp.cmp(a, b, shallow=False)  # a hard link is the same file
+
+    before, after = files(old), files(new)
+    return tuple(rel for rel in sorted(before.keys() | after.keys())
+                 if rel not in before or rel not in after or not same(before[rel], after[rel]))
