@@ -2,6 +2,8 @@
 venv, runs every command from a folder outside the clone (`apor init`, then a mini run against
 the test server, validation, scoring, evaluation).
 
+The wheel is built from a copy of the checkout (its .git included) holding files git does not
+track, in profiles/ and view/static/: they must not be in the wheel (setup.py, the build hook).
 The fresh venv gets the wheel only (`--no-deps`); its dependencies come from the test's own
 venv, added to the fresh venv's path by a .pth file (plain directories: the test venv's
 editable `apor` is not activated, so the one imported is the wheel's). Nothing is downloaded
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -28,11 +31,32 @@ from apor.bundled import INPUT_DIRS
 pytestmark = pytest.mark.timeout(900)
 
 
+#: Files a checkout may hold that nobody committed: a draft profile, a stray file among the viewer's.
+UNTRACKED = ("profiles/zz-draft.yaml", "pipeline/apor/view/static/scratch.js")
+
+
+def git_tracked(folder: str) -> list[str]:
+    listed = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z", "--", folder], capture_output=True, check=True)
+    return sorted(name for name in listed.stdout.decode().split("\0") if name)
+
+
 @pytest.fixture(scope="session")
-def wheel(tmp_path_factory) -> Path:
+def checkout(tmp_path_factory) -> Path:
+    """A copy of this checkout as it is (uncommitted changes and .git included, build products
+    not) with the UNTRACKED files added."""
+    copy = tmp_path_factory.mktemp("checkout") / "apor"
+    shutil.copytree(ROOT, copy, symlinks=True, ignore=shutil.ignore_patterns(
+        ".venv", "build", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis", "datasets"))
+    for name in UNTRACKED:
+        (copy / name).write_text("# not committed\n")
+    return copy
+
+
+@pytest.fixture(scope="session")
+def wheel(checkout, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
     build = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "--wheel-dir", str(out), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "--wheel-dir", str(out), str(checkout)],
         capture_output=True, text=True, timeout=600,
     )
     assert build.returncode == 0, build.stderr[-3000:]
@@ -68,11 +92,16 @@ def run(bin_dir: Path, *args: str, cwd: Path, **env: str) -> subprocess.Complete
     return subprocess.run([str(bin_dir / "apor"), *args], capture_output=True, text=True, cwd=cwd, env=outside_env(**env), timeout=600)
 
 
-def test_the_wheel_holds_the_inputs_and_the_license(wheel):
+def test_the_wheel_holds_the_inputs_git_tracks_and_the_license(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     for name in INPUT_DIRS:
-        ours = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / name).iterdir() if p.is_file())
-        assert sorted(n.removeprefix("apor/_inputs/") for n in names if n.startswith(f"apor/_inputs/{name}/")) == ours
+        assert sorted(n.removeprefix("apor/_inputs/") for n in names if n.startswith(f"apor/_inputs/{name}/")) == git_tracked(name)
+    static = "pipeline/apor/view/static/"
+    assert sorted(n for n in names if n.startswith("apor/view/static/")) == [
+        "apor/" + f.removeprefix("pipeline/apor/") for f in git_tracked(static)
+    ]
+    assert not any(Path(n).name in {Path(u).name for u in UNTRACKED} for n in names)
+    assert "setup.py" not in names  # the build hook is not part of the package
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
     metadata = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
     assert "License-Expression: MIT" in metadata and "Classifier: Programming Language :: Python :: 3.11" in metadata
