@@ -35,7 +35,9 @@ def git_tracked_files(root: str) -> set[str] | None:
 
 
 class GitTrackedBuildPy(build_py):
-    """setuptools' build_py, its package data filtered to what git tracks."""
+    """setuptools' build_py, its package data filtered to what git tracks, and what an earlier
+    build left in the build folder that this one would not make (a file since deleted, or built
+    before this filter) removed: bdist_wheel ships the build folder whole."""
 
     @cached_property
     def _tracked(self) -> set[str] | None:
@@ -46,6 +48,19 @@ class GitTrackedBuildPy(build_py):
         if self._tracked is None:
             return files
         return [f for f in files if os.path.realpath(f) in self._tracked]
+
+    def run(self) -> None:
+        super().run()
+        if not self.editable_mode:  # an editable install builds into a fresh temporary folder
+            self._remove_stale_outputs()
+
+    def _remove_stale_outputs(self) -> None:
+        made = {os.path.realpath(path) for path in self.get_outputs(include_bytecode=True)}
+        for package in {name.split(".")[0] for name in self.packages or ()}:
+            for folder, _, names in os.walk(os.path.join(self.build_lib, package)):
+                for name in names:
+                    if os.path.realpath(os.path.join(folder, name)) not in made:
+                        os.remove(os.path.join(folder, name))
 
 
 setup(cmdclass={"build_py": GitTrackedBuildPy})

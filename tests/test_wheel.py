@@ -3,7 +3,8 @@ venv, runs every command from a folder outside the clone (`apor init`, then a mi
 the test server, validation, scoring, evaluation).
 
 The wheel is built from a copy of the checkout (its .git included) holding files git does not
-track, in profiles/ and view/static/: they must not be in the wheel (setup.py, the build hook).
+track, in profiles/, view/static/ and an earlier build's folder: they must not be in the wheel
+(setup.py, the build hook).
 The fresh venv gets the wheel only (`--no-deps`); its dependencies come from the test's own
 venv, added to the fresh venv's path by a .pth file (plain directories: the test venv's
 editable `apor` is not activated, so the one imported is the wheel's). Nothing is downloaded
@@ -31,8 +32,9 @@ from apor.bundled import INPUT_DIRS
 pytestmark = pytest.mark.timeout(900)
 
 
-#: Files a checkout may hold that nobody committed: a draft profile, a stray file among the viewer's.
-UNTRACKED = ("profiles/zz-draft.yaml", "pipeline/apor/view/static/scratch.js")
+#: Files a checkout may hold that nobody committed: a draft profile, a stray file among the viewer's,
+#: and one an earlier build left in setuptools' build folder (the wheel is made from that folder).
+UNTRACKED = ("profiles/zz-draft.yaml", "pipeline/apor/view/static/scratch.js", "build/lib/apor/_inputs/profiles/zz-old.yaml")
 
 
 def git_tracked(folder: str) -> list[str]:
@@ -48,6 +50,7 @@ def checkout(tmp_path_factory) -> Path:
     shutil.copytree(ROOT, copy, symlinks=True, ignore=shutil.ignore_patterns(
         ".venv", "build", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis", "datasets"))
     for name in UNTRACKED:
+        (copy / name).parent.mkdir(parents=True, exist_ok=True)
         (copy / name).write_text("# not committed\n")
     return copy
 
