@@ -8,6 +8,8 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pyarrow as pa
@@ -447,3 +449,66 @@ def test_undocumented_column(ds):
     write_parquet(table.append_column("favourite_color", pa.array(["red"] * table.num_rows)), ds / "users.parquet")
     resign(ds, "users.parquet")
     assert found(validate_dataset(ds), "README.md", "column favourite_color is not described", "users.parquet")
+
+
+# ------------------------------------------------------------------ manifest of any shape (issue 17, item 9)
+
+
+def _entry(change):
+    """A manifest edit applying `change` to the entry of RED_CLEAN in `files`."""
+    def edit(m: dict) -> dict:
+        files = {**m["files"], RED_CLEAN: change(dict(m["files"][RED_CLEAN]))}
+        return {**m, "files": files}
+    return edit
+
+
+#: name -> (edit of the good manifest, the field a violation of manifest.json must name; None: the whole file)
+MANIFEST_SHAPES = {
+    "a list": (lambda m: [m], None),
+    "a string": (lambda m: "manifest", None),
+    "a number": (lambda m: 42, None),
+    "null": (lambda m: None, None),
+    "files as a list": (lambda m: {**m, "files": sorted(m["files"])}, "files"),
+    "files values strings": (lambda m: {**m, "files": {k: "sha256" for k in m["files"]}}, RED_CLEAN),
+    "files values null": (lambda m: {**m, "files": {k: None for k in m["files"]}}, RED_CLEAN),
+    "files values lists": (lambda m: {**m, "files": {k: list(v.values()) for k, v in m["files"].items()}}, RED_CLEAN),
+    "rows as a string": (_entry(lambda e: {**e, "rows": str(e["rows"])}), RED_CLEAN),
+    "sha256 as an int": (_entry(lambda e: {**e, "sha256": 12345}), RED_CLEAN),
+    "bytes as a list": (_entry(lambda e: {**e, "bytes": [e["bytes"]]}), RED_CLEAN),
+    # the dataset's own users.parquet, reached from outside the folder
+    "a path with ..": (lambda m: {**m, "files": {**m["files"], "../fixture/users.parquet": m["files"]["users.parquet"]}},
+                       "../fixture/users.parquet"),
+    "variants as a string": (lambda m: {**m, "variants": "reduced40"}, "variants"),
+    "variants of numbers": (lambda m: {**m, "variants": [40, 0]}, "variants"),
+    "config as a list": (lambda m: {**m, "config": list(m["config"])}, "config"),
+    "config with generation a list": (lambda m: {**m, "config": {**m["config"], "generation": [1]}}, "config"),
+    "config with abstention_ratio 7": (lambda m: {**m, "config": {**m["config"], "abstention_ratio": 7}}, "config"),
+    "config_hash as an int": (lambda m: {**m, "config_hash": 7}, "config_hash"),
+    "llm as a string": (lambda m: {**m, "llm": "test-model-q4"}, "llm"),
+    "llm naming a URL": (lambda m: {**m, "llm": {**m["llm"], "model": "http://gpu-box:8000/v1"}}, "llm"),
+    "evaluation_variant a number": (lambda m: {**m, "evaluation_variant": 40}, "evaluation_variant"),
+    "name as a list": (lambda m: {**m, "name": [m["name"]]}, "name"),
+}
+
+
+def _reshape_manifest(folder: Path, shape: str) -> None:
+    edit, _ = MANIFEST_SHAPES[shape]
+    manifest = json.loads((folder / "manifest.json").read_text())
+    (folder / "manifest.json").write_text(json.dumps(edit(manifest)))
+
+
+@pytest.mark.parametrize("shape", list(MANIFEST_SHAPES))
+def test_a_manifest_of_any_shape_gives_violations_naming_the_field(ds, shape):
+    _reshape_manifest(ds, shape)
+    violations = validate_dataset(ds)
+    named = [v for v in violations if v.file == "manifest.json" and v.row == MANIFEST_SHAPES[shape][1]]
+    assert named, f"no violation of manifest.json names {MANIFEST_SHAPES[shape][1]}: {[str(v) for v in violations]}"
+
+
+@pytest.mark.parametrize("shape", ["a list", "files values strings"])
+def test_apor_validate_on_a_misshapen_manifest_lists_violations(ds, shape):
+    _reshape_manifest(ds, shape)
+    run = subprocess.run([sys.executable, "-m", "apor", "validate", str(ds)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 1, run.stderr[-3000:]
+    assert "Traceback" not in run.stderr and "violation(s) in" in run.stderr
+    assert run.stdout.startswith("manifest.json")

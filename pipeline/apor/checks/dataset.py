@@ -59,7 +59,7 @@ from apor.card import (
     split_card,
     undocumented_columns,
 )
-from apor.config import OWNED_CARD_KEYS
+from apor.config import OWNED_CARD_KEYS, RunConfig
 from apor.croissant import croissant
 from apor.croissant import description as croissant_description
 from apor.dataset import CATALOG_NAMES, DatasetLayout
@@ -160,6 +160,8 @@ class _Validator:
         self.layout = DatasetLayout.discover(root)
         self.violations: list[Violation] = []
         self.manifest: dict = {}
+        self.run_config: RunConfig | None = None  # the config the manifest records, when it is one
+        self.facts: CardFacts | None = None  # what the manifest records, when it is all of the right shape
 
     # -------------------------------------------------------------- plumbing
 
@@ -284,30 +286,38 @@ class _Validator:
     # -------------------------------------------------------------- manifest
 
     def check_manifest(self) -> None:
+        """manifest.json of any shape: every field of the wrong type is a violation naming it,
+        never an exception (the rest of the validator reads only what passed here)."""
         lay = self.layout
         try:
-            self.manifest = json.loads(lay.manifest.read_text(encoding="utf-8"))
+            manifest = json.loads(lay.manifest.read_text(encoding="utf-8"))
         except OSError:
             self.bad(lay.manifest, None, "file is missing")
             return
         except ValueError as exc:
             self.bad(lay.manifest, None, f"not valid JSON ({exc})")
             return
-        config = self.manifest.get("config")
-        if not isinstance(config, dict):
-            self.bad(lay.manifest, "config", "no config recorded")
-        else:
-            digest = hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-            if digest != self.manifest.get("config_hash"):
-                self.bad(lay.manifest, "config_hash", "is not the sha256 of the canonical config recorded beside it")
-            if self.manifest.get("name") != config.get("name"):
-                self.bad(lay.manifest, "name", f"is {self.manifest.get('name')!r}, the config recorded beside it names {config.get('name')!r}")
-        files = self.manifest.get("files")
+        if not isinstance(manifest, dict):
+            self.bad(lay.manifest, None, f"is a JSON {_json_type(manifest)}, not an object")
+            return
+        self.manifest = manifest
+        self.check_recorded_facts()
+        if manifest.get("variants") != list(lay.variants):
+            self.bad(lay.manifest, "variants", f"is {manifest.get('variants')!r}, not {list(lay.variants)!r}")
+        if manifest.get("evaluation_variant") != lay.reduced_variant:
+            self.bad(lay.manifest, "evaluation_variant", f"is {manifest.get('evaluation_variant')!r}, not {lay.reduced_variant!r}")
+        files = manifest.get("files")
         if not isinstance(files, dict):
-            self.bad(lay.manifest, "files", "no file list")
+            self.bad(lay.manifest, "files", "no file list (an object: path -> sha256, bytes, rows)")
             return
         for rel, info in sorted(files.items()):
             path = self.root / rel
+            if Path(rel).is_absolute() or ".." in Path(rel).parts:
+                self.bad(lay.manifest, rel, "is not a path inside the dataset folder")
+                continue
+            if not isinstance(info, dict):
+                self.bad(lay.manifest, rel, f"entry is a JSON {_json_type(info)}, not an object with sha256, bytes and rows")
+                continue
             if not path.is_file():
                 self.bad(lay.manifest, rel, "listed file is missing")
                 continue
@@ -334,6 +344,36 @@ class _Validator:
                 continue
             if rel not in files and rel not in required:
                 self.bad(lay.manifest, rel, "file in the folder is not listed (stale or foreign?)")
+
+    def check_recorded_facts(self) -> None:
+        """The config (a run config whose sha256 is config_hash, naming the dataset) and the LLM
+        record the manifest holds; `self.run_config` and `self.facts` are set only when they are
+        sound, since the reduction is checked against the one and the card and croissant.json are
+        rendered again from the other."""
+        lay, manifest = self.layout, self.manifest
+        config = manifest.get("config")
+        if not isinstance(config, dict):
+            self.bad(lay.manifest, "config", "no config recorded")
+            return
+        digest = hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+        if digest != manifest.get("config_hash"):
+            self.bad(lay.manifest, "config_hash", "is not the sha256 of the canonical config recorded beside it")
+        if manifest.get("name") != config.get("name"):
+            self.bad(lay.manifest, "name", f"is {manifest.get('name')!r}, the config recorded beside it names {config.get('name')!r}")
+        try:
+            self.run_config = RunConfig.model_validate(config)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in first["loc"])
+            self.bad(lay.manifest, "config", f"not a run config this version reads: {where}: {first['msg']}")
+            return
+        if not isinstance(manifest.get("llm"), dict):
+            self.bad(lay.manifest, "llm", "no LLM record (an object with model and dialect)")
+            return
+        try:
+            self.facts = CardFacts.from_manifest(manifest)
+        except ValueError as exc:  # the record names a URL
+            self.bad(lay.manifest, "llm", str(exc))
 
     # -------------------------------------------------------------- identifiers
 
@@ -447,10 +487,7 @@ class _Validator:
     def check_reduction(self) -> None:
         variant = self.layout.reduced_variant
         path = self.layout.arrangements(variant)
-        ratio = (self.manifest.get("config") or {}).get("abstention_ratio")
-        if not isinstance(ratio, (int, float)) or isinstance(ratio, bool):
-            self.bad(self.layout.manifest, "config", "no abstention_ratio to check the reduced variant against")
-            ratio = None
+        ratio = self.run_config.abstention_ratio if self.run_config is not None else None  # None: said in check_manifest
         raw, reduced = self.arrangements.get(RAW, {}), self.arrangements.get(variant, {})
         for aid in sorted(set(raw) ^ set(reduced)):
             where = "raw only" if aid in raw else f"{variant} only"
@@ -691,10 +728,9 @@ class _Validator:
             self.bad(lay.readme, None, "front matter is not a YAML mapping")
             return
         self.check_front_matter(meta)
-        m = self.manifest
-        if not isinstance(m.get("config"), dict) or not isinstance(m.get("llm"), dict):
+        facts = self.facts
+        if facts is None:  # the manifest's violations say why
             return
-        facts = CardFacts.from_manifest(m)
         self.check_croissant(croissant(lay, facts, croissant_description(facts, stats)))
         owned = owned_front_matter(lay, stats, facts)
         for key, want in owned.items():
@@ -751,6 +787,12 @@ class _Validator:
             for f in c.get("data_files") or []:
                 if not (self.root / str(f.get("path"))).is_file():
                     self.bad(lay.readme, c.get("config_name"), f"data file {f.get('path')} does not exist")
+
+
+def _json_type(value: object) -> str:
+    """What a JSON value is, in JSON's words: object, array, string, number, boolean, null."""
+    kinds = ((dict, "object"), (list, "array"), (str, "string"), (bool, "boolean"), ((int, float), "number"))
+    return next((name for kind, name in kinds if isinstance(value, kind)), "null")
 
 
 def _differences(have: object, want: object, key: str = "") -> list[tuple[str, object, object]]:
