@@ -16,6 +16,7 @@ from apor.errors import AporError, DataInvalid
 from apor.eval.command import eval_command, score_command
 from apor.inputs import input_schemas
 from apor.llm.errors import EndpointDown, EndpointSettingError
+from apor.llm.untrusted import for_terminal
 
 app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True)
 
@@ -33,15 +34,40 @@ def exit_code(error: BaseException) -> int:
     return next(code for kind, code in EXIT_CODES if isinstance(error, kind))
 
 
+def _echo(text: str, *, err: bool = False, nl: bool = True, fg: str | None = None) -> None:
+    """Print `text`: everything the commands print passes here, since it may quote a file, a
+    server or a URL (`for_terminal`: no control sequence reaches the terminal, no credential)."""
+    typer.secho(for_terminal(text), err=err, nl=nl, fg=fg)
+
+
 def _version(show: bool) -> None:
     if show:
-        typer.echo(f"apor {importlib.metadata.version('apor')}")
+        _echo(f"apor {importlib.metadata.version('apor')}")
         raise typer.Exit()
+
+
+class _ForTerminal(logging.Filter):
+    """Makes every record the handler shows fit for the terminal (`for_terminal`), whichever
+    logger it comes from: the HTTP library's request lines quote the endpoint URL, user-info and
+    all; other lines may quote a file. The traceback of a record is folded into its text first,
+    so it is made fit too."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        if record.exc_info:
+            text += "\n" + logging.Formatter().formatException(record.exc_info)
+        if record.stack_info:
+            text += "\n" + record.stack_info
+        record.msg, record.args = for_terminal(text), None
+        record.exc_info = record.exc_text = record.stack_info = None
+        return True
 
 
 def configure_logging(verbose: int, quiet: bool) -> None:
     """apor's log lines (the dialect probe, failed requests) on stderr through rich: warnings by
-    default, info with -v, debug (other libraries' lines included) with -vv, errors only with -q."""
+    default, info with -v, debug (other libraries' lines included) with -vv, errors only with -q.
+    Python warnings (a library's, e.g. matplotlib on a glyph of a profile name) are log lines too,
+    so every line shown passes the same filter (`_ForTerminal`)."""
     from rich.console import Console
     from rich.logging import RichHandler
 
@@ -50,9 +76,11 @@ def configure_logging(verbose: int, quiet: bool) -> None:
     else:
         level = {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)
     handler = RichHandler(console=Console(stderr=True), show_time=False, show_path=False, markup=False)
+    handler.addFilter(_ForTerminal())
     others = logging.DEBUG if level == logging.DEBUG else max(level, logging.WARNING)
     logging.basicConfig(level=others, handlers=[handler], format="%(message)s", force=True)
     logging.getLogger("apor").setLevel(level)
+    logging.captureWarnings(True)
 
 
 def _show_progress(ctx: typer.Context, progress: bool | None) -> bool:
@@ -85,7 +113,7 @@ def _config(path: Path | None) -> RunConfig:
 
 
 def _report(counts: dict[str, int], where: Path) -> None:
-    typer.echo(", ".join(f"{k}: {v}" for k, v in counts.items()) + f"  ->  {where}")
+    _echo(", ".join(f"{k}: {v}" for k, v in counts.items()) + f"  ->  {where}")
 
 
 @app.command("validate-inputs")
@@ -94,7 +122,7 @@ def validate_inputs(config: Path | None = ConfigOption) -> None:
     from apor.runner import load_inputs
 
     inputs = load_inputs(_config(config))
-    typer.echo(
+    _echo(
         f"ok: {len(inputs.catalog.furniture)} furniture pieces, {len(inputs.catalog.rooms)} rooms, "
         f"{len(inputs.catalog.objects)} objects, {len(inputs.profiles)} profiles"
     )
@@ -114,7 +142,7 @@ def schemas(
                 stale.append(rel)
         else:
             path.write_text(text, encoding="utf-8")
-            typer.echo(f"wrote {path}")
+            _echo(f"wrote {path}")
     if stale:
         raise DataInvalid(f"stale JSON Schema(s): {', '.join(stale)}; run `apor schemas`")
 
@@ -125,8 +153,8 @@ def init(folder: Path = typer.Argument(..., help="Working folder to create or fi
     from apor.bundled import init_project
 
     for made in init_project(folder):
-        typer.echo(f"wrote {made}/")
-    typer.echo(f"next: cd {folder} && apor run --config configs/mini.yaml")
+        _echo(f"wrote {made}/")
+    _echo(f"next: cd {folder} && apor run --config configs/mini.yaml")
 
 
 @app.command()
@@ -187,8 +215,8 @@ def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool |
     result = run_all(cfg, _show_progress(ctx, progress))
     stats = result.stats
     evaluated = stats["by_variant"][stats["evaluation_variant"]]
-    typer.echo(f"dataset: {result.path}")
-    typer.echo(
+    _echo(f"dataset: {result.path}")
+    _echo(
         f"  arrangements: {stats['global']['arrangements']} "
         f"(failed: {stats['generation']['failed_arrangements']}), "
         f"{stats['evaluation_variant']} scenarios: {evaluated['scenarios']['clean']} clean, "
@@ -196,7 +224,7 @@ def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool |
     )
     from apor.fidelity import FidelityReport, verdict
 
-    typer.echo(verdict(FidelityReport.from_json(stats["fidelity"])))
+    _echo(verdict(FidelityReport.from_json(stats["fidelity"])))
 
 
 @app.command()
@@ -206,11 +234,11 @@ def validate(dataset: Path = typer.Argument(..., help="A dataset folder (dataset
 
     violations = validate_dataset(dataset)
     for v in violations:
-        typer.echo(str(v))
+        _echo(str(v))
     if violations:
-        typer.secho(f"{len(violations)} violation(s) in {dataset}", err=True, fg=typer.colors.RED)
+        _echo(f"{len(violations)} violation(s) in {dataset}", err=True, fg=typer.colors.RED)
         raise typer.Exit(1)
-    typer.echo(f"ok: {dataset} satisfies every invariant")
+    _echo(f"ok: {dataset} satisfies every invariant")
 
 
 @app.command()
@@ -234,7 +262,7 @@ def fidelity(
         write_json({**report.to_json(), **extra}, json_path)
     names = {pid: p.name for pid, p in report.profiles.items()}
     section = render_reviews_markdown(reviews, names, stored.stale) if shown else ""
-    typer.echo(render_markdown(report) + section, nl=False)
+    _echo(render_markdown(report) + section, nl=False)
 
 
 app.command("score")(score_command)
@@ -252,7 +280,7 @@ def view(
     """Browse the dataset and review its arrangements in a local web page (prints its URL)."""
     from apor.view.app import create_app, serve
 
-    serve(create_app(dataset, predictions, variant), host=host, port=port, echo=lambda url: typer.echo(url))
+    serve(create_app(dataset, predictions, variant), host=host, port=port, echo=_echo)
 
 
 reviews_app = typer.Typer(help="Human reviews of the arrangements (made with `apor view`).", no_args_is_help=True)
@@ -270,7 +298,7 @@ def reviews_export(
 
     reviews = export_reviews(dataset, out)
     stale = f" ({reviews.stale} stale review(s) left out: their arrangements were regenerated)" if reviews.stale else ""
-    typer.echo(f"{len(reviews.reviews)} review(s)  ->  {out}{stale}")
+    _echo(f"{len(reviews.reviews)} review(s)  ->  {out}{stale}")
 
 llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
 app.add_typer(llm_app, name="llm")
@@ -283,7 +311,7 @@ def llm_probe(config: Path | None = ConfigOption) -> None:
 
     from apor.llm.client import probe
 
-    typer.echo(str(asyncio.run(probe(_config(config).llm))))
+    _echo(str(asyncio.run(probe(_config(config).llm))))
 
 
 @llm_app.command("serve")
@@ -312,10 +340,10 @@ def catalog_expand(
 
     expansion = run_catalog_expand(_config(config), profile, count)
     for obj in expansion.added:
-        typer.echo(f"+ {obj.name} ({obj.category}, {obj.color}; {', '.join(obj.rooms)})")
+        _echo(f"+ {obj.name} ({obj.category}, {obj.color}; {', '.join(obj.rooms)})")
     for reason in expansion.rejected:
-        typer.echo(f"- rejected {reason}")
-    typer.echo(f"{len(expansion.added)} of {count} added in {expansion.requests} request(s)")
+        _echo(f"- rejected {reason}")
+    _echo(f"{len(expansion.added)} of {count} added in {expansion.requests} request(s)")
 
 
 def _interrupt_on_sigterm() -> Callable[[], bool]:
@@ -344,8 +372,5 @@ def main() -> None:
             sys.exit(128 + signal.SIGTERM)
         raise
     except AporError as exc:
-        from apor.llm.untrusted import escape_controls
-
-        # A message may quote a server or a file: it must not drive the terminal.
-        typer.secho(f"error: {escape_controls(str(exc), keep=chr(10))}", err=True, fg=typer.colors.RED)
+        _echo(f"error: {exc}", err=True, fg=typer.colors.RED)  # it may quote a server, a file or a URL
         sys.exit(exit_code(exc))

@@ -683,6 +683,8 @@ def render_chart(report: FidelityReport, path: Path) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
+    from apor.llm.untrusted import escape_controls
+
     names = [n for n in ProfileSignatures.model_fields if any(s.name == n for p in report.profiles.values() for s in p.signatures)]
     profiles = list(report.profiles.values())
     codes = np.full((len(profiles), max(1, len(names))), 0.0)
@@ -695,7 +697,9 @@ def render_chart(report: FidelityReport, path: Path) -> None:
     colours = ListedColormap(["#ffffff", "#9fd89f", "#f2a0a0", "#d9d9d9"])
     ax.imshow(codes, cmap=colours, vmin=0, vmax=3, aspect="auto")
     ax.set_xticks(range(len(names)), [n.replace("_", " ") for n in names], rotation=35, ha="right", fontsize=8)
-    ax.set_yticks(range(len(profiles)), [f"{p.name} {p.signatures_passed}/{p.signatures_total}" for p in profiles], fontsize=8)
+    # A name from a file may hold control characters: drawn as visible escapes, not missing glyphs.
+    labels = [f"{escape_controls(p.name)} {p.signatures_passed}/{p.signatures_total}" for p in profiles]
+    ax.set_yticks(range(len(profiles)), labels, fontsize=8)
     ax.set_title("Profile signatures on raw arrangements (green pass, red fail, grey n/a)", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

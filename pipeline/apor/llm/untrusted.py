@@ -7,14 +7,17 @@
   here with a bounded output, so a decompression bomb never grows past the limit in memory.
 - `escape_controls` writes control and invisible formatting characters (ANSI and OSC escape
   sequences, bidi overrides) as visible escapes, so a server's text cannot drive a terminal or
-  hide inside failures.parquet.
+  hide inside failures.parquet. It serves text read from files as well (`for_terminal`, which the
+  command line applies to everything it prints and logs).
 - `redact` removes a secret in every form a message may carry it: as is, inside the repr of a
-  str or of bytes, JSON-escaped, or percent-encoded.
+  str or of bytes, JSON-escaped, or percent-encoded; `redact_credentials` removes the ones any
+  text may carry without our knowing the secret: a URL's user-info, an Authorization value.
 """
 
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import re
 import zlib
@@ -27,6 +30,11 @@ ACCEPTED_ENCODING = "gzip"
 
 # C0 and C1 controls, DEL, zero-width and bidi formatting marks, line/paragraph separators, BOM.
 _CONTROLS = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u2028-\u202e\u2060-\u2069\ufeff]")
+# The user-info of a URL: after `//` (or a JSON-escaped `\/`), up to the last `@` before the host.
+_USERINFO = re.compile(r"(?<=[/\\]/)[^\s/?#\"'<>]*@")
+# A Basic authorization's value, the base64 of `user:password` (a URL's user-info goes to the
+# server as one, and a careless proxy may echo the header).
+_BASIC = re.compile(r"\b(Basic\s+)([A-Za-z0-9+/]+={0,2})")
 
 
 class DeadlineExceeded(Exception):
@@ -118,6 +126,28 @@ def escape_controls(text: str, keep: str = "") -> str:
     return _CONTROLS.sub(visible, text)
 
 
+def redact_credentials(text: str) -> str:
+    """`text` without the credentials it may carry unknown to us: the user-info of every URL
+    (`http://alice:pw@host/v1` becomes `http://***@host/v1`) and every Basic authorization
+    (`Basic ***`; only a value that is the base64 of `user:password`, so prose such as "Basic
+    tidy" stays as it is)."""
+
+    def basic(match: re.Match[str]) -> str:
+        try:
+            credential = base64.b64decode(match.group(2), validate=True)
+        except ValueError:  # binascii.Error: not base64, so not a credential
+            return match.group()
+        return match.group(1) + "***" if b":" in credential else match.group()
+
+    return _BASIC.sub(basic, _USERINFO.sub("***@", text))
+
+
+def for_terminal(text: str) -> str:
+    """Text from a file, a server or a message made fit to print or log: credentials redacted
+    (`redact_credentials`) and control characters escaped, newlines and tabs kept."""
+    return escape_controls(redact_credentials(text), keep="\n\t")
+
+
 def secret_forms(secret: str) -> list[str]:
     """The forms `secret` takes in messages, longest first: as is, in a str or bytes repr,
     JSON-escaped, percent-encoded."""
@@ -133,8 +163,9 @@ def secret_forms(secret: str) -> list[str]:
 
 def safe_to_show(text: str, secret: str | None) -> str:
     """A server's text made fit for a message, a log line or a data file: `secret` redacted in
-    every form, control characters escaped."""
-    return escape_controls(redact(text, secret))
+    every form, any other credential it quotes too (`redact_credentials`), control characters
+    escaped."""
+    return escape_controls(redact_credentials(redact(text, secret)))
 
 
 def redact(text: str, secret: str | None) -> str:
