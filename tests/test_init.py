@@ -36,14 +36,19 @@ def test_init_fills_a_folder_and_leaves_nothing_else(tmp_path):
     assert sorted(p.name for p in work.iterdir()) == sorted(INPUT_DIRS)  # no staging folder left behind
 
 
+def init_with_read_only(read_only: Path, dest: Path) -> subprocess.CompletedProcess:
+    """`apor init dest` while the existing folder `read_only` refuses new files."""
+    undo = _read_only(read_only)
+    try:
+        return apor_init(dest)
+    finally:
+        undo()
+
+
 def test_init_into_a_read_only_folder_writes_nothing(tmp_path):
     work = tmp_path / "work"
     work.mkdir()
-    undo = _read_only(work)
-    try:
-        run = apor_init(work)
-    finally:
-        undo()
+    run = init_with_read_only(work, work)
     assert_one_line_naming(run, Path(f"cannot write to {work}"))
     assert tree(work) == []
 
@@ -51,11 +56,7 @@ def test_init_into_a_read_only_folder_writes_nothing(tmp_path):
 def test_init_below_a_read_only_folder_creates_nothing(tmp_path):
     parent = tmp_path / "parent"
     parent.mkdir()
-    undo = _read_only(parent)
-    try:
-        run = apor_init(parent / "a" / "work")
-    finally:
-        undo()
+    run = init_with_read_only(parent, parent / "a" / "work")
     assert_one_line_naming(run, Path(f"cannot write to {parent / 'a' / 'work'}"))
     assert tree(parent) == []
 
