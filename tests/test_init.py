@@ -23,10 +23,11 @@ def tree(folder: Path) -> list[str]:
     return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*"))
 
 
-def assert_one_line_naming(run: subprocess.CompletedProcess, path: Path) -> None:
+def assert_one_line(run: subprocess.CompletedProcess, starting: str) -> None:
+    """Exit 2, nothing on stdout, one error line starting with `starting` (it names the path)."""
     assert run.returncode == 2 and run.stdout == "", run.stdout + run.stderr[-3000:]
     assert "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) == 1, run.stderr
-    assert run.stderr.startswith(f"error: {path}"), run.stderr
+    assert run.stderr.startswith(f"error: {starting}"), run.stderr
 
 
 def test_init_fills_a_folder_and_leaves_nothing_else(tmp_path):
@@ -49,7 +50,7 @@ def test_init_into_a_read_only_folder_writes_nothing(tmp_path):
     work = tmp_path / "work"
     work.mkdir()
     run = init_with_read_only(work, work)
-    assert_one_line_naming(run, Path(f"cannot write to {work}"))
+    assert_one_line(run, f"cannot write to {work}: ")
     assert tree(work) == []
 
 
@@ -57,7 +58,7 @@ def test_init_below_a_read_only_folder_creates_nothing(tmp_path):
     parent = tmp_path / "parent"
     parent.mkdir()
     run = init_with_read_only(parent, parent / "a" / "work")
-    assert_one_line_naming(run, Path(f"cannot write to {parent / 'a' / 'work'}"))
+    assert_one_line(run, f"cannot write to {parent / 'a' / 'work'}: ")
     assert tree(parent) == []
 
 
@@ -65,7 +66,7 @@ def test_init_into_a_dangling_symbolic_link_writes_nothing(tmp_path):
     link = tmp_path / "work"
     link.symlink_to(tmp_path / "gone")
     run = apor_init(link)
-    assert_one_line_naming(run, link)
+    assert_one_line(run, f"{link}: ")
     assert "symbolic link" in run.stderr and str(tmp_path / "gone") in run.stderr
     assert tree(tmp_path) == ["work"] and os.readlink(link) == str(tmp_path / "gone")
 
@@ -76,6 +77,6 @@ def test_an_input_folder_that_is_a_dangling_link_stops_init_before_any_copy(tmp_
     work.mkdir()
     (work / "profiles").symlink_to(tmp_path / "gone")
     run = apor_init(work)
-    assert_one_line_naming(run, work / "profiles")
+    assert_one_line(run, f"{work / 'profiles'}: ")
     assert "symbolic link" in run.stderr
     assert tree(work) == ["profiles"] and not (tmp_path / "gone").exists()
