@@ -9,6 +9,8 @@
     with batching_server_process(20_000, 200) as server:     # the same in a process of its own
         ... server.url, server.model, server.books() ...     # books(): the pacer's counters
 
+    python tests/batching_server.py --capacity 20000 --per-request 200 --backlog 5   # by hand
+
 It is tests/fault_server.py (same endpoints, same answers: valid JSON for the request's schema,
 decided by the body's hash; any of its faults can be added) whose answers take the time a
 continuous-batching server would take:
@@ -21,7 +23,13 @@ continuous-batching server would take:
 - with `overload_above=N`, a request arriving while N are decoding is answered at once with
   HTTP 429 and `Retry-After: retry_after` (a server whose queue is full, or a rate limit);
 - a request's completion tokens are len(content) // 4, as the fault server reports them
-  (about 175 for a 20-object arrangement).
+  (about 175 for a 20-object arrangement);
+- `backlog=N` (`--backlog N`) is the listen backlog of its socket: how many connections the
+  kernel holds completed but not yet accepted (512 unless set; cpp-httplib, llama.cpp's server,
+  listens with 128). A burst of more new connections than that meets the kernel's answer to a
+  full accept queue: a SYN dropped (the connect waits for its retransmission, 1 s, then 3 s...)
+  or, where the kernel resets instead (Linux's tcp_abort_on_overflow, other systems), a
+  connection reset before the request was sent. Connections already accepted are not affected.
 
 One scheduler thread keeps the shared "virtual time" (tokens decoded per request so far) and
 wakes each request when its own tokens are done: O(log n) per request, so hundreds of requests
@@ -42,7 +50,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
-from fault_server import FaultConfig, FaultServer
+from fault_server import FaultConfig, FaultServer, _Server
 
 
 class ContinuousBatch:
@@ -131,6 +139,28 @@ class ContinuousBatch:
                 self._lock.wait(timeout)
 
 
+class _BacklogServer(_Server):
+    """The fault server's socket server, listening with a backlog of `backlog` connections."""
+
+    def __init__(self, backlog: int, config: FaultConfig, pacer: ContinuousBatch):
+        self.request_queue_size = backlog  # what TCPServer.__init__ passes to listen()
+        super().__init__(config, pacer)
+
+
+class BatchingServer(FaultServer):
+    """A FaultServer paced by a ContinuousBatch, listening with `backlog` (None: the fault server's 512)."""
+
+    def __init__(self, pacer: ContinuousBatch, config: FaultConfig | None = None, *, backlog: int | None = None):
+        super().__init__(config, pacer=pacer)
+        self.backlog = backlog
+
+    def _make_server(self) -> _Server:
+        if self.backlog is None:
+            return super()._make_server()
+        assert isinstance(self.pacer, ContinuousBatch)
+        return _BacklogServer(self.backlog, self.config, self.pacer)
+
+
 def batching_server(
     capacity_tps: float,
     per_request_tps: float,
@@ -138,10 +168,14 @@ def batching_server(
     overload_above: int | None = None,
     retry_after: str = "1",
     faults: FaultConfig | None = None,
-) -> FaultServer:
-    """A FaultServer (not started: use `with` or `.start()`) paced by a ContinuousBatch."""
+    backlog: int | None = None,
+) -> BatchingServer:
+    """A BatchingServer (not started: use `with` or `.start()`); the module docstring says what
+    each argument does."""
+    if backlog is not None and backlog < 1:
+        raise ValueError(f"the listen backlog must be at least 1, got {backlog}")
     pacer = ContinuousBatch(capacity_tps, per_request_tps, overload_above=overload_above, retry_after=retry_after)
-    return FaultServer(faults or FaultConfig(), pacer=pacer)
+    return BatchingServer(pacer, faults, backlog=backlog)
 
 
 @dataclass
@@ -156,8 +190,10 @@ class ServerProcess:
         return self._conn.recv()
 
 
-def _serve(conn: Connection, capacity_tps: float, per_request_tps: float, overload_above: int | None) -> None:
-    with batching_server(capacity_tps, per_request_tps, overload_above=overload_above) as server:
+def _serve(
+    conn: Connection, capacity_tps: float, per_request_tps: float, overload_above: int | None, backlog: int | None
+) -> None:
+    with batching_server(capacity_tps, per_request_tps, overload_above=overload_above, backlog=backlog) as server:
         conn.send((server.url, server.model))
         while conn.recv() == "books":
             pacer = server.pacer
@@ -166,12 +202,12 @@ def _serve(conn: Connection, capacity_tps: float, per_request_tps: float, overlo
 
 @contextmanager
 def batching_server_process(
-    capacity_tps: float, per_request_tps: float, *, overload_above: int | None = None
+    capacity_tps: float, per_request_tps: float, *, overload_above: int | None = None, backlog: int | None = None
 ) -> Iterator[ServerProcess]:
     """`batching_server` (no other faults) in a child process, stopped on exit."""
     ours, theirs = multiprocessing.Pipe()
     process = multiprocessing.Process(
-        target=_serve, args=(theirs, capacity_tps, per_request_tps, overload_above), daemon=True
+        target=_serve, args=(theirs, capacity_tps, per_request_tps, overload_above, backlog), daemon=True
     )
     process.start()
     try:
@@ -182,3 +218,23 @@ def batching_server_process(
         process.join(timeout=10)
         if process.is_alive():
             process.kill()
+
+
+if __name__ == "__main__":  # a manual run: python tests/batching_server.py --backlog 5
+    import argparse
+
+    parser = argparse.ArgumentParser(description="The simulated continuous-batching GPU server on 127.0.0.1.")
+    parser.add_argument("--capacity", type=float, default=20_000, help="completion tokens/s in all")
+    parser.add_argument("--per-request", type=float, default=200, help="completion tokens/s of one request at most")
+    parser.add_argument("--overload-above", type=int, default=None, help="answer 429 above this many decoding")
+    parser.add_argument("--backlog", type=int, default=None, help="the listen backlog of its socket (default 512)")
+    args = parser.parse_args()
+    server = batching_server(args.capacity, args.per_request, overload_above=args.overload_above, backlog=args.backlog)
+    with server as s:
+        listening = f"{s.url} (model {s.model}, {s.pacer}, listen backlog {args.backlog or 512})"
+        print(f"batching server at {listening}; Ctrl-C to stop", flush=True)
+        try:
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import socket
+import struct
+import sys
 import threading
 import time
 
@@ -63,6 +66,25 @@ def post_quietly(url: str, payload: dict) -> None:
         pass  # the server stopped while it decoded
 
 
-def test_capacities_must_be_positive():
+def listen_backlog(server) -> int:
+    """The backlog the kernel holds for the server's listening socket (Linux TCP_INFO: for a
+    listener, tcpi_sacked is the accept queue's maximum, as `ss -l` shows it in Send-Q)."""
+    info = server._server.socket.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 104)
+    return struct.unpack_from("I", info, 28)[0]  # after 8 one-byte fields and 5 u32 (rto ... unacked)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="reads the backlog with Linux's TCP_INFO")
+def test_backlog_sets_the_listen_backlog_of_the_real_socket():
+    with batching_server(capacity_tps=1e6, per_request_tps=1e5, backlog=5) as small:
+        assert small.backlog == 5 and listen_backlog(small) == 5
+        answer = httpx2.post(f"{small.url}/chat/completions", json=body(1))  # it still answers
+        assert answer.status_code == 200
+    with batching_server(capacity_tps=1e6, per_request_tps=1e5) as default:
+        assert listen_backlog(default) == 512  # the fault server's, for hundreds of connections at once
+
+
+def test_capacities_and_the_backlog_must_be_positive():
     with pytest.raises(ValueError):
         ContinuousBatch(0, 10)
+    with pytest.raises(ValueError, match="backlog"):
+        batching_server(capacity_tps=1e6, per_request_tps=1e5, backlog=0)

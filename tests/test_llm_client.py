@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 from pathlib import Path
 
 import httpx2
@@ -26,6 +27,7 @@ from apor.llm import (
     endpoint_for,
     schema_errors,
 )
+from apor.llm.limiter import LimitPolicy
 from apor.llm.messages import normalize_messages, request_identity, request_key
 from apor.llm.server import EmbeddedModel
 
@@ -34,6 +36,7 @@ pytestmark = [pytest.mark.usefixtures("no_llm_env"), pytest.mark.timeout(120)]
 SURFACES = ["shelf_a.top", "table_b.top", "table_b.drawer_1", "UNPLACED"]
 SCHEMA = keyed_enum_schema(["mug", "book", "plate"], SURFACES)
 SECRET = "sk-test-7b1f0c9e-do-not-leak"
+BACKLOG = 2  # the listen backlog of the server whose accept queue overflows
 
 
 def settings_for(*urls: str, **overrides: object) -> LLMSettings:
@@ -510,6 +513,25 @@ def test_overload_answers_back_the_limit_off_and_every_request_is_answered(tmp_p
     assert len({r.request_hash for r in results}) == 60 and run.stats.failed_requests == 0
     assert refused >= 1 and limit.decisions["back off"] >= 1
     assert limit.limit < limit.policy.initial  # it came down (a probe goes at most 1.25 x above the ceiling)
+
+
+def test_connections_refused_by_a_full_accept_queue_ease_the_limit_off_and_it_recovers(tmp_path, caplog):
+    # The server's listen backlog holds BACKLOG connections: slow start's bursts of new ones (16,
+    # then 48 more) overflow it, and the kernel drops or resets some before the server takes
+    # their request. That says "not so fast": the limit eases off and comes back, no ceiling.
+    caplog.set_level(logging.DEBUG, logger="apor.llm")
+    with batching_server(capacity_tps=1e6, per_request_tps=40, backlog=BACKLOG) as server:  # ~0.5 s an answer, no knee
+        settings = settings_for(server.url, dialect="json_schema", max_concurrency=64, backoff_base_s=0.2,
+                                max_attempts_per_request=8, request_timeout_s=30)
+        run = Run(settings, tmp_path / "c.sqlite")
+        results = run(complete_all([req(i) for i in range(300)]))
+    path = [(r.args[1], r.args[2]) for r in caplog.records if r.msg.startswith("LLM in-flight limit")]
+    assert len({r.request_hash for r in results}) == 300 and run.stats.failed_requests == 0
+    signals = [i for i, (action, _) in enumerate(path) if action in ("back off", "ease off")]
+    assert run.stats.transport_failures >= 1 and signals, f"the accept queue never overflowed: {path}"
+    level = path[signals[0] - 1][1] if signals[0] else LimitPolicy.adaptive(64).initial  # before the burst
+    assert max(limit for _, limit in path[signals[0]:]) >= level, path  # back to the level that was working
+    assert all(path[i][0] == "ease off" for i in signals), path  # no refusal was taken for an overload
 
 
 def test_a_pinned_concurrency_is_never_exceeded_nor_adapted(tmp_path):

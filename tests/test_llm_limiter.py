@@ -153,6 +153,58 @@ def test_after_a_back_off_it_steps_up_to_just_below_where_the_overload_began():
     assert set(steps[4:]) == {("hold", 31)}
 
 
+def burst_refused(clients: Clients, n: int) -> list[Decision | None]:
+    """The newest `n` requests out (all started at the limit's last growth) have their
+    connections refused: a server's full accept queue turned them away."""
+    while clients.limit.has_room():
+        clients.out.append(clients.limit.start(clients.now))
+    return [clients.limit.refused(clients.out.pop(), clients.now) for _ in range(n)]
+
+
+def a_later_request(limit: ConcurrencyLimit, clients: Clients) -> Ticket:
+    """One request started once the limit has room again (older ones answered, and ignored)."""
+    while not limit.has_room():
+        limit.answered(clients.out.popleft(), 1.0, TOKENS, clients.now)
+    return limit.start(clients.now)
+
+
+def test_connections_refused_in_a_burst_ease_off_once_and_a_quiet_window_recovers():
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=256)))
+    assert clients.window(0.01) == Decision("slow start", 64)
+    # 48 new connections at once, 10 refused: 0.75 x 64, once for the whole burst.
+    assert burst_refused(clients, 10) == [Decision("ease off", 48)] + [None] * 9
+    # No ceiling (an overload would leave one at 63): one quiet window back at 64, then slow
+    # start goes on as if the refusal had not happened.
+    assert clients.windows(3, 0.01) == [("recover", 64), ("slow start", 256), ("hold", 256)]
+    assert clients.limit.decisions["back off"] == 0
+
+
+def test_a_refusal_after_slow_start_recovers_up_to_the_ceiling_found_before():
+    clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, maximum=256)))
+    assert clients.windows(4, knee(at=32)) == [("slow start", 32), ("slow start", 128), ("revert", 32), ("hold", 32)]
+    assert burst_refused(clients, 3)[0] == Decision("ease off", 24)
+    assert clients.windows(3, knee(at=32)) == [("recover", 32), ("hold", 32), ("hold", 32)]
+
+
+def test_refusals_that_keep_coming_during_the_recovery_settle_lower():
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=256)))
+    assert clients.window(0.01) == Decision("slow start", 64)
+    limit = clients.limit
+    assert burst_refused(clients, 10)[0] == Decision("ease off", 48)
+    # A request sent at the eased-off limit is refused too: ease off again, from there.
+    assert limit.refused(a_later_request(limit, clients), clients.now) == Decision("ease off", 36)
+    assert clients.windows(3, 0.01) == [("recover", 48), ("slow start", 192), ("slow start", 256)]
+
+
+def test_an_overload_during_the_recovery_ends_it_at_the_ceiling_it_found():
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=256)))
+    assert clients.window(0.01) == Decision("slow start", 64)
+    limit = clients.limit
+    assert burst_refused(clients, 10)[0] == Decision("ease off", 48)
+    assert limit.overloaded(a_later_request(limit, clients), clients.now) == Decision("back off", 36)  # 429 at 48
+    assert clients.windows(5, 0.01) == [("step", 42), ("step", 45), ("step", 46), ("step", 47), ("hold", 47)]
+
+
 def test_answers_to_requests_sent_under_an_older_limit_do_not_count():
     limit = ConcurrencyLimit(LimitPolicy(initial=8, min_samples=8))
     old = [limit.start(0.0) for _ in range(8)]
@@ -168,7 +220,7 @@ def test_a_fixed_limit_never_moves():
     limit = ConcurrencyLimit(LimitPolicy.fixed(4))
     tickets = [limit.start(0.0) for _ in range(4)]
     assert not limit.has_room()
-    assert [limit.overloaded(t, 1.0) for t in tickets] == [None] * 4
+    assert [limit.overloaded(t, 1.0) for t in tickets[:2]] + [limit.refused(t, 1.0) for t in tickets[2:]] == [None] * 4
     for now, latency in enumerate((0.01, 5.0, 0.01), start=2):
         answers = [limit.answered(t, latency, TOKENS, now) for t in [limit.start(now) for _ in range(4)]]
         assert answers == [None] * 4

@@ -16,10 +16,11 @@
    adaptive up to `llm.max_concurrency` unless `llm.concurrency` pins it; one for the embedded
    server), retrying connection errors, timeouts, 408/409/425/429 (Retry-After honoured) and
    5xx with capped exponential backoff and jitter, within `settings.max_attempts_per_request`
-   attempts; every failed attempt is recorded in the cache, and 429, 503, timeouts and reset
-   connections make the URL's limit back off. A 429 with Retry-After is not a failed attempt
-   but "later": the request waits as told (plus jitter) and asks again, within its own budget
-   of `settings.rate_limit_wait_s` seconds;
+   attempts; every failed attempt is recorded in the cache, and 429, 503 and timeouts make the
+   URL's limit back off; a connection refused or reset before the server took the request (a
+   full accept queue) eases it off, recording no ceiling. A 429 with Retry-After is not a
+   failed attempt but "later": the request waits as told (plus jitter) and asks again, within
+   its own budget of `settings.rate_limit_wait_s` seconds;
 4. stores every HTTP 200 answer (truncated or garbage included) and returns it.
 
 Identical requests in flight at once are sent once (the others wait for that answer).
@@ -41,6 +42,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Literal
 
 import httpx2
 from pydantic import BaseModel, Field, ValidationError
@@ -66,7 +68,7 @@ from apor.llm.untrusted import DeadlineExceeded, Reply, ResponseTooLarge, fetch,
 log = logging.getLogger("apor.llm")
 
 RETRYABLE_STATUS = frozenset({408, 409, 425, 429})
-OVERLOAD_STATUS = frozenset({429, 503})  # besides timeouts and resets: the URL's limit backs off
+OVERLOAD_STATUS = frozenset({429, 503})  # besides timeouts: the URL's limit backs off
 _DETAIL_CHARS = 300
 _NAME_CHARS = 200  # a model name or finish reason from a server, as stored
 
@@ -232,9 +234,15 @@ class _Slots:
     def answered(self, url: str, ticket: Ticket, latency_s: float, completion_tokens: int) -> None:
         self._released(url, self.limits[url].answered(ticket, latency_s, completion_tokens, time.perf_counter()))
 
-    def overloaded(self, url: str, ticket: Ticket) -> None:
-        """429, 503, a timeout or a reset connection: the URL's limit backs off."""
-        self._released(url, self.limits[url].overloaded(ticket, time.perf_counter()))
+    def failed(self, url: str, ticket: Ticket, signal: LoadSignal | None) -> None:
+        """An attempt failed: "overloaded" backs the URL's limit off, "refused" eases it off
+        (llm/limiter.py), anything else says nothing about load."""
+        if signal is None:
+            self.ended(url, ticket)
+            return
+        limit = self.limits[url]
+        report = limit.overloaded if signal == "overloaded" else limit.refused
+        self._released(url, report(ticket, time.perf_counter()))
 
     def ended(self, url: str, ticket: Ticket) -> None:
         """Any other outcome (an error that says nothing about load, a cancelled request)."""
@@ -244,7 +252,7 @@ class _Slots:
     def _released(self, url: str, decision: Decision | None) -> None:
         if decision is not None and decision.action != "hold":
             self._stats.in_flight_limit = self._total_limit()
-            level = logging.INFO if decision.action in ("back off", "shrink") else logging.DEBUG
+            level = logging.INFO if decision.action in ("back off", "ease off", "shrink") else logging.DEBUG
             log.log(level, "LLM in-flight limit at %s: %s to %d", display_url(url), decision.action, decision.limit)
         self._wake()
 
@@ -308,13 +316,45 @@ class _Answer:
     served_model: str | None  # the model the server says answered (None: it did not say)
 
 
+#: What a failed attempt says about the URL's load: "overloaded" (429, 503, a timeout) or
+#: "refused" (its connection refused or reset before the server took the request).
+LoadSignal = Literal["overloaded", "refused"]
+
+
 @dataclass(frozen=True)
 class _Failure:
     detail: str
     kind: str  # "retry" | "reject" | "down"
     status: int | None = None
     retry_after: float | None = None
-    overload: bool = False  # 429, 503, a timeout or a reset connection: the URL's limit backs off
+    signal: LoadSignal | None = None
+
+
+class _Progress:
+    """How far one attempt got, from httpcore's trace events (httpx2's "trace" extension)."""
+
+    def __init__(self) -> None:
+        self.connecting = False  # it opened a connection of its own (no idle one in the pool)
+        self.connected = False
+        self.answered = False  # the head of an answer arrived
+
+    async def trace(self, event: str, info: dict) -> None:
+        if event == "connection.connect_tcp.started":
+            self.connecting = True
+        elif event == "connection.connect_tcp.complete":
+            self.connected = True
+        elif event.endswith(".receive_response_headers.complete"):
+            self.answered = True
+
+    def signal(self, *, timed_out: bool) -> LoadSignal:
+        """"refused" when the server never took the request: the connection opened for it was
+        not established in time, or was refused or reset before any answer (a full accept
+        queue does that to a burst of new connections: Linux drops the SYN, or accepts with a
+        SYN cookie and resets when the request comes). A timeout on an established connection,
+        and any failure of a reused one (that server took requests on it), is "overloaded"."""
+        if self.connecting and not (self.connected if timed_out else self.answered):
+            return "refused"
+        return "overloaded"
 
 
 class LLMClient:
@@ -616,6 +656,7 @@ class LLMClient:
         """One HTTP attempt, bounded as a whole (`request_timeout_s` for the entire exchange,
         `max_response_bytes` raw and decompressed): the answer, or what went wrong."""
         settings = self.settings
+        progress = _Progress()
         try:
             response = await fetch(
                 self._client(),
@@ -625,16 +666,17 @@ class LLMClient:
                 headers=self.endpoint.auth_headers(),
                 deadline_s=settings.request_timeout_s,
                 max_bytes=settings.max_response_bytes,
+                extensions={"trace": progress.trace},
             )
         except (httpx2.TimeoutException, DeadlineExceeded) as exc:
             detail = f"timed out after {settings.request_timeout_s:g} s ({type(exc).__name__})"
-            return _Failure(detail, "retry", overload=True)
+            return _Failure(detail, "retry", signal=progress.signal(timed_out=True))
         except ResponseTooLarge as exc:
             return _Failure(f"{self._untrusted(str(exc))} (llm.max_response_bytes)", "retry")
         except httpx2.TransportError as exc:
             text = str(exc)
             detail = self._untrusted(f"{type(exc).__name__}: {text}" if text else type(exc).__name__)
-            return _Failure(detail, "retry", overload=True)
+            return _Failure(detail, "retry", signal=progress.signal(timed_out=False))
         status = response.status_code
         if status == 200:
             return self._read_answer(response)
@@ -656,8 +698,8 @@ class LLMClient:
                 status,
             )
         if status in RETRYABLE_STATUS or status >= 500:
-            overload = status in OVERLOAD_STATUS
-            return _Failure(f"HTTP {status}: {detail}", "retry", status, _retry_after(response), overload)
+            signal: LoadSignal | None = "overloaded" if status in OVERLOAD_STATUS else None
+            return _Failure(f"HTTP {status}: {detail}", "retry", status, _retry_after(response), signal)
         return _Failure(f"HTTP {status}: {detail}", "reject", status)
 
     def _read_answer(self, response: Reply) -> _Answer | _Failure:
@@ -744,7 +786,7 @@ class LLMClient:
                 self.stats.completion_tokens += outcome.completion_tokens
                 self.stats.latency_s += latency
                 return _result(key, stored, cached=False)
-            (self._slots.overloaded if outcome.overload else self._slots.ended)(url, ticket)
+            self._slots.failed(url, ticket, outcome.signal)
             failure = _refuses_dialect(outcome, dialect, url) or outcome
             later = self._later(failure, later_s + latency)
             if later is not None:

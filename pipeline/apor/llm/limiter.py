@@ -4,7 +4,7 @@
     if limit.has_room():
         ticket = limit.start(now)
         ...                                             # send the request, measure its latency
-        limit.answered(ticket, latency_s, completion_tokens, now)  # or overloaded(ticket, now), ended(ticket, now)
+        limit.answered(ticket, latency_s, completion_tokens, now)  # or overloaded, refused, ended(ticket, now)
 
 It reads no clock and does no I/O: the caller reports outcomes with their latency and the time
 `now` (any monotonic clock), so tests script them. A fixed limit is the same machine with minimum = maximum (observations change
@@ -31,19 +31,28 @@ Decisions when a window closes, in this order:
   leave slow start; the best latency is raised by the same factor, so a server slowed down by
   other users' load settles at a lower limit instead of pushing it to the minimum (after an
   overshooting growth the revert comes first: back to the limit known to be good, in one step);
-- the window reached the limit (at some moment `limit` requests were in flight): "slow start"
-  multiplies it by `slow_start_growth`; after slow start, "step" halfway to the ceiling (+1 at
-  least; +1 when there is none), so a back-off is made good in a few windows, and at the
-  ceiling, every `probe_every` windows, "probe" `probe_growth` x above it;
+- the window reached the limit (at some moment `limit` requests were in flight): after an
+  "ease off", "recover" by 1 / `back_off` x, up to the limit it eased off from, and once there
+  go on with what the refusal interrupted (the growth it was judging, slow start); otherwise
+  "slow start" multiplies it by `slow_start_growth`; after slow start, "step" halfway to the
+  ceiling (+1 at least; +1 when there is none), so a back-off is made good in a few windows,
+  and at the ceiling, every `probe_every` windows, "probe" `probe_growth` x above it;
 - otherwise "hold": the demand, not the server, was the bound, or the limit is at `maximum`.
 
-Overload (HTTP 429 or 503, a timeout, a reset connection) of a request started after the last
-back-off: "back off" to `back_off` x min(limit, requests in flight at the signal, itself
-included), with the ceiling just below that count, and leave slow start. Requests that were
-already in flight together at the first signal back off once, not once each. The count at the
-signal, not at the request's start: requests reach the server in another order than they were
-started (each opens its own connection), so the one refused may have started with far fewer
-out than the server held.
+Overload (HTTP 429 or 503, a timeout) of a request started after the last back-off: "back off"
+to `back_off` x min(limit, requests in flight at the signal, itself included), with the ceiling
+just below that count, and leave slow start. Requests that were already in flight together at
+the first signal back off once, not once each. The count at the signal, not at the request's
+start: requests reach the server in another order than they were started (each opens its own
+connection), so the one refused may have started with far fewer out than the server held.
+
+A connection refused or reset before the server took the request (`refused`: what a server
+whose accept queue, its listen backlog, is full does to a burst of new connections) says "not
+so fast", not "this is the knee": "ease off" as a back-off does (same factor, same episodes),
+but record no ceiling and stay in slow start; quiet windows "recover" to the limit it eased off
+from (one window when the limit was full at the signal). An overload, a revert or a shrink
+meanwhile ends the recovery: they say where the knee is. A refusal during the recovery eases
+off again, from the limit reached, so refusals that keep coming settle lower.
 
 Why slow start starts at 16 and quadruples: a run's critical path begins when its last chain
 of requests gets its first slot, so every window spent below the server's knee delays the end.
@@ -99,7 +108,8 @@ class Ticket:
 
 @dataclass(frozen=True)
 class Decision:
-    action: str  # "slow start" | "step" | "probe" | "hold" | "revert" | "shrink" | "back off"
+    # "slow start" | "step" | "probe" | "hold" | "revert" | "shrink" | "back off" | "ease off" | "recover"
+    action: str
     limit: int  # the limit after it
 
 
@@ -121,6 +131,8 @@ class ConcurrencyLimit:
         self._best_latency: float | None = None  # best window's latency per token
         self._last: tuple[float, float] | None = None  # the last window's (throughput, concurrency)
         self._before_growth: int | None = None  # the limit before a slow start or probe, to revert to
+        self._recover_to: int | None = None  # the limit an "ease off" left, to recover to (None: not recovering)
+        self._interrupted_growth: int | None = None  # the _before_growth the ease-off set aside
         self._window: list[tuple[float, int]] = []  # (latency_s, completion tokens) of its own requests
         self._window_started: float | None = None  # set by the first start()
         self._last_event = 0.0
@@ -156,16 +168,23 @@ class ConcurrencyLimit:
         return self._close_window(now)
 
     def overloaded(self, ticket: Ticket, now: float) -> Decision | None:
-        """A request met an overload signal (429, 503, timeout, reset); the back-off, if any."""
-        self._account(now)
-        concurrency = min(self.limit, self.in_flight)  # this request and the others still out
-        self.in_flight -= 1
-        if self._fixed or ticket.epoch < self._backoff_epoch:
-            return None  # in flight before the last back-off: that episode was answered already
-        self._slow_start = False
-        self._ceiling = self._clamp(concurrency - 1)
-        decision = self._decide("back off", math.floor(concurrency * self.policy.back_off), now)
-        self._backoff_epoch = self._epoch
+        """A request met an overload signal (429, 503, timeout); the back-off, if any."""
+        concurrency = self._signal(ticket, now)
+        if concurrency is None:
+            return None
+        self._found_ceiling(concurrency - 1)
+        return self._back_off("back off", concurrency, now)
+
+    def refused(self, ticket: Ticket, now: float) -> Decision | None:
+        """A request's connection was refused or reset before the server took the request (a
+        full accept queue); the ease-off, if any: a back-off that records no ceiling."""
+        concurrency = self._signal(ticket, now)
+        if concurrency is None:
+            return None
+        recover_to = self.limit
+        interrupted = self._before_growth if self._recover_to is None else self._interrupted_growth
+        decision = self._back_off("ease off", concurrency, now)
+        self._recover_to, self._interrupted_growth = recover_to, interrupted
         return decision
 
     # ------------------------------------------------------------------ internals
@@ -190,17 +209,17 @@ class ConcurrencyLimit:
         added = max(0.0, concurrency / last[1] - 1) if last is not None and last[1] > 0 else 0.0
         gained = last is not None and throughput >= last[0] * (1 + p.min_gain * added)
         if before_growth is not None and not gained:
-            self._slow_start = False
-            self._ceiling = before_growth
+            self._found_ceiling(before_growth)
             return self._decide("revert", before_growth, now)
         if latency_per_token > p.latency_tolerance * self._best_latency:
-            self._slow_start = False
             self._best_latency /= p.latency_back_off
             decision = self._decide("shrink", math.floor(min(self.limit, concurrency) * p.latency_back_off), now)
-            self._ceiling = decision.limit
+            self._found_ceiling(decision.limit)
             return decision
         if self._peak < self.limit or self.limit >= p.maximum:
             return self._decide("hold", self.limit, now)
+        if self._recover_to is not None:
+            return self._recover(now)
         if self._slow_start:
             return self._grow("slow start", self.limit * p.slow_start_growth, now)
         if self._ceiling is None or self.limit < self._ceiling:
@@ -211,6 +230,39 @@ class ConcurrencyLimit:
             return self._decide("hold", self.limit, now)
         self._ceiling = None
         return self._grow("probe", math.ceil(self.limit * p.probe_growth), now)
+
+    def _recover(self, now: float) -> Decision:
+        """Undo an ease-off at the pace it was made; back at its limit, the interrupted growth
+        is judged by the next window as it would have been."""
+        assert self._recover_to is not None
+        paced = max(self.limit + 1, math.floor(self.limit / self.policy.back_off))
+        decision = self._decide("recover", min(self._recover_to, paced), now)
+        if decision.limit >= self._recover_to:
+            self._recover_to = None
+            self._before_growth = self._interrupted_growth
+        return decision
+
+    def _signal(self, ticket: Ticket, now: float) -> int | None:
+        """A request ended on a load signal: the requests in flight at it (itself included,
+        at most the limit), or None when it says nothing new (a fixed limit, or a request in
+        flight before the last back-off: that episode was answered already)."""
+        self._account(now)
+        concurrency = min(self.limit, self.in_flight)  # this request and the others still out
+        self.in_flight -= 1
+        if self._fixed or ticket.epoch < self._backoff_epoch:
+            return None
+        return concurrency
+
+    def _back_off(self, action: str, concurrency: int, now: float) -> Decision:
+        decision = self._decide(action, math.floor(concurrency * self.policy.back_off), now)
+        self._backoff_epoch = self._epoch
+        return decision
+
+    def _found_ceiling(self, ceiling: int) -> None:
+        """A signal said where the knee is: slow start and any recovery end there."""
+        self._slow_start = False
+        self._ceiling = self._clamp(ceiling)
+        self._recover_to = None
 
     def _grow(self, action: str, limit: int, now: float) -> Decision:
         before = self.limit
