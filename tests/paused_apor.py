@@ -10,8 +10,10 @@ SIGUSR1, then carries on. Any other signal is handled by apor as usual. STOP is 
   written under its temporary name (so a `.tmp` file exists, and during `apor run` the
   half-built `.<name>.new-*` folder too); or
 - `rename:PATTERN`: the stop comes right after the first `os.rename` whose destination path
-  matches the fnmatch PATTERN (the steps of the export's swap are renames, so this reaches each
-  window between them, e.g. `rename:*/.apor-mini.old-*`).
+  matches the fnmatch PATTERN (e.g. `rename:*/.apor-mini.new-*/reviews`: the export has moved the
+  reviews into its new folder); or
+- `exchange`: the stop comes right after the export's swap traded the new folder and the dataset
+  (apor.stages.export.exchange_paths), before the old folder is deleted.
 """
 
 from __future__ import annotations
@@ -54,6 +56,18 @@ if stop.startswith("rename:"):
             wait_here()
 
     os.rename = rename_then_stop
+elif stop == "exchange":
+    import apor.stages.export as export
+
+    exchange = export.exchange_paths
+
+    def exchange_then_stop(a, b):
+        traded = exchange(a, b)
+        if traded:
+            wait_here()
+        return traded
+
+    export.exchange_paths = exchange_then_stop
 else:
     write_table = apor.io.pq.write_table
 

@@ -207,7 +207,8 @@ def test_the_lock_goes_with_a_killed_holder(tmp_path):
 
 
 def test_a_deleted_catalog_is_a_missing_file_even_after_reduce(tmp_path):
-    """`rm -r datasets/apor-mini/catalog; apor reduce; apor validate` must fail."""
+    """`rm -r datasets/apor-mini/catalog; apor reduce; apor validate` must fail; the reduce refuses to
+    swap in a dataset that does not validate (exit 1, nothing changed), it never says "done"."""
     config = tmp_path / "configs" / "fixture.yaml"
     config.parent.mkdir()
     dataset = write_dataset(tmp_path).path
@@ -216,8 +217,10 @@ def test_a_deleted_catalog_is_a_missing_file_even_after_reduce(tmp_path):
     fixture = fixture_config(tmp_path)
     config.write_text(json.dumps(fixture.model_dump(mode="json", exclude={"root", "paths"})))
     shutil.rmtree(dataset / "catalog")
+    before = sorted(p.relative_to(dataset).as_posix() for p in dataset.rglob("*"))
     run = _apor("reduce", "--config", str(config))
-    assert run.returncode == 0, run.stderr
+    assert run.returncode == 1 and "left unchanged" in run.stderr and "catalog/objects.parquet" in run.stderr, run.stderr
+    assert sorted(p.relative_to(dataset).as_posix() for p in dataset.rglob("*")) == before
     check = _apor("validate", str(dataset))
     assert check.returncode != 0
     assert "catalog/objects.parquet" in check.stdout and "missing" in check.stdout

@@ -1,14 +1,12 @@
 """Human reviews survive a run killed inside its export swap, and the rerun (issue 17, item 1).
 
-The export moves the old dataset's reviews/ and logs/ into the new folder, then swaps the folders
-with two renames. A real `apor run` is stopped right after each of those renames (tests/paused_apor.py),
+The export moves the old dataset's reviews/ and logs/ into the new folder, then swaps the folders. A real `apor run` is stopped right after each of those renames (tests/paused_apor.py),
 killed with SIGKILL, and run again: every review written into the dataset's real review store is
 found afterwards, and no stale folder is left."""
 
 from __future__ import annotations
 
 import signal
-import subprocess
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
@@ -23,15 +21,16 @@ from test_run_faults import _apor, _leftovers, _paused, _wait_for, project, serv
 
 T0 = datetime(2026, 12, 15, 9, 0, tzinfo=timezone.utc)
 
-#: Right after each rename of the export's swap (the patterns are matched against the destination).
+#: Right after each step of the export's swap that a real run reaches: the reviews moved into the
+#: new folder; the new folder and the dataset traded places (RENAME_EXCHANGE), the old not yet deleted.
+#: (The two-rename fallback's window, no dataset folder at all, is built by hand in test_export_recovery.py.)
 KILL_POINTS = {
     "reviews moved into the new folder": "rename:*/.apor-mini.new-*/reviews",
-    "old folder renamed away": "rename:*/.apor-mini.old-*",
-    "new folder renamed in, old one not yet deleted": "rename:*/datasets/apor-mini",
+    "folders exchanged, old one not yet deleted": "exchange",
 }
 
 
-def _write_reviews(dataset: Path, reviewer: str, count: int) -> list[Review]:
+def write_reviews(dataset: Path, reviewer: str, count: int) -> list[Review]:
     """`count` reviews of the dataset's real arrangements, stored as the viewer stores them."""
     table = pq.read_table(dataset / "arrangements/raw.parquet", columns=["arrangement_id", "profile_id", "provenance"])
     rows = table.to_pylist()
@@ -48,9 +47,10 @@ def _write_reviews(dataset: Path, reviewer: str, count: int) -> list[Review]:
     return written
 
 
-def _kill_inside_the_swap(project: Path, server, tmp_path: Path, stop: str) -> None:
+def kill_at(project: Path, server, tmp_path: Path, stop: str, command: str = "run") -> None:
+    """Run `apor <command>` until the paused_apor.py `stop`, then SIGKILL it there."""
     marker = tmp_path / "stopped"
-    proc = _paused(project, server, marker, stop)
+    proc = _paused(project, server, marker, stop, command)
     _wait_for(marker, proc)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=60)
@@ -63,13 +63,13 @@ def reviewed(project, server) -> tuple[Path, list[Review]]:
     first = _apor(project, server)
     assert first.returncode == 0, first.stderr[-3000:]
     dataset = load_config(project / "configs/mini.yaml").dataset_dir
-    return dataset, _write_reviews(dataset, "ann", 60)
+    return dataset, write_reviews(dataset, "ann", 60)
 
 
 @pytest.mark.parametrize("stop", list(KILL_POINTS.values()), ids=list(KILL_POINTS))
 def test_a_run_killed_inside_its_swap_then_rerun_keeps_every_review(project, server, tmp_path, reviewed, stop):
     dataset, written = reviewed
-    _kill_inside_the_swap(project, server, tmp_path, stop)
+    kill_at(project, server, tmp_path, stop)
 
     rerun = _apor(project, server)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
@@ -85,9 +85,9 @@ def test_reviews_of_a_killed_swap_beside_newer_reviews_are_kept_under_a_named_fo
     dataset before the rerun. The rerun keeps the dataset's store and puts the stranded one beside
     the dataset, saying where: neither is deleted."""
     dataset, written = reviewed
-    _kill_inside_the_swap(project, server, tmp_path, KILL_POINTS["reviews moved into the new folder"])
+    kill_at(project, server, tmp_path, KILL_POINTS["reviews moved into the new folder"])
     assert not (dataset / "reviews").exists()
-    newer = _write_reviews(dataset, "bob", 5)
+    newer = write_reviews(dataset, "bob", 5)
 
     rerun = _apor(project, server)
     assert rerun.returncode == 0, rerun.stderr[-3000:]

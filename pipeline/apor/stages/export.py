@@ -25,6 +25,8 @@ before anything is deleted.
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import filecmp
 import glob
 import importlib.metadata
@@ -324,7 +326,13 @@ def publish(tmp: Path, dest: Path, preserve: Sequence[str] = DEFAULT_PRESERVE) -
 
 
 def _swap_into_place(new: Path, dest: Path, preserve: Sequence[str]) -> None:
-    """Rename the old folder away, the new one in, then discard the old one."""
+    """Put the folder `new` at `dest`, then discard the folder that was there. Where the kernel can,
+    the two trade places in one step (`exchange_paths`), so `dest` is never missing; elsewhere the
+    old folder is renamed away first, and a stop before the second rename leaves no `dest` until
+    recover_interrupted_swap puts the old one back."""
+    if dest.exists() and exchange_paths(new, dest):
+        _discard(new, dest, preserve)  # `new` names the old folder now
+        return
     old = None
     if dest.exists():
         old = _sibling(dest, "old")
@@ -337,6 +345,27 @@ def _swap_into_place(new: Path, dest: Path, preserve: Sequence[str]) -> None:
         raise
     if old is not None:
         _discard(old, dest, preserve)
+
+
+_AT_FDCWD, _RENAME_EXCHANGE = -100, 2  # <fcntl.h>, <linux/fs.h>
+#: renameat2's answers meaning "not here" (old kernel, a file system without the flag), not a failure
+_EXCHANGE_UNSUPPORTED = {errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP}
+
+
+def exchange_paths(a: Path, b: Path) -> bool:
+    """Atomically trade the names of two existing paths (Linux renameat2 RENAME_EXCHANGE); False,
+    with nothing changed, where the system cannot. Any other failure raises OSError."""
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):  # not Linux, or a C library older than glibc 2.28
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in _EXCHANGE_UNSUPPORTED:
+        return False
+    raise OSError(code, os.strerror(code), str(b))
 
 
 def refuse_violations(folder: Path, dest: Path) -> None:
@@ -402,12 +431,27 @@ def restage_dataset(
                         ignore=lambda folder, names: [n for n in names if Path(folder, n) in skip])
         staged = DatasetLayout(tmp, reduced_variant)
         build(staged)
+        _refuse_unreadable(staged, dest)
         write_metadata(staged, facts)
         refuse_violations(tmp, dest)
         changed = _changed_files(dest, tmp, preserve)
         if changed:
             publish(tmp, dest, preserve)
     return Restaged(path=dest, changed=changed)
+
+
+def _refuse_unreadable(layout: DatasetLayout, dest: Path) -> None:
+    """Raise DataInvalid naming the data files of `layout` that are missing or not Parquet: the
+    metadata is computed from them, and a later stage's command cannot make them again."""
+    bad = []
+    for path in layout.data_files():
+        try:
+            pq.read_metadata(path)
+        except (OSError, pa.ArrowException) as exc:
+            bad.append(f"  {layout.relative(path)}: {'missing' if not path.exists() else exc}")
+    if bad:
+        raise DataInvalid(f"{dest} lacks {len(bad)} readable data file(s), left unchanged; rebuild it with `apor run`:\n"
+                          + "\n".join(bad))
 
 
 def _link_or_copy(src: str, dst: str) -> None:
