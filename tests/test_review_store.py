@@ -79,7 +79,7 @@ def test_fidelity_and_export_count_the_good_reviews_and_name_the_skipped_row(rev
     section = report.stdout.split("## Human reviews")[1]
     # one profile: 3 verdicts on 2 arrangements by 2 reviewers, all plausible, the pair agreeing
     assert "| 3 | 2 | 2 | 3 | 0 | 0 | 1.00 | 1.00 (1) |" in section, section
-    said = one_text(report.stdout + report.stderr)
+    said = one_text(section)  # in the report itself, not only in the warning on stderr
     assert f"1 stored row(s) that are not valid reviews (row {row}: field 'verdict': " in said, said
 
     out = tmp_path / "reviews.parquet"
@@ -87,7 +87,7 @@ def test_fidelity_and_export_count_the_good_reviews_and_name_the_skipped_row(rev
     assert exported.returncode == 0 and "Traceback" not in exported.stderr, exported.stderr[-3000:]
     assert exported.stdout.startswith(f"3 review(s)  ->  {out}")
     assert pq.read_table(out).column("reviewer").to_pylist() == ["ann", "bob", "ann"]
-    said = one_text(exported.stdout + exported.stderr)
+    said = one_text(exported.stdout)
     assert f"1 stored row(s) that are not valid reviews (row {row}: field 'verdict': " in said, said
 
 

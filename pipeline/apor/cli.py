@@ -256,12 +256,16 @@ def fidelity(
     report = fidelity_report(dataset)
     stored = dataset_reviews(DatasetLayout.discover(dataset))
     reviews = summarize_reviews(stored.reviews)
-    shown = reviews or stored.stale
+    shown = reviews or stored.stale or stored.skipped
     if json_path is not None:
-        extra = {"reviews": {pid: r.to_dict() for pid, r in reviews.items()}, "stale_reviews": stored.stale} if shown else {}
+        extra = {
+            "reviews": {pid: r.to_dict() for pid, r in reviews.items()},
+            "stale_reviews": stored.stale,
+            "skipped_review_rows": [{"row_id": s.row_id, "reason": s.reason} for s in stored.skipped],
+        } if shown else {}
         write_json({**report.to_json(), **extra}, json_path)
     names = {pid: p.name for pid, p in report.profiles.items()}
-    section = render_reviews_markdown(reviews, names, stored.stale) if shown else ""
+    section = render_reviews_markdown(reviews, names, stored.stale, stored.skipped) if shown else ""
     _echo(render_markdown(report) + section, nl=False)
 
 
@@ -294,11 +298,12 @@ def reviews_export(
 ) -> None:
     """The current reviews as Parquet (arrangement_id, profile_id, request_hash, reviewer, verdict, note,
     created_at); reviews of arrangements regenerated since (stale) are left out and counted."""
-    from apor.reviews import export_reviews
+    from apor.reviews import describe_skipped, export_reviews
 
     reviews = export_reviews(dataset, out)
-    stale = f" ({reviews.stale} stale review(s) left out: their arrangements were regenerated)" if reviews.stale else ""
-    _echo(f"{len(reviews.reviews)} review(s)  ->  {out}{stale}")
+    left_out = [f"{reviews.stale} stale review(s) left out: their arrangements were regenerated"] if reviews.stale else []
+    left_out += [f"{describe_skipped(reviews.skipped)} left out"] if reviews.skipped else []
+    _echo(f"{len(reviews.reviews)} review(s)  ->  {out}" + (f" ({'; '.join(left_out)})" if left_out else ""))
 
 llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
 app.add_typer(llm_app, name="llm")
