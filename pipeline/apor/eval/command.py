@@ -16,7 +16,8 @@ from pathlib import Path
 import typer
 
 from apor.errors import AporError
-from apor.eval.config import DEFAULT_EVAL_CONFIG
+from apor.eval.config import DEFAULT_EVAL_CONFIG, MAX_SEEDS, SEED_LIMIT
+from apor.eval.echo import quoted
 
 
 class OptionError(AporError):
@@ -24,32 +25,41 @@ class OptionError(AporError):
 
 
 def parse_seeds(text: str) -> list[int]:
-    """"42-46" -> [42, ..., 46]; "42,44" -> [42, 44]; OptionError naming --seeds otherwise."""
+    """"42-46" -> [42, ..., 46]; "42,44" -> [42, 44]. OptionError naming --seeds for anything else,
+    for a seed outside 0 .. SEED_LIMIT - 1, and for more than MAX_SEEDS seeds (counted before a
+    range is expanded, so `1-100000000` costs nothing)."""
     seeds: list[int] = []
     for part in text.split(","):
-        part = part.strip()
-        if m := re.fullmatch(r"(\d+)\s*-\s*(\d+)", part):
-            lo, hi = int(m.group(1)), int(m.group(2))
-            if hi < lo:
-                raise OptionError(f"--seeds: the range {part!r} is empty")
-            seeds += range(lo, hi + 1)
-        elif part.isdigit():
-            seeds.append(int(part))
-        else:
-            raise OptionError(f"--seeds: bad value {text!r}; use a range like 42-46 or a list like 42,43")
+        m = re.fullmatch(r"([0-9]+)(?:\s*-\s*([0-9]+))?", part.strip())  # ASCII digits: int() takes others too
+        if m is None:
+            raise OptionError(f"--seeds: bad value {quoted(text)}; use a range like 42-46 or a list like 42,43")
+        lo = _seed(m.group(1))
+        hi = lo if m.group(2) is None else _seed(m.group(2))
+        if hi < lo:
+            raise OptionError(f"--seeds: the range {quoted(part.strip())} is empty")
+        if len(seeds) + hi - lo + 1 > MAX_SEEDS:
+            raise OptionError(f"--seeds: {quoted(text)} asks for more than {MAX_SEEDS:,} seeds")
+        seeds += range(lo, hi + 1)
     return list(dict.fromkeys(seeds))
+
+
+def _seed(digits: str) -> int:
+    # The length first: Python refuses int() of a string of thousands of digits.
+    if len(digits) > len(str(SEED_LIMIT)) or int(digits) >= SEED_LIMIT:
+        raise OptionError(f"--seeds: {quoted(digits)} is out of range (a seed is from 0 to {SEED_LIMIT - 1:,})")
+    return int(digits)
 
 
 def eval_command(
     dataset: Path | None = typer.Option(None, "--dataset", "-d", help="An exported dataset folder (datasets/<name>)."),
-    config: Path = typer.Option(DEFAULT_EVAL_CONFIG, "--config", "-c", help="The eval config (EvalConfig)."),
+    config: Path = typer.Option(DEFAULT_EVAL_CONFIG, "--config", "-c", help="The eval config (EvalConfig); `eval`, or no configs/eval.yaml here: the bundled one."),
     models: str | None = typer.Option(None, "--models", "-m", help="Comma-separated model names (see --list-models)."),
-    seeds: str | None = typer.Option(None, "--seeds", help="Seeds: a range (42-46) or a list (42,43)."),
+    seeds: str | None = typer.Option(None, "--seeds", help=f"Seeds: a range (42-46) or a list (42,43); at most {MAX_SEEDS}, each below 2**32."),
     limit: int | None = typer.Option(None, "--limit", "-n", min=1, help="Only the first N target arrangements (profile-interleaved)."),
     tau: float | None = typer.Option(None, "--tau", min=0.0, help="APOLLO routes objects whose PEM margin is below tau."),
     variant: str | None = typer.Option(None, "--variant", help="Scenario variant (default: the dataset's reduced one)."),
-    generation_config: Path | None = typer.Option(None, "--generation-config", help="The run preset: cache, prompts, endpoint."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default: <dataset>.eval beside the dataset)."),
+    generation_config: Path | None = typer.Option(None, "--generation-config", help="The run preset (a file or a bundled preset's name): cache, prompts, endpoint."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder: new, empty or an earlier eval's (default: <dataset>.eval beside the dataset)."),
     sweep: bool = typer.Option(False, "--sweep", help="Only the offline tau sweep from --out's PEM and CSLM predictions (no LLM call)."),
     list_models: bool = typer.Option(False, "--list-models", help="Print the models apor eval knows and stop."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the live progress bars."),
@@ -75,16 +85,16 @@ def eval_command(
         if value is not None:
             overrides[name] = value
     cfg = load_eval_config(config, overrides)
-    layout = EvalLayout(out) if out is not None else EvalLayout.beside(dataset)
     if sweep:
+        layout = EvalLayout(out) if out is not None else EvalLayout.beside(dataset)
         result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.tau)
         typer.echo(result.markdown)
         typer.echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return
     where = "--models" if models is not None else f"{config}: field 'models'"
-    outcome = run_eval(dataset, cfg, layout.root, progress=progress, where=where)
+    outcome = run_eval(dataset, cfg, out, progress=progress, where=where)
     typer.echo(table_iii({REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}))
-    typer.echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {layout.root})")
+    typer.echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {outcome.layout.root})")
 
 
 def score_command(

@@ -14,6 +14,12 @@ The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else this file's `ll
 generation endpoint (the run preset's `llm` with APOR_LLM_URL / APOR_LLM_MODEL). The canonical
 hash leaves out where files live and how the endpoint is reached, so it is the same on every
 machine; it goes into the eval folder's manifest with the model names.
+
+Every number has an upper bound (its field's description says it), so a typo is one line naming
+the file and the field instead of a numpy allocation of terabytes or a run of years.
+
+Outside a clone (no configs/eval.yaml in the current folder) `--config eval`, or no `--config`,
+reads the eval config shipped with the package, and its run preset is the bundled `apor` one.
 """
 
 from __future__ import annotations
@@ -22,15 +28,21 @@ import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from apor.bundled import EVAL_CONFIG_NAME, bundled_dir, bundled_preset, preset_names
 from apor.config import LLMSettings, RunConfig, config_root, load_config, split_urls
 from apor.errors import InputError, format_validation_error
 from apor.yamlfile import read_yaml
 
 DEFAULT_EVAL_CONFIG = Path("configs/eval.yaml")
+#: At most this many seeds in one evaluation (the paper uses 5): every seed retrains PEM.
+MAX_SEEDS = 1_000
+#: A seed is below 2**32: what every seeded generator accepts, and it fits the int64 seed column.
+SEED_LIMIT = 2**32
+Seed = Annotated[int, Field(ge=0, lt=SEED_LIMIT)]
 
 
 class _Settings(BaseModel):
@@ -42,34 +54,35 @@ class Sampling(_Settings):
 
     temperature: float = Field(1.0, ge=0.0, le=2.0)
     top_p: float = Field(1.0, gt=0.0, le=1.0)
-    max_tokens: int = Field(2048, ge=16)
+    max_tokens: int = Field(2048, ge=16, le=131_072, description="Tokens per answer (at most; up to a 128k context).")
 
 
 class CSLMSettings(_Settings):
     """Sizes of the answers, re-prompt budget and sampling of CSLM's three steps (rules: one per
     demonstration, "rule extraction"; summary: the merge of a history's rules; placement)."""
 
-    max_rules: int = Field(6, ge=1, description="Rules per demonstration (at most).")
-    rule_chars: int = Field(120, ge=10, description="Characters per rule (at most).")
-    summary_items: int = Field(10, ge=1, description="Rules per list of the merged summary (at most).")
-    max_reprompts: int = Field(2, ge=0, description="Re-prompts after a failed answer, per step.")
+    max_rules: int = Field(6, ge=1, le=100, description="Rules per demonstration (at most; 1-100).")
+    rule_chars: int = Field(120, ge=10, le=2_000, description="Characters per rule (at most; 10-2000).")
+    summary_items: int = Field(10, ge=1, le=100, description="Rules per list of the merged summary (at most; 1-100).")
+    max_reprompts: int = Field(2, ge=0, le=10, description="Re-prompts after a failed answer, per step (0-10).")
     rules: Sampling = Sampling(temperature=0.0)
     summary: Sampling = Sampling()
     placement: Sampling = Sampling()
-    seed: int = Field(0, description="Master seed of the requests' seeds (content-only derivations).")
+    seed: int = Field(0, ge=0, lt=SEED_LIMIT, description="Master seed of the requests' seeds (content-only derivations; 0 to 2**32 - 1).")
 
 
 class PEMSettings(_Settings):
-    """PEM's hyper-parameters (the seeds are EvalConfig.seeds)."""
+    """PEM's hyper-parameters (the seeds are EvalConfig.seeds). The upper bounds are far above the
+    paper's values and keep a typo from asking numpy for terabytes or training for days."""
 
-    dim: int = Field(32, ge=1)
-    epochs: int = Field(60, ge=1)
-    batch_size: int = Field(16, ge=1)
-    lr: float = Field(0.01, gt=0.0)
-    weight_decay: float = Field(0.001, ge=0.0)
-    c_max: int = Field(8, ge=1, description="Synthetic partial scenes per demonstration (at most).")
-    r_max: int = Field(6, ge=1, description="Removals per synthetic scene (at most).")
-    init_std: float = Field(0.1, gt=0.0)
+    dim: int = Field(32, ge=1, le=1_024, description="Embedding size (1-1024; the paper: 32).")
+    epochs: int = Field(60, ge=1, le=10_000, description="Training epochs (1-10000).")
+    batch_size: int = Field(16, ge=1, le=4_096, description="Minibatch size (1-4096).")
+    lr: float = Field(0.01, gt=0.0, le=10.0, description="Learning rate (above 0, at most 10).")
+    weight_decay: float = Field(0.001, ge=0.0, le=1.0, description="Weight decay (0-1).")
+    c_max: int = Field(8, ge=1, le=64, description="Synthetic partial scenes per demonstration (at most; 1-64).")
+    r_max: int = Field(6, ge=1, le=64, description="Removals per synthetic scene (at most; 1-64).")
+    init_std: float = Field(0.1, gt=0.0, le=10.0, description="Std of the Gaussian start (above 0, at most 10).")
 
 
 class EvalLLM(_Settings):
@@ -82,15 +95,17 @@ class EvalLLM(_Settings):
 
 class EvalConfig(_Settings):
     models: list[str] = Field(default_factory=lambda: ["random", "majority", "cslm", "pem", "apollo"], min_length=1)
-    seeds: list[int] = Field(default_factory=lambda: [42, 43, 44, 45, 46], min_length=1)
-    tau: float = Field(0.05, ge=0.0, description="APOLLO routes objects whose PEM margin is below tau.")
-    limit: int | None = Field(None, ge=1, description="Only the first N target arrangements (profile-interleaved).")
+    seeds: list[Seed] = Field(default_factory=lambda: [42, 43, 44, 45, 46], min_length=1, max_length=MAX_SEEDS,
+                              description=f"Seeds of the seeded models (1 to {MAX_SEEDS} seeds, each 0 to 2**32 - 1).")
+    tau: float = Field(0.05, ge=0.0, le=1.0, description="APOLLO routes objects whose PEM margin (0-1) is below tau.")
+    limit: int | None = Field(None, ge=1, le=1_000_000, description="Only the first N target arrangements (profile-interleaved).")
     variant: str | None = Field(None, description="Scenario variant; None = the dataset's reduced one.")
     pem: PEMSettings = PEMSettings()
     cslm: CSLMSettings = CSLMSettings()
     llm: EvalLLM = EvalLLM()
-    generation_config: Path = Field(Path("configs/apor.yaml"), description="The run preset (cache, prompts, endpoint).")
+    generation_config: Path = Field(Path("configs/apor.yaml"), description="The run preset (cache, prompts, endpoint): a file or a bundled preset's name.")
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_eval_config.")
+    bundled: bool = Field(False, exclude=True, description="Read from the eval config shipped with the package; set by load_eval_config.")
 
     @field_validator("models")
     @classmethod
@@ -106,8 +121,17 @@ class EvalConfig(_Settings):
         return p if p.is_absolute() else self.root / p
 
     def run_config(self) -> RunConfig:
-        """The generation preset (its cache, prompts and endpoint)."""
-        return load_config(self.path(self.generation_config))
+        """The generation preset (its cache, prompts and endpoint): the file `generation_config`
+        names; else the bundled preset of that name (`mini`; for the bundled eval config, its
+        `configs/apor.yaml` is the bundled `apor`), which reads the inputs shipped with the
+        package and writes the response cache under the current folder, as `apor run` does."""
+        path = self.path(self.generation_config)
+        if path.exists():
+            return load_config(path)
+        preset = bundled_preset(self.generation_config.name if self.bundled else str(self.generation_config))
+        if preset is None:
+            raise InputError(path, None, f"run preset file not found (bundled presets: {', '.join(preset_names())})")
+        return load_config(preset).model_copy(update={"output_root": Path.cwd()})
 
     def llm_settings(self, generation: LLMSettings) -> LLMSettings:
         """The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else `llm`, else `generation`."""
@@ -129,10 +153,24 @@ class EvalConfig(_Settings):
         return hashlib.sha256(self.canonical_json().encode()).hexdigest()
 
 
-def load_eval_config(path: Path, overrides: dict[str, object] | None = None) -> EvalConfig:
-    """Read and validate an eval config, then apply `overrides` (the CLI flags, by field name,
-    validated the same way); an error names the file and the field."""
-    path = Path(path)
+def eval_config_file(spec: Path | str) -> tuple[Path, bool]:
+    """The eval config file `spec` names, and whether it is the bundled one: the file of that name
+    if there is one; else, for `eval`, `eval.yaml` or the default configs/eval.yaml (absent outside
+    a clone), the eval config shipped with the package."""
+    path = Path(spec)
+    if path.exists():
+        return path, False
+    if path == DEFAULT_EVAL_CONFIG or path.as_posix().removesuffix(".yaml") == EVAL_CONFIG_NAME:
+        return bundled_dir("configs") / f"{EVAL_CONFIG_NAME}.yaml", True
+    raise InputError(path, None, f"eval config file not found (the bundled one is `--config {EVAL_CONFIG_NAME}`)")
+
+
+def load_eval_config(spec: Path | str, overrides: dict[str, object] | None = None) -> EvalConfig:
+    """Read and validate the eval config `spec` names (eval_config_file), then apply `overrides`
+    (the CLI flags, by field name, validated the same way); an error names the file and the field.
+    The bundled config's relative paths resolve against the current folder, as a bundled run
+    preset's outputs do."""
+    path, bundled = eval_config_file(spec)
     raw = read_yaml(path)
     if raw is None:
         raw = {}
@@ -142,7 +180,7 @@ def load_eval_config(path: Path, overrides: dict[str, object] | None = None) -> 
         config = EvalConfig.model_validate({**raw, **(overrides or {})})
     except ValidationError as exc:
         raise InputError(path, *format_validation_error(exc)) from None
-    return config.model_copy(update={"root": config_root(path)})
+    return config.model_copy(update={"root": Path.cwd() if bundled else config_root(path), "bundled": bundled})
 
 
 __all__ = [
@@ -150,7 +188,10 @@ __all__ = [
     "CSLMSettings",
     "EvalConfig",
     "EvalLLM",
+    "MAX_SEEDS",
     "PEMSettings",
+    "SEED_LIMIT",
     "Sampling",
+    "eval_config_file",
     "load_eval_config",
 ]

@@ -8,22 +8,70 @@ is for a dataset.
       sweep.parquet  sweep.md      the offline tau sweep
       report.md  eval.json         the tables and the numbers behind them
       charts/*.png
+
+The folder is written only where nothing else is lost: a new path, an empty folder or an eval
+folder of ours (its manifest says "kind": "apor-eval"), never inside a dataset folder
+(`refuse_foreign`).
 """
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
+
+from apor.dataset import refuse_output_in_dataset
+from apor.errors import OutputError
+
+#: The eval manifest's marker: what tells an eval folder of ours from any other folder.
+EVAL_KIND = "apor-eval"
+#: The keys of an eval manifest written before the marker existed.
+UNMARKED_MANIFEST_KEYS = frozenset({"config", "config_hash", "models", "dataset", "variant", "files"})
 
 
 class EvalLayout:
-    def __init__(self, root: Path | str):
+    def __init__(self, root: Path | str, *, default: bool = False):
         self.root = Path(root)
+        self.default = default  # chosen by apor (beside the dataset), not by --out
 
     @classmethod
     def beside(cls, dataset_dir: Path | str) -> EvalLayout:
         """`<dataset>.eval` next to the dataset folder."""
         dataset_dir = Path(dataset_dir)
-        return cls(dataset_dir.parent / f"{dataset_dir.name}.eval")
+        return cls(dataset_dir.parent / f"{dataset_dir.name}.eval", default=True)
+
+    def is_eval_folder(self) -> bool:
+        """Whether the folder holds an eval manifest of ours: one marked EVAL_KIND, or one written
+        before the marker (an eval manifest's keys, no `kind`, no dataset's `variants`)."""
+        try:
+            manifest = json.loads(self.manifest.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return False
+        if not isinstance(manifest, dict):
+            return False
+        if "kind" in manifest:
+            return manifest["kind"] == EVAL_KIND
+        return UNMARKED_MANIFEST_KEYS <= manifest.keys() and "variants" not in manifest
+
+    def refuse_foreign(self) -> None:
+        """Raise OutputError, naming the folder, unless it may take an eval's files: a new path, an
+        empty folder, or an eval folder of ours, and never one inside a dataset folder (whose
+        files are its manifest's and whose reviews are human work). Checked before anything is
+        written, so a refusal leaves everything as it was."""
+        option = "the default --out (beside the dataset)" if self.default else "--out"
+        refuse_output_in_dataset(self.root, option)
+        if not os.path.lexists(self.root):
+            return
+        try:
+            if self.root.is_dir() and (self.is_eval_folder() or next(self.root.iterdir(), None) is None):
+                return
+        except OSError as exc:
+            raise OutputError(f"{option} {self.root} cannot be read ({exc.strerror})") from None
+        what = "is not a folder" if not self.root.is_dir() else "holds files but no eval manifest of apor"
+        raise OutputError(
+            f"{option} {self.root} {what}; apor eval writes only into a new or empty folder or one it "
+            f'wrote before (its manifest.json says "kind": "{EVAL_KIND}"), so choose another --out'
+        )
 
     @property
     def manifest(self) -> Path:

@@ -202,9 +202,10 @@ def run_eval(
     where: str = "models",
 ) -> EvalResult:
     """Evaluate `config.models` on the dataset; write the eval folder (default `<dataset>.eval`
-    beside it) and return what it holds. `where` names the models' origin in errors (a flag or the file)."""
+    beside it; EvalLayout.refuse_foreign says where it may be) and return what it holds. `where` names the models' origin in errors (a flag or the file)."""
     inputs = check_inputs(dataset_dir, config, where)
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
+    layout.refuse_foreign()
     context, runs, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
     names = profile_names_of(inputs.dataset.root)
     reports = {
@@ -272,6 +273,7 @@ def run_sweep(
     client, no request. Writes sweep.parquet, sweep.md and the sweep chart (when matplotlib imports)."""
     dataset = DatasetLayout.discover(dataset_dir)
     variant = variant or dataset.reduced_variant
+    layout.refuse_foreign()
     pem_files, cslm_file = layout.seeded_predictions("pem"), layout.predictions("cslm", None)
     if not pem_files or not cslm_file.is_file():
         raise EvalError(f"{layout.root}: no PEM and CSLM predictions to sweep "

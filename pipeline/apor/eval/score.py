@@ -10,7 +10,14 @@ Other columns (margin, probs, ...) are ignored. Predictions may cover a subset o
 only the scenarios they name are scored, and the report says so. Within a named scenario every
 actionable object needs exactly one row whose surface is in the scenario's `surfaces` (S+),
 unless `allow_missing`, which counts a missing object as wrong. Anything else is refused with
-an `InvalidPredictionsError` naming the file, the first offending rows and how many there are.
+an `InvalidPredictionsError` naming the file, the first offending rows and how many there are,
+each value capped and its control characters escaped (eval.echo).
+
+Bounded: before any row is read, the file's size (CSV) or its metadata (Parquet: the row count,
+the id columns' declared bytes, flat columns only) is checked against the dataset variant's
+actionable objects (PredictionBounds), so a small file of millions of rows is refused at once
+(`PredictionsTooLarge`) instead of filling memory. pandas' own metadata in a Parquet file (how
+to rebuild a DataFrame index) is ignored: the three columns are all that is read.
 
 Scope: overall, per profile (Table III) and per tercile (Table V) are computed on the clean
 scenarios (scenarios/<variant>/clean.parquet); the corrupted scenarios (errors.parquet) appear
@@ -33,6 +40,7 @@ import pyarrow.parquet as pq
 
 from apor.dataset import read_table
 from apor.errors import DataInvalid, InputError
+from apor.eval.echo import quoted, reason, shown
 from apor.eval.metrics import (
     ScenarioScore,
     Triplet,
@@ -47,7 +55,14 @@ from apor.schema import DEFAULT_REDUCED, SPLITS
 
 PREDICTION_COLUMNS: tuple[str, ...] = ("scenario_id", "instance_id", "surface_id")
 MAX_EXAMPLES = 5
-
+#: Rows read beyond one per (scenario, actionable object) pair, so that a few extra rows are
+#: reported row by row rather than refused unread.
+ROW_SLACK = 1_000
+#: Bytes a row may take: in a Parquet file, its three id columns (uncompressed, as the metadata
+#: declares them; ids are tens of characters); in a CSV file, the whole line, which may carry
+#: other columns (margin, probs).
+PARQUET_ROW_BYTES = 1_024
+CSV_ROW_BYTES = 4_096
 
 
 @dataclass(frozen=True)
@@ -100,33 +115,120 @@ def read_scenario_file(path: Path) -> list[Scenario]:
         raise InputError(path, None, f"not a valid scenario row: {exc}") from None
 
 
-def read_predictions(path: Path | str) -> pd.DataFrame:
-    """scenario_id, instance_id, surface_id (str) from a .parquet/.pq or .csv file; other columns kept."""
+class PredictionsTooLarge(DataInvalid):
+    """A predictions file larger than its dataset variant allows, refused before its rows are read."""
+
+    def __init__(self, path: Path, why: str):
+        self.path = path
+        super().__init__(f"{path}: predictions refused unread: {why}")
+
+
+@dataclass(frozen=True)
+class PredictionBounds:
+    """How large a predictions file for one dataset variant may be, checked from the file's size
+    (CSV) or metadata (Parquet) before any row is read: a valid file has one row per (scenario,
+    actionable object) pair of the variant, so a few extra rows (a duplicate, a stray scenario) are
+    still read and reported row by row, and anything far larger is refused at once."""
+
+    pairs: int  # (scenario, actionable object) pairs of the variant's clean and errors files
+    variant: str
+
+    @classmethod
+    def of(cls, scenarios: Mapping[str, Sequence[Scenario]], variant: str) -> PredictionBounds:
+        return cls(sum(len(s.actionable) for rows in scenarios.values() for s in rows), variant)
+
+    @property
+    def max_rows(self) -> int:
+        return self.pairs + ROW_SLACK
+
+    def check_rows(self, path: Path, rows: int, *, counted_all: bool) -> None:
+        """`counted_all`: `rows` is the file's row count (Parquet metadata), not where reading stopped (CSV)."""
+        if rows > self.max_rows:
+            count = f"{rows:,} rows" if counted_all else f"more than {self.max_rows:,} rows"
+            raise PredictionsTooLarge(path, f"{count}, but variant {self.variant}'s scenarios have {self.pairs:,} "
+                                            f"actionable objects (at most {self.max_rows:,} rows are read)")
+
+    def check_bytes(self, path: Path, nbytes: int, per_row: int, what: str) -> None:
+        limit = self.max_rows * per_row
+        if nbytes > limit:
+            raise PredictionsTooLarge(path, f"{what} {nbytes:,} bytes, more than the {limit:,} allowed "
+                                            f"({per_row:,} bytes for each of at most {self.max_rows:,} rows)")
+
+
+def read_predictions(path: Path | str, bounds: PredictionBounds | None = None) -> pd.DataFrame:
+    """scenario_id, instance_id, surface_id from a .parquet/.pq or .csv file (no other column is read).
+
+    With `bounds` (the dataset's), a file larger than they allow is refused (PredictionsTooLarge)
+    before its rows are read, so a small file of millions of rows never takes gigabytes. Any
+    other unreadable file is an InputError naming it."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, None, "predictions file not found")
     suffix = path.suffix.lower()
     if suffix not in (".parquet", ".pq", ".csv"):
-        raise InputError(path, None, f"unknown predictions format '{suffix}' (use .parquet or .csv)")
+        raise InputError(path, None, f"unknown predictions format '{shown(suffix)}' (use .parquet or .csv)")
     try:
-        if suffix == ".csv":
-            frame = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8")
-        else:
-            frame = pd.read_parquet(path)
+        frame = _read_csv(path, bounds) if suffix == ".csv" else _read_parquet(path, bounds)
     except UnicodeDecodeError as exc:
         raise InputError.not_utf8(path, exc) from None
     except pd.errors.EmptyDataError:
         raise InputError(path, None, "the file is empty") from None
     except pd.errors.ParserError as exc:
-        raise InputError(path, None, f"not a well-formed CSV file ({' '.join(str(exc).split())})") from None
+        raise InputError(path, None, f"not a well-formed CSV file ({reason(exc)})") from None
     except (OSError, pa.ArrowException) as exc:
-        raise InputError(path, None, f"not a readable Parquet file ({' '.join(str(exc).split())})") from None
-    absent = [c for c in PREDICTION_COLUMNS if c not in frame.columns]
-    if absent:
-        raise InputError(path, absent[0], f"column missing; predictions need columns {list(PREDICTION_COLUMNS)}")
+        raise InputError(path, None, f"not a readable Parquet file ({reason(exc)})") from None
     if frame.empty:
         raise InputError(path, None, "no prediction rows")
-    return frame.reset_index(drop=True)
+    return frame
+
+
+def _require_columns(path: Path, columns: Sequence[str]) -> None:
+    absent = [c for c in PREDICTION_COLUMNS if c not in columns]
+    if absent:
+        raise InputError(path, absent[0], f"column missing; predictions need columns {list(PREDICTION_COLUMNS)}")
+
+
+def _read_csv(path: Path, bounds: PredictionBounds | None) -> pd.DataFrame:
+    if bounds is not None:
+        bounds.check_bytes(path, path.stat().st_size, CSV_ROW_BYTES, "the file has")
+    # Every column is parsed (a ragged line is an error), within the size checked above.
+    frame = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8",
+                        nrows=None if bounds is None else bounds.max_rows + 1)  # one more: "too many" shows
+    _require_columns(path, list(frame.columns))
+    if bounds is not None:
+        bounds.check_rows(path, len(frame), counted_all=False)
+    return frame[list(PREDICTION_COLUMNS)]
+
+
+def _read_parquet(path: Path, bounds: PredictionBounds | None) -> pd.DataFrame:
+    with pq.ParquetFile(path) as file:  # the footer only: the schema and the sizes it declares
+        schema, meta = file.schema_arrow, file.metadata
+    _require_columns(path, schema.names)
+    for name in PREDICTION_COLUMNS:
+        if schema.names.count(name) > 1:
+            raise InputError(path, name, "the column appears more than once")
+        kind = schema.field(name).type
+        if pa.types.is_dictionary(kind):
+            kind = kind.value_type
+        if not any(test(kind) for test in (pa.types.is_string, pa.types.is_large_string, pa.types.is_integer, pa.types.is_null)):
+            # Only flat columns: a nested one (a list, a struct) can unfold far beyond its encoded size.
+            raise InputError(path, name, f"a column of text, not {shown(kind)}")
+    if bounds is not None:
+        bounds.check_rows(path, meta.num_rows, counted_all=True)
+        declared = sum(
+            chunk.total_uncompressed_size
+            for group in (meta.row_group(i) for i in range(meta.num_row_groups))
+            for chunk in (group.column(j) for j in range(group.num_columns))
+            if chunk.path_in_schema in PREDICTION_COLUMNS
+        )
+        bounds.check_bytes(path, declared, PARQUET_ROW_BYTES, "its columns scenario_id, instance_id and surface_id take")
+    # Text columns stay dictionary-encoded (pandas categories): a value repeated on every row is
+    # held once, so memory follows the sizes the metadata declares.
+    table = pq.read_table(path, columns=list(PREDICTION_COLUMNS), read_dictionary=PREDICTION_COLUMNS,
+                          use_pandas_metadata=False)
+    # pandas' own metadata says how to rebuild a DataFrame index: no part of the predictions, and a
+    # malformed one (bad JSON, a missing index column) would stop the conversion.
+    return table.replace_schema_metadata(None).to_pandas()
 
 
 # ---------------------------------------------------------------- checking
@@ -171,21 +273,21 @@ def check_predictions(
             bad("empty scenario_id, instance_id or surface_id", f"row {n}")
             continue
         if sid not in scenarios:
-            bad("unknown scenario_id", f"row {n} ({sid!r})")
+            bad("unknown scenario_id", f"row {n} ({quoted(sid)})")
             continue
         if iid not in actionable[sid]:
             if iid in in_goal[sid]:
-                bad("instance not actionable in its scenario (it lies in the partial scene)", f"row {n} ({sid!r}, {iid!r})")
+                bad("instance not actionable in its scenario (it lies in the partial scene)", f"row {n} ({quoted(sid)}, {quoted(iid)})")
             else:
-                bad("unknown instance_id for its scenario", f"row {n} ({sid!r}, {iid!r})")
+                bad("unknown instance_id for its scenario", f"row {n} ({quoted(sid)}, {quoted(iid)})")
             continue
         key = (sid, iid)
         answered.add(key)  # a refused surface is reported once, not again as a missing object
         if surface not in surfaces[sid]:
-            bad("surface_id outside the scenario's surfaces (S+)", f"row {n} ({sid!r}, {iid!r}, {surface!r})")
+            bad("surface_id outside the scenario's surfaces (S+)", f"row {n} ({quoted(sid)}, {quoted(iid)}, {quoted(surface)})")
             continue
         if key in first_row:
-            bad("duplicated (scenario_id, instance_id)", f"row {n} (same as row {first_row[key]}: {sid!r}, {iid!r})")
+            bad("duplicated (scenario_id, instance_id)", f"row {n} (same as row {first_row[key]}: {quoted(sid)}, {quoted(iid)})")
             continue
         first_row[key] = n
         chosen[sid][iid] = surface
@@ -197,7 +299,7 @@ def check_predictions(
             if (sid, a.instance_id) not in answered:
                 n_missing += 1
                 if not allow_missing:
-                    bad("actionable object without a prediction (allow_missing counts them as wrong)", f"({sid!r}, {a.instance_id!r})")
+                    bad("actionable object without a prediction (allow_missing counts them as wrong)", f"({quoted(sid)}, {quoted(a.instance_id)})")
     if counts:
         raise InvalidPredictionsError(path, [Problem(k, counts[k], tuple(found[k])) for k in counts])
     return {sid: dict(chosen[sid]) for sid in sorted(named)}, n_missing
@@ -340,7 +442,7 @@ def score_frame(
     for split, rows in scenarios.items():
         for s in rows:
             if s.scenario_id in by_id:
-                raise InputError(dataset or "<scenarios>", "scenario_id", f"scenario {s.scenario_id!r} appears twice")
+                raise InputError(dataset or "<scenarios>", "scenario_id", f"scenario {quoted(s.scenario_id)} appears twice")
             by_id[s.scenario_id] = s
             split_of[s.scenario_id] = split
     chosen, n_missing = check_predictions(by_id, predictions, source, allow_missing)
@@ -411,7 +513,7 @@ def score_predictions(
     """Score a predictions file (Parquet or CSV) on `dataset_dir/scenarios/<variant>/`."""
     dataset_dir, predictions_path = Path(dataset_dir), Path(predictions_path)
     scenarios = load_scenarios(dataset_dir, variant)
-    frame = read_predictions(predictions_path)
+    frame = read_predictions(predictions_path, PredictionBounds.of(scenarios, variant))
     return score_frame(
         scenarios,
         frame,

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from apor.eval.layout import EvalLayout
+from apor.eval.layout import EVAL_KIND, EvalLayout
 from apor.eval.models import REGISTRY
 from apor.eval.report.charts import profile_chart, sweep_chart
 from apor.eval.report.documents import EvalDocument, eval_markdown, sweep_markdown
@@ -79,6 +79,7 @@ def write_manifest(result: EvalResult, files: list[Path]) -> Path:
     config, layout = result.config, result.layout
     llm = result.summary.get("llm")
     manifest = {
+        "kind": EVAL_KIND,
         "config": json.loads(config.canonical_json()),
         "config_hash": config.config_hash(),
         "models": result.inputs.models,
