@@ -188,6 +188,8 @@ def run_reduce(config: RunConfig) -> dict[str, int | str]:
     with dataset_lock(config.dataset_dir):  # first: another run may be rewriting what is required
         current = _current_layout(config)
         _require(current.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
+        if current.holds_manifest():  # its scenarios are built again too
+            _require(current.environments, "rebuild the dataset with `apor run`")
         facts = _stage_facts(current, config)
         raw = canonical_order(read_arrangements(current, RAW))
         reduced = reduce_all(raw, config.abstention_ratio, config.seed)
