@@ -38,7 +38,7 @@ from apor.config import load_config  # noqa: E402
 from apor.dataset import RAW, SPLITS, DatasetLayout, row_to_record  # noqa: E402
 from apor.models import Arrangement, Scenario  # noqa: E402
 from apor.runner import run_all  # noqa: E402
-from apor.view.app import bind, create_app, url_of  # noqa: E402
+from apor.view.app import bind, create_app, server_for, url_of  # noqa: E402
 
 
 def paper_dataset(workdir: Path) -> Path:
@@ -92,10 +92,8 @@ def main(requests: int, workdir: Path) -> None:
         table = pq.read_table(layout.scenarios(data.reduced, largest_split), filters=[("scenario_id", "==", scenario_id)])
         return row_to_record(table.to_pylist()[0], Scenario)
 
-    import uvicorn
-
     sock = bind("127.0.0.1", 0)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False))
+    server = server_for(app, sock)  # as `apor view` serves it: its Host check, its connection bounds
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     while not server.started:

@@ -22,7 +22,7 @@ from apor.dataset import RAW, DatasetLayout, read_arrangements, read_environment
 from apor.eval.score import load_scenarios, score_predictions
 from apor.fidelity import FidelityReport, verdict
 from apor.models import UNPLACED
-from view_fixtures import Viewer, build_mini_dataset, copy_dataset, drawn, section
+from view_fixtures import TOKEN_HEADER, Viewer, build_mini_dataset, copy_dataset, drawn, section
 
 REDUCED = "reduced40"
 
@@ -35,7 +35,8 @@ def viewer(mini_dataset: Path):
 
 @pytest.fixture(scope="module")
 def http(viewer: Viewer):
-    with httpx2.Client(base_url=viewer.url, follow_redirects=False, timeout=30) as client:
+    # with the page's write token, as review.js sends it (test_view_security.py: without it)
+    with httpx2.Client(base_url=viewer.url, follow_redirects=False, timeout=30, headers={TOKEN_HEADER: viewer.token()}) as client:
         yield client
 
 
@@ -264,9 +265,8 @@ def test_two_reviewers_at_once_lose_nothing_and_the_dataset_stays_valid(mini_dat
     with Viewer(dataset) as first, Viewer(dataset) as second:
         def post(item: tuple[str, str, str]) -> int:
             reviewer, arrangement_id, verdict = item
-            url = (first if reviewer == "ann" else second).url
             body = {"arrangement_id": arrangement_id, "reviewer": reviewer, "verdict": verdict, "note": f"n {arrangement_id}"}
-            return httpx2.post(f"{url}api/reviews", json=body, timeout=60).status_code
+            return (first if reviewer == "ann" else second).post_review(body).status_code
 
         with ThreadPoolExecutor(16) as pool:
             statuses = list(pool.map(post, sent * 2))  # everything twice: append-only keeps both
@@ -294,7 +294,7 @@ def test_reviews_export_writes_the_stored_rows(mini_dataset, tmp_path):
     with Viewer(dataset) as v:
         for verdict in ("implausible", "plausible"):
             body = {"arrangement_id": "exclusionist-1-kitchen-a1", "reviewer": "cy", "verdict": verdict, "note": "shelf"}
-            assert httpx2.post(f"{v.url}api/reviews", json=body).status_code == 201
+            assert v.post_review(body).status_code == 201
         index = httpx2.get(v.url).text
     assert "<td>exclusionist</td>" in index and "100 %" in index  # the latest verdict counts
     run = apor("reviews", "export", str(dataset), "--out", str(out))
@@ -334,7 +334,7 @@ def test_a_review_that_cannot_be_stored_gets_503_naming_the_store(mini_dataset, 
     (dataset / "reviews").write_text("a file where the reviews folder should be")
     with Viewer(dataset) as v:
         body = {"arrangement_id": "room-1-kitchen-a0", "reviewer": "ann", "verdict": "plausible"}
-        answer = httpx2.post(f"{v.url}api/reviews", json=body)
+        answer = v.post_review(body)
         assert answer.status_code == 503 and "reviews/reviews.sqlite" in answer.json()["error"]
         assert httpx2.get(v.url).status_code == 200  # browsing goes on
 
@@ -373,7 +373,7 @@ def test_a_damaged_review_store_is_one_line_and_the_viewer_shows_it(mini_dataset
         listed = httpx2.get(f"{v.url}api/reviews")
         assert listed.status_code == 503 and listed.json()["error"].startswith(f"{store}: the review store is damaged")
         body = {"arrangement_id": "room-1-kitchen-a0", "reviewer": "ann", "verdict": "plausible"}
-        assert httpx2.post(f"{v.url}api/reviews", json=body).status_code == 503
+        assert v.post_review(body).status_code == 503
         assert httpx2.get(f"{v.url}arrangement/room-1-kitchen-a0").status_code == 200  # browsing goes on
     assert store.read_text() == "garbage"
 
@@ -385,7 +385,7 @@ def test_reviews_of_arrangements_a_rerun_regenerated_are_stale(tmp_path):
     with Viewer(dataset) as v:
         for arrangement_id in ("room-1-kitchen-a0", "room-1-kitchen-a1"):
             body = {"arrangement_id": arrangement_id, "reviewer": "ann", "verdict": "plausible"}
-            assert httpx2.post(f"{v.url}api/reviews", json=body).status_code == 201
+            assert v.post_review(body).status_code == 201
     assert "## Human reviews" in apor("fidelity", str(dataset)).stdout
 
     mini = tmp_path / "project" / "configs/mini.yaml"

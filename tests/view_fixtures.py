@@ -4,6 +4,7 @@ run as a real server process, and the room drawing read back from the HTML."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -11,8 +12,12 @@ from collections import defaultdict
 from html.parser import HTMLParser
 from pathlib import Path
 
+import httpx2
 from fault_server import FaultConfig, FaultServer
 from project_copy import copy_project
+
+#: The header review.js sends the page's write token in (the contract of apor.view.guard).
+TOKEN_HEADER = "X-APOR-Token"
 
 
 def build_mini_dataset(dest: Path, copy: bool = True) -> Path:
@@ -39,16 +44,20 @@ def copy_dataset(dataset: Path, dest: Path) -> Path:
 
 
 class Viewer:
-    """`apor view DATASET --port 0 ...` in a child process; `url` is what it printed. Stops itself
-    at the end of the `with` block."""
+    """`apor view DATASET --port 0 ...` in a child process; `url` is what it printed, `stderr` what
+    it wrote there (once stopped). Stops itself at the end of the `with` block; `popen` goes to
+    subprocess.Popen (e.g. a preexec_fn lowering its limits)."""
 
-    def __init__(self, dataset: Path, *args: str):
+    def __init__(self, dataset: Path, *args: str, **popen: object):
         self.cmd = [sys.executable, "-m", "apor", "view", str(dataset), "--port", "0", *args]
+        self.popen = popen
         self.proc: subprocess.Popen | None = None
         self.url = ""
+        self.stderr = ""
+        self._token = ""
 
     def __enter__(self) -> Viewer:
-        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **self.popen)
         self.url = self.proc.stdout.readline().strip()
         if not self.url:
             self.proc.wait(timeout=60)
@@ -58,8 +67,24 @@ class Viewer:
     def __exit__(self, *exc: object) -> None:
         self.proc.terminate()
         self.proc.wait(timeout=30)
+        self.stderr = self.proc.stderr.read()
         self.proc.stdout.close()
         self.proc.stderr.close()
+
+    def token(self) -> str:
+        """The write token the viewer's pages carry (review.js sends it back with each review)."""
+        self._token = self._token or page_token(httpx2.get(self.url, timeout=60).text)
+        return self._token
+
+    def post_review(self, body: object, **headers: str) -> httpx2.Response:
+        """POST /api/reviews as the viewer's own page does: JSON with the page's token."""
+        return httpx2.post(f"{self.url}api/reviews", json=body, headers={TOKEN_HEADER: self.token(), **headers}, timeout=60)
+
+
+def page_token(html: str) -> str:
+    """The write token in a page of the viewer ("" when it carries none)."""
+    found = re.search(r'<meta name="apor-token" content="([^"]+)">', html)
+    return found.group(1) if found else ""
 
 
 class _Drawing(HTMLParser):

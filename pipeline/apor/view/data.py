@@ -101,6 +101,21 @@ def _catalog_rows(layout: DatasetLayout, name: str, columns: tuple[str, ...]) ->
     return table.select(list(columns)).to_pylist()
 
 
+#: What `DatasetView.change` says of a folder that is no longer the dataset the viewer read.
+REPLACED, DELETED = "replaced", "deleted"
+
+
+def _stamp(path: Path) -> tuple[int, int, int, int] | None:
+    """(device, inode, size, mtime) of `path`, or None when it is not there: one stat, cheap
+    enough per request. A new export swaps in a new manifest file (another inode); a rewrite in
+    place changes its size or time."""
+    try:
+        st = path.stat()
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
 class DatasetView:
     """An exported dataset folder, indexed for the viewer. Raises InputError naming the first
     missing or unreadable file."""
@@ -110,6 +125,8 @@ class DatasetView:
         if not root.is_dir():
             raise InputError(root, None, "dataset folder not found")
         self.layout = layout = DatasetLayout.discover(root)
+        # taken before anything is read: a change while loading shows as a change afterwards
+        self._manifest_stamp = _stamp(layout.manifest)
         for path in [layout.manifest, layout.stats, *layout.data_files()]:
             if not path.is_file():
                 raise InputError(path, None, f"missing; is {root} an exported APOR dataset?")
@@ -168,6 +185,35 @@ class DatasetView:
             key = ScenarioKey(variant, split, row, *(columns[c][row] for c in SCENARIO_KEYS))
             self.scenario_keys[variant][key.scenario_id] = key
             self.scenarios_of[variant][key.target_arrangement_id].append(key)
+
+    # -------------------------------------------------------------- the folder since
+
+    def change(self) -> str | None:
+        """DELETED when the folder has no manifest any more (removed, moved), REPLACED when its
+        manifest is another file or was rewritten since it was read (a new run or export), else None."""
+        now = _stamp(self.layout.manifest)
+        if now is None:
+            return DELETED
+        return REPLACED if now != self._manifest_stamp else None
+
+    def change_message(self, change: str) -> str:
+        """What the pages and the API say of a `change`."""
+        root = self.layout.root
+        if change == DELETED:
+            return (f"the dataset folder {root} is gone (deleted or moved) since this viewer read it: "
+                    "nothing is written there; restart apor view on a dataset")
+        return (f"the dataset {root} changed on disk since this viewer read it (a new run or export replaced it): "
+                "these pages show the old data and reviews are refused; restart apor view to see the new one")
+
+    def regular_file(self, path: Path) -> Path | None:
+        """`path` resolved, when it is a regular file inside the dataset folder (a symbolic link
+        out of it, to /etc/passwd say, is not served), else None."""
+        try:
+            resolved = path.resolve(strict=True)
+            root = self.layout.root.resolve(strict=True)
+        except (OSError, RuntimeError):  # missing, or a loop of links
+            return None
+        return resolved if resolved.is_relative_to(root) and resolved.is_file() else None
 
     # -------------------------------------------------------------- lookups
 
@@ -263,7 +309,8 @@ class DatasetView:
         yield "environment", self.environments, "/environment/{}"
         yield "arrangement", self.arrangements[RAW], "/arrangement/{}"
         yield "failed arrangement", [f.arrangement_id for f in self.failures], "/environment/{}"
-        yield "scenario", self.scenario_keys[red].keys() | self.scenario_keys[RAW].keys(), "/scenario/{}"
+        yield "scenario", self.scenario_keys[red], "/scenario/{}"
+        yield "scenario", self.scenario_keys[RAW].keys() - self.scenario_keys[red].keys(), f"/scenario/{{}}?variant={RAW}"
         yield "furniture", self.furniture, "/arrangements?variant=raw&surface={}"
         yield "surface", self.surfaces, "/arrangements?variant=raw&surface={}"
         yield "object", self.objects, "/arrangements?variant=raw&object={}"

@@ -9,7 +9,9 @@
     /search?q=                      any id; a single exact hit redirects to its page
     /review?reviewer=&profile=&after=   review mode, one arrangement after another
 
-An unknown id raises NotFound, which app.py renders as a 404 page with a search box.
+An unknown id raises NotFound, which app.py renders as a 404 page with a search box; a dataset
+folder deleted since the viewer read it raises DatasetGone (a 410 page), one replaced since shows a
+banner on every page (base.html).
 """
 
 from __future__ import annotations
@@ -18,15 +20,18 @@ from collections.abc import Mapping
 from pathlib import Path
 from urllib.parse import urlencode
 
+from jinja2.exceptions import UndefinedError
+from markupsafe import Markup, escape
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import FileResponse, RedirectResponse, Response
+from starlette.templating import Jinja2Templates
 
 from apor.dataset import RAW
 from apor.fidelity import FidelityReport, verdict
 from apor.models import UNPLACED, Arrangement, Scenario
 from apor.reviews import STALE_NOTE, CurrentReviews, current_reviews, summarize_reviews
-from apor.view.data import DatasetView
+from apor.view.data import DELETED, DatasetView
 from apor.view.drawing import Drawing, Item, draw, object_title
 from apor.view.predictions import Predictions
 
@@ -41,8 +46,15 @@ class NotFound(Exception):
         self.what = what
 
 
+class DatasetGone(Exception):
+    """The dataset folder was deleted or moved since the viewer read it; the message says so."""
+
+
 def _data(request: Request) -> DatasetView:
-    return request.app.state.data
+    data: DatasetView = request.app.state.data
+    if data.change() == DELETED:
+        raise DatasetGone(data.change_message(DELETED))
+    return data
 
 
 def _render(request: Request, template: str, **context: object) -> Response:
@@ -102,14 +114,28 @@ async def _current_reviews(request: Request) -> CurrentReviews:
 async def index(request: Request) -> Response:
     data = _data(request)
     stored = await _current_reviews(request)
-    fidelity = data.stats.get("fidelity")
     return _render(
         request, "index.html", per_profile=data.profile_rows, reviews=summarize_reviews(stored.reviews),
-        stale_note=STALE_NOTE.format(stale=stored.stale) if stored.stale else "", fidelity=fidelity,
-        fidelity_verdict=verdict(FidelityReport.from_json(fidelity)) if fidelity else "",
-        fidelity_charts=request.app.state.fidelity_charts,
-        predictions=request.app.state.predictions,
+        stale_note=STALE_NOTE.format(stale=stored.stale) if stored.stale else "",
+        fidelity_section=request.app.state.fidelity_section, predictions=request.app.state.predictions,
     )
+
+
+def fidelity_section(templates: Jinja2Templates, data: DatasetView, charts: Mapping[str, Path]) -> Markup:
+    """The index's "Profile fidelity" section, rendered once (stats.json does not change under a
+    viewer). A section whose shape this viewer cannot read (hand-edited, from another version)
+    is said to be unreadable, and the rest of the index renders as usual."""
+    fidelity = data.stats.get("fidelity")
+    template = templates.get_template("_fidelity.html")
+    if not fidelity:
+        return Markup(template.render(data=data, report=None))
+    try:
+        report = FidelityReport.from_json(fidelity)
+        return Markup(template.render(data=data, report=report, verdict=verdict(report), charts=charts))
+    except (LookupError, TypeError, ValueError, AttributeError, ZeroDivisionError, UndefinedError) as exc:
+        return Markup('<h2>Profile fidelity</h2>\n<p class="error">The fidelity report in stats.json is unreadable '
+                      f"({escape(type(exc).__name__)}: {escape(str(exc))}); <code>apor fidelity</code> measures it again "
+                      "from the files.</p>")
 
 
 async def environment(request: Request) -> Response:
@@ -244,8 +270,10 @@ async def review(request: Request) -> Response:
 
 
 async def fidelity_chart(request: Request) -> Response:
+    """The chart, when it is (still) a regular file inside the dataset folder."""
     name = request.path_params["name"]
     charts: dict[str, Path] = request.app.state.fidelity_charts
-    if name not in charts:
+    path = _data(request).regular_file(charts[name]) if name in charts else None
+    if path is None:
         raise NotFound(f"chart {name!r}")
-    return FileResponse(charts[name], media_type="image/png")
+    return FileResponse(path, media_type="image/png")

@@ -1,9 +1,11 @@
-// Review mode: send the verdict as JSON to POST /api/reviews, then load the next arrangement.
+// Review mode: send the verdict as JSON to POST /api/reviews, with the page's write token (the
+// viewer takes reviews only from its own pages), then load the next arrangement.
 "use strict";
 (function () {
   const form = document.getElementById("review-form");
   if (!form) return;
   const status = document.getElementById("review-status");
+  const token = document.querySelector('meta[name="apor-token"]').content;
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     const fields = new FormData(form);
@@ -16,7 +18,7 @@
     status.textContent = "saving…";
     const answer = await fetch("/api/reviews", {
       method: "POST",
-      headers: { "Content-Type": "application/json" },
+      headers: { "Content-Type": "application/json", "X-APOR-Token": token },
       body: JSON.stringify(review),
     });
     if (answer.status === 201) {
