@@ -112,7 +112,7 @@ def _config(path: Path | None) -> RunConfig:
     return load_run_config(path)
 
 
-def _report(counts: dict[str, int], where: Path) -> None:
+def _report(counts: dict[str, int | str], where: Path) -> None:
     _echo(", ".join(f"{k}: {v}" for k, v in counts.items()) + f"  ->  {where}")
 
 
