@@ -18,7 +18,9 @@ gpu-sim: paper-scale stage 3 against a simulated continuous-batching GPU server 
 settings (adaptive in-flight limit) and with each fixed concurrency of 4, 16, 64, 256. Prints
 the tokens/s of each, the defaults over the best fixed one (aim >= 0.8) and the share of the
 server's capacity used; then the same with the overload mode (HTTP 429 + Retry-After above
-N = 32 decoding): the defaults over a fixed 32 (aim >= 0.8), and their failed requests (aim 0).
+N = 32 decoding): the defaults over a fixed 32 (aim >= 0.8), and their failed requests (aim 0);
+then against the same server listening with a backlog of 5 (its accept queue overflows when
+slow start opens dozens of connections at once): the defaults over a fixed 256 (aim >= 0.8).
 Every run must produce the same arrangements (answers do not depend on the concurrency).
 
 answer-tokens: the same arrangements (10 objects each) on the embedded server with the JSON
@@ -189,9 +191,11 @@ def answer_tokens(arrangements: int, whole_mini: bool) -> None:
           f"wall time {figures[True][1] / figures[False][1]:.2f}")
 
 
-def simulated_run(capacity: float, per_request: float, concurrency: int | None, overload_above: int | None) -> dict:
+def simulated_run(
+    capacity: float, per_request: float, concurrency: int | None, overload_above: int | None, backlog: int | None = None
+) -> dict:
     """Paper-scale generation against a fresh simulated GPU server; what it achieved."""
-    with batching_server_process(capacity, per_request, overload_above=overload_above) as server:
+    with batching_server_process(capacity, per_request, overload_above=overload_above, backlog=backlog) as server:
         config = fresh_config("apor.yaml", base_urls=[server.url], model=server.model, dialect="json_schema",
                               concurrency=concurrency)
         limits = LimitLog()
@@ -267,7 +271,16 @@ def gpu_sim(capacity: float, per_request: float) -> None:
     print(line("defaults (adaptive)", adaptive))
     print(f"  defaults / fixed {overload} = {adaptive['tokens_per_s'] / pinned['tokens_per_s']:.2f} (aim >= 0.8); "
           f"failed requests: {adaptive['failed']} (aim 0)")
-    runs = [*fixed.values(), default, pinned, adaptive]
+
+    backlog = 5
+    print(f"small accept queue: listen backlog {backlog} (cpp-httplib, llama.cpp's server, listens with 128)")
+    wide = simulated_run(capacity, per_request, 256, None, backlog)
+    eased = simulated_run(capacity, per_request, None, None, backlog)
+    print(line("fixed 256", wide))
+    print(line("defaults (adaptive)", eased))
+    print(f"  defaults / fixed 256 = {eased['tokens_per_s'] / wide['tokens_per_s']:.2f} (aim >= 0.8); "
+          f"failed requests: {eased['failed']} (aim 0)")
+    runs = [*fixed.values(), default, pinned, adaptive, wide, eased]
     same = all(run["arrangements"] == default["arrangements"] for run in runs)
     print(f"  every run produced the same {len(default['arrangements'])} arrangements: {same}")
 

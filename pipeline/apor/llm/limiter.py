@@ -32,9 +32,9 @@ Decisions when a window closes, in this order:
   other users' load settles at a lower limit instead of pushing it to the minimum (after an
   overshooting growth the revert comes first: back to the limit known to be good, in one step);
 - the window reached the limit (at some moment `limit` requests were in flight): after an
-  "ease off", "recover" by 1 / `back_off` x, up to the limit it eased off from, and once there
-  go on with what the refusal interrupted (the growth it was judging, slow start); otherwise
-  "slow start" multiplies it by `slow_start_growth`; after slow start, "step" halfway to the
+  "ease off", "recover" by 1 / `back_off` x, up to the limit it eased off from, then go on as
+  before (slow start, or steps to the ceiling found before); otherwise "slow start"
+  multiplies it by `slow_start_growth`; after slow start, "step" halfway to the
   ceiling (+1 at least; +1 when there is none), so a back-off is made good in a few windows,
   and at the ceiling, every `probe_every` windows, "probe" `probe_growth` x above it;
 - otherwise "hold": the demand, not the server, was the bound, or the limit is at `maximum`.
@@ -50,7 +50,9 @@ A connection refused or reset before the server took the request (`refused`: wha
 whose accept queue, its listen backlog, is full does to a burst of new connections) says "not
 so fast", not "this is the knee": "ease off" as a back-off does (same factor, same episodes),
 but record no ceiling and stay in slow start; quiet windows "recover" to the limit it eased off
-from (one window when the limit was full at the signal). An overload, a revert or a shrink
+from (one window when the limit was full at the signal). Neither the growth the refusal
+interrupted nor a recovery is judged by throughput: their windows carry the refused requests'
+retries and new connections, slower for that alone. An overload, a revert or a shrink
 meanwhile ends the recovery: they say where the knee is. A refusal during the recovery eases
 off again, from the limit reached, so refusals that keep coming settle lower.
 
@@ -132,7 +134,6 @@ class ConcurrencyLimit:
         self._last: tuple[float, float] | None = None  # the last window's (throughput, concurrency)
         self._before_growth: int | None = None  # the limit before a slow start or probe, to revert to
         self._recover_to: int | None = None  # the limit an "ease off" left, to recover to (None: not recovering)
-        self._interrupted_growth: int | None = None  # the _before_growth the ease-off set aside
         self._window: list[tuple[float, int]] = []  # (latency_s, completion tokens) of its own requests
         self._window_started: float | None = None  # set by the first start()
         self._last_event = 0.0
@@ -182,9 +183,8 @@ class ConcurrencyLimit:
         if concurrency is None:
             return None
         recover_to = self.limit
-        interrupted = self._before_growth if self._recover_to is None else self._interrupted_growth
         decision = self._back_off("ease off", concurrency, now)
-        self._recover_to, self._interrupted_growth = recover_to, interrupted
+        self._recover_to = recover_to
         return decision
 
     # ------------------------------------------------------------------ internals
@@ -232,14 +232,12 @@ class ConcurrencyLimit:
         return self._grow("probe", math.ceil(self.limit * p.probe_growth), now)
 
     def _recover(self, now: float) -> Decision:
-        """Undo an ease-off at the pace it was made; back at its limit, the interrupted growth
-        is judged by the next window as it would have been."""
+        """Undo an ease-off at the pace it was made, up to the limit it eased off from."""
         assert self._recover_to is not None
         paced = max(self.limit + 1, math.floor(self.limit / self.policy.back_off))
         decision = self._decide("recover", min(self._recover_to, paced), now)
         if decision.limit >= self._recover_to:
             self._recover_to = None
-            self._before_growth = self._interrupted_growth
         return decision
 
     def _signal(self, ticket: Ticket, now: float) -> int | None:
