@@ -89,3 +89,15 @@ def test_run_escapes_a_profile_name_from_the_inputs(tmp_path, fault_server):
     assert_no_raw_controls(run)
     dataset = load_config(config).dataset_dir
     assert HOSTILE_NAME in (dataset / "README.md").read_text(encoding="utf-8"), "the data itself keeps the name as given"
+
+
+def test_score_escapes_a_profile_name_in_its_table(hostile_dataset, tmp_path):
+    """`apor score` prints a table per profile from the dataset's files: escaped like every other command."""
+    from dataset_fixtures import goal_predictions
+
+    predictions = tmp_path / "perfect.parquet"
+    goal_predictions(hostile_dataset).to_parquet(predictions)
+    run = apor("score", str(predictions), "--dataset", str(hostile_dataset))
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert_no_raw_controls(run)
+    assert "Evil\\x1b]52;c;" in run.stdout

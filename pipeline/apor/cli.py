@@ -17,6 +17,7 @@ from apor.eval.command import eval_command, score_command
 from apor.inputs import input_schemas
 from apor.llm.errors import EndpointDown, EndpointSettingError
 from apor.llm.untrusted import for_terminal
+from apor.terminal import echo
 
 app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True)
 
@@ -34,15 +35,9 @@ def exit_code(error: BaseException) -> int:
     return next(code for kind, code in EXIT_CODES if isinstance(error, kind))
 
 
-def _echo(text: str, *, err: bool = False, nl: bool = True, fg: str | None = None) -> None:
-    """Print `text`: everything the commands print passes here, since it may quote a file, a
-    server or a URL (`for_terminal`: no control sequence reaches the terminal, no credential)."""
-    typer.secho(for_terminal(text), err=err, nl=nl, fg=fg)
-
-
 def _version(show: bool) -> None:
     if show:
-        _echo(f"apor {importlib.metadata.version('apor')}")
+        echo(f"apor {importlib.metadata.version('apor')}")
         raise typer.Exit()
 
 
@@ -113,7 +108,7 @@ def _config(path: Path | None) -> RunConfig:
 
 
 def _report(counts: dict[str, int | str], where: Path) -> None:
-    _echo(", ".join(f"{k}: {v}" for k, v in counts.items()) + f"  ->  {where}")
+    echo(", ".join(f"{k}: {v}" for k, v in counts.items()) + f"  ->  {where}")
 
 
 @app.command("validate-inputs")
@@ -122,7 +117,7 @@ def validate_inputs(config: Path | None = ConfigOption) -> None:
     from apor.runner import load_inputs
 
     inputs = load_inputs(_config(config))
-    _echo(
+    echo(
         f"ok: {len(inputs.catalog.furniture)} furniture pieces, {len(inputs.catalog.rooms)} rooms, "
         f"{len(inputs.catalog.objects)} objects, {len(inputs.profiles)} profiles"
     )
@@ -142,7 +137,7 @@ def schemas(
                 stale.append(rel)
         else:
             path.write_text(text, encoding="utf-8")
-            _echo(f"wrote {path}")
+            echo(f"wrote {path}")
     if stale:
         raise DataInvalid(f"stale JSON Schema(s): {', '.join(stale)}; run `apor schemas`")
 
@@ -153,8 +148,8 @@ def init(folder: Path = typer.Argument(..., help="Working folder to create or fi
     from apor.bundled import init_project
 
     for made in init_project(folder):
-        _echo(f"wrote {made}/")
-    _echo(f"next: cd {folder} && apor run --config configs/mini.yaml")
+        echo(f"wrote {made}/")
+    echo(f"next: cd {folder} && apor run --config configs/mini.yaml")
 
 
 @app.command()
@@ -215,8 +210,8 @@ def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool |
     result = run_all(cfg, _show_progress(ctx, progress))
     stats = result.stats
     evaluated = stats["by_variant"][stats["evaluation_variant"]]
-    _echo(f"dataset: {result.path}")
-    _echo(
+    echo(f"dataset: {result.path}")
+    echo(
         f"  arrangements: {stats['global']['arrangements']} "
         f"(failed: {stats['generation']['failed_arrangements']}), "
         f"{stats['evaluation_variant']} scenarios: {evaluated['scenarios']['clean']} clean, "
@@ -224,7 +219,7 @@ def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool |
     )
     from apor.fidelity import FidelityReport, verdict
 
-    _echo(verdict(FidelityReport.from_json(stats["fidelity"])))
+    echo(verdict(FidelityReport.from_json(stats["fidelity"])))
 
 
 @app.command()
@@ -234,11 +229,11 @@ def validate(dataset: Path = typer.Argument(..., help="A dataset folder (dataset
 
     violations = validate_dataset(dataset)
     for v in violations:
-        _echo(str(v))
+        echo(str(v))
     if violations:
-        _echo(f"{len(violations)} violation(s) in {dataset}", err=True, fg=typer.colors.RED)
+        echo(f"{len(violations)} violation(s) in {dataset}", err=True, fg=typer.colors.RED)
         raise typer.Exit(1)
-    _echo(f"ok: {dataset} satisfies every invariant")
+    echo(f"ok: {dataset} satisfies every invariant")
 
 
 @app.command()
@@ -266,7 +261,7 @@ def fidelity(
         write_json({**report.to_json(), **extra}, json_path)
     names = {pid: p.name for pid, p in report.profiles.items()}
     section = render_reviews_markdown(reviews, names, stored.stale, stored.skipped) if shown else ""
-    _echo(render_markdown(report) + section, nl=False)
+    echo(render_markdown(report) + section, nl=False)
 
 
 app.command("score")(score_command)
@@ -284,7 +279,7 @@ def view(
     """Browse the dataset and review its arrangements in a local web page (prints its URL)."""
     from apor.view.app import create_app, serve
 
-    serve(create_app(dataset, predictions, variant), host=host, port=port, echo=_echo)
+    serve(create_app(dataset, predictions, variant), host=host, port=port, echo=echo)
 
 
 reviews_app = typer.Typer(help="Human reviews of the arrangements (made with `apor view`).", no_args_is_help=True)
@@ -303,7 +298,7 @@ def reviews_export(
     reviews = export_reviews(dataset, out)
     left_out = [f"{reviews.stale} stale review(s) left out: their arrangements were regenerated"] if reviews.stale else []
     left_out += [f"{describe_skipped(reviews.skipped)} left out"] if reviews.skipped else []
-    _echo(f"{len(reviews.reviews)} review(s)  ->  {out}" + (f" ({'; '.join(left_out)})" if left_out else ""))
+    echo(f"{len(reviews.reviews)} review(s)  ->  {out}" + (f" ({'; '.join(left_out)})" if left_out else ""))
 
 llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
 app.add_typer(llm_app, name="llm")
@@ -316,7 +311,7 @@ def llm_probe(config: Path | None = ConfigOption) -> None:
 
     from apor.llm.client import probe
 
-    _echo(str(asyncio.run(probe(_config(config).llm))))
+    echo(str(asyncio.run(probe(_config(config).llm))))
 
 
 @llm_app.command("serve")
@@ -345,10 +340,10 @@ def catalog_expand(
 
     expansion = run_catalog_expand(_config(config), profile, count)
     for obj in expansion.added:
-        _echo(f"+ {obj.name} ({obj.category}, {obj.color}; {', '.join(obj.rooms)})")
+        echo(f"+ {obj.name} ({obj.category}, {obj.color}; {', '.join(obj.rooms)})")
     for reason in expansion.rejected:
-        _echo(f"- rejected {reason}")
-    _echo(f"{len(expansion.added)} of {count} added in {expansion.requests} request(s)")
+        echo(f"- rejected {reason}")
+    echo(f"{len(expansion.added)} of {count} added in {expansion.requests} request(s)")
 
 
 def _interrupt_on_sigterm() -> Callable[[], bool]:
@@ -377,5 +372,5 @@ def main() -> None:
             sys.exit(128 + signal.SIGTERM)
         raise
     except AporError as exc:
-        _echo(f"error: {exc}", err=True, fg=typer.colors.RED)  # it may quote a server, a file or a URL
+        echo(f"error: {exc}", err=True, fg=typer.colors.RED)  # it may quote a server, a file or a URL
         sys.exit(exit_code(exc))

@@ -18,6 +18,7 @@ import typer
 from apor.errors import AporError
 from apor.eval.config import DEFAULT_EVAL_CONFIG, MAX_SEEDS, SEED_LIMIT
 from apor.eval.echo import quoted
+from apor.terminal import echo
 
 
 class OptionError(AporError):
@@ -72,7 +73,7 @@ def eval_command(
     from apor.eval.run import run_eval, run_sweep
 
     if list_models:
-        typer.echo(describe())
+        echo(describe())
         return
     if dataset is None:
         raise OptionError("--dataset: missing (the dataset folder to evaluate)")
@@ -88,13 +89,13 @@ def eval_command(
     if sweep:
         layout = EvalLayout(out) if out is not None else EvalLayout.beside(dataset)
         result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.tau)
-        typer.echo(result.markdown)
-        typer.echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
+        echo(result.markdown)
+        echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return
     where = "--models" if models is not None else f"{config}: field 'models'"
     outcome = run_eval(dataset, cfg, out, progress=progress, where=where)
-    typer.echo(table_iii({REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}))
-    typer.echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {outcome.layout.root})")
+    echo(table_iii({REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}))
+    echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {outcome.layout.root})")
 
 
 def score_command(
@@ -105,7 +106,7 @@ def score_command(
     allow_missing: bool = typer.Option(False, "--allow-missing", help="Count missing actionable objects as wrong."),
 ) -> None:
     """Score anyone's predictions with the reference metrics (pa_mix, pa_place, pa_abs)."""
-    typer.echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
+    echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
 
 
 def run_score_command(
