@@ -179,6 +179,16 @@ def test_connections_refused_in_a_burst_ease_off_once_and_a_quiet_window_recover
     assert clients.limit.decisions["back off"] == 0
 
 
+def test_the_growth_a_refusal_interrupted_is_not_judged_by_the_windows_after_it():
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=256)))
+    assert clients.window(0.01) == Decision("slow start", 64)
+    assert burst_refused(clients, 10)[0] == Decision("ease off", 48)
+    assert clients.window(0.01) == Decision("recover", 64)
+    # The retries and their new connections slow this window: less throughput at 64 than at 48.
+    # Judged, the slow start from 16 would be reverted there; it is not judged.
+    assert clients.window(0.0135) == Decision("slow start", 256)
+
+
 def test_a_refusal_after_slow_start_recovers_up_to_the_ceiling_found_before():
     clients = Clients(ConcurrencyLimit(LimitPolicy(initial=8, maximum=256)))
     assert clients.windows(4, knee(at=32)) == [("slow start", 32), ("slow start", 128), ("revert", 32), ("hold", 32)]
