@@ -1,28 +1,32 @@
-"""APOLLO: PEM's decision where PEM is sure, CSLM's placement prompt where it is not (paper
+"""APOLLO: PEM's decision where PEM is sure, CSLM's answer where it is not (paper
 *LLM-assisted inference*, *Implementation details*).
 
 For every actionable object x with PEM margin m(x) = p1 - p2:
 
     s_APOLLO(x) = argmax_s p_PEM(s | x)     if m(x) >= tau        (tau = 0.05 on APOR)
-                  s_LLM(x)                   otherwise ("routed")
+                  s_CSLM(x)                  otherwise ("routed")
 
-The routed objects of a scenario go to the LLM in one call: CSLM's placement prompt (same
-summary, surfaces and partial scene) asking for those objects only (its keyed schema has exactly
-them as keys). A scenario with no routed object makes no LLM call; a failed call predicts None
-(wrong) for its routed objects. CSLM's summaries are shared with the CSLM baseline (memoised in
-the CSLM task, cached by the client), so APOLLO adds one placement call per routed scenario.
+As the paper ran it (`route_fixed`, the `apollo` model): s_CSLM(x) is CSLM's answer for x from
+its fixed full-scene run, so APOLLO makes no LLM request of its own; it is reported over the PEM
+seeds with CSLM's predictions fixed ("over five PEM seeds with CSLM predictions fixed"), and its
+runtime is the paper's estimate t_APOLLO = t_PEM + rho_obj * t_CSLM, t_CSLM being CSLM's full
+reasoning time per case (every step the scenario needs, in full).
+
+Ours, live (`run_apollo`, the `apollo-live` model): the routed objects of a scenario go to the
+LLM in one call, CSLM's placement prompt (same summary, surfaces and partial scene) asking for
+those objects only (its keyed schema has exactly them as keys). A scenario with no routed object
+makes no LLM call; a failed call predicts None (wrong) for its routed objects. CSLM's summaries
+are shared with the CSLM baseline (memoised in the CSLM task, cached by the client), so it adds
+one placement call per routed scenario; its measured time per scenario is t_PEM (forward) + the
+LLM time of the steps the routed scenarios need, a shared step split among the routed scenarios
+that use it (cslm.attribute).
 
 Reported per seed: rho_obj (routed / actionable objects) and rho_scen (scenarios with a routed
-object / scenarios); measured time per scenario, t_PEM (forward) + the LLM time of the steps
-the routed scenarios need, a shared step split among the routed scenarios that use it (the
-attribution of cslm.attribute); and the paper's estimate t_APOLLO = t_PEM + rho_obj * t_CSLM.
+object / scenarios).
 
 `sweep` picks tau offline, as the paper did ("from an offline sweep over fixed PEM and CSLM
-predictions"), with no LLM call: for each tau, an object is PEM's argmax if its margin >= tau,
-else CSLM's answer for that object from CSLM's full-scenario placement. That approximates the
-routed-object answer by the full-scenario one (in a real run the LLM is asked about the routed
-objects only, which can change its answers); at tau = 0 the sweep is exactly PEM, and above
-every margin it is exactly CSLM.
+predictions"), with no LLM call: for each tau, `route_fixed`'s answer. At tau = 0 it is exactly
+PEM, above every margin exactly CSLM; at the chosen tau it is exactly the `apollo` model.
 """
 
 from __future__ import annotations
@@ -76,6 +80,61 @@ def combine(
     return out
 
 
+def routing_fractions(routed: Mapping[str, Sequence[str]], n_actionable: Mapping[str, int]) -> tuple[float, float]:
+    """(rho_obj, rho_scen): routed / actionable objects, scenarios with a routed object / scenarios.
+
+    >>> routing_fractions({"s1": ["a"], "s2": []}, {"s1": 2, "s2": 2})
+    (0.25, 0.5)
+    """
+    n_objects = sum(n_actionable.values())
+    rho_obj = sum(len(r) for r in routed.values()) / n_objects if n_objects else 0.0
+    rho_scen = sum(bool(r) for r in routed.values()) / len(routed) if routed else 0.0
+    return rho_obj, rho_scen
+
+
+@dataclass(frozen=True)
+class FixedRouting:
+    """APOLLO as the paper ran it, with one PEM seed: PEM's fixed answers where sure, CSLM's
+    fixed full-scene answers for the routed objects."""
+
+    tau: float
+    predictions: dict[str, dict[str, str | None]]  # scenario_id -> instance_id -> surface (None: no answer)
+    routed: dict[str, tuple[str, ...]]  # scenario_id -> its routed objects
+    n_actionable: dict[str, int]
+
+    @property
+    def n_routed(self) -> int:
+        return sum(map(len, self.routed.values()))
+
+    @property
+    def n_objects(self) -> int:
+        return sum(self.n_actionable.values())
+
+    @property
+    def rho_obj(self) -> float:
+        return routing_fractions(self.routed, self.n_actionable)[0]
+
+    @property
+    def rho_scen(self) -> float:
+        return routing_fractions(self.routed, self.n_actionable)[1]
+
+
+def route_fixed(
+    scenarios: Sequence[Scenario],
+    pem: Mapping[str, Mapping[str, PEMDecision]],
+    cslm: Mapping[str, Mapping[str, str | None]],
+    tau: float = DEFAULT_TAU,
+) -> FixedRouting:
+    """APOLLO's answer per actionable object from fixed predictions: PEM's (`pem_decisions` of one
+    seed) where margin >= tau, else CSLM's full-scene answer for it (None, wrong, if CSLM gave none)."""
+    predictions, routed = {}, {}
+    for s in scenarios:
+        decisions = pem.get(s.scenario_id, {})
+        routed[s.scenario_id] = tuple(routed_objects(s, decisions, tau))
+        predictions[s.scenario_id] = combine(s, decisions, cslm.get(s.scenario_id, {}), tau)
+    return FixedRouting(tau, predictions, routed, {s.scenario_id: len(s.actionable) for s in scenarios})
+
+
 @dataclass(frozen=True)
 class ApolloScenario:
     scenario_id: str
@@ -87,7 +146,7 @@ class ApolloScenario:
 
 @dataclass
 class ApolloRun:
-    """APOLLO with one PEM seed."""
+    """APOLLO-live with one PEM seed (the routed objects asked of the LLM)."""
 
     seed: int
     tau: float
@@ -105,12 +164,15 @@ class ApolloRun:
 
     @property
     def rho_obj(self) -> float:
-        return self.n_routed / self.n_objects if self.n_objects else 0.0
+        return routing_fractions(*self._routing())[0]
 
     @property
     def rho_scen(self) -> float:
-        n = len(self.scenarios)
-        return sum(bool(s.routed) for s in self.scenarios.values()) / n if n else 0.0
+        return routing_fractions(*self._routing())[1]
+
+    def _routing(self) -> tuple[dict[str, tuple[str, ...]], dict[str, int]]:
+        return ({sid: s.routed for sid, s in self.scenarios.items()},
+                {sid: s.n_actionable for sid, s in self.scenarios.items()})
 
     @property
     def failed_objects(self) -> int:
@@ -130,7 +192,8 @@ async def run_apollo(
     concurrency: int | None = None,
     on_scenario: Callable[[ApolloScenario], None] | None = None,
 ) -> ApolloRun:
-    """APOLLO on `scenarios` with PEM's decisions of one seed (`pem_decisions(frame, seed)`)."""
+    """APOLLO-live on `scenarios` with PEM's decisions of one seed (`pem_decisions(frame, seed)`):
+    the routed objects of each scenario asked of the LLM with CSLM's placement prompt."""
     loop = asyncio.get_running_loop()
     start = loop.time()
     gate = asyncio.Semaphore(concurrency or cslm.scenarios_at_once())
@@ -180,7 +243,7 @@ def sweep(
     taus: Iterable[float] = SWEEP_TAUS,
 ) -> pd.DataFrame:
     """APOLLO's scores for each tau from fixed PEM predictions (every seed of `pem_frame`) and
-    CSLM's full-scenario answers, with no LLM call (see the module docstring).
+    CSLM's full-scenario answers, with no LLM call: at each tau, `route_fixed`'s answers.
 
     One row per (seed, tau): pa_mix, pa_place, pa_abs (clean scenarios, profile-balanced macro,
     as Table III's average), rho_obj and rho_scen (all scenarios). Scenarios without a CSLM
@@ -252,12 +315,15 @@ __all__ = [
     "SWEEP_TAUS",
     "ApolloRun",
     "ApolloScenario",
+    "FixedRouting",
     "PEMDecision",
     "best_tau",
     "combine",
     "estimated_time",
     "pem_decisions",
+    "route_fixed",
     "routed_objects",
+    "routing_fractions",
     "run_apollo",
     "sweep",
     "sweep_summary",

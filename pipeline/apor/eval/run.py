@@ -121,17 +121,10 @@ def check_inputs(dataset_dir: Path | str, config: EvalConfig, where: str = "mode
 
 async def run_models(inputs: EvalInputs, seeds: Sequence[int], context: EvalContext) -> dict[str, dict[int, ModelRun]]:
     """model -> seed -> its answers, models in table order; a model whose answers ignore the
-    seed answers once for all seeds."""
+    seed answers once for all seeds (EvalContext.answers keeps every answer, so a model built on
+    another uses the same one)."""
     scenarios = inputs.all_scenarios
-    runs: dict[str, dict[int, ModelRun]] = {}
-    for name in inputs.models:
-        model = context.model(name)
-        if model.seeded:
-            runs[name] = {seed: await model.predict(scenarios, seed) for seed in seeds}
-        else:
-            once = await model.predict(scenarios, seeds[0])
-            runs[name] = dict.fromkeys(seeds, once)
-    return runs
+    return {name: {seed: await context.answers(name, scenarios, seed) for seed in seeds} for name in inputs.models}
 
 
 async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, pem_workers: int | None):

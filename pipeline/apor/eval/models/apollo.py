@@ -1,6 +1,13 @@
-"""`apollo`: PEM where its margin is at least tau, CSLM's placement prompt for the other objects
-(eval/apollo.py). Built on the run's `pem` and `cslm` instances, so PEM trains once and CSLM's
-summaries are shared with the CSLM baseline."""
+"""`apollo`: APOLLO as the paper ran it (eval/apollo.py `route_fixed`): PEM's answer where its
+margin is at least tau, else CSLM's answer from CSLM's fixed full-scene run. Built on the run's
+`pem` and `cslm` answers (EvalContext.answers: the very answers their rows of the tables show),
+so it trains nothing and makes no LLM request of its own; one answer per PEM seed, CSLM's fixed.
+
+Runtime, the paper's estimate t_APOLLO = t_PEM + rho_obj * t_CSLM (Table IV) with t_CSLM CSLM's
+full reasoning time per case (ModelRun.full_seconds: every step a scenario needs, in full), and
+beside it the same estimate with CSLM's amortised time (shared steps split among the scenarios
+that use them). Per scenario (metrics.parquet's t_s): t_PEM(s) + rho(s) * t_CSLM(s), rho(s) the
+scenario's routed share of its actionable objects."""
 
 from __future__ import annotations
 
@@ -9,68 +16,66 @@ from typing import ClassVar
 
 import pandas as pd
 
-from apor.eval.apollo import ApolloRun, ApolloScenario, estimated_time, pem_decisions, routed_objects, run_apollo
+from apor.eval.apollo import FixedRouting, estimated_time, pem_decisions, route_fixed
 from apor.eval.models.base import Model, ModelRun, RuntimeRow, mean_std, per_case
-from apor.eval.score import PREDICTION_COLUMNS
-from apor.eval.models.cslm import step_line
+from apor.eval.score import PREDICTION_COLUMNS, answers_by_scenario
 from apor.models import Scenario
-from apor.progress import progress_bar
+
+PEM, CSLM = "pem", "cslm"  # the registry names APOLLO is built on
 
 
 class ApolloModel(Model):
     name: ClassVar[str] = "apollo"
     label: ClassVar[str] = "APOLLO"
-    needs_llm: ClassVar[bool] = True
-    description: ClassVar[str] = "PEM where its margin p1 - p2 >= tau, CSLM's placement prompt for the other objects"
+    needs_llm: ClassVar[bool] = True  # through CSLM's run, which it needs
+    description: ClassVar[str] = ("PEM where its margin p1 - p2 >= tau, else CSLM's fixed full-scene answer "
+                                  "(as the paper ran it; no LLM request of its own)")
 
     def __init__(self, context) -> None:
         super().__init__(context)
-        self.pem, self.cslm = context.model("pem"), context.model("cslm")
-        self.runs: dict[int, ApolloRun] = {}
+        self.routings: dict[int, FixedRouting] = {}
+        self.inputs: dict[int, tuple[ModelRun, ModelRun]] = {}  # seed -> (PEM's run, CSLM's run)
 
     async def predict(self, scenarios: Sequence[Scenario], seed: int) -> ModelRun:
-        tau = self.context.config.tau
-        pem = self.pem.trained(scenarios)
-        decisions = pem_decisions(pem.frame, seed)
-        n_routed = sum(bool(routed_objects(s, decisions.get(s.scenario_id, {}), tau)) for s in scenarios)
-        stats = self.context.client.stats.as_dict
-        with progress_bar(f"APOLLO seed {seed}", n_routed, stats, self.context.progress) as advance:
-
-            def done(r: ApolloScenario) -> None:
-                if r.routed:  # the bar counts the scenarios that ask the LLM
-                    advance(r.placement is not None and not r.placement.ok)
-
-            run = self.runs[seed] = await run_apollo(self.cslm.cslm, scenarios, decisions, seed=seed, tau=tau,
-                                                     on_scenario=done)
-        rows = [{"scenario_id": sid, "instance_id": iid, "surface_id": surface, "routed": iid in s.routed, "seed": seed}
-                for sid, s in run.scenarios.items() for iid, surface in s.predictions.items() if surface is not None]
+        pem = await self.context.answers(PEM, scenarios, seed)
+        cslm = await self.context.answers(CSLM, scenarios, seed)
+        routing = self.routings[seed] = route_fixed(scenarios, pem_decisions(pem.predictions, seed),
+                                                    answers_by_scenario(cslm.predictions), self.context.config.tau)
+        self.inputs[seed] = (pem, cslm)
+        rows = [{"scenario_id": sid, "instance_id": iid, "surface_id": surface,
+                 "routed": iid in routing.routed[sid], "seed": seed}
+                for sid, answers in routing.predictions.items() for iid, surface in answers.items() if surface is not None]
         frame = pd.DataFrame(rows, columns=[*PREDICTION_COLUMNS, "routed", "seed"])
-        t_s = {sid: pem.t_forward.get(sid, 0.0) + t for sid, t in run.t_llm.items()}
-        info = {"rho_obj": run.rho_obj, "rho_scen": run.rho_scen, "routed_objects": run.n_routed,
-                "objects": run.n_objects, "failed_objects": run.failed_objects}
-        return ModelRun(frame, t_s, {sid: len(s.routed) for sid, s in run.scenarios.items()}, info)
+        t_cslm = cslm.full_seconds
+        t_s = {sid: pem.t_s.get(sid, 0.0) + len(routed) / routing.n_actionable[sid] * t_cslm.get(sid, 0.0)
+               for sid, routed in routing.routed.items()}
+        info = {"rho_obj": routing.rho_obj, "rho_scen": routing.rho_scen, "routed_objects": routing.n_routed,
+                "objects": routing.n_objects}
+        return ModelRun(frame, t_s, {sid: len(r) for sid, r in routing.routed.items()}, info)
 
     def runtime(self, runs: Mapping[int, ModelRun]) -> list[RuntimeRow]:
-        rows = []
-        cslm_run, pem_run = self.cslm.run, self.pem.run
-        if cslm_run is not None and pem_run is not None:
-            t_pem, t_cslm = per_case(pem_run.t_forward), per_case(cslm_run.t_amortised)
-            estimate = mean_std([estimated_time(t_pem, self.runs[s].rho_obj, t_cslm) for s in sorted(runs)])
-            rows.append(RuntimeRow("apollo_estimated_s", "APOLLO (estimated)", *estimate, "t_PEM + rho_obj * t_CSLM"))
-        measured = mean_std([per_case(runs[s].t_s) for s in sorted(runs)])
-        rows.append(RuntimeRow("apollo_measured_s", "APOLLO (measured)", *measured,
-                               "t_PEM + LLM latency of the routed scenarios' steps"))
-        return rows
+        def estimate(cslm_seconds) -> tuple[float | None, float | None]:
+            values = []
+            for seed in sorted(runs):
+                pem, cslm = self.inputs[seed]
+                t_pem, t_cslm = per_case(pem.t_s), per_case(cslm_seconds(cslm))
+                values.append(None if t_pem is None or t_cslm is None
+                              else estimated_time(t_pem, self.routings[seed].rho_obj, t_cslm))
+            return mean_std(values)
+
+        return [
+            RuntimeRow("apollo_estimated_s", "APOLLO (estimated)", *estimate(lambda run: run.full_seconds),
+                       "t_PEM + rho_obj * t_CSLM, t_CSLM CSLM's full reasoning time per case (the paper's)"),
+            RuntimeRow("apollo_estimated_amortised_s", "APOLLO (estimated, amortised t_CSLM)",
+                       *estimate(lambda run: run.t_s),
+                       "t_PEM + rho_obj * t_CSLM, CSLM's shared steps split among the scenarios using them"),
+        ]
 
     def notes(self, runs: Mapping[int, ModelRun]) -> list[str]:
-        ro = mean_std([self.runs[s].rho_obj for s in sorted(runs)])
-        rs = mean_std([self.runs[s].rho_scen for s in sorted(runs)])
-        tau = self.context.config.tau
-        return [
-            step_line("CSLM and APOLLO together", self.cslm.cslm.stats.as_dict()),
-            f"APOLLO routes {percent(ro)} % of the actionable objects across {percent(rs)} % of the scenarios "
-            f"(tau = {tau:g}, mean ± std over seeds).",
-        ]
+        ro = mean_std([self.routings[s].rho_obj for s in sorted(runs)])
+        rs = mean_std([self.routings[s].rho_scen for s in sorted(runs)])
+        return [f"APOLLO routes {percent(ro)} % of the actionable objects across {percent(rs)} % of the scenarios "
+                f"to CSLM's fixed answers (tau = {self.context.config.tau:g}, mean ± std over PEM seeds)."]
 
 
 def percent(mean_and_std: tuple[float | None, float | None]) -> str:

@@ -5,8 +5,9 @@ depend on the seed, built with the run's EvalContext; `predict(scenarios, seed)`
 ModelRun: one prediction row per actionable object it answers (scenario_id, instance_id,
 surface_id, plus any column of its own) and the seconds attributed to each scenario. A missing
 row counts as a wrong answer. Models built on others ask the context for them
-(`context.model("pem")`): one instance per run, so shared work (PEM's training, CSLM's
-summaries) is done once.
+(`context.model("pem")`: one instance per run, so shared work such as PEM's training or CSLM's
+summaries is done once) or for their answers (`await context.answers("cslm", scenarios, seed)`:
+one ModelRun per model and seed, or per model for one whose answers ignore the seed).
 """
 
 from __future__ import annotations
@@ -51,6 +52,15 @@ class ModelRun:
     t_s: Mapping[str, float]  # scenario_id -> seconds attributed to it
     n_routed: Mapping[str, int] = field(default_factory=dict)  # scenario_id -> objects sent to the LLM
     info: dict[str, object] = field(default_factory=dict)  # this seed's own figures, for eval.json
+    # scenario_id -> seconds with every step the scenario needs counted in full, as if it ran
+    # alone (a step shared with other scenarios counted for each of them; t_s splits it). None:
+    # the model shares no work between scenarios, so t_s is already the full time.
+    t_full: Mapping[str, float] | None = None
+
+    @property
+    def full_seconds(self) -> Mapping[str, float]:
+        """scenario_id -> the scenario's full time (t_full, or t_s when nothing is shared)."""
+        return self.t_s if self.t_full is None else self.t_full
 
 
 @dataclass
@@ -67,12 +77,23 @@ class EvalContext:
     progress: bool = False
     pem_workers: int | None = None  # PEM's worker processes (None: PEMConfig's default)
     _models: dict[str, EvalModel] = field(default_factory=dict)
+    _answers: dict[tuple[str, int | None], ModelRun] = field(default_factory=dict)
 
     def model(self, name: str) -> EvalModel:
         """The run's one instance of the model `name`."""
         if name not in self._models:
             self._models[name] = self.registry[name](self)
         return self._models[name]
+
+    async def answers(self, name: str, scenarios: Sequence[Scenario], seed: int) -> ModelRun:
+        """The answers of model `name` on the run's `scenarios` for `seed`, computed on first
+        use and kept: a model whose answers ignore the seed answers once for every seed, and a
+        model built on another (APOLLO on PEM and CSLM) reuses the very answers the tables show."""
+        model = self.model(name)
+        key = (name, seed if model.seeded else None)
+        if key not in self._answers:
+            self._answers[key] = await model.predict(scenarios, seed)
+        return self._answers[key]
 
 
 class EvalModel(Protocol):
