@@ -174,6 +174,10 @@ def test_nan_is_skipped_like_none():
     assert metrics._mean([math.nan]) is None
 
 
+def test_the_terciles_are_table_v():
+    assert "Table V:" in by_tercile.__doc__ and "Table IV" not in by_tercile.__doc__
+
+
 def test_docstring_examples_hold():
     result = doctest.testmod(metrics, raise_on_error=False)
     assert result.attempted >= 5

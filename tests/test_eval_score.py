@@ -90,6 +90,24 @@ def test_scores_by_hand(tmp_path, name):
     assert report.by_tercile["low"].pa_mix == pytest.approx(0.75)
 
 
+def test_parsec_metrics_by_hand(tmp_path):
+    report = score_predictions(_dataset(tmp_path), _write(tmp_path, PERFECT))
+    # room empty: all right (twins swapped) -> 0, 0, 0, 1.
+    # room placed2_correct (shown: key top, box shelf): pen (goal UNPLACED) on top and cup (goal top) on shelf:
+    #   SED 2, IPC 2; IGO 1: the goal groups shelf {mug, box}, drawer {mug#2}, top {key, cup} are best kept
+    #   on their own surfaces, where only cup is missing; placement accuracy (4 - 2) / 4.
+    # exclusionist empty: cup (goal UNPLACED) on drawer: SED 1, IPC 1, IGO 0 (no goal group), 1/2.
+    assert report.parsec_by_profile == {
+        "exclusionist": {"sed": 1.0, "ipc": 1.0, "igo": 0.0, "placement_accuracy": 0.5},
+        "room": {"sed": 1.0, "ipc": 1.0, "igo": 0.5, "placement_accuracy": 0.75},
+    }
+    assert report.parsec_overall == {"sed": 1.0, "ipc": 1.0, "igo": 0.25, "placement_accuracy": 0.625}
+    assert report.parsec_overall["placement_accuracy"] == pytest.approx(report.overall.pa_mix)  # on clean scenarios
+    # The corrupted scenario (key shown on drawer, goal top) is scored but not averaged: key and mug#2 off.
+    err = next(s for s in report.scenarios if s.split == "errors")
+    assert (err.parsec.sed, err.parsec.ipc) == (2, 2)
+
+
 def test_subset_is_scored_and_said(tmp_path):
     ds = _dataset(tmp_path)
     rows = [r for r in PERFECT if r[0] == "exclusionist-1-kitchen-a0-empty"]
@@ -206,5 +224,15 @@ def test_markdown_and_json(tmp_path):
     assert data["overall"]["pa_mix"] == pytest.approx(0.625)
     assert data["by_profile"]["exclusionist"]["pa_place"] is None
     assert data["counts"]["by_mode"]["placed2_err1"] == 1
+    assert data["parsec"]["overall"] == {"sed": 1.0, "ipc": 1.0, "igo": 0.25, "placement_accuracy": 0.625}
+    assert set(data["parsec"]["by_profile"]) == {"room", "exclusionist"}
+    assert data["history"] == {"seen": {"accuracy": None, "objects": 0}, "unseen": {"accuracy": 0.75, "objects": 12}}
+    assert "| preds | 1.00 | 1.00 | 0.25 | 0.62 |" in md  # PARSEC's metrics
+    assert "| preds | – (0 objects) | 0.75 (12 objects) |" in md  # seen / unseen
     frame = ScoreReport.per_scenario_frame(score_predictions(ds, preds))
     assert len(frame) == 4 and frame["pa_place"].isna().sum() == 1
+    assert dict(zip(frame["scenario_id"], frame["sed"])) == {
+        "exclusionist-1-kitchen-a0-empty": 1, "room-1-kitchen-a0-empty": 0,
+        "room-1-kitchen-a0-placed2_correct": 2, "room-1-kitchen-a0-placed2_err1": 2,
+    }
+    assert frame["n_unseen"].sum() == 16

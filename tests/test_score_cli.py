@@ -6,10 +6,12 @@ import json
 import subprocess
 import sys
 
+import pandas as pd
 import pytest
 from dataset_fixtures import goal_predictions
 from dataset_fixtures import write_dataset
 
+from apor.models import UNPLACED
 from apor.schema import DEFAULT_REDUCED
 
 
@@ -26,6 +28,55 @@ def test_perfect_predictions_score_one(tmp_path):
     assert "Table III" in run.stdout or "pa_mix" in run.stdout
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["overall"]["pa_mix"] == 1.0
+    assert summary["parsec"]["overall"] == {"sed": 0.0, "ipc": 0.0, "igo": 0.0, "placement_accuracy": 1.0}
+    assert set(summary["parsec"]["by_profile"]) == set(summary["by_profile"])
+    for kind in ("seen", "unseen"):
+        assert summary["history"][kind]["accuracy"] == 1.0 and summary["history"][kind]["objects"] > 0
+
+
+def _profile_balanced(frame: pd.DataFrame, column: str) -> float:
+    return float(frame.groupby("profile_id")[column].mean().mean())
+
+
+def test_abstaining_everywhere_scores_as_parsec_defines_it(tmp_path):
+    """Every actionable object predicted UNPLACED: the expected figures are worked out here from
+    the scenario file itself. Each goal-placed actionable object is off its surface (SED) and
+    missing from every predicted group, while the shown objects keep their goal groups (IGO, the
+    same count); the seen / unseen split pools the goal-UNPLACED objects, the only right ones."""
+    dataset = write_dataset(tmp_path).path
+    frame = goal_predictions(dataset)
+    frame["surface_id"] = UNPLACED
+    predictions = tmp_path / "abstain.parquet"
+    frame.to_parquet(predictions)
+    run = _score(str(predictions), "--dataset", str(dataset), "--json", str(tmp_path / "summary.json"))
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+
+    clean = pd.read_parquet(dataset / "scenarios" / DEFAULT_REDUCED / "clean.parquet",
+                            columns=["profile_id", "actionable", "goal", "history"])
+    rows, pooled = [], {"seen": [0, 0], "unseen": [0, 0]}  # kind -> [right, objects]
+    for s in clean.itertuples():
+        goal = {g["instance_id"]: (g["object_id"], g["surface_id"]) for g in s.goal}
+        placed = [goal[a["instance_id"]][0] for a in s.actionable if goal[a["instance_id"]][1] != UNPLACED]
+        n = len(s.actionable)
+        rows.append({"profile_id": s.profile_id, "sed": len(placed), "ipc": len(set(placed)), "igo": len(placed),
+                     "placement_accuracy": (n - len(placed)) / n})
+        seen = {p["object_id"] for demonstration in s.history for p in demonstration}
+        for a in s.actionable:
+            object_id, target = goal[a["instance_id"]]
+            counts = pooled["seen" if object_id in seen else "unseen"]
+            counts[0] += target == UNPLACED
+            counts[1] += 1
+    expected = pd.DataFrame(rows)
+    assert expected["sed"].sum() > 0 and expected["ipc"].lt(expected["sed"]).any()  # twins are among them
+    got = summary["parsec"]["overall"]
+    for metric in ("sed", "ipc", "igo", "placement_accuracy"):
+        assert got[metric] == pytest.approx(_profile_balanced(expected, metric)), metric
+    assert got["placement_accuracy"] == pytest.approx(summary["overall"]["pa_mix"])
+    for profile, figures in summary["parsec"]["by_profile"].items():
+        assert figures["sed"] == pytest.approx(expected.loc[expected["profile_id"] == profile, "sed"].mean())
+    for kind, (right, objects) in pooled.items():
+        assert summary["history"][kind] == {"accuracy": pytest.approx(right / objects), "objects": objects}
 
 
 def test_a_surface_outside_the_scenario_is_refused(tmp_path):

@@ -56,13 +56,14 @@ import math
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from operator import attrgetter
 
 from apor.errors import AporError
+from apor.eval.parsec_metrics import ParsecScore
 from apor.models import UNPLACED, Scenario
 from apor.schema import TERCILES
 
 METRICS: tuple[str, ...] = ("pa_mix", "pa_place", "pa_abs")
-
 
 
 class ScoringError(AporError):
@@ -121,9 +122,22 @@ class ObjectScore(_Counts):
 
 
 @dataclass(frozen=True)
+class HistoryCounts:
+    """One scenario's actionable objects split by whether their object occurs in the scenario's
+    history (in any demonstration, UNPLACED included: the objects PEM learns an embedding for),
+    and how many of each are right (the min-matching of `matched_instances`)."""
+
+    n_seen: int
+    correct_seen: int
+    n_unseen: int
+    correct_unseen: int
+
+
+@dataclass(frozen=True)
 class ScenarioScore(_Counts):
     """One scored scenario, with what the breakdowns group by (split: "clean" or "errors",
-    the scenario file it came from)."""
+    the scenario file it came from). `parsec` and `history` are filled by the scorer
+    (eval.score), None where not computed (the tau sweep needs only the triplet)."""
 
     scenario_id: str
     profile_id: str
@@ -134,15 +148,27 @@ class ScenarioScore(_Counts):
     n_abs: int
     correct_place: int
     correct_abs: int
+    parsec: ParsecScore | None = None
+    history: HistoryCounts | None = None
 
     def to_dict(self) -> dict[str, object]:
+        """Flat: the counts, the triplet, PARSEC's figures and the seen/unseen counts (None where not computed)."""
+        parsec, history = self.parsec, self.history
         return {
-            **asdict(self),
+            **{k: v for k, v in asdict(self).items() if k not in ("parsec", "history")},
             "n_actionable": self.n_actionable,
             "pa_mix": self.pa_mix,
             "pa_place": self.pa_place,
             "pa_abs": self.pa_abs,
+            "sed": parsec.sed if parsec else None,
+            "ipc": parsec.ipc if parsec else None,
+            "igo": parsec.igo if parsec else None,
+            "placement_accuracy": parsec.placement_accuracy if parsec else None,
+            **{k: (getattr(history, k) if history else None) for k in HISTORY_COUNTS},
         }
+
+
+HISTORY_COUNTS: tuple[str, ...] = ("n_seen", "correct_seen", "n_unseen", "correct_unseen")
 
 
 def matched_instances(
@@ -210,26 +236,77 @@ def score_scenario(scenario: Scenario, predicted: Mapping[str, str | None], spli
     )
 
 
+def history_counts(scenario: Scenario, predicted: Mapping[str, str | None]) -> HistoryCounts:
+    """Seen / unseen split of one scenario's actionable objects, each counted right as pa_mix
+    counts it (per object, the sum over goal surfaces of min(goal count, predicted count)).
+
+    >>> from apor.models import ActionableObject, Placement
+    >>> s = Scenario.model_construct(
+    ...     history=[[Placement(instance_id="mug", object_id="mug", surface_id="UNPLACED")]],
+    ...     actionable=[ActionableObject(instance_id=i, object_id=o) for i, o in (("mug", "mug"), ("mug#2", "mug"), ("pen", "pen"))],
+    ...     goal=[Placement(instance_id=i, object_id=o, surface_id=t) for i, o, t in
+    ...           (("mug", "mug", "a"), ("mug#2", "mug", "b"), ("pen", "pen", "a"))])
+    >>> history_counts(s, {"mug": "b", "mug#2": "b", "pen": "a"})   # mug seen (even on UNPLACED); pen not
+    HistoryCounts(n_seen=2, correct_seen=1, n_unseen=1, correct_unseen=1)
+    """
+    seen = {p.object_id for demonstration in scenario.history for p in demonstration}
+    right = matched_instances(actionable_targets(scenario), predicted)
+    is_seen = [a.object_id in seen for a in scenario.actionable]
+    correct = [a.instance_id in right for a in scenario.actionable]
+    n_seen = sum(is_seen)
+    correct_seen = sum(c for c, s in zip(correct, is_seen) if s)
+    return HistoryCounts(n_seen, correct_seen, len(is_seen) - n_seen, sum(correct) - correct_seen)
+
+
+def pooled_history(scores: Iterable[ScenarioScore]) -> dict[str, dict[str, float | int | None]]:
+    """{"seen": {"accuracy", "objects"}, "unseen": {...}}: right / objects pooled over the scores'
+    actionable objects (not a mean of scenario means); accuracy None where there is no object.
+    Scores without history counts are skipped."""
+    counted = [s.history for s in scores if s.history is not None]
+    out: dict[str, dict[str, float | int | None]] = {}
+    for kind in ("seen", "unseen"):
+        objects = sum(getattr(h, f"n_{kind}") for h in counted)
+        right = sum(getattr(h, f"correct_{kind}") for h in counted)
+        out[kind] = {"accuracy": right / objects if objects else None, "objects": objects}
+    return out
+
+
 def _mean(values: Iterable[float | None]) -> float | None:
     kept = [v for v in values if v is not None and not math.isnan(v)]
     return sum(kept) / len(kept) if kept else None
 
 
-def profile_means(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
-    """Per profile, the macro mean over its scenarios of each metric (undefined ones skipped)."""
+Value = Callable[[ScenarioScore], float | None]
+
+
+def profile_table(scores: Iterable[ScenarioScore], values: Mapping[str, Value]) -> dict[str, dict[str, float | None]]:
+    """{profile: {name: the mean over the profile's scenarios of values[name](score)}}, undefined
+    values (None, NaN) skipped; profiles sorted."""
     by_profile: dict[str, list[ScenarioScore]] = defaultdict(list)
     for s in scores:
         by_profile[s.profile_id].append(s)
     return {
-        profile: Triplet(*(_mean(getattr(s, m) for s in group) for m in METRICS))
+        profile: {name: _mean(value(s) for s in group) for name, value in values.items()}
         for profile, group in sorted(by_profile.items())
     }
 
 
+def over_profiles(table: Mapping[str, Mapping[str, float | None]], names: Sequence[str]) -> dict[str, float | None]:
+    """Per name, the unweighted mean over the profiles of `profile_table` where it is defined."""
+    return {name: _mean(row[name] for row in table.values()) for name in names}
+
+
+TRIPLET_VALUES: dict[str, Value] = {m: attrgetter(m) for m in METRICS}
+
+
+def profile_means(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
+    """Per profile, the macro mean over its scenarios of each metric (undefined ones skipped)."""
+    return {profile: Triplet(**row) for profile, row in profile_table(scores, TRIPLET_VALUES).items()}
+
+
 def aggregate(scores: Iterable[ScenarioScore]) -> Triplet:
     """Macro over scenarios within each profile, then the unweighted mean over profiles."""
-    per_profile = profile_means(scores)
-    return Triplet(*(_mean(getattr(t, m) for t in per_profile.values()) for m in METRICS))
+    return Triplet(**over_profiles(profile_table(scores, TRIPLET_VALUES), METRICS))
 
 
 def breakdown(scores: Iterable[ScenarioScore], key: Callable[[ScenarioScore], str]) -> dict[str, Triplet]:
@@ -241,7 +318,7 @@ def breakdown(scores: Iterable[ScenarioScore], key: Callable[[ScenarioScore], st
 
 
 def by_tercile(scores: Iterable[ScenarioScore]) -> dict[str, Triplet]:
-    """Paper Table IV: low / mid / high complexity terciles (in that order)."""
+    """Paper Table V: low / mid / high complexity terciles (in that order)."""
     groups = breakdown(scores, lambda s: s.complexity_tercile)
     return {t: groups[t] for t in (*TERCILES, *sorted(set(groups) - set(TERCILES))) if t in groups}
 

@@ -19,10 +19,16 @@ actionable objects (PredictionBounds), so a small file of millions of rows is re
 (`PredictionsTooLarge`) instead of filling memory. pandas' own metadata in a Parquet file (how
 to rebuild a DataFrame index) is ignored: the three columns are all that is read.
 
-Scope: overall, per profile (Table III) and per tercile (Table V) are computed on the clean
-scenarios (scenarios/<variant>/clean.parquet); the corrupted scenarios (errors.parquet) appear
-in the per-mode breakdown and in Table VI next to their clean pairs, and in `by_split`. This is
-the only scorer (`apor score` and `apor eval` alike); eval.report renders its results.
+Each scenario gets the paper's triplet (eval.metrics), PARSEC's SED, IPC, IGO and placement
+accuracy (eval.parsec_metrics) and its actionable objects split by whether the history has seen
+them (metrics.history_counts): `score_in_full`.
+
+Scope: overall, per profile (Table III), per tercile (Table V) and PARSEC's metrics are computed
+on the clean scenarios (scenarios/<variant>/clean.parquet), PARSEC's as the triplet (per
+scenario, mean per profile, unweighted mean over profiles); the seen / unseen accuracy pools the
+clean scenarios' actionable objects. The corrupted scenarios (errors.parquet) appear in the
+per-mode breakdown and in Table VI next to their clean pairs, and in `by_split`. This is the only
+scorer (`apor score`, `apor eval` and the viewer alike); eval.report renders its results.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ import json
 import math
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pandas as pd
@@ -44,12 +50,18 @@ from apor.eval.echo import quoted, reason, shown
 from apor.eval.metrics import (
     ScenarioScore,
     Triplet,
+    Value,
     aggregate,
     by_mode,
     by_tercile,
+    history_counts,
+    over_profiles,
+    pooled_history,
     profile_means,
+    profile_table,
     score_scenario,
 )
+from apor.eval.parsec_metrics import PARSEC_METRICS, parsec_scenario
 from apor.models import Scenario
 from apor.schema import DEFAULT_REDUCED, SPLITS
 
@@ -305,6 +317,23 @@ def check_predictions(
     return {sid: dict(chosen[sid]) for sid in sorted(named)}, n_missing
 
 
+# ---------------------------------------------------------------- scoring
+
+
+def score_in_full(scenario: Scenario, predicted: Mapping[str, str | None], split: str = "clean") -> ScenarioScore:
+    """One scenario as the scorer reports it: the triplet (metrics.score_scenario), PARSEC's
+    figures (parsec_metrics.parsec_scenario) and the seen / unseen counts (metrics.history_counts)."""
+    return replace(score_scenario(scenario, predicted, split),
+                   parsec=parsec_scenario(scenario, predicted), history=history_counts(scenario, predicted))
+
+
+def _parsec_value(name: str) -> Value:
+    return lambda s: None if s.parsec is None else getattr(s.parsec, name)
+
+
+PARSEC_VALUES: dict[str, Value] = {name: _parsec_value(name) for name in PARSEC_METRICS}
+
+
 # ---------------------------------------------------------------- the report
 
 
@@ -324,6 +353,9 @@ class ScoreReport:
     by_profile: dict[str, Triplet]  # clean scenarios, macro over each profile's scenarios
     by_tercile: dict[str, Triplet]  # clean scenarios
     by_mode: dict[str, Triplet]  # every mode of both files
+    parsec_overall: dict[str, float | None]  # PARSEC_METRICS, clean scenarios, profile-balanced
+    parsec_by_profile: dict[str, dict[str, float | None]]  # clean scenarios, macro over each profile's
+    history: dict[str, dict[str, float | int | None]]  # seen / unseen: accuracy and objects, pooled over clean
     n_by_split: dict[str, int]
     n_by_profile: dict[str, int]
     n_by_tercile: dict[str, int]
@@ -365,6 +397,8 @@ class ScoreReport:
             "by_profile": table(self.by_profile),
             "by_tercile": table(self.by_tercile),
             "by_mode": table(self.by_mode),
+            "parsec": {"overall": self.parsec_overall, "by_profile": self.parsec_by_profile},
+            "history": self.history,
             "counts": {
                 "by_split": self.n_by_split,
                 "by_profile": self.n_by_profile,
@@ -383,7 +417,7 @@ class ScoreReport:
     def per_scenario_frame(self) -> pd.DataFrame:
         """One row per scored scenario (undefined metrics as NaN), for Parquet."""
         frame = pd.DataFrame([s.to_dict() for s in self.scenarios])
-        return frame.astype({"pa_place": float, "pa_abs": float}) if len(frame) else frame
+        return frame.astype({"pa_place": float, "pa_abs": float, **dict.fromkeys(PARSEC_METRICS, float)}) if len(frame) else frame
 
 
 # ---------------------------------------------------------------- entry points
@@ -404,6 +438,7 @@ def build_report(
     errors = [s for s in scores if s.split == "errors"]
     terciles = by_tercile(clean)
     modes = by_mode(scores)
+    parsec = profile_table(clean, PARSEC_VALUES)
     return ScoreReport(
         predictions=predictions,
         dataset=dataset,
@@ -417,6 +452,9 @@ def build_report(
         by_profile=profile_means(clean),
         by_tercile=terciles,
         by_mode=modes,
+        parsec_overall=over_profiles(parsec, PARSEC_METRICS),
+        parsec_by_profile=parsec,
+        history=pooled_history(clean),
         n_by_split={"clean": len(clean), "errors": len(errors), "all": len(scores)},
         n_by_profile=dict(sorted(Counter(s.profile_id for s in clean).items())),
         n_by_tercile={t: sum(s.complexity_tercile == t for s in clean) for t in terciles},
@@ -446,7 +484,7 @@ def score_frame(
             by_id[s.scenario_id] = s
             split_of[s.scenario_id] = split
     chosen, n_missing = check_predictions(by_id, predictions, source, allow_missing)
-    scores = [score_scenario(by_id[sid], chosen[sid], split_of[sid]) for sid in chosen]
+    scores = [score_in_full(by_id[sid], chosen[sid], split_of[sid]) for sid in chosen]
     return build_report(
         scores,
         predictions=str(source),
@@ -486,7 +524,7 @@ def score_answers(
         for s in rows:
             predicted = answered.get(s.scenario_id, {})
             missing += sum(predicted.get(a.instance_id) is None for a in s.actionable)
-            scores.append(score_scenario(s, predicted, split))
+            scores.append(score_in_full(s, predicted, split))
     n = sum(len(rows) for rows in scenarios.values())
     return build_report(scores, predictions=label, dataset=dataset, variant=variant, allow_missing=True,
                         n_available=n, n_missing=missing, profile_names=profile_names)

@@ -11,8 +11,24 @@ import pandas as pd
 
 from apor.eval.apollo import best_tau
 from apor.eval.models.base import RuntimeRow
-from apor.eval.report.tables import Runs, mode_detail, profile_detail, table_iii, table_iv, table_sweep, table_v, table_vi
+from apor.eval.report.tables import (
+    Runs,
+    mode_detail,
+    profile_detail,
+    table_history,
+    table_iii,
+    table_iv,
+    table_parsec,
+    table_sweep,
+    table_v,
+    table_vi,
+)
 from apor.eval.score import ScoreReport
+
+
+PARSEC_TITLE = ("PARSEC's metrics, clean scenarios (SED and IPC: objects, IGO: incorrectly grouped objects, "
+                "per scenario; averaged per profile, then over profiles)")
+HISTORY_TITLE = "Objects seen and unseen in the scenario's history (accuracy pooled over the clean scenarios' objects)"
 
 
 def score_markdown(report: ScoreReport, label: str = "predictions") -> str:
@@ -23,6 +39,8 @@ def score_markdown(report: ScoreReport, label: str = "predictions") -> str:
               table_iii(runs), "", profile_detail(report), ""]
     parts += ["### Table V: by environment complexity (pa_mix | pa_place | pa_abs)", "", table_v(runs), ""]
     parts += ["### Table VI: clean vs corrupted partial scenes (pa_mix; Δ = errors − correct)", "", table_vi(runs), ""]
+    parts += [f"### {PARSEC_TITLE}", "", table_parsec(runs), ""]
+    parts += [f"### {HISTORY_TITLE}", "", table_history(runs), ""]
     parts += ["### By mode", "", mode_detail(report), ""]
     return "\n".join(parts)
 
@@ -55,6 +73,8 @@ def eval_markdown(doc: EvalDocument) -> str:
               table_v(doc.runs), ""]
     parts += ["## Table VI: clean vs corrupted partial scenes (pa_mix; Δ = errors − correct)", "",
               table_vi(doc.runs), ""]
+    parts += [f"## {PARSEC_TITLE}", "", table_parsec(doc.runs), ""]
+    parts += [f"## {HISTORY_TITLE}", "", table_history(doc.runs), ""]
     if doc.sweep is not None:
         parts += ["## Offline tau sweep (fixed PEM and CSLM predictions, no LLM call)", "",
                   f"Best mean pa_mix at tau = {best_tau(doc.sweep):.2f}. A routed object takes CSLM's answer from its "
@@ -69,6 +89,11 @@ def eval_markdown(doc: EvalDocument) -> str:
         "- A model that answers the same whatever the seed (CSLM, majority) runs once; its answers serve every seed. "
         "An object without an answer (e.g. a CSLM placement that still fails after its re-prompts) counts as wrong.",
         "- Tables III and V use the clean scenarios; Table VI pairs placed{k}_correct with placed{k}_err{e} (both files).",
+        "- PARSEC's metrics (eval.parsec_metrics): SED counts the objects not on a goal-matching surface (UNPLACED "
+        "included, twins matched by object), IPC the distinct objects among them, IGO the objects of a goal group "
+        "missing from the predicted group it is best matched with (real surfaces only, so a missed abstention costs "
+        "nothing there); placement accuracy (n - SED) / n over the n actionable objects equals pa_mix on clean scenarios. "
+        "Seen / unseen: whether the object occurs anywhere in the scenario's history.",
         "- Runtime: LLM times are request latencies (kept in the cache, so a cached rerun reports the same), shared "
         "steps (a demonstration's rules, a history's merge) split equally among the scenarios using them. The "
         "estimate t_PEM + rho_obj t_CSLM scales CSLM's time by the share of routed objects; the measured APOLLO time "

@@ -1,5 +1,7 @@
 """The one table renderer of `apor score` and `apor eval`, numbered as in the paper: Table III
-(per profile), IV (runtime), V (complexity terciles), VI (correct vs corrupted partial scenes).
+(per profile), IV (runtime), V (complexity terciles), VI (correct vs corrupted partial scenes);
+then PARSEC's metrics (SED, IPC, IGO, placement accuracy) and the accuracy on objects seen and
+unseen in the history.
 
 Every table takes `runs`: label -> the ScoreReports of that model, one per seed; a cell is the
 mean ± sample std over them (no ± when they agree), so a single predictions file is a list of
@@ -16,6 +18,7 @@ import pandas as pd
 from apor.eval.apollo import best_tau, sweep_summary
 from apor.eval.metrics import METRICS, Triplet
 from apor.eval.models.base import RuntimeRow, mean_std
+from apor.eval.parsec_metrics import PARSEC_METRICS
 from apor.eval.score import ScoreReport
 from apor.paper import PROFILE_NAMES
 from apor.schema import MODE_PAIRS, TERCILES
@@ -117,6 +120,25 @@ def table_vi(runs: Runs) -> str:
             e = [r.by_mode[errors].pa_mix if errors in r.by_mode else None for r in reports]
             d = [None if a is None or b is None else b - a for a, b in zip(c, e)]
             cells += [cell(c, 3), cell(e, 3), cell(d, 3)]
+        lines.append(row([label, *cells]))
+    return "\n".join(lines)
+
+
+def table_parsec(runs: Runs) -> str:
+    """PARSEC's metrics, clean scenarios: per scenario, mean per profile, unweighted mean over profiles."""
+    lines = header(["Model", "SED", "IPC", "IGO", "placement accuracy"])
+    for label, reports in runs.items():
+        lines.append(row([label, *(cell(r.parsec_overall[m] for r in reports) for m in PARSEC_METRICS)]))
+    return "\n".join(lines)
+
+
+def table_history(runs: Runs) -> str:
+    """Accuracy on the actionable objects seen / unseen in the scenario's history, pooled over the
+    clean scenarios' objects (how many in parentheses: the same for every seed)."""
+    lines = header(["Model", "seen in the history", "unseen"])
+    for label, reports in runs.items():
+        cells = [f"{cell(r.history[kind]['accuracy'] for r in reports)} ({reports[0].history[kind]['objects']:,} objects)"
+                 for kind in ("seen", "unseen")]
         lines.append(row([label, *cells]))
     return "\n".join(lines)
 
