@@ -274,24 +274,21 @@ def test_adam_has_torch_semantics_l2_weight_decay_in_the_gradient():
     params = {k: np.array(v, dtype=float) for k, v in
               {"E_o": [1.0, -2.0, 3.0], "E_s": [0.0], "K": [0.0], "b": [0.0], "e_empty": [0.0]}.items()}
     grads = {k: np.zeros_like(v) for k, v in params.items()}
-    grads["E_o"] = np.array([0.5, 0.0, 0.0])
-    trainable = {k: np.ones_like(v, dtype=bool) for k, v in params.items()}
-    trainable["E_o"] = np.array([True, True, False])  # an object never seen in the history
+    grads["E_o"] = np.array([0.5, 0.0, 0.0])  # rows 1 and 2: no gradient from the loss (unseen objects)
     state = {k: {"m": np.zeros_like(v), "v": np.zeros_like(v)} for k, v in params.items()}
-    pem.adam_step_reference(params, grads, state, 1, cfg, trainable)
+    pem.adam_step_reference(params, grads, state, 1, cfg)
     # step 1 of Adam moves each coordinate by lr * g / (|g| + eps), g = grad + wd * p
-    g = np.array([0.5 + 0.001 * 1.0, 0.001 * -2.0])
-    np.testing.assert_allclose(params["E_o"][:2], [1.0, -2.0] - 0.01 * g / (np.abs(g) + 1e-8), rtol=1e-12)
+    g = np.array([0.5 + 0.001 * 1.0, 0.001 * -2.0, 0.001 * 3.0])
+    np.testing.assert_allclose(params["E_o"], [1.0, -2.0, 3.0] - 0.01 * g / (np.abs(g) + 1e-8), rtol=1e-12)
     assert params["E_o"][1] == pytest.approx(-1.99, abs=1e-6)  # decay alone moves it by lr (AdamW would: 2e-5)
-    assert params["E_o"][2] == 3.0  # frozen
     # step 2, written out: m = b1 m + (1 - b1) g, v = b2 v + (1 - b2) g^2, bias-corrected
-    p1 = params["E_o"][:2].copy()
-    g2 = np.array([0.5, 0.0]) + 0.001 * p1
+    p1 = params["E_o"].copy()
+    g2 = np.array([0.5, 0.0, 0.0]) + 0.001 * p1
     m = 0.9 * 0.1 * g + 0.1 * g2
     v = 0.999 * 0.001 * g**2 + 0.001 * g2**2
     expected = p1 - (0.01 / (1 - 0.9**2)) * m / (np.sqrt(v) / math.sqrt(1 - 0.999**2) + 1e-8)
-    pem.adam_step_reference(params, grads, state, 2, cfg, trainable)
-    np.testing.assert_allclose(params["E_o"][:2], expected, rtol=1e-12)
+    pem.adam_step_reference(params, grads, state, 2, cfg)
+    np.testing.assert_allclose(params["E_o"], expected, rtol=1e-12)
 
 
 # ---------------------------------------------------------------- batched vs reference
@@ -345,13 +342,66 @@ def test_worker_processes_give_the_same_predictions():
     assert not np.allclose(_probs(parallel[42]), _probs(parallel[43]))
 
 
-def test_unseen_objects_keep_their_initial_embedding():
+def _scores(model: pem.PEMModel, query: pem.PEMQuery) -> np.ndarray:
+    """score(x, s) = E_o(x) . v_s + b_s of the query's actionable objects (before the softmax)."""
+    n_s, n_v = len(model.problem.surfaces), len(model.problem.vocab)
+    W = pem.encode_scenes([query.context], n_s).surface_weights(n_s, n_v)
+    n = len(query.objects)
+    f = pem.reference_forward(model.params, np.array(query.objects), np.repeat(W, n, 0), np.repeat(W.sum(2) == 0, n, 0))
+    return np.einsum("bsd,bd->bs", f["v"], f["ex"]) + model.params["b"]
+
+
+def test_unseen_objects_decay_to_zero_and_score_the_surface_bias():
+    """The paper's optimiser (torch Adam, weight decay 0.001, a dense embedding table) decays
+    every row every step: the rows of objects the history never shows go to about 0, so their
+    score is b_s, the learned prior; the objects the history shows are trained as before."""
     problem = _problem()
-    (model,) = pem.train_models([problem], replace(F64, epochs=5), seed=45)
-    init = pem.init_params(problem, F64, seed=45)
     z = problem.vocab.index("z")
-    np.testing.assert_array_equal(model.params["E_o"][z], init["E_o"][z])
-    assert not np.allclose(model.params["E_o"][0], init["E_o"][0])  # seen objects do move
+    init = pem.init_params(problem, F64, seed=45)
+    for trained in (pem.train_one(problem, F64, seed=45), pem.train_models([problem], F64, seed=45)[0]):
+        assert np.abs(trained.params["E_o"][z]).max() < 1e-4 < np.abs(init["E_o"][z]).max()
+        query = problem.queries[0]  # "empty": every goal object actionable, z among them
+        scores = _scores(trained, query)[query.objects.index(z)]
+        np.testing.assert_allclose(scores, trained.params["b"], atol=1e-4)
+        assert np.ptp(trained.params["b"]) > 0.1, "the prior itself is learned, not flat"
+        seen = [i for i, o in enumerate(query.objects) if problem.in_history[o]]
+        assert all(np.abs(_scores(trained, query)[i] - trained.params["b"]).max() > 0.1 for i in seen)
+    # The unseen row takes no part in the loss: its gradient is 0 and every other gradient is the
+    # same whatever its value, so the seen objects (Adam is elementwise) train exactly as before.
+    data = pem.training_set(problem, F64, 45)
+    W = data.scenes.surface_weights(len(problem.surfaces), len(problem.vocab))
+    moved = {k: v.copy() for k, v in init.items()}
+    moved["E_o"][z] += 5.0
+    _, g0 = pem.reference_loss_and_grads(init, data.x, data.y, W[data.scene], W[data.scene].sum(axis=2) == 0)
+    _, g1 = pem.reference_loss_and_grads(moved, data.x, data.y, W[data.scene], W[data.scene].sum(axis=2) == 0)
+    assert not g0["E_o"][z].any()
+    for k in pem.PARAM_NAMES:
+        np.testing.assert_array_equal(g0[k], g1[k], err_msg=k)
+
+
+def test_unseen_rows_follow_torch_adam_with_weight_decay():
+    """The reference trainer's Adam steps, gradients fed to torch.optim.Adam(weight_decay=0.001):
+    the same parameters, the unseen object's row included."""
+    torch = pytest.importorskip("torch")
+    problem = _problem()
+    cfg = replace(F64, epochs=4)
+    ours = pem.train_one(problem, cfg, seed=45)
+    params = pem.init_params(problem, cfg, seed=45)
+    T = {k: torch.tensor(v.copy(), requires_grad=True) for k, v in params.items()}
+    opt = torch.optim.Adam(T.values(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps,
+                           weight_decay=cfg.weight_decay)
+    data = pem.training_set(problem, cfg, 45)
+    W = data.scenes.surface_weights(len(problem.surfaces), len(problem.vocab))
+    for row in pem.minibatch_schedule(len(data), cfg, 45, problem.problem_id):
+        batch = row[row >= 0]
+        current = {k: t.detach().numpy() for k, t in T.items()}
+        sc = data.scene[batch]
+        _, grads = pem.reference_loss_and_grads(current, data.x[batch], data.y[batch], W[sc], W[sc].sum(axis=2) == 0)
+        for k, t in T.items():
+            t.grad = torch.tensor(grads[k])
+        opt.step()
+    for k in pem.PARAM_NAMES:
+        np.testing.assert_allclose(ours.params[k], T[k].detach().numpy(), rtol=1e-9, atol=1e-12, err_msg=k)
 
 
 def test_seeds_make_runs_reproducible_and_distinct():

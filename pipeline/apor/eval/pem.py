@@ -29,9 +29,16 @@ placements included, as shown) plus every actionable instance on UNPLACED.
 Optimisation: Adam with torch.optim.Adam semantics (betas 0.9/0.999, eps 1e-8, weight decay as
 L2 added to the gradient, g += 0.001 * theta, not AdamW's decoupled decay), lr 0.01, 60 epochs,
 minibatches of 16 of the model's own instances in a fresh shuffled order each epoch (the last
-minibatch of an epoch may be smaller; the loss is the minibatch mean). Rows of E_o for objects
-that never occur in the history are not optimised at all (no decay either): they keep their
-initial embedding, as DESIGN.md says. Initialisation: E_o, E_s, K and e_empty ~ N(0, 0.1^2),
+minibatch of an epoch may be smaller; the loss is the minibatch mean). Every parameter is
+given to the optimiser, as the paper's dense embedding table is, the rows of E_o of objects the
+history never shows included (most of a scenario's actionable objects: the paper's pools are
+"other pools of objects"). Those rows get no gradient from the loss, but the weight decay
+reaches them every step, and Adam's normalisation turns g = 0.001 * theta into a step of about
+lr: they decay to about 0 within a few dozen of the hundreds of steps a model takes, so such an
+object's score is b_s + E_o(x) . v_s ~ b_s, the learned prior (checked against torch.optim.Adam
+in the tests). Starting those rows at 0 would give exactly b_s (Adam leaves an all-zero row at
+0); decaying them as the optimiser does gives the same answers up to that residue. They take no
+part in the loss, so the other parameters train exactly as without them. Initialisation: E_o, E_s, K and e_empty ~ N(0, 0.1^2),
 b = 0, from a generator seeded by derive_seed(seed, "pem", problem_id, "init"); synthetic
 scenes and shuffles use their own derived streams, so a model never depends on which other
 models are trained alongside it.
@@ -122,7 +129,7 @@ class PEMProblem:
     problem_id: str  # "<variant>/<target_arrangement_id>"
     surfaces: tuple[str, ...]  # S+, UNPLACED included, in the scenario's order
     vocab: tuple[str, ...]  # canonical object_ids, sorted
-    in_history: tuple[bool, ...]  # per vocab entry: seen in the history (trainable)
+    in_history: tuple[bool, ...]  # per vocab entry: seen in the history (else its row only decays)
     history: tuple[tuple[tuple[int, int], ...], ...]  # per demonstration: (vocab index, surface index)
     queries: tuple[PEMQuery, ...]
 
@@ -452,38 +459,25 @@ def reference_loss_and_grads(
     return loss, {k: grads[k].astype(params[k].dtype, copy=False) for k in PARAM_NAMES}
 
 
-def trainable_masks(problem: PEMProblem, config: PEMConfig) -> dict[str, np.ndarray]:
-    """Which entries the optimiser updates: all but the E_o rows of objects unseen in the history."""
-    n_s, d = len(problem.surfaces), config.dim
-    return {
-        "E_o": np.repeat(np.array(problem.in_history, dtype=bool)[:, None], d, axis=1),
-        "E_s": np.ones((n_s, d), dtype=bool),
-        "K": np.ones((n_s, d), dtype=bool),
-        "b": np.ones(n_s, dtype=bool),
-        "e_empty": np.ones(d, dtype=bool),
-    }
-
-
 def adam_step_reference(
     params: dict[str, np.ndarray],
     grads: Mapping[str, np.ndarray],
     state: dict[str, dict[str, np.ndarray]],
     step: int,
     config: PEMConfig,
-    trainable: Mapping[str, np.ndarray],
 ) -> None:
-    """torch.optim.Adam, written as its documentation does (step counts from 1), in place, on the
-    trainable entries only (the others are not given to the optimiser)."""
+    """torch.optim.Adam, written as its documentation does (step counts from 1), in place, on
+    every parameter (a row without gradient from the loss still decays)."""
     bc1 = 1.0 - config.beta1**step
     bc2 = 1.0 - config.beta2**step
     for k in PARAM_NAMES:
-        g = np.where(trainable[k], grads[k] + config.weight_decay * params[k], 0.0)
+        g = grads[k] + config.weight_decay * params[k]
         m, v = state[k]["m"], state[k]["v"]
         m[...] = config.beta1 * m + (1.0 - config.beta1) * g
         v[...] = config.beta2 * v + (1.0 - config.beta2) * g * g
         denom = np.sqrt(v) / math.sqrt(bc2) + config.eps
         update = (config.lr / bc1) * m / denom
-        params[k] -= np.where(trainable[k], update, 0.0).astype(params[k].dtype)
+        params[k] -= update.astype(params[k].dtype)
 
 
 @dataclass
@@ -503,7 +497,6 @@ def train_one(problem: PEMProblem, config: PEMConfig = PEMConfig(), seed: int = 
     n_s, n_v = len(problem.surfaces), len(problem.vocab)
     W_scene = data.scenes.surface_weights(n_s, n_v).astype(config.dtype)
     empty_scene = W_scene.sum(axis=2) == 0
-    trainable = trainable_masks(problem, config)
     state = {k: {"m": np.zeros_like(params[k]), "v": np.zeros_like(params[k])} for k in PARAM_NAMES}
     losses = []
     for step, row in enumerate(minibatch_schedule(len(data), config, seed, problem.problem_id), start=1):
@@ -512,7 +505,7 @@ def train_one(problem: PEMProblem, config: PEMConfig = PEMConfig(), seed: int = 
         loss, grads = reference_loss_and_grads(params, data.x[batch], data.y[batch], W_scene[sc], empty_scene[sc])
         if record_loss:
             losses.append(loss)
-        adam_step_reference(params, grads, state, step, config, trainable)
+        adam_step_reference(params, grads, state, step, config)
     return PEMModel(problem, params, seed, losses)
 
 
@@ -698,7 +691,6 @@ class _Chunk:
     layout: _Layout
     n_steps: np.ndarray  # (M,) descending
     params: np.ndarray  # (M, P)
-    frozen: list[tuple[int, np.ndarray, np.ndarray]]  # (model, E_o rows, initial values) of unseen objects
     inv_s: np.ndarray  # (M,)
     s_mask: np.ndarray  # (M, S): 0 on real surfaces, -1e30 on padding (p = 0 there)
     # instances and scenes of all the chunk's models, concatenated (indices global in the chunk)
@@ -749,7 +741,6 @@ def _build_chunk(problems: Sequence[PEMProblem], data: Sequence[TrainingSet], co
     width = max(t.scenes.obj.shape[1] for t in data)
     params = np.zeros((m, layout.size), dtype=dtype)
     pv = layout.views(params)
-    frozen = []
     s_mask = np.full((m, layout.n_s), -1e30, dtype=dtype)
     inv_s = np.zeros(m, dtype=dtype)
     schedules = [minibatch_schedule(len(t), config, seed, p.problem_id) for p, t in zip(problems, data)]
@@ -762,13 +753,6 @@ def _build_chunk(problems: Sequence[PEMProblem], data: Sequence[TrainingSet], co
         init = init_params(problem, config, seed)
         for k in PARAM_NAMES:
             getattr(pv, k)[(i, *(slice(0, s) for s in init[k].shape))] = init[k]
-        # Objects unseen in the history are outside the optimiser. They take no part in any
-        # training computation, so they are held at 0 during training (Adam and the decay then
-        # leave them at 0) and get their initial embedding back afterwards.
-        unseen = np.flatnonzero(~np.array(problem.in_history, dtype=bool))
-        if len(unseen):
-            frozen.append((i, unseen, init["E_o"][unseen]))
-            pv.E_o[i, unseen] = 0.0
         s_mask[i, : len(problem.surfaces)] = 0.0
         inv_s[i] = 1.0 / len(problem.surfaces)
         real = schedule >= 0
@@ -787,7 +771,7 @@ def _build_chunk(problems: Sequence[PEMProblem], data: Sequence[TrainingSet], co
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     return _Chunk(
         problems=list(problems), config=config, seed=seed, layout=layout, n_steps=n_steps, params=params,
-        frozen=frozen, inv_s=inv_s, s_mask=s_mask, inst_x=cat["x"], inst_y=cat["y"], inst_scene=cat["scene"],
+        inv_s=inv_s, s_mask=s_mask, inst_x=cat["x"], inst_y=cat["y"], inst_scene=cat["scene"],
         scene_obj=cat["obj"], scene_objB=cat["obj"] * n_b, scene_surfB=cat["surf"] * n_b,
         scene_w=cat["w"].astype(dtype), scene_Wv=cat["Wv"].astype(dtype), steps=steps, step_w=step_w,
         offsets=_index_offsets(m, n_b, layout.n_v, layout.n_s), model_ids=np.arange(m)[:, None],
@@ -835,7 +819,7 @@ def _train_chunk(chunk: _Chunk) -> None:
         # v = b2 v + (1 - b2) g^2, p -= lr / (1 - b1^t) * m / (sqrt(v / (1 - b2^t)) + eps).
         # Kept here as m' = m / (1 - b1) and v' = v / (1 - b2) (m' = b1 m' + g, v' = b2 v' + g^2,
         # two array passes fewer), with the constants folded into the step: the same value.
-        # Padding and unseen objects are 0 with 0 gradient: they stay 0.
+        # Padding is 0 with 0 gradient: it stays 0. Unseen objects' rows only decay.
         step = t + 1
         bc2 = math.sqrt(1.0 - b2**step)
         lr_t = cfg.lr * (1.0 - b1) * bc2 / ((1.0 - b1**step) * math.sqrt(1.0 - b2))
@@ -855,9 +839,6 @@ def _train_chunk(chunk: _Chunk) -> None:
             np.divide(mm, tt, out=tt)
             tt *= lr_t
             p -= tt
-    views = chunk.layout.views(chunk.params)
-    for i, rows, values in chunk.frozen:
-        views.E_o[i, rows] = values
 
 
 def _predict_chunk(chunk: _Chunk) -> list[list[PEMPrediction]]:
