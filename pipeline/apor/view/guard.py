@@ -3,7 +3,7 @@ another origin, a body past the size limit.
 
 Host (DNS rebinding): a page of evil.example whose name is made to resolve to 127.0.0.1 talks to
 the viewer with `Host: evil.example:PORT`; only the names the viewer was started on are served
-(`allowed_hosts`), each with the bound port. On a wildcard address (0.0.0.0, ::) any IP literal
+(`ServedHosts`), each with the bound port. On a wildcard address (0.0.0.0, ::) any IP literal
 is served too: a rebinding page always names the viewer by a domain, never by an address.
 
 Writes (CSRF): a form or a no-cors fetch of any page can POST without a preflight, but only as
@@ -29,8 +29,6 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 TOKEN_HEADER = "x-apor-token"
 #: A review is under 3 kB (note at most 2,000 characters); anything far past it is not one.
 MAX_BODY_BYTES = 16 * 1024
-
-
 #: Seconds a request body may take to arrive (a review is one small packet).
 BODY_TIMEOUT_S = 10
 
@@ -51,7 +49,8 @@ def _ip(name: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
 
 
 def _split_host(host: str) -> tuple[str, int]:
-    """("name", port) of a `Host` value: `name:port`, `[v6]:port`, or a name alone (port 80)."""
+    """("name", port) of a `Host` value: `name:port`, `[v6]:port`, or a name alone (port 80); port -1
+    when it is not a number."""
     if host.startswith("["):
         name, _, rest = host[1:].partition("]")
         port = rest[1:] if rest.startswith(":") else ""
