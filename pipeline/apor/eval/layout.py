@@ -11,7 +11,8 @@ is for a dataset.
 
 The folder is written only where nothing else is lost: a new path, an empty folder or an eval
 folder of ours (its manifest says "kind": "apor-eval"), never inside a dataset folder
-(`refuse_foreign`).
+(`refuse_foreign`). A rerun into it removes the files the earlier manifest lists that the new
+run does not write (`listed_files`), and nothing else: a file apor did not list stays.
 """
 
 from __future__ import annotations
@@ -43,15 +44,50 @@ class EvalLayout:
     def is_eval_folder(self) -> bool:
         """Whether the folder holds an eval manifest of ours: one marked EVAL_KIND, or one written
         before the marker (an eval manifest's keys, no `kind`, no dataset's `variants`)."""
-        try:
-            manifest = json.loads(self.manifest.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return False
-        if not isinstance(manifest, dict):
+        manifest = self._read_manifest()
+        if manifest is None:
             return False
         if "kind" in manifest:
             return manifest["kind"] == EVAL_KIND
         return UNMARKED_MANIFEST_KEYS <= manifest.keys() and "variants" not in manifest
+
+    def _read_manifest(self) -> dict | None:
+        """manifest.json as a JSON object, None when it is absent, unreadable or not an object."""
+        try:
+            manifest = json.loads(self.manifest.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return manifest if isinstance(manifest, dict) else None
+
+    def marked_manifest(self) -> dict | None:
+        """The folder's manifest when it is an eval manifest marked EVAL_KIND, else None."""
+        manifest = self._read_manifest()
+        return manifest if manifest is not None and manifest.get("kind") == EVAL_KIND else None
+
+    def listed_files(self) -> list[str]:
+        """The files (relative paths) the marked manifest lists, each a plain name inside the
+        folder: an entry that is absolute, leaves the folder or names the manifest is left out,
+        so what a rerun removes is only ever a file of this folder that apor wrote."""
+        manifest = self.marked_manifest()
+        files = manifest.get("files") if manifest is not None else None
+        if not isinstance(files, dict):
+            return []
+        root = self.root.resolve()
+        listed = []
+        for rel in files:
+            path = (self.root / str(rel)).resolve()
+            if path != root / "manifest.json" and path.is_relative_to(root) and not Path(str(rel)).is_absolute():
+                listed.append(path.relative_to(root).as_posix())
+        return listed
+
+    def remove_unlisted(self, earlier: list[str], written: list[Path]) -> None:
+        """Remove the files of `earlier` (listed_files before this run) that this run did not
+        write; only regular files (not a link, not a folder)."""
+        kept = {self.relative(p) for p in written}
+        for rel in earlier:
+            path = self.root / rel
+            if rel not in kept and path.is_file() and not path.is_symlink():
+                path.unlink()
 
     def refuse_foreign(self) -> None:
         """Raise OutputError, naming the folder, unless it may take an eval's files: a new path, an

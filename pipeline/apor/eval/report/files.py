@@ -30,8 +30,11 @@ def _parquet(frame: pd.DataFrame, path: Path) -> Path:
 
 
 def write_eval(result: EvalResult) -> list[Path]:
-    """Every file of the eval folder; returns them (the manifest last) and sets result.markdown/files."""
+    """Every file of the eval folder; returns them (the manifest last) and sets result.markdown/files.
+    The files an earlier run listed in its manifest that this run does not write are removed
+    (EvalLayout.remove_unlisted), just before the new manifest is written."""
     layout, inputs, config = result.layout, result.inputs, result.config
+    earlier = layout.listed_files()
     layout.root.mkdir(parents=True, exist_ok=True)
     files = [_parquet(result.metrics, layout.metrics)]
     for name, by_seed in result.runs.items():
@@ -69,6 +72,7 @@ def write_eval(result: EvalResult) -> list[Path]:
     write_text(result.markdown, layout.report)
     write_json(jsonable(result.summary), layout.summary)
     files += [*charts, layout.report, layout.summary]
+    layout.remove_unlisted(earlier, files)
     files.append(write_manifest(result, files))
     result.files = files
     return files
@@ -93,6 +97,8 @@ def write_manifest(result: EvalResult, files: list[Path]) -> Path:
 
 
 def write_sweep(layout: EvalLayout, frame: pd.DataFrame, tau: float, n_seeds: int) -> tuple[str, list[Path]]:
+    """sweep.parquet, sweep.md and the sweep chart, then their sha256 added to the folder's
+    manifest (when it is one of ours), so a later rerun knows them as its files."""
     markdown = sweep_markdown(frame, tau, str(layout.predictions_dir), n_seeds)
     files = [_parquet(frame, layout.sweep)]
     write_text(markdown, layout.sweep_report)
@@ -100,6 +106,10 @@ def write_sweep(layout: EvalLayout, frame: pd.DataFrame, tau: float, n_seeds: in
     chart = sweep_chart(frame, tau, layout.chart("tau_sweep"))
     if chart is not None:
         files.append(chart)
+    manifest = layout.marked_manifest()
+    if manifest is not None and isinstance(manifest.get("files"), dict):
+        manifest["files"].update({layout.relative(p): sha256_file(p) for p in files})
+        write_json(manifest, layout.manifest)
     return markdown, files
 
 
