@@ -98,3 +98,5 @@ def test_the_viewer_serves_the_good_reviews_beside_a_row_that_is_not_one(reviewe
             answer = httpx2.get(viewer.url + page, timeout=30)
             assert answer.status_code == 200, (page, answer.text[-2000:])
         assert [r["reviewer"] for r in httpx2.get(f"{viewer.url}api/reviews", timeout=30).json()] == ["ann", "bob", "ann"]
+        index = one_text(httpx2.get(viewer.url, timeout=30).text)
+        assert "Not counted: 1 stored row(s) that are not valid reviews (row 4: field &#39;verdict&#39;: " in index, index[-3000:]

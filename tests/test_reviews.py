@@ -172,7 +172,7 @@ def test_the_reviews_section_says_how_many_rows_were_skipped_and_why():
     ("reviewer", "kind"),
     [("alice\u200b", "format character U+200B"), ("al\x00ice", "control character U+0000"),
      ("\x1b[31malice", "control character U+001B"), ("\u202eecila", "format character U+202E"),
-     ("\ud800", "surrogate character U+D800"), (" \u3000 ", "is empty")],
+     ("\ud800", "unable to parse raw data as a unicode string"), (" \u3000 ", "is empty")],
 )
 def test_a_reviewer_name_with_invisible_or_control_characters_is_refused(tmp_path, reviewer, kind):
     store = ReviewStore(tmp_path / "reviews.sqlite")
@@ -204,3 +204,12 @@ def test_a_note_keeps_its_lines_and_refuses_other_control_characters(tmp_path):
             store.add(kept.model_copy(update={"note": note}))
         assert format_validation_error(info.value)[0] == "note"
     assert store.reviews() == [kept]
+
+
+def test_a_store_never_recreates_a_deleted_dataset_folder(tmp_path):
+    """The viewer checks the dataset before each write; the store is the last line: it makes
+    reviews/ inside an existing folder, never the folder itself."""
+    store = ReviewStore(tmp_path / "gone" / "reviews" / "reviews.sqlite")
+    with pytest.raises(OSError):
+        store.add(review("room-1-kitchen-a0", "ann", "plausible"))
+    assert not (tmp_path / "gone").exists()

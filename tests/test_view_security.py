@@ -216,6 +216,20 @@ def test_a_body_that_repeats_a_key_is_refused(dataset):
     assert stored(dataset) == []
 
 
+def test_a_reviewer_name_with_invisible_or_control_characters_is_a_422_and_one_person_is_one_reviewer(dataset):
+    """The record's own rules (models.ReviewerName): the API refuses what the store would skip."""
+    review = {"arrangement_id": "room-1-kitchen-a0", "verdict": "plausible", "note": ""}
+    with Viewer(dataset) as v:
+        for name in ("alice\u200b", "al\x00ice", "\x1b[31malice"):
+            answer = v.post_review({**review, "reviewer": name})
+            assert answer.status_code == 422 and answer.json()["field"] == "reviewer", answer.text
+        answer = v.post_review({**review, "reviewer": "\uff41lice ", "note": "bad\x07bell"})
+        assert answer.status_code == 422 and answer.json()["field"] == "note", answer.text
+        answer = v.post_review({**review, "reviewer": "\uff41lice "})  # a fullwidth a, a trailing space
+        assert answer.status_code == 201 and answer.json()["reviewer"] == "alice", answer.text
+    assert [r.reviewer for r in stored(dataset)] == ["alice"]
+
+
 @pytest.mark.parametrize(
     "fidelity",
     ["a string", [1, 2], {"profiles": 5}, {"profiles": {"p": {"name": "x"}}},

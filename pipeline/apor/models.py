@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gc
 import re
+import unicodedata
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import datetime
@@ -21,6 +22,7 @@ from pathlib import Path, PureWindowsPath
 from typing import Annotated, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -414,7 +416,41 @@ class Scenario(Record):
 
 Verdict = Literal["plausible", "implausible", "unsure"]
 VERDICTS: tuple[str, ...] = ("plausible", "implausible", "unsure")
-ReviewerName = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=80)]
+
+#: Unicode categories no reviewer name may hold: invisible, so `alice` and `alice\u200b` would be
+#: two reviewers who look the same, or able to drive a terminal (ESC) or break text (NUL, surrogates).
+_REFUSED_IN_NAMES = {"Cc": "control", "Cf": "format", "Cs": "surrogate"}
+#: Notes are free text over several lines: only control and surrogate characters are refused.
+_REFUSED_IN_NOTES = {"Cc": "control", "Cs": "surrogate"}
+_NOTE_LAYOUT = "\n\t"
+
+
+def _refuse_characters(text: str, refused: dict[str, str], allowed: str = "") -> str:
+    """`text`, or ValueError naming the first character whose category is in `refused`."""
+    for char in text:
+        kind = refused.get(unicodedata.category(char))
+        if kind is not None and char not in allowed:
+            raise ValueError(f"holds the {kind} character U+{ord(char):04X}, which is not allowed")
+    return text
+
+
+def reviewer_name(name: str) -> str:
+    """`name` NFKC-normalised and stripped (one person is one reviewer however their keyboard or
+    input method spelled it); ValueError when it is then empty or holds a control, format
+    (zero-width, bidi) or surrogate character."""
+    name = _refuse_characters(unicodedata.normalize("NFKC", name).strip(), _REFUSED_IN_NAMES)
+    if not name:
+        raise ValueError("is empty")
+    return name
+
+
+def review_note(note: str) -> str:
+    """`note` as is; ValueError when it holds a control character other than newline and tab, or a surrogate."""
+    return _refuse_characters(note, _REFUSED_IN_NOTES, allowed=_NOTE_LAYOUT)
+
+
+ReviewerName = Annotated[str, StringConstraints(min_length=1, max_length=80), AfterValidator(reviewer_name)]
+ReviewNote = Annotated[str, StringConstraints(max_length=2000), AfterValidator(review_note)]
 
 
 class ReviewRequest(Record):
@@ -423,7 +459,7 @@ class ReviewRequest(Record):
     arrangement_id: str = Field(min_length=1, max_length=200)
     reviewer: ReviewerName
     verdict: Verdict
-    note: str = Field("", max_length=2000)
+    note: ReviewNote = ""
 
 
 class Review(Record):
@@ -435,9 +471,9 @@ class Review(Record):
     request_hash: str = Field(
         description="The arrangement's provenance.request_hash when reviewed: a rerun that regenerates it makes the review stale."
     )
-    reviewer: str
+    reviewer: ReviewerName
     verdict: Verdict
-    note: str
+    note: ReviewNote
     created_at: datetime = Field(description="When the review was stored (UTC).")
 
     @field_validator("created_at")

@@ -30,7 +30,6 @@ from __future__ import annotations
 import logging
 import sqlite3
 import threading
-import unicodedata
 from collections import Counter, defaultdict
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import closing, contextmanager
@@ -38,9 +37,8 @@ from dataclasses import asdict, dataclass
 from datetime import datetime
 from itertools import combinations
 from pathlib import Path
-from typing import Annotated
 
-from pydantic import AfterValidator, ValidationError, field_validator
+from pydantic import ValidationError, field_validator
 
 from apor.dataset import RAW, DatasetLayout, read_table, refuse_output_in_dataset
 from apor.errors import InputError, ReviewsUnreadable, format_validation_error
@@ -73,44 +71,11 @@ _DAMAGED = (sqlite3.SQLITE_CORRUPT, sqlite3.SQLITE_NOTADB)
 
 # ------------------------------------------------------------------ what a stored review may hold
 
-#: Unicode categories no reviewer name may hold: invisible, so `alice` and `alice\u200b` would be
-#: two reviewers who look the same, or able to drive a terminal (ESC) or break text (NUL, surrogates).
-_REFUSED_IN_NAMES = {"Cc": "control", "Cf": "format", "Cs": "surrogate"}
-#: Notes are free text over several lines: only control and surrogate characters are refused.
-_REFUSED_IN_NOTES = {"Cc": "control", "Cs": "surrogate"}
-_NOTE_LAYOUT = "\n\t"
-
-
-def _refuse_characters(text: str, refused: Mapping[str, str], allowed: str = "") -> str:
-    """`text`, or ValueError naming the first character whose category is in `refused`."""
-    for char in text:
-        kind = refused.get(unicodedata.category(char))
-        if kind is not None and char not in allowed:
-            raise ValueError(f"holds the {kind} character U+{ord(char):04X}, which is not allowed")
-    return text
-
-
-def reviewer_name(name: str) -> str:
-    """`name` NFKC-normalised and stripped (one person is one reviewer however their keyboard or
-    input method spelled it); ValueError when it is then empty or holds a control, format
-    (zero-width, bidi) or surrogate character."""
-    name = _refuse_characters(unicodedata.normalize("NFKC", name).strip(), _REFUSED_IN_NAMES)
-    if not name:
-        raise ValueError("is empty")
-    return name
-
-
-def review_note(note: str) -> str:
-    """`note` as is; ValueError when it holds a control character other than newline and tab, or a surrogate."""
-    return _refuse_characters(note, _REFUSED_IN_NOTES, allowed=_NOTE_LAYOUT)
-
 
 class _StoredReview(Review):
-    """A Review as the store takes and gives it: the reviewer name normalised, the texts checked,
-    created_at an ISO 8601 text (what `add` writes). Its ValidationError is the record's own."""
-
-    reviewer: Annotated[str, AfterValidator(reviewer_name)]
-    note: Annotated[str, AfterValidator(review_note)]
+    """A Review as the store gives it back: created_at an ISO 8601 text (what `add` writes); the
+    reviewer name and note are checked by the record itself (models.ReviewerName, ReviewNote).
+    Its ValidationError is the record's own."""
 
     @field_validator("created_at", mode="before")
     @classmethod
@@ -200,7 +165,8 @@ class ReviewStore:
             return
         with self._lock:
             if not self._ready:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
+                # reviews/ only, never its parents: a store must not recreate a deleted dataset folder
+                self.path.parent.mkdir(exist_ok=True)
                 with self._connection() as db:
                     db.execute("PRAGMA journal_mode=WAL")
                     db.executescript(_SCHEMA)

@@ -30,7 +30,7 @@ from starlette.templating import Jinja2Templates
 from apor.dataset import RAW
 from apor.fidelity import FidelityReport, verdict
 from apor.models import UNPLACED, Arrangement, Scenario
-from apor.reviews import STALE_NOTE, CurrentReviews, current_reviews, summarize_reviews
+from apor.reviews import STALE_NOTE, CurrentReviews, current_reviews, skipped_note, summarize_reviews
 from apor.view.data import DELETED, DatasetView
 from apor.view.drawing import Drawing, Item, draw, object_title
 from apor.view.predictions import Predictions
@@ -107,8 +107,8 @@ def _page(request: Request, rows: list) -> tuple[list, dict[str, object]]:
 
 
 async def _current_reviews(request: Request) -> CurrentReviews:
-    stored = await run_in_threadpool(request.app.state.reviews.reviews)  # SQLite may wait on a lock
-    return current_reviews(stored, request.app.state.review_hashes)
+    stored = await run_in_threadpool(request.app.state.reviews.read)  # SQLite may wait on a lock
+    return current_reviews(stored.reviews, request.app.state.review_hashes, stored.skipped)
 
 
 async def index(request: Request) -> Response:
@@ -117,6 +117,7 @@ async def index(request: Request) -> Response:
     return _render(
         request, "index.html", per_profile=data.profile_rows, reviews=summarize_reviews(stored.reviews),
         stale_note=STALE_NOTE.format(stale=stored.stale) if stored.stale else "",
+        skipped_note=skipped_note(stored.skipped) if stored.skipped else "",
         fidelity_section=request.app.state.fidelity_section, predictions=request.app.state.predictions,
     )
 
