@@ -105,7 +105,8 @@ def score_command(
     json_path: Path | None = typer.Option(None, "--json", help="Also write the summary as JSON here."),
     allow_missing: bool = typer.Option(False, "--allow-missing", help="Count missing actionable objects as wrong."),
 ) -> None:
-    """Score anyone's predictions with the reference metrics (pa_mix, pa_place, pa_abs)."""
+    """Score anyone's predictions: the paper's metrics (pa_mix, pa_place, pa_abs), PARSEC's (SED, IPC, IGO, placement
+    accuracy) and the accuracy on objects seen and unseen in the history."""
     echo(run_score_command(predictions, dataset, variant=variant, json_path=json_path, allow_missing=allow_missing))
 
 
