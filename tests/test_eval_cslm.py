@@ -1,5 +1,6 @@
-"""CSLM (eval/cslm.py) end to end against the fault-injecting server (real HTTP on 127.0.0.1),
-and once against the embedded Gemma 3 270M server (slow)."""
+"""Our JSON CSLM (eval/cslm.py; registered as `cslm-json`, PARSEC's code-form one being `cslm`)
+end to end against the fault-injecting server (real HTTP on 127.0.0.1), and once against the
+embedded Gemma 3 270M server (slow)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,9 @@ from apor.config import LLMSettings
 from apor.eval import cslm as cslm_module
 from apor.eval.apollo import PEMDecision, run_apollo
 from apor.eval.config import Sampling
+from apor.eval.models import REGISTRY
+from apor.eval.models.contextsortlm import ContextSortLMModel
+from apor.eval.models.cslm import CSLMModel
 from apor.eval.cslm import (
     CSLM,
     MERGE,
@@ -291,3 +295,8 @@ def test_each_step_samples_as_the_paper_by_default(dataset, fault_server, tmp_pa
     place = next(r for r in cslm.records.values() if r.step == PLACE)
     request = sent_request(tmp_path / "other.sqlite", place.request_hashes[0])
     assert (request["temperature"], request["top_p"], request["max_tokens"]) == (0.3, 0.9, 512)
+
+
+def test_the_json_design_is_registered_as_ours_beside_parsecs_cslm():
+    assert REGISTRY["cslm-json"] is CSLMModel and REGISTRY["cslm"] is ContextSortLMModel
+    assert CSLMModel.description.startswith("ours:") and CSLMModel.label == "CSLM-JSON" != ContextSortLMModel.label

@@ -1,5 +1,6 @@
 """`apor eval` (eval/run.py, eval/report/, eval/command.py) end to end on an exported fixture
-dataset against the fault-injecting server: files, Tables III-VI, one metrics row per (model,
+dataset against the fault-injecting server (its code-form user answering the code-form
+baselines, tests/codeform_users.py): files, Tables III-VI, one metrics row per (model,
 seed, scenario), the manifest, a cached rerun without requests, the sweep from files without
 requests, the command, and bad input refused with one line, exit 2 and nothing written."""
 
@@ -14,6 +15,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import typer
+from codeform_users import codeform_server
 from eval_fixtures import fixture_dataset
 from typer.testing import CliRunner
 
@@ -28,7 +30,9 @@ from apor.io import sha256_file
 
 SEEDS = [42, 43]
 LIMIT = 4
-ALL = ["random", "majority", "cslm", "pem", "apollo"]
+ALL = ["random", "majority", "tidybot-random", "apricot-ni", "cslm", "cslm-json", "pem", "apollo", "apollo-live"]
+FIXED = ("majority", "tidybot-random", "apricot-ni", "cslm", "cslm-json")  # answers that ignore the seed
+ROUTING = ("apollo", "apollo-live")
 FAULTS = dict(malformed_json=0.1, truncated=0.05, missing_object=0.05, http_500=0.05)
 PNG = b"\x89PNG\r\n\x1a\n"
 PROMPTS = Path(__file__).resolve().parents[1] / "prompts"
@@ -37,6 +41,21 @@ PROMPTS = Path(__file__).resolve().parents[1] / "prompts"
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     return fixture_dataset(tmp_path_factory.mktemp("eval_report"))
+
+
+@pytest.fixture
+def answering_server():
+    """A factory of fault servers whose code-form user answers the code-form baselines (the
+    JSON requests get the fault server's schema-random answers); all stopped at the end."""
+    servers = []
+
+    def start(**faults):
+        servers.append(codeform_server(**faults).start())
+        return servers[-1]
+
+    yield start
+    for server in servers:
+        server.stop()
 
 
 def run_preset(tmp_path: Path, server) -> Path:
@@ -61,8 +80,8 @@ def _eval(dataset: Path, server, tmp_path: Path, out: str = "out", **fields):
     return run_eval(dataset, eval_config(tmp_path, server, **fields), tmp_path / out, progress=False, pem_workers=1)
 
 
-def test_run_eval_writes_every_table_and_one_row_per_model_seed_scenario(dataset, fault_server, tmp_path, no_llm_env):
-    server = fault_server(**FAULTS)
+def test_run_eval_writes_every_table_and_one_row_per_model_seed_scenario(dataset, answering_server, tmp_path, no_llm_env):
+    server = answering_server(**FAULTS)
     result = _eval(dataset, server, tmp_path)
     assert server.stats.answered > 0
     chosen = select_targets(load_scenarios(dataset), LIMIT)
@@ -77,18 +96,18 @@ def test_run_eval_writes_every_table_and_one_row_per_model_seed_scenario(dataset
         assert sorted(group["scenario_id"]) == ids, (model, seed)
     assert set(metrics["model"]) == set(ALL) and set(metrics["seed"]) == set(SEEDS)
     assert metrics["pa_mix"].between(0, 1).all()
-    assert (metrics.loc[metrics["model"] != "apollo", "n_routed"] == 0).all()
+    assert (metrics.loc[~metrics["model"].isin(ROUTING), "n_routed"] == 0).all()
     routed = metrics[metrics["model"] == "apollo"]
     assert (routed["n_routed"] <= routed["n_actionable"]).all()
     for seed in SEEDS:  # the routed count per seed is APOLLO's rho_obj
         part = routed[routed["seed"] == seed]
         rho = result.summary["per_model"]["apollo"][str(seed)]["rho_obj"]
         assert part["n_routed"].sum() / part["n_actionable"].sum() == pytest.approx(rho)
-    for fixed in ("cslm", "majority"):  # answers that ignore the seed serve every seed
+    for fixed in FIXED:  # answers that ignore the seed serve every seed
         table = metrics[metrics["model"] == fixed].pivot(index="scenario_id", columns="seed", values="pa_mix")
         assert (table[SEEDS[0]] == table[SEEDS[1]]).all()
         assert layout.predictions(fixed, None).is_file() and not layout.seeded_predictions(fixed)
-    for seeded in ("pem", "apollo", "random"):
+    for seeded in ("pem", *ROUTING, "random"):
         assert [p.name for p in layout.seeded_predictions(seeded)] == [f"{seeded}-seed{s}.parquet" for s in SEEDS]
 
     report = layout.report.read_text()
@@ -96,8 +115,9 @@ def test_run_eval_writes_every_table_and_one_row_per_model_seed_scenario(dataset
                 "## Table VI: clean vs corrupted", "## Offline tau sweep"]
     positions = [report.index(h) for h in headings]
     assert positions == sorted(positions), "the tables come in the paper's order"
-    for label in ("| Random |", "| Majority |", "| CSLM |", "| PEM |", "| APOLLO |", "APOLLO (estimated)",
-                  "APOLLO (measured)", "Cluttercore", "k=5 Δ"):
+    for label in ("| Random |", "| Majority |", "| TidyBot-Random |", "| APRICOT-NI |", "| CSLM |", "| CSLM-JSON |",
+                  "| PEM |", "| APOLLO |", "| APOLLO-live |", "APOLLO (estimated)", "CSLM (amortised)", "Cluttercore",
+                  "k=5 Δ"):
         assert label in report
     table_iii = report[positions[0]:positions[1]]
     rows = [line.split(" | ")[0].strip("| ") for line in table_iii.splitlines() if line.startswith("| ") and "--" not in line]
@@ -127,8 +147,8 @@ def test_run_eval_writes_every_table_and_one_row_per_model_seed_scenario(dataset
     assert {"metrics.parquet", "report.md", "eval.json", "predictions/cslm.parquet"} <= set(manifest["files"])
 
 
-def test_a_cached_rerun_makes_no_request_and_reports_the_same(dataset, fault_server, tmp_path, no_llm_env):
-    server = fault_server(**FAULTS)
+def test_a_cached_rerun_makes_no_request_and_reports_the_same(dataset, answering_server, tmp_path, no_llm_env):
+    server = answering_server(**FAULTS)
     first = _eval(dataset, server, tmp_path, "first")
     server.reset_stats()
     second = _eval(dataset, server, tmp_path, "second")

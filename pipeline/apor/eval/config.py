@@ -2,10 +2,13 @@
 
     models, seeds, tau, limit, variant      what to evaluate (the CLI flags override them)
     pem                                     PEM's hyper-parameters (paper, Implementation details)
-    cslm                                    CSLM's answer sizes, re-prompts and sampling per step,
-                                            the paper's values by default (section "LLM-Based Models":
-                                            max_new_tokens 2048, temperature 1 / top-p 1 for the
-                                            summary and placement prompts, 0 / 1 for rule extraction)
+    cslm                                    the two CSLMs' sampling per step, the paper's values by
+                                            default (section "LLM-Based Models": max_new_tokens 2048,
+                                            temperature 1 / top-p 1 for the summary and placement
+                                            prompts, 0 / 1 for rule extraction); cslm-json's answer
+                                            sizes and re-prompts
+    tidybot, apricot                        TidyBot-Random's and APRICOT-NI's sampling per step
+                                            (the paper is silent: PARSEC's code's values)
     llm                                     the eval endpoint when it is not the generation one
     generation_config                       the run preset: its response cache, prompts folder and,
                                             unless overridden, its LLM endpoint
@@ -50,7 +53,7 @@ class _Settings(BaseModel):
 
 
 class Sampling(_Settings):
-    """How one CSLM step samples."""
+    """How one LLM step of an evaluated model samples."""
 
     temperature: float = Field(1.0, ge=0.0, le=2.0)
     top_p: float = Field(1.0, gt=0.0, le=1.0)
@@ -58,8 +61,11 @@ class Sampling(_Settings):
 
 
 class CSLMSettings(_Settings):
-    """Sizes of the answers, re-prompt budget and sampling of CSLM's three steps (rules: one per
-    demonstration, "rule extraction"; summary: the merge of a history's rules; placement)."""
+    """CSLM's three steps (rules: one per demonstration, "rule extraction"; summary: the merge of
+    a history's rules; placement). `rules`, `summary`, `placement` and `seed` serve both CSLMs:
+    PARSEC's code-form `cslm` (its merge repair samples as `summary`) and our JSON `cslm-json`;
+    the answer sizes and `max_reprompts` are cslm-json's only (PARSEC's CSLM neither bounds nor
+    re-prompts an answer)."""
 
     max_rules: int = Field(6, ge=1, le=100, description="Rules per demonstration (at most; 1-100).")
     rule_chars: int = Field(120, ge=10, le=2_000, description="Characters per rule (at most; 10-2000).")
@@ -68,7 +74,23 @@ class CSLMSettings(_Settings):
     rules: Sampling = Sampling(temperature=0.0)
     summary: Sampling = Sampling()
     placement: Sampling = Sampling()
-    seed: int = Field(0, ge=0, lt=SEED_LIMIT, description="Master seed of the requests' seeds (content-only derivations; 0 to 2**32 - 1).")
+    seed: int = Field(0, ge=0, lt=SEED_LIMIT, description="Master seed of the requests' seeds and of the code-form prompts' object orders (content-only derivations; 0 to 2**32 - 1).")
+
+
+class TidyBotSettings(_Settings):
+    """TidyBot-Random (PARSEC's run_tidybot.py: both calls at temperature 0, top-p 1, 1024 tokens)."""
+
+    summary: Sampling = Sampling(temperature=0.0, max_tokens=1024)
+    placement: Sampling = Sampling(temperature=0.0, max_tokens=1024)
+    seed: int = Field(42, ge=0, lt=SEED_LIMIT, description="Seed of the demonstration drawn per (user, target), of the object orders and of the requests' seeds (PARSEC's SEED 42; 0 to 2**32 - 1).")
+
+
+class APRICOTSettings(_Settings):
+    """APRICOT-NI (PARSEC's run_apricot_noquery.py: both calls at temperature 1, top-p 1, 2048 tokens)."""
+
+    preference: Sampling = Sampling()
+    planning: Sampling = Sampling()
+    seed: int = Field(0, ge=0, lt=SEED_LIMIT, description="Master seed of the requests' seeds (0 to 2**32 - 1).")
 
 
 class PEMSettings(_Settings):
@@ -94,7 +116,8 @@ class EvalLLM(_Settings):
 
 
 class EvalConfig(_Settings):
-    models: list[str] = Field(default_factory=lambda: ["random", "majority", "cslm", "pem", "apollo"], min_length=1)
+    models: list[str] = Field(default_factory=lambda: ["random", "majority", "tidybot-random", "apricot-ni", "cslm", "pem", "apollo"],
+                              min_length=1)
     seeds: list[Seed] = Field(default_factory=lambda: [42, 43, 44, 45, 46], min_length=1, max_length=MAX_SEEDS,
                               description=f"Seeds of the seeded models (1 to {MAX_SEEDS} seeds, each 0 to 2**32 - 1).")
     tau: float = Field(0.05, ge=0.0, le=1.0, description="APOLLO routes objects whose PEM margin (0-1) is below tau.")
@@ -102,6 +125,8 @@ class EvalConfig(_Settings):
     variant: str | None = Field(None, description="Scenario variant; None = the dataset's reduced one.")
     pem: PEMSettings = PEMSettings()
     cslm: CSLMSettings = CSLMSettings()
+    tidybot: TidyBotSettings = TidyBotSettings()
+    apricot: APRICOTSettings = APRICOTSettings()
     llm: EvalLLM = EvalLLM()
     generation_config: Path = Field(Path("configs/apor.yaml"), description="The run preset (cache, prompts, endpoint): a file or a bundled preset's name.")
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_eval_config.")
@@ -185,6 +210,7 @@ def load_eval_config(spec: Path | str, overrides: dict[str, object] | None = Non
 
 __all__ = [
     "DEFAULT_EVAL_CONFIG",
+    "APRICOTSettings",
     "CSLMSettings",
     "EvalConfig",
     "EvalLLM",
@@ -192,6 +218,7 @@ __all__ = [
     "PEMSettings",
     "SEED_LIMIT",
     "Sampling",
+    "TidyBotSettings",
     "eval_config_file",
     "load_eval_config",
 ]

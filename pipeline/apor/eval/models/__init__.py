@@ -1,5 +1,6 @@
-"""The models `apor eval` knows, in the tables' row order (floor baselines first, then the
-paper's: CSLM, PEM, APOLLO).
+"""The models `apor eval` knows, in the tables' row order: floor baselines first, then the
+paper's LLM baselines as PARSEC runs them (TidyBot-Random, APRICOT-NI, CSLM), our JSON CSLM,
+PEM, APOLLO as the paper ran it, and our APOLLO-live.
 
 Adding a model: one file here with a class following `base.EvalModel` (subclass `base.Model`
 for the defaults), and one line in REGISTRY below.
@@ -9,11 +10,15 @@ from __future__ import annotations
 
 from apor.errors import AporError
 from apor.eval.models.apollo import ApolloModel
+from apor.eval.models.apollo_live import ApolloLiveModel
+from apor.eval.models.apricot_ni import APRICOTNIModel
 from apor.eval.models.base import EvalContext, EvalModel, Model, ModelRun, RuntimeRow
+from apor.eval.models.contextsortlm import ContextSortLMModel
 from apor.eval.models.cslm import CSLMModel
 from apor.eval.models.majority import MajorityModel
 from apor.eval.models.pem import PEMModel
 from apor.eval.models.random import RandomModel
+from apor.eval.models.tidybot_random import TidyBotRandomModel
 
 Registry = dict[str, type[EvalModel]]
 
@@ -22,9 +27,13 @@ REGISTRY: Registry = {
     for m in (
         RandomModel,
         MajorityModel,
+        TidyBotRandomModel,
+        APRICOTNIModel,
+        ContextSortLMModel,
         CSLMModel,
         PEMModel,
         ApolloModel,
+        ApolloLiveModel,
     )
 }
 
@@ -44,9 +53,9 @@ def check_models(names: list[str], where: str) -> list[str]:
 
 def describe() -> str:
     """The registry as `apor eval --list-models` prints it."""
-    width = max(map(len, REGISTRY))
+    width, label_width = max(map(len, REGISTRY)), max(len(m.label) for m in REGISTRY.values())
     return "\n".join(
-        f"{name:<{width}}  {m.label:<8}  {'LLM' if m.needs_llm else '   '}  {'seeded' if m.seeded else 'fixed '}  {m.description}"
+        f"{name:<{width}}  {m.label:<{label_width}}  {'LLM' if m.needs_llm else '   '}  {'seeded' if m.seeded else 'fixed '}  {m.description}"
         for name, m in REGISTRY.items()
     )
 
