@@ -16,7 +16,7 @@ from test_eval_report import eval_config
 from apor.eval.apollo import combine, pem_decisions
 from apor.eval.models import REGISTRY, EvalContext
 from apor.eval.models.apollo_live import ApolloLiveModel
-from apor.eval.models.base import ModelRun, per_case
+from apor.eval.models.base import per_case
 from apor.eval.models.cslm import CSLMModel
 from apor.eval.run import check_inputs, run_eval
 from apor.eval.score import answers_by_scenario
@@ -31,24 +31,12 @@ def dataset(tmp_path_factory):
     return fixture_dataset(tmp_path_factory.mktemp("eval_apollo_fixed"))
 
 
-class FullTimedCSLM(CSLMModel):
-    """The JSON CSLM whose ModelRun carries its full time per case (ModelRun.t_full), as the CSLM
-    models are asked to give it; where the registered model gives it already, unchanged."""
-
-    async def predict(self, scenarios, seed) -> ModelRun:
-        run = await super().predict(scenarios, seed)
-        if run.t_full is None:
-            run.t_full = self.run.t_standalone
-        return run
-
-
 def _eval(dataset, server, tmp_path, out, models):
     config = eval_config(tmp_path, server, models=models, seeds=SEEDS)
     return run_eval(dataset, config, tmp_path / out, progress=False, pem_workers=1)
 
 
-def test_apollo_takes_cslms_fixed_answers_and_asks_nothing(dataset, fault_server, tmp_path, no_llm_env, monkeypatch):
-    monkeypatch.setitem(REGISTRY, "cslm", FullTimedCSLM)
+def test_apollo_takes_cslms_fixed_answers_and_asks_nothing(dataset, fault_server, tmp_path, no_llm_env):
     server = fault_server()
     base = _eval(dataset, server, tmp_path, "base", ["pem", "cslm"])
     assert server.stats.answered > 0
@@ -69,10 +57,10 @@ def test_apollo_takes_cslms_fixed_answers_and_asks_nothing(dataset, fault_server
             expected = {i: v for i, v in combine(s, pem[s.scenario_id], cslm.get(s.scenario_id, {}), tau).items()
                         if v is not None}
             assert got.get(s.scenario_id, {}) == expected, (seed, s.scenario_id)
-        routed = apollo[apollo["routed"]]
-        routed_somewhere |= len(routed) > 0
-        kept_somewhere |= len(routed) < len(apollo)
         info = result.summary["per_model"]["apollo"][str(seed)]
+        routed_somewhere |= info["routed_objects"] > 0
+        kept_somewhere |= info["routed_objects"] < info["objects"]
+        assert not apollo.loc[apollo["routed"], "surface_id"].isna().any()
         assert info["rho_obj"] == pytest.approx(info["routed_objects"] / info["objects"])
         # The offline sweep at tau is the same mechanism: the same scores.
         at = result.sweep[(result.sweep["seed"] == seed) & (result.sweep["tau"] == tau)].iloc[0]
@@ -86,8 +74,10 @@ def test_apollo_takes_cslms_fixed_answers_and_asks_nothing(dataset, fault_server
     runtime = result.summary["runtime"]
     rho = [result.summary["per_model"]["apollo"][str(s)]["rho_obj"] for s in SEEDS]
     t_pem = runtime["pem_forward_s"][0]
-    full, amortised = runtime["cslm_standalone_s"][0], runtime["cslm_s"][0]
-    assert full > amortised > 0, "shared rules and merges make the full time the larger"
+    cslm_run = result.runs["cslm"][SEEDS[0]]
+    assert cslm_run.t_full is not None, "CSLM gives its full time per case (ModelRun.t_full)"
+    full, amortised = per_case(cslm_run.t_full), per_case(cslm_run.t_s)
+    assert full > amortised > 0, "shared summaries make the full time the larger"
     assert runtime["apollo_estimated_s"][0] == pytest.approx(sum(t_pem + r * full for r in rho) / len(rho))
     assert runtime["apollo_estimated_amortised_s"][0] == pytest.approx(sum(t_pem + r * amortised for r in rho) / len(rho))
     assert "APOLLO (estimated)" in result.layout.report.read_text()

@@ -317,6 +317,20 @@ def test_batched_training_equals_the_reference_loop():
             np.testing.assert_allclose(model.params[k], ref.params[k], atol=1e-10, err_msg=k)
 
 
+def test_the_first_seeds_models_are_kept_from_the_same_training():
+    problems = _world_problems()[:3]
+    cfg = replace(F64, epochs=3, seeds=(44, 45))
+    frame, models = pem.predict_seeds_keeping_first(problems, cfg)
+    pd.testing.assert_frame_equal(frame, pem.predict_seeds(problems, cfg))
+    first = frame[frame["seed"] == 44]
+    for model, problem, again in zip(models, problems, pem.train_models(problems, cfg, seed=44)):
+        assert model.problem == problem and model.seed == 44
+        for k in pem.PARAM_NAMES:
+            np.testing.assert_array_equal(model.params[k], again.params[k], err_msg=k)
+    forward = pem.predictions_frame([p for m in models for p in pem.predict_one(m)])
+    np.testing.assert_allclose(np.stack(forward["probs"]), np.stack(first["probs"]), atol=1e-10)
+
+
 def test_a_model_does_not_depend_on_the_models_trained_with_it():
     problems = _world_problems(n_users=3)
     a = problems[0]
@@ -342,7 +356,7 @@ def test_worker_processes_give_the_same_predictions():
     assert not np.allclose(_probs(parallel[42]), _probs(parallel[43]))
 
 
-def _scores(model: pem.PEMModel, query: pem.PEMQuery) -> np.ndarray:
+def _scores(model: pem.TrainedPEM, query: pem.PEMQuery) -> np.ndarray:
     """score(x, s) = E_o(x) . v_s + b_s of the query's actionable objects (before the softmax)."""
     n_s, n_v = len(model.problem.surfaces), len(model.problem.vocab)
     W = pem.encode_scenes([query.context], n_s).surface_weights(n_s, n_v)

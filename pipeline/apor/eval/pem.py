@@ -68,7 +68,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 from collections import defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Container, Iterable, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from itertools import combinations
@@ -481,7 +481,7 @@ def adam_step_reference(
 
 
 @dataclass
-class PEMModel:
+class TrainedPEM:
     """A trained PEM for one problem."""
 
     problem: PEMProblem
@@ -490,7 +490,7 @@ class PEMModel:
     losses: list[float] = field(default_factory=list)  # per minibatch, reference trainer only
 
 
-def train_one(problem: PEMProblem, config: PEMConfig = PEMConfig(), seed: int = 42, record_loss: bool = False) -> PEMModel:
+def train_one(problem: PEMProblem, config: PEMConfig = PEMConfig(), seed: int = 42, record_loss: bool = False) -> TrainedPEM:
     """The straightforward reference: one model, a plain loop over its minibatches."""
     data = training_set(problem, config, seed)
     params = init_params(problem, config, seed)
@@ -506,10 +506,10 @@ def train_one(problem: PEMProblem, config: PEMConfig = PEMConfig(), seed: int = 
         if record_loss:
             losses.append(loss)
         adam_step_reference(params, grads, state, step, config)
-    return PEMModel(problem, params, seed, losses)
+    return TrainedPEM(problem, params, seed, losses)
 
 
-def predict_one(model: PEMModel) -> list[PEMPrediction]:
+def predict_one(model: TrainedPEM) -> list[PEMPrediction]:
     """Probabilities over S+ for every actionable instance of every scenario of the problem."""
     problem = model.problem
     n_s, n_v = len(problem.surfaces), len(problem.vocab)
@@ -935,17 +935,18 @@ def _collect(n_problems: int, results: Iterable[tuple[tuple[int, ...], list, lis
     return preds, params
 
 
-def _run_seeds(problems: Sequence[PEMProblem], config: PEMConfig, seeds: Sequence[int], keep_params: bool,
+def _run_seeds(problems: Sequence[PEMProblem], config: PEMConfig, seeds: Sequence[int], keep_params: Container[int],
                executor: Executor | None) -> dict[int, tuple[list[list[PEMPrediction]], list[dict[str, np.ndarray]]]]:
-    """Every seed's chunks, heaviest first. With a pool, all seeds are submitted as they are
-    prepared, so the parent's data preparation overlaps the training and no seed waits for the
-    slowest chunk of the previous one."""
+    """Every seed's chunks, heaviest first; the trained parameters of the seeds in `keep_params`
+    come back too. With a pool, all seeds are submitted as they are prepared, so the parent's
+    data preparation overlaps the training and no seed waits for the slowest chunk of the
+    previous one."""
     own = executor is None and config.workers > 1
     pool = process_pool(config.workers) if own else executor
     try:
         pending: dict[int, list] = {}
         for seed in seeds:
-            jobs = _jobs(problems, config, seed, keep_params)
+            jobs = _jobs(problems, config, seed, seed in keep_params)
             if pool is None or (own and len(jobs) == 1 and len(seeds) == 1):  # nothing to share out
                 pending[seed] = [_run_job(job) for job in jobs]
             else:
@@ -965,7 +966,7 @@ def train_and_predict(
     Predictions come in the order of `problems`, then of each problem's scenarios and actionable
     objects. With config.workers > 1 the chunks run in worker processes (or on `executor`).
     """
-    preds, _ = _run_seeds(problems, config, [seed], False, executor)[seed]
+    preds, _ = _run_seeds(problems, config, [seed], (), executor)[seed]
     return [p for group in preds for p in group]
 
 
@@ -975,19 +976,30 @@ def train_and_predict_seeds(
 ) -> dict[int, list[PEMPrediction]]:
     """`train_and_predict` for several seeds (default config.seeds, the paper's 42-46) in one go."""
     seeds = list(config.seeds if seeds is None else seeds)
-    runs = _run_seeds(problems, config, seeds, False, executor)
+    runs = _run_seeds(problems, config, seeds, (), executor)
     return {seed: [p for group in runs[seed][0] for p in group] for seed in seeds}
 
 
 def train_models(
     problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig(), seed: int = 42, executor: Executor | None = None
-) -> list[PEMModel]:
+) -> list[TrainedPEM]:
     """The batched trainer's models (unpadded parameters), in the order of `problems`."""
-    _, params = _run_seeds(problems, config, [seed], True, executor)[seed]
-    return [PEMModel(problem, p, seed) for problem, p in zip(problems, params)]
+    _, params = _run_seeds(problems, config, [seed], (seed,), executor)[seed]
+    return [TrainedPEM(problem, p, seed) for problem, p in zip(problems, params)]
 
 
 def predict_seeds(problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig()) -> pd.DataFrame:
     """predictions_frame over every seed of config.seeds (column `seed` tells them apart)."""
     runs = train_and_predict_seeds(problems, config)
     return pd.concat([predictions_frame(runs[seed]) for seed in config.seeds], ignore_index=True)
+
+
+def predict_seeds_keeping_first(problems: Sequence[PEMProblem], config: PEMConfig = PEMConfig()
+                                ) -> tuple[pd.DataFrame, list[TrainedPEM]]:
+    """`predict_seeds`, plus the first seed's trained models in the order of `problems` (what
+    `train_models` would give for that seed), kept from the same training rather than redone."""
+    first = config.seeds[0]
+    runs = _run_seeds(problems, config, config.seeds, (first,), None)
+    frame = pd.concat([predictions_frame([p for group in runs[seed][0] for p in group]) for seed in config.seeds],
+                      ignore_index=True)
+    return frame, [TrainedPEM(problem, params, first) for problem, params in zip(problems, runs[first][1])]

@@ -1,5 +1,6 @@
 """`pem`: the personalized embedding model (eval/pem.py), every seed trained at once in padded
-batches; its forward time is measured on the first seed's trained models, one problem at a time."""
+batches; its forward time is measured on the first seed's trained models (kept from that
+training), one problem at a time."""
 
 from __future__ import annotations
 
@@ -18,8 +19,8 @@ from apor.models import Scenario
 
 @dataclass
 class PEMRun:
-    frame: pd.DataFrame  # predict_seeds: scenario_id, instance_id, surface_id, margin, probs, seed
-    wall_s: float  # predict_seeds (training + prediction, every seed)
+    frame: pd.DataFrame  # pem.predictions_frame of every seed: scenario_id, instance_id, surface_id, margin, probs, seed
+    wall_s: float  # training + prediction, every seed
     t_forward: dict[str, float]  # scenario_id -> forward seconds (first seed's trained models)
     n_scenarios: int
     seeds: tuple[int, ...]
@@ -31,14 +32,14 @@ class PEMRun:
 
 
 def run_pem(scenarios: Sequence[Scenario], config: pem_mod.PEMConfig) -> PEMRun:
-    """PEM for every seed of `config` (pem.predict_seeds), plus its forward time: the first seed's
-    models are trained once more (pem.train_models) and each problem's scenarios predicted alone, timed."""
+    """PEM for every seed of `config`, plus its forward time: with the first seed's trained models
+    (kept from the same training), each problem's scenarios predicted alone, timed."""
     problems = pem_mod.build_problems(scenarios)
     start = time.perf_counter()
-    frame = pem_mod.predict_seeds(problems, config)
+    frame, first_models = pem_mod.predict_seeds_keeping_first(problems, config)
     wall = time.perf_counter() - start
     t_forward: dict[str, float] = {}
-    for model in pem_mod.train_models(problems, config, config.seeds[0]):
+    for model in first_models:
         t0 = time.perf_counter()
         pem_mod.predict_one(model)
         share = (time.perf_counter() - t0) / len(model.problem.queries)
