@@ -134,6 +134,14 @@ def test_run_eval_writes_every_table_and_one_row_per_model_seed_scenario(dataset
         scored = score_predictions(dataset, path, allow_missing=True)
         mine = metrics[(metrics["model"] == model) & (metrics["seed"] == 42)].set_index("scenario_id")["pa_mix"]
         assert {s.scenario_id: s.pa_mix for s in scored.scenarios} == pytest.approx(mine.to_dict())
+        # PARSEC's figures and the seen / unseen counts too, per scenario and in eval.json
+        mine = metrics[(metrics["model"] == model) & (metrics["seed"] == 42)].set_index("scenario_id")
+        for s in scored.scenarios:
+            row = mine.loc[s.scenario_id]
+            assert (row["sed"], row["igo"], row["n_unseen"], row["correct_seen"]) == (
+                s.parsec.sed, s.parsec.igo, s.history.n_unseen, s.history.correct_seen), (model, s.scenario_id)
+        assert result.summary["parsec"][model]["42"] == pytest.approx(scored.parsec_overall)
+        assert result.summary["history"][model]["42"] == scored.history
     runtime = result.summary["runtime"]
     rho = sum(result.summary["per_model"]["apollo"][str(s)]["rho_obj"] for s in SEEDS) / len(SEEDS)
     assert runtime["apollo_estimated_s"][0] == pytest.approx(runtime["pem_forward_s"][0] + rho * runtime["cslm_s"][0])

@@ -31,16 +31,20 @@ from apor.errors import AporError, InputError
 from apor.eval.apollo import best_tau, sweep
 from apor.eval.config import EvalConfig
 from apor.eval.layout import EvalLayout
+from apor.eval.metrics import HISTORY_COUNTS
 from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
+from apor.eval.parsec_metrics import PARSEC_METRICS
 from apor.eval.report.files import write_eval, write_sweep
 from apor.eval.score import ScoreReport, answers_by_scenario, load_scenarios, profile_names_of, score_answers
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.models import Scenario
 
+#: A scenario's own figures in metrics.parquet, as ScenarioScore.to_dict names them.
+SCORE_COLUMNS: tuple[str, ...] = ("pa_mix", "pa_place", "pa_abs", "n_actionable", *PARSEC_METRICS, *HISTORY_COUNTS)
 METRIC_COLUMNS: tuple[str, ...] = (
-    "model", "seed", "scenario_id", "split", "profile_id", "mode", "tercile",
-    "pa_mix", "pa_place", "pa_abs", "n_actionable", "n_routed", "t_s",
+    "model", "seed", "scenario_id", "split", "profile_id", "mode", "tercile", *SCORE_COLUMNS[:4], "n_routed", "t_s",
+    *SCORE_COLUMNS[4:],
 )
 
 
@@ -173,16 +177,17 @@ def metrics_frame(runs: Mapping[str, Mapping[int, ModelRun]], reports: Mapping[s
         for seed, report in by_seed.items():
             run = runs[model][seed]
             for s in report.scenarios:
+                figures = s.to_dict()
                 rows.append({
                     "model": model, "seed": seed, "scenario_id": s.scenario_id, "split": s.split,
                     "profile_id": s.profile_id, "mode": s.mode, "tercile": s.complexity_tercile,
-                    "pa_mix": s.pa_mix, "pa_place": s.pa_place, "pa_abs": s.pa_abs,
-                    "n_actionable": s.n_actionable, "n_routed": run.n_routed.get(s.scenario_id, 0),
-                    "t_s": run.t_s.get(s.scenario_id, math.nan),
+                    **{k: figures[k] for k in SCORE_COLUMNS},
+                    "n_routed": run.n_routed.get(s.scenario_id, 0), "t_s": run.t_s.get(s.scenario_id, math.nan),
                 })
     frame = pd.DataFrame(rows, columns=list(METRIC_COLUMNS))
     return frame.astype({"seed": "int64", "pa_mix": float, "pa_place": float, "pa_abs": float,
-                         "n_actionable": "int64", "n_routed": "int64", "t_s": float})
+                         "n_actionable": "int64", "n_routed": "int64", "t_s": float,
+                         **{k: float for k in PARSEC_METRICS}, **{k: "Int64" for k in HISTORY_COUNTS}})
 
 
 def run_eval(
@@ -233,6 +238,8 @@ def summary(result: EvalResult, llm: dict | None) -> dict[str, object]:
         "scenarios": {split: len(rows) for split, rows in inputs.scenarios.items()},
         "targets": len({s.target_arrangement_id for s in inputs.all_scenarios}),
         "overall": {m: {str(seed): r.overall.to_dict() for seed, r in by_seed.items()} for m, by_seed in result.reports.items()},
+        "parsec": {m: {str(seed): r.parsec_overall for seed, r in by_seed.items()} for m, by_seed in result.reports.items()},
+        "history": {m: {str(seed): r.history for seed, r in by_seed.items()} for m, by_seed in result.reports.items()},
         "runtime": {row.key: [row.mean, row.std] for row in result.runtime},
         "per_model": {m: {str(seed): run.info for seed, run in by_seed.items() if run.info}
                       for m, by_seed in result.runs.items()},
