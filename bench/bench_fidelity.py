@@ -51,7 +51,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="apor-bench-fidelity-") as tmp, server_for() as server:
         project = copy_project(Path(tmp) / "project")
         config_path = project / "configs/apor.yaml"
-        config_path.write_text(config_path.read_text() + "  dialect: json_schema\n")
+        config_path.write_text(config_path.read_text() + "llm:\n  dialect: json_schema\n")  # preset has no llm: section
         os.environ.update(APOR_LLM_URL=server.url, APOR_LLM_MODEL=server.model)
         os.environ.pop("APOR_LLM_API_KEY", None)
         started = time.perf_counter()
