@@ -1,6 +1,6 @@
 # `apor eval --config configs/eval.yaml`: the whole evaluation (EvalConfig in pipeline/apor/eval/config.py).
 # A command-line flag (--models, --seeds, --limit, --tau, --variant, --generation-config) overrides its field.
-models: [random, majority, cslm, pem, apollo]   # `apor eval --list-models` prints the registry
+models: [random, majority, tidybot-random, apricot-ni, cslm, pem, apollo]   # the paper's; `apor eval --list-models` lists all (cslm-json, apollo-live are ours)
 seeds: [42, 43, 44, 45, 46]
 tau: 0.05                 # APOLLO routes objects whose PEM margin p1 - p2 is below tau (the paper's APOR value)
 limit: null               # only the first N target arrangements (profile-interleaved); null = all
@@ -13,11 +13,18 @@ pem:                      # the paper's hyper-parameters (Implementation details
   weight_decay: 0.001
   c_max: 8
   r_max: 6
-cslm:                     # the paper's sampling (section "LLM-Based Models")
+cslm:                     # the paper's sampling (section "LLM-Based Models"), both CSLMs; max_reprompts is cslm-json's
   rules:     {temperature: 0.0, top_p: 1.0, max_tokens: 2048}   # rule extraction, per demonstration
   summary:   {temperature: 1.0, top_p: 1.0, max_tokens: 2048}   # the merged summary of a history
   placement: {temperature: 1.0, top_p: 1.0, max_tokens: 2048}   # CSLM's placement, APOLLO's fallback too
   max_reprompts: 2
+tidybot:                  # TidyBot-Random as PARSEC's code runs it (the paper is silent)
+  summary:   {temperature: 0.0, top_p: 1.0, max_tokens: 1024}
+  placement: {temperature: 0.0, top_p: 1.0, max_tokens: 1024}
+  seed: 42                # the one demonstration drawn per (user, target)
+apricot:                  # APRICOT-NI as PARSEC's code runs it (the paper is silent)
+  preference: {temperature: 1.0, top_p: 1.0, max_tokens: 2048}
+  planning:   {temperature: 1.0, top_p: 1.0, max_tokens: 2048}
 llm:                      # the eval endpoint; unset = the generation endpoint (APOR_EVAL_LLM_URL / _MODEL win)
   base_urls: null
   model: null

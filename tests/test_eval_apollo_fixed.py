@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+from codeform_users import codeform_server
 from eval_fixtures import fixture_dataset
 from test_eval_report import eval_config
 
@@ -36,8 +37,15 @@ def _eval(dataset, server, tmp_path, out, models):
     return run_eval(dataset, config, tmp_path / out, progress=False, pem_workers=1)
 
 
-def test_apollo_takes_cslms_fixed_answers_and_asks_nothing(dataset, fault_server, tmp_path, no_llm_env):
-    server = fault_server()
+@pytest.fixture
+def codeform_user():
+    """The code-form CSLM (PARSEC's) needs a user that answers its code-form prompts."""
+    with codeform_server() as server:
+        yield server
+
+
+def test_apollo_takes_cslms_fixed_answers_and_asks_nothing(dataset, codeform_user, tmp_path, no_llm_env):
+    server = codeform_user
     base = _eval(dataset, server, tmp_path, "base", ["pem", "cslm"])
     assert server.stats.answered > 0
     server.reset_stats()
@@ -47,6 +55,7 @@ def test_apollo_takes_cslms_fixed_answers_and_asks_nothing(dataset, fault_server
     tau = result.config.tau
     cslm = answers_by_scenario(result.runs["cslm"][SEEDS[0]].predictions)
     assert cslm == answers_by_scenario(base.runs["cslm"][SEEDS[0]].predictions)
+    assert sum(map(len, cslm.values())) > 0, "CSLM answered: the routed objects take real answers"
     scenarios = result.inputs.all_scenarios
     routed_somewhere = kept_somewhere = False
     for seed in SEEDS:

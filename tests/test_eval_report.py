@@ -312,3 +312,12 @@ def test_parse_options_and_select_targets(dataset):
         assert rows == [s for s in scenarios[split] if s.target_arrangement_id in targets]
     assert select_targets(scenarios, 3) == picked
     assert select_targets(scenarios, None) == scenarios
+
+
+def test_the_bundled_eval_config_is_the_papers_evaluation():
+    """configs/eval.yaml spells out EvalConfig's defaults (the paper's models, seeds and sampling)."""
+    from apor.eval.config import EvalConfig, load_eval_config
+
+    bundled, defaults = load_eval_config(Path(__file__).resolve().parents[1] / "configs" / "eval.yaml"), EvalConfig()
+    for field in ("models", "seeds", "tau", "pem", "cslm", "tidybot", "apricot"):
+        assert getattr(bundled, field) == getattr(defaults, field), field
