@@ -300,6 +300,28 @@ def reviews_export(
     left_out += [f"{describe_skipped(reviews.skipped)} left out"] if reviews.skipped else []
     echo(f"{len(reviews.reviews)} review(s)  ->  {out}" + (f" ({'; '.join(left_out)})" if left_out else ""))
 
+import_app = typer.Typer(help="Import another benchmark's data into a dataset folder of this layout.", no_args_is_help=True)
+app.add_typer(import_app, name="import")
+
+
+@import_app.command("parsec")
+def import_parsec(
+    users_dir: Path = typer.Argument(..., help="Folder of PARSEC's per-user JSON files (from the zip its README links)."),
+    labels: Path = typer.Option(..., "--labels", help="PARSEC's labels/ folder (surface and object label files)."),
+    name: str = typer.Option("parsec", "--name", help="Dataset folder name under datasets/."),
+    user_log: Path | None = typer.Option(
+        None, "--user-log", help="PARSEC's user log: keep only users whose ACQ is PASS (and in eligible_users.txt beside it)."
+    ),
+    seed: int = typer.Option(42, "--seed", help="Seed of the removal orders (PARSEC's own seed by default)."),
+) -> None:
+    """PARSEC's crowdsourced arrangements as datasets/<name>/ (PARSEC's filter and scenarios), validated."""
+    from apor.parsec.runner import import_parsec as run_import
+
+    result = run_import(users_dir, labels, name=name, user_log=user_log, seed=seed)
+    _report({"users": result.users, "left out by the user log": result.users_left_out, "arrangements": result.arrangements,
+             "dropped by the filter": result.dropped, "scenarios": result.scenarios}, result.path)
+
+
 llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
 app.add_typer(llm_app, name="llm")
 

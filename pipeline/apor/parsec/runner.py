@@ -1,0 +1,123 @@
+"""`apor import parsec`: read -> build -> write `datasets/<name>/`, all or nothing.
+
+Everything is read, checked and built in memory before the first byte is written (a bad file is
+one InputError naming the file and the field, and no folder, lock file or dataset appears); then
+the folder is written through the exporter's own stages (stages/export.py): a staging folder
+beside the dataset, the Parquet files, stats.json, the card, croissant.json and the manifest
+(`write_metadata`), the validator (`refuse_violations`) and the atomic swap (`publish`), under
+the dataset's lock. `export_dataset` itself derives APOR's scenario modes from the arrangements,
+so PARSEC's scenarios (scenarios.py) are written here instead.
+
+PARSEC has no abstention: the reduced variant is abstention ratio 0 (`reduced0`), the same
+arrangements and scenarios as raw (no goal holds UNPLACED, so there is nothing to reduce).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from apor.card import CardFacts, llm_record
+from apor.config import RunConfig
+from apor.dataset import CATALOG_NAMES, DatasetLayout
+from apor.errors import AporError, InputError
+from apor.io import records_table, write_parquet
+from apor.locking import dataset_lock
+from apor.models import ROOMS, Arrangement, Environment, GenerationFailure, Profile, Scenario, User
+from apor.parsec.build import AUTHOR, COMPLEXITY_DOC, PROFILE_ID, World, build_world
+from apor.parsec.labels import read_labels
+from apor.parsec.reader import passing_users, read_users
+from apor.parsec.scenarios import build_parsec_scenarios
+from apor.schema import RAW
+from apor.stages.scenarios import canonical_order
+from apor.stages.export import (
+    chunked_table,
+    ensure_replaceable,
+    publish,
+    refuse_violations,
+    staging_folder,
+    write_metadata,
+)
+
+#: PARSEC's own seed (utils/constants.py SEED)
+DEFAULT_SEED = 42
+NO_ABSTENTION = 0.0
+CARD_METADATA = {
+    "pretty_name": "PARSEC in APOR's layout",
+    "annotations_creators": ["crowdsourced"],
+    "source_datasets": ["extended|parsec"],
+    "tags": ["robotics", "object-rearrangement", "personalization", "parsec", "crowdsourced"],
+}
+
+
+@dataclass(frozen=True)
+class ImportResult:
+    path: Path
+    users: int  # users imported (after the user log)
+    users_left_out: int  # by the user log
+    arrangements: int  # kept by PARSEC's filter
+    dropped: int  # left out by the filter (failures.parquet)
+    scenarios: int
+
+
+def import_parsec(
+    users_dir: Path, labels_dir: Path, *, name: str = "parsec", user_log: Path | None = None,
+    seed: int = DEFAULT_SEED, datasets_dir: Path = Path("datasets"),
+) -> ImportResult:
+    """Import PARSEC's per-user files into `datasets_dir/<name>` (see the module docstring)."""
+    config = _config(name, seed, datasets_dir)
+    labels = read_labels(labels_dir)
+    users = read_users(users_dir, labels)
+    left_out = 0
+    if user_log is not None:
+        passed = passing_users(user_log)
+        kept = [u for u in users if u.turk_id in passed]
+        left_out = len(users) - len(kept)
+        users = kept
+        if not users:
+            raise InputError(user_log, "ACQ", f"no user of {users_dir} passed the attention check (and eligible_users.txt)")
+    world = build_world(labels, users)
+    rooms = sorted({e.room for e in world.environments}, key=ROOMS.index)
+    config = config.model_copy(update={"users_per_profile": len(world.users), "rooms": rooms})
+    scenarios = {variant: build_parsec_scenarios(world.arrangements, world.environments, variant, seed)
+                 for variant in DatasetLayout(config.dataset_dir, config.reduced_variant).variants}
+    write_dataset(config, world, scenarios)
+    return ImportResult(config.dataset_dir, len(world.users), left_out, len(world.arrangements), len(world.dropped),
+                        len(scenarios[config.reduced_variant]))
+
+
+def _config(name: str, seed: int, datasets_dir: Path) -> RunConfig:
+    """The run config the manifest records: the name, the seed, one profile, no abstention."""
+    try:
+        config = RunConfig(name=name, seed=seed, profiles=[PROFILE_ID], abstention_ratio=NO_ABSTENTION,
+                           license="unknown", card_metadata=CARD_METADATA)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise AporError(f"--{first['loc'][0]}: {first['msg']}") from None
+    return config.model_copy(update={"paths": config.paths.model_copy(update={"datasets": Path(datasets_dir)})})
+
+
+def write_dataset(config: RunConfig, world: World, scenarios: dict[str, list[Scenario]]) -> None:
+    """Write, validate and swap in the folder `config.dataset_dir`; DataInvalid (nothing changed)
+    when the validator finds a violation."""
+    dest = config.dataset_dir
+    facts = CardFacts.from_config(config, llm_record(AUTHOR), COMPLEXITY_DOC)
+    with dataset_lock(dest), staging_folder(dest) as tmp:
+        ensure_replaceable(DatasetLayout(dest, config.reduced_variant))
+        layout = DatasetLayout(tmp, config.reduced_variant)
+        for name in CATALOG_NAMES:
+            write_parquet(world.catalog[name], layout.catalog(name))
+        write_parquet(records_table([world.profile], Profile), layout.profiles)
+        write_parquet(records_table(world.users, User), layout.users)
+        write_parquet(records_table(world.environments, Environment), layout.environments)
+        write_parquet(records_table(world.dropped, GenerationFailure), layout.failures)
+        for variant in (RAW, config.reduced_variant):  # no UNPLACED to reduce: the same arrangements
+            write_parquet(records_table(canonical_order(world.arrangements), Arrangement), layout.arrangements(variant))
+        for variant in layout.variants:
+            write_parquet(chunked_table(scenarios[variant], Scenario), layout.scenarios(variant, "clean"))
+            write_parquet(chunked_table([], Scenario), layout.scenarios(variant, "errors"))
+        write_metadata(layout, facts)
+        refuse_violations(tmp, dest)
+        publish(tmp, dest)
