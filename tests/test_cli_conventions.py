@@ -63,9 +63,9 @@ def test_exit_code_of_each_error_type(error, code):
 def test_every_exit_code_is_documented():
     codes = [code for _, code in EXIT_CODES]
     assert set(codes) == {1, 2, 3}
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    page = (ROOT / "docs" / "cli.md").read_text(encoding="utf-8")
     for code in (0, 1, 2, 3):
-        assert f"| {code} |" in readme, f"exit code {code} is not in the README's table"
+        assert f"| {code} |" in page, f"exit code {code} is not in the table of docs/cli.md"
 
 
 def test_usage_errors_exit_2_and_invalid_data_exits_1(tmp_path):

@@ -66,12 +66,12 @@ def test_random_is_uniform_over_s_plus_and_reproducible_per_seed():
     assert mine.equals(alone.predictions), "a scenario's draw does not depend on the others"
 
 
-def test_the_readme_recipe_adds_a_model(monkeypatch):
-    """The README's "Adding a model" snippet, as written, is a model the registry can run."""
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    snippet = readme.split("**Adding a model**", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+def test_the_documented_recipe_adds_a_model(monkeypatch):
+    """docs/evaluation.md's "Adding a model" snippet, as written, is a model the registry can run."""
+    page = (Path(__file__).resolve().parents[1] / "docs" / "evaluation.md").read_text()
+    snippet = page.split("**Adding a model**", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
     namespace: dict = {}
-    exec(compile(snippet, "README.md", "exec"), namespace)
+    exec(compile(snippet, "docs/evaluation.md", "exec"), namespace)
     monkeypatch.setitem(REGISTRY, "mine", namespace["MineModel"])
     scenario = make_scenario("room-1-kitchen-a0-empty", {"pen": "counter_a.top"}, ["pen"], surfaces=SURFACES)
     run = predict("mine", [scenario], 42)
