@@ -123,7 +123,7 @@ def user_json(user: FixtureUser) -> dict:
         "environmentVariants": {f"{name.split('_', 1)[0]}Variant": name for name in HOUSEHOLDS[household]},
         "dataArray": [
             {"timeElapsed": 41.5 + i, "finalBins": [
-                {"binName": name, "objectIdsInBin": objects}
+                {"binName": name, "objectIdsInBin": list(objects)}  # a copy: tests edit it
                 for (name, *_), objects in zip(BINS[user.instance], bins)
             ]}
             for i, (bins, _) in enumerate(user.arrangements)
