@@ -43,6 +43,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = _blas_threads_from_argv(sys.argv[1:])
 import numpy as np  # noqa: E402
 
 from apor.eval import pem  # noqa: E402
+from apor.eval.pem.training_data import training_set  # noqa: E402
 from apor.eval.score import score_frame  # noqa: E402
 from apor.models import UNPLACED, ActionableObject, InjectedError, Placement, Scenario  # noqa: E402
 
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     n_scen = len(scenarios)
     sizes = np.array([len(p.surfaces) for p in problems])
     vocab = np.array([len(p.vocab) for p in problems])
-    n_inst = np.array([len(pem.training_set(p, config, seeds[0])) for p in problems])
+    n_inst = np.array([len(training_set(p, config, seeds[0])) for p in problems])
     print(f"data: {len(problems)} PEM problems, {n_scen} scenarios, |S+| {sizes.min()}-{sizes.max()} (mean {sizes.mean():.1f}), "
           f"vocab {vocab.min()}-{vocab.max()} (mean {vocab.mean():.0f}), training instances/model mean {n_inst.mean():.0f} "
           f"(built in {time.perf_counter() - t0:.1f} s, not timed below)")

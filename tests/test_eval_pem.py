@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from apor.eval import pem
-from apor.eval.pem import PEMConfig, PEMError
+from apor.eval.pem import PEMConfig, PEMError, batched, reference, training_data
 from apor.eval.score import score_frame
 from apor.models import UNPLACED
 from scenario_fixtures import make_scenario, preference_world, write_dataset
@@ -89,7 +89,7 @@ def test_unknown_surface_is_refused():
 
 def test_training_instances_follow_the_recipe():
     problem = _problem(history=[H0])
-    data = pem.training_set(problem, F64, seed=42)
+    data = training_data.training_set(problem, F64, seed=42)
     v, s = {o: i for i, o in enumerate(problem.vocab)}, {x: i for i, x in enumerate(problem.surfaces)}
     u = s[U]
     # |X| = 3 placed (a, b, c): only 7 distinct removal sets exist (<= C_max = 8): each used once
@@ -113,23 +113,23 @@ def test_training_instances_follow_the_recipe():
 
 def test_removal_sets_distinct_and_bounded():
     rng = np.random.default_rng(0)
-    sets = pem._removal_sets(10, PEMConfig(), rng)
+    sets = training_data._removal_sets(10, PEMConfig(), rng)
     assert len(sets) == 8 and len(set(sets)) == 8
     assert all(1 <= len(x) <= 6 and len(set(x)) == len(x) and max(x) < 10 for x in sets)
-    assert pem._removal_sets(2, PEMConfig(), rng) == [(0,), (1,), (0, 1)]
-    assert pem._removal_sets(0, PEMConfig(), rng) == [()]
+    assert training_data._removal_sets(2, PEMConfig(), rng) == [(0,), (1,), (0, 1)]
+    assert training_data._removal_sets(0, PEMConfig(), rng) == [()]
 
 
 def test_demonstration_with_nothing_placed_gives_one_scene_of_abstentions():
     problem = _problem(history=[{"d": U, "f": U}])
-    data = pem.training_set(problem, F64, seed=1)
+    data = training_data.training_set(problem, F64, seed=1)
     assert len(data.scenes.obj) == 1 and len(data) == 2
     assert set(data.y.tolist()) == {problem.unplaced}
 
 
 def test_minibatch_schedule_covers_every_instance_each_epoch():
     cfg = replace(F64, epochs=3, batch_size=4)
-    sched = pem.minibatch_schedule(10, cfg, 42, "p")
+    sched = training_data.minibatch_schedule(10, cfg, 42, "p")
     assert sched.shape == (9, 4)  # 3 batches per epoch, the last one of 2
     for e in range(3):
         epoch = sched[3 * e : 3 * e + 3]
@@ -148,7 +148,7 @@ def _random_params(problem, dim, rng, std=0.7):
 
 
 def _reference_batch(problem, cfg, seed=3, size=7):
-    data = pem.training_set(problem, cfg, seed)
+    data = training_data.training_set(problem, cfg, seed)
     W = data.scenes.surface_weights(len(problem.surfaces), len(problem.vocab))
     idx = np.arange(size) % len(data)
     sc = data.scene[idx]
@@ -176,8 +176,8 @@ def test_reference_gradient_matches_central_finite_differences():
     problem = _problem()
     params = _random_params(problem, cfg.dim, np.random.default_rng(0))
     x, y, W, empty = _reference_batch(problem, cfg)
-    loss, grads = pem.reference_loss_and_grads(params, x, y, W, empty)
-    numeric = _fd(lambda: pem.reference_loss_and_grads(params, x, y, W, empty)[0], params)
+    loss, grads = reference.reference_loss_and_grads(params, x, y, W, empty)
+    numeric = _fd(lambda: reference.reference_loss_and_grads(params, x, y, W, empty)[0], params)
     for k in pem.PARAM_NAMES:
         np.testing.assert_allclose(grads[k], numeric[k], rtol=1e-6, atol=1e-8, err_msg=k)
     assert abs(grads["K"]).max() > 1e-3 and abs(grads["e_empty"]).max() > 1e-3  # the gate and empty token matter
@@ -188,8 +188,8 @@ def _two_problem_chunk(cfg):
     small = _problem(history=HISTORY[:3], goal={"a": "s0", "c": "s1"}, target="room-2-kitchen-a0", user="room-2")
     big = _problem(surfaces=["s0", "s1", "s2", "s3"], target="room-1-kitchen-a0")
     problems = [big, small]
-    data = [pem.training_set(p, cfg, 7) for p in problems]
-    return problems, pem._build_chunk(problems, data, cfg, 7)
+    data = [training_data.training_set(p, cfg, 7) for p in problems]
+    return problems, batched.build_chunk(problems, data, cfg, 7)
 
 
 def test_batched_gradient_matches_finite_differences_and_the_reference():
@@ -202,7 +202,7 @@ def test_batched_gradient_matches_finite_differences_and_the_reference():
         for k, value in _random_params(problem, cfg.dim, rng).items():
             getattr(views, k)[(i, *(slice(0, s) for s in value.shape))] = value
     t = 3
-    losses, grads = pem.chunk_loss_and_grads(chunk, t)
+    losses, grads = batched.chunk_loss_and_grads(chunk, t)
     flat = chunk.params
     h = 1e-6
     numeric = np.zeros_like(flat)
@@ -210,9 +210,9 @@ def test_batched_gradient_matches_finite_differences_and_the_reference():
         for j in range(flat.shape[1]):
             old = flat[i, j]
             flat[i, j] = old + h
-            up = pem.chunk_loss_and_grads(chunk, t)[0][i]
+            up = batched.chunk_loss_and_grads(chunk, t)[0][i]
             flat[i, j] = old - h
-            down = pem.chunk_loss_and_grads(chunk, t)[0][i]
+            down = batched.chunk_loss_and_grads(chunk, t)[0][i]
             flat[i, j] = old
             numeric[i, j] = (up - down) / (2 * h)
     np.testing.assert_allclose(grads, numeric, rtol=1e-6, atol=1e-8)
@@ -221,13 +221,13 @@ def test_batched_gradient_matches_finite_differences_and_the_reference():
     n_v, n_s = len(problems[1].vocab), len(problems[1].surfaces)
     assert not gviews.E_o[1, n_v:].any() and not gviews.E_s[1, n_s:].any() and not gviews.b[1, n_s:].any()
     for i, problem in enumerate(problems):
-        data = pem.training_set(problem, cfg, 7)
-        batch = pem.minibatch_schedule(len(data), cfg, 7, problem.problem_id)[t]
+        data = training_data.training_set(problem, cfg, 7)
+        batch = training_data.minibatch_schedule(len(data), cfg, 7, problem.problem_id)[t]
         batch = batch[batch >= 0]
         W = data.scenes.surface_weights(len(problem.surfaces), len(problem.vocab))[data.scene[batch]]
         params = {k: getattr(views, k)[(i, *(slice(0, s) for s in v.shape))]
-                  for k, v in pem.init_params(problem, cfg, 7).items()}
-        ref_loss, ref = pem.reference_loss_and_grads(params, data.x[batch], data.y[batch], W, W.sum(axis=2) == 0)
+                  for k, v in training_data.init_params(problem, cfg, 7).items()}
+        ref_loss, ref = reference.reference_loss_and_grads(params, data.x[batch], data.y[batch], W, W.sum(axis=2) == 0)
         assert losses[i] == pytest.approx(ref_loss, rel=1e-12)
         for k in pem.PARAM_NAMES:
             got = getattr(gviews, k)[(i, *(slice(0, s) for s in ref[k].shape))]
@@ -240,7 +240,7 @@ def test_gradient_matches_torch_autograd():
     problem = _problem()
     params = _random_params(problem, cfg.dim, np.random.default_rng(2))
     x, y, W, empty = _reference_batch(problem, cfg)
-    _, grads = pem.reference_loss_and_grads(params, x, y, W, empty)
+    _, grads = reference.reference_loss_and_grads(params, x, y, W, empty)
     T = {k: torch.tensor(v, requires_grad=True) for k, v in params.items()}
     Wt, emp = torch.tensor(W), torch.tensor(empty, dtype=torch.float64)
     c = Wt @ T["E_o"]
@@ -261,7 +261,7 @@ def test_softmax_over_surfaces_survives_scores_far_apart():
         score[2, 4, :] = -1e30  # a padded surface
         expected = np.exp(score.astype(np.float64) - score.astype(np.float64).max(axis=1, keepdims=True))
         expected /= expected.sum(axis=1, keepdims=True)
-        got = pem._softmax_surfaces(score.copy())
+        got = batched._softmax_surfaces(score.copy())
         np.testing.assert_allclose(got, expected, rtol=1e-5 if dtype == np.float32 else 1e-12, atol=1e-30)
         assert not got[2, 4].any()
 
@@ -276,7 +276,7 @@ def test_adam_has_torch_semantics_l2_weight_decay_in_the_gradient():
     grads = {k: np.zeros_like(v) for k, v in params.items()}
     grads["E_o"] = np.array([0.5, 0.0, 0.0])  # rows 1 and 2: no gradient from the loss (unseen objects)
     state = {k: {"m": np.zeros_like(v), "v": np.zeros_like(v)} for k, v in params.items()}
-    pem.adam_step_reference(params, grads, state, 1, cfg)
+    reference.adam_step_reference(params, grads, state, 1, cfg)
     # step 1 of Adam moves each coordinate by lr * g / (|g| + eps), g = grad + wd * p
     g = np.array([0.5 + 0.001 * 1.0, 0.001 * -2.0, 0.001 * 3.0])
     np.testing.assert_allclose(params["E_o"], [1.0, -2.0, 3.0] - 0.01 * g / (np.abs(g) + 1e-8), rtol=1e-12)
@@ -287,7 +287,7 @@ def test_adam_has_torch_semantics_l2_weight_decay_in_the_gradient():
     m = 0.9 * 0.1 * g + 0.1 * g2
     v = 0.999 * 0.001 * g**2 + 0.001 * g2**2
     expected = p1 - (0.01 / (1 - 0.9**2)) * m / (np.sqrt(v) / math.sqrt(1 - 0.999**2) + 1e-8)
-    pem.adam_step_reference(params, grads, state, 2, cfg)
+    reference.adam_step_reference(params, grads, state, 2, cfg)
     np.testing.assert_allclose(params["E_o"], expected, rtol=1e-12)
 
 
@@ -306,11 +306,11 @@ def test_batched_training_equals_the_reference_loop():
     problems = _world_problems() + [_problem(surfaces=["s0", "s1", "s2", "s3"], target="other-1-kitchen-a0", user="other-1")]
     problems = problems[::3]  # 4 world problems + the small one of other sizes
     cfg = replace(F64, epochs=6, chunk_size=2)  # several chunks, padding in each
-    batched = pem.train_and_predict(problems, cfg, seed=43)
-    reference = pem.reference_predict(problems, cfg, seed=43)
-    assert [(p.scenario_id, p.instance_id) for p in batched] == [(p.scenario_id, p.instance_id) for p in reference]
-    np.testing.assert_allclose(_probs(batched), _probs(reference), atol=1e-10)
-    assert [p.surface_id for p in batched] == [p.surface_id for p in reference]
+    batched_preds = pem.train_and_predict(problems, cfg, seed=43)
+    reference_preds = pem.reference_predict(problems, cfg, seed=43)
+    assert [(p.scenario_id, p.instance_id) for p in batched_preds] == [(p.scenario_id, p.instance_id) for p in reference_preds]
+    np.testing.assert_allclose(_probs(batched_preds), _probs(reference_preds), atol=1e-10)
+    assert [p.surface_id for p in batched_preds] == [p.surface_id for p in reference_preds]
     for model, problem in zip(pem.train_models(problems, cfg, seed=43), problems):
         ref = pem.train_one(problem, cfg, seed=43)
         for k in pem.PARAM_NAMES:
@@ -359,9 +359,9 @@ def test_worker_processes_give_the_same_predictions():
 def _scores(model: pem.TrainedPEM, query: pem.PEMQuery) -> np.ndarray:
     """score(x, s) = E_o(x) . v_s + b_s of the query's actionable objects (before the softmax)."""
     n_s, n_v = len(model.problem.surfaces), len(model.problem.vocab)
-    W = pem.encode_scenes([query.context], n_s).surface_weights(n_s, n_v)
+    W = training_data.encode_scenes([query.context], n_s).surface_weights(n_s, n_v)
     n = len(query.objects)
-    f = pem.reference_forward(model.params, np.array(query.objects), np.repeat(W, n, 0), np.repeat(W.sum(2) == 0, n, 0))
+    f = reference.reference_forward(model.params, np.array(query.objects), np.repeat(W, n, 0), np.repeat(W.sum(2) == 0, n, 0))
     return np.einsum("bsd,bd->bs", f["v"], f["ex"]) + model.params["b"]
 
 
@@ -371,7 +371,7 @@ def test_unseen_objects_decay_to_zero_and_score_the_surface_bias():
     score is b_s, the learned prior; the objects the history shows are trained as before."""
     problem = _problem()
     z = problem.vocab.index("z")
-    init = pem.init_params(problem, F64, seed=45)
+    init = training_data.init_params(problem, F64, seed=45)
     for trained in (pem.train_one(problem, F64, seed=45), pem.train_models([problem], F64, seed=45)[0]):
         assert np.abs(trained.params["E_o"][z]).max() < 1e-4 < np.abs(init["E_o"][z]).max()
         query = problem.queries[0]  # "empty": every goal object actionable, z among them
@@ -382,12 +382,12 @@ def test_unseen_objects_decay_to_zero_and_score_the_surface_bias():
         assert all(np.abs(_scores(trained, query)[i] - trained.params["b"]).max() > 0.1 for i in seen)
     # The unseen row takes no part in the loss: its gradient is 0 and every other gradient is the
     # same whatever its value, so the seen objects (Adam is elementwise) train exactly as before.
-    data = pem.training_set(problem, F64, 45)
+    data = training_data.training_set(problem, F64, 45)
     W = data.scenes.surface_weights(len(problem.surfaces), len(problem.vocab))
     moved = {k: v.copy() for k, v in init.items()}
     moved["E_o"][z] += 5.0
-    _, g0 = pem.reference_loss_and_grads(init, data.x, data.y, W[data.scene], W[data.scene].sum(axis=2) == 0)
-    _, g1 = pem.reference_loss_and_grads(moved, data.x, data.y, W[data.scene], W[data.scene].sum(axis=2) == 0)
+    _, g0 = reference.reference_loss_and_grads(init, data.x, data.y, W[data.scene], W[data.scene].sum(axis=2) == 0)
+    _, g1 = reference.reference_loss_and_grads(moved, data.x, data.y, W[data.scene], W[data.scene].sum(axis=2) == 0)
     assert not g0["E_o"][z].any()
     for k in pem.PARAM_NAMES:
         np.testing.assert_array_equal(g0[k], g1[k], err_msg=k)
@@ -400,17 +400,17 @@ def test_unseen_rows_follow_torch_adam_with_weight_decay():
     problem = _problem()
     cfg = replace(F64, epochs=4)
     ours = pem.train_one(problem, cfg, seed=45)
-    params = pem.init_params(problem, cfg, seed=45)
+    params = training_data.init_params(problem, cfg, seed=45)
     T = {k: torch.tensor(v.copy(), requires_grad=True) for k, v in params.items()}
     opt = torch.optim.Adam(T.values(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps,
                            weight_decay=cfg.weight_decay)
-    data = pem.training_set(problem, cfg, 45)
+    data = training_data.training_set(problem, cfg, 45)
     W = data.scenes.surface_weights(len(problem.surfaces), len(problem.vocab))
-    for row in pem.minibatch_schedule(len(data), cfg, 45, problem.problem_id):
+    for row in training_data.minibatch_schedule(len(data), cfg, 45, problem.problem_id):
         batch = row[row >= 0]
         current = {k: t.detach().numpy() for k, t in T.items()}
         sc = data.scene[batch]
-        _, grads = pem.reference_loss_and_grads(current, data.x[batch], data.y[batch], W[sc], W[sc].sum(axis=2) == 0)
+        _, grads = reference.reference_loss_and_grads(current, data.x[batch], data.y[batch], W[sc], W[sc].sum(axis=2) == 0)
         for k, t in T.items():
             t.grad = torch.tensor(grads[k])
         opt.step()

@@ -1,6 +1,6 @@
-"""`pem`: the personalized embedding model (eval/pem.py), every seed trained at once in padded
-batches; its forward time is measured on the first seed's trained models (kept from that
-training), one problem at a time."""
+"""`pem`, the registry's PEMModel: the personalized embedding model (the algorithm: eval/pem/),
+every seed trained at once in padded batches; its forward time is measured on the first seed's
+trained models (kept from that training), one problem at a time."""
 
 from __future__ import annotations
 
@@ -12,14 +12,14 @@ from typing import ClassVar
 
 import pandas as pd
 
-from apor.eval import pem as pem_mod
 from apor.eval.models.base import Model, ModelRun, RuntimeRow, per_case
+from apor.eval.pem import PEMConfig, build_problems, predict_one, predict_seeds_keeping_first
 from apor.models import Scenario
 
 
 @dataclass
 class PEMRun:
-    frame: pd.DataFrame  # pem.predictions_frame of every seed: scenario_id, instance_id, surface_id, margin, probs, seed
+    frame: pd.DataFrame  # predictions_frame of every seed: scenario_id, instance_id, surface_id, margin, probs, seed
     wall_s: float  # training + prediction, every seed
     t_forward: dict[str, float]  # scenario_id -> forward seconds (first seed's trained models)
     n_scenarios: int
@@ -31,17 +31,17 @@ class PEMRun:
         return self.wall_s / (len(self.seeds) * self.n_scenarios) if self.n_scenarios else 0.0
 
 
-def run_pem(scenarios: Sequence[Scenario], config: pem_mod.PEMConfig) -> PEMRun:
+def run_pem(scenarios: Sequence[Scenario], config: PEMConfig) -> PEMRun:
     """PEM for every seed of `config`, plus its forward time: with the first seed's trained models
     (kept from the same training), each problem's scenarios predicted alone, timed."""
-    problems = pem_mod.build_problems(scenarios)
+    problems = build_problems(scenarios)
     start = time.perf_counter()
-    frame, first_models = pem_mod.predict_seeds_keeping_first(problems, config)
+    frame, first_models = predict_seeds_keeping_first(problems, config)
     wall = time.perf_counter() - start
     t_forward: dict[str, float] = {}
     for model in first_models:
         t0 = time.perf_counter()
-        pem_mod.predict_one(model)
+        predict_one(model)
         share = (time.perf_counter() - t0) / len(model.problem.queries)
         t_forward.update({q.scenario_id: share for q in model.problem.queries})
     return PEMRun(frame, wall, t_forward, len(scenarios), config.seeds)
@@ -56,10 +56,10 @@ class PEMModel(Model):
         super().__init__(context)
         self.run: PEMRun | None = None
 
-    def config(self) -> pem_mod.PEMConfig:
+    def config(self) -> PEMConfig:
         c = self.context.config
         workers = {} if self.context.pem_workers is None else {"workers": self.context.pem_workers}
-        return dataclasses.replace(pem_mod.PEMConfig(), **c.pem.model_dump(), seeds=tuple(c.seeds), **workers)
+        return dataclasses.replace(PEMConfig(), **c.pem.model_dump(), seeds=tuple(c.seeds), **workers)
 
     def trained(self, scenarios: Sequence[Scenario]) -> PEMRun:
         """Every seed's predictions on `scenarios`, computed on first use (APOLLO shares them)."""
