@@ -40,12 +40,30 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from apor.dataset import read_table
 from apor.errors import DataInvalid, InputError
+from apor.eval.columnar import (
+    DUPLICATED,
+    EMPTY,
+    IN_PARTIAL,
+    MAX_EXAMPLES,
+    MISSING,
+    OUTSIDE_S_PLUS,
+    UNKNOWN_INSTANCE,
+    UNKNOWN_SCENARIO,
+    ColumnarScores,
+    Problem,
+    check_scenario_file,
+    parquet_batches,
+    record_batches,
+    score_batches,
+)
 from apor.eval.echo import quoted, reason, shown
 from apor.eval.metrics import (
     ScenarioScore,
@@ -66,7 +84,6 @@ from apor.models import Scenario
 from apor.schema import DEFAULT_REDUCED, SPLITS
 
 PREDICTION_COLUMNS: tuple[str, ...] = ("scenario_id", "instance_id", "surface_id")
-MAX_EXAMPLES = 5
 #: Rows read beyond one per (scenario, actionable object) pair, so that a few extra rows are
 #: reported row by row rather than refused unread.
 ROW_SLACK = 1_000
@@ -75,15 +92,6 @@ ROW_SLACK = 1_000
 #: other columns (margin, probs).
 PARQUET_ROW_BYTES = 1_024
 CSV_ROW_BYTES = 4_096
-
-
-@dataclass(frozen=True)
-class Problem:
-    """One kind of bad prediction row: how many rows, and the first few."""
-
-    kind: str
-    count: int
-    examples: tuple[str, ...]
 
 
 class InvalidPredictionsError(DataInvalid):
@@ -101,16 +109,20 @@ class InvalidPredictionsError(DataInvalid):
 # ---------------------------------------------------------------- loading
 
 
-def load_scenarios(dataset_dir: Path | str, variant: str = DEFAULT_REDUCED) -> dict[str, list[Scenario]]:
-    """{"clean": [...], "errors": [...]} from `dataset_dir/scenarios/<variant>/`."""
+def scenario_files(dataset_dir: Path | str, variant: str = DEFAULT_REDUCED) -> dict[str, Path]:
+    """{"clean": path, "errors": path} of `dataset_dir/scenarios/<variant>/`; InputError when one is absent."""
     folder = Path(dataset_dir) / "scenarios" / variant
-    out: dict[str, list[Scenario]] = {}
-    for split in SPLITS:
-        path = folder / f"{split}.parquet"
+    files = {split: folder / f"{split}.parquet" for split in SPLITS}
+    for path in files.values():
         if not path.is_file():
             raise InputError(path, None, f"missing scenario file (is {Path(dataset_dir)} an APOR dataset with variant '{variant}'?)")
-        out[split] = read_scenario_file(path)
-    return out
+    return files
+
+
+def load_scenarios(dataset_dir: Path | str, variant: str = DEFAULT_REDUCED) -> dict[str, list[Scenario]]:
+    """{"clean": [...], "errors": [...]} from `dataset_dir/scenarios/<variant>/`, as records (the
+    models' input; scoring a file reads the Parquet files column by column instead)."""
+    return {split: read_scenario_file(path) for split, path in scenario_files(dataset_dir, variant).items()}
 
 
 def read_scenario_file(path: Path) -> list[Scenario]:
@@ -148,6 +160,12 @@ class PredictionBounds:
     @classmethod
     def of(cls, scenarios: Mapping[str, Sequence[Scenario]], variant: str) -> PredictionBounds:
         return cls(sum(len(s.actionable) for rows in scenarios.values() for s in rows), variant)
+
+    @classmethod
+    def of_files(cls, files: Mapping[str, Path], variant: str) -> PredictionBounds:
+        """From the scenario files' `actionable` column alone (the lists' lengths)."""
+        return cls(sum(pc.sum(pc.list_value_length(read_table(path, ["actionable"])["actionable"])).as_py() or 0
+                       for path in files.values()), variant)
 
     @property
     def max_rows(self) -> int:
@@ -282,24 +300,24 @@ def check_predictions(
     for n, (sid, iid, surface) in enumerate(zip(*columns), start=1):
         sid, iid, surface = _cell(sid), _cell(iid), _cell(surface)
         if sid is None or iid is None or surface is None:
-            bad("empty scenario_id, instance_id or surface_id", f"row {n}")
+            bad(EMPTY, f"row {n}")
             continue
         if sid not in scenarios:
-            bad("unknown scenario_id", f"row {n} ({quoted(sid)})")
+            bad(UNKNOWN_SCENARIO, f"row {n} ({quoted(sid)})")
             continue
         if iid not in actionable[sid]:
             if iid in in_goal[sid]:
-                bad("instance not actionable in its scenario (it lies in the partial scene)", f"row {n} ({quoted(sid)}, {quoted(iid)})")
+                bad(IN_PARTIAL, f"row {n} ({quoted(sid)}, {quoted(iid)})")
             else:
-                bad("unknown instance_id for its scenario", f"row {n} ({quoted(sid)}, {quoted(iid)})")
+                bad(UNKNOWN_INSTANCE, f"row {n} ({quoted(sid)}, {quoted(iid)})")
             continue
         key = (sid, iid)
         answered.add(key)  # a refused surface is reported once, not again as a missing object
         if surface not in surfaces[sid]:
-            bad("surface_id outside the scenario's surfaces (S+)", f"row {n} ({quoted(sid)}, {quoted(iid)}, {quoted(surface)})")
+            bad(OUTSIDE_S_PLUS, f"row {n} ({quoted(sid)}, {quoted(iid)}, {quoted(surface)})")
             continue
         if key in first_row:
-            bad("duplicated (scenario_id, instance_id)", f"row {n} (same as row {first_row[key]}: {quoted(sid)}, {quoted(iid)})")
+            bad(DUPLICATED, f"row {n} (same as row {first_row[key]}: {quoted(sid)}, {quoted(iid)})")
             continue
         first_row[key] = n
         chosen[sid][iid] = surface
@@ -311,7 +329,7 @@ def check_predictions(
             if (sid, a.instance_id) not in answered:
                 n_missing += 1
                 if not allow_missing:
-                    bad("actionable object without a prediction (allow_missing counts them as wrong)", f"({quoted(sid)}, {quoted(a.instance_id)})")
+                    bad(MISSING, f"({quoted(sid)}, {quoted(a.instance_id)})")
     if counts:
         raise InvalidPredictionsError(path, [Problem(k, counts[k], tuple(found[k])) for k in counts])
     return {sid: dict(chosen[sid]) for sid in sorted(named)}, n_missing
@@ -464,17 +482,42 @@ def build_report(
     )
 
 
-def score_frame(
-    scenarios: Mapping[str, Sequence[Scenario]],
-    predictions: pd.DataFrame,
-    *,
-    source: Path | str = "<predictions>",
-    dataset: str = "",
-    variant: str = DEFAULT_REDUCED,
-    allow_missing: bool = False,
-    profile_names: Mapping[str, str] | None = None,
-) -> ScoreReport:
-    """Score an in-memory predictions frame against {"clean": [...], "errors": [...]} scenarios."""
+def _strict_table(frame: pd.DataFrame) -> pa.Table:
+    """A predictions frame as the columnar scorer reads it: n (row number from 1), sid, iid,
+    surface, each cell as `_cell` reads it (an empty one is null); a categorical column's
+    categories are read once."""
+
+    def cells(column: pd.Series) -> pa.Array:
+        if isinstance(column.dtype, pd.CategoricalDtype):
+            categories = np.array([*map(_cell, column.cat.categories), None], dtype=object)
+            return pa.array(categories[column.cat.codes.to_numpy()], pa.string())  # code -1 (NaN): the last, None
+        return pa.array([_cell(v) for v in column.tolist()], pa.string())
+
+    return _prediction_table(frame, cells)
+
+
+def _answer_table(frame: pd.DataFrame) -> pa.Table:
+    """A model's answer frame as it is (None or NaN: no answer), for the columnar scorer."""
+    return _prediction_table(frame, lambda column: pa.array(column.astype(object), pa.string(), from_pandas=True))
+
+
+def _prediction_table(frame: pd.DataFrame, cells) -> pa.Table:
+    return pa.table({"n": pa.array(np.arange(1, len(frame) + 1)),
+                     **{name: cells(frame[column]) for name, column in zip(("sid", "iid", "surface"), PREDICTION_COLUMNS)}})
+
+
+def _checked(result: ColumnarScores, source: Path | str) -> ColumnarScores:
+    if result.problems:
+        raise InvalidPredictionsError(source, result.problems)
+    return result
+
+
+def reference_scores(
+    scenarios: Mapping[str, Sequence[Scenario]], predictions: pd.DataFrame, source: Path | str, dataset: str,
+    allow_missing: bool,
+) -> ColumnarScores:
+    """The pure-Python reference of the strict scorer: check_predictions, then score_in_full per
+    named scenario (the tests' and bench/bench_score.py's yardstick for eval.columnar)."""
     by_id: dict[str, Scenario] = {}
     split_of: dict[str, str] = {}
     for split, rows in scenarios.items():
@@ -484,17 +527,46 @@ def score_frame(
             by_id[s.scenario_id] = s
             split_of[s.scenario_id] = split
     chosen, n_missing = check_predictions(by_id, predictions, source, allow_missing)
-    scores = [score_in_full(by_id[sid], chosen[sid], split_of[sid]) for sid in chosen]
-    return build_report(
-        scores,
-        predictions=str(source),
-        dataset=dataset,
-        variant=variant,
-        allow_missing=allow_missing,
-        n_available=len(by_id),
-        n_missing=n_missing,
-        profile_names=profile_names,
-    )
+    return ColumnarScores([score_in_full(by_id[sid], chosen[sid], split_of[sid]) for sid in chosen], n_missing, len(by_id), [])
+
+
+def reference_answer_scores(scenarios: Mapping[str, Sequence[Scenario]], answers: pd.DataFrame) -> ColumnarScores:
+    """The pure-Python reference of `score_answers`' scoring: every scenario, score_in_full."""
+    answered = answers_by_scenario(answers)
+    scores: list[ScenarioScore] = []
+    missing = 0
+    for split, rows in scenarios.items():
+        for s in rows:
+            predicted = answered.get(s.scenario_id, {})
+            missing += sum(predicted.get(a.instance_id) is None for a in s.actionable)
+            scores.append(score_in_full(s, predicted, split))
+    return ColumnarScores(scores, missing, len(scores), [])
+
+
+def score_frame(
+    scenarios: Mapping[str, Sequence[Scenario]],
+    predictions: pd.DataFrame,
+    *,
+    source: Path | str = "<predictions>",
+    dataset: str = "",
+    variant: str = DEFAULT_REDUCED,
+    allow_missing: bool = False,
+    profile_names: Mapping[str, str] | None = None,
+    reference: bool = False,
+) -> ScoreReport:
+    """Score an in-memory predictions frame against {"clean": [...], "errors": [...]} scenarios
+    (eval.columnar; `reference`: the pure-Python reference_scores)."""
+    if reference:
+        result = reference_scores(scenarios, predictions, source, dataset, allow_missing)
+    else:
+        result = _checked(score_batches(record_batches(scenarios), _strict_table(predictions), strict=True,
+                                        allow_missing=allow_missing, where=dataset or "<scenarios>"), source)
+    return _report(result, predictions=str(source), dataset=dataset, variant=variant, allow_missing=allow_missing,
+                   profile_names=profile_names)
+
+
+def _report(result: ColumnarScores, **facts) -> ScoreReport:
+    return build_report(result.scores, n_available=result.n_available, n_missing=result.n_missing, **facts)
 
 
 def answers_by_scenario(answers: pd.DataFrame) -> dict[str, dict[str, str]]:
@@ -513,21 +585,17 @@ def score_answers(
     dataset: str = "",
     variant: str = DEFAULT_REDUCED,
     profile_names: Mapping[str, str] | None = None,
+    reference: bool = False,
 ) -> ScoreReport:
     """Every scenario of `scenarios` scored from a model's own answer rows (PREDICTION_COLUMNS):
-    an actionable object without a row counts as wrong (`apor eval`; files from outside go
-    through the strict `score_frame`)."""
-    answered = answers_by_scenario(answers)
-    scores: list[ScenarioScore] = []
-    missing = 0
-    for split, rows in scenarios.items():
-        for s in rows:
-            predicted = answered.get(s.scenario_id, {})
-            missing += sum(predicted.get(a.instance_id) is None for a in s.actionable)
-            scores.append(score_in_full(s, predicted, split))
-    n = sum(len(rows) for rows in scenarios.values())
-    return build_report(scores, predictions=label, dataset=dataset, variant=variant, allow_missing=True,
-                        n_available=n, n_missing=missing, profile_names=profile_names)
+    an actionable object without a row counts as wrong, the last row for an object wins
+    (`apor eval`; files from outside go through the strict `score_frame`)."""
+    if reference:
+        result = reference_answer_scores(scenarios, answers)
+    else:
+        result = score_batches(record_batches(scenarios), _answer_table(answers), strict=False, where=dataset or "<scenarios>")
+    return _report(result, predictions=label, dataset=dataset, variant=variant, allow_missing=True,
+                   profile_names=profile_names)
 
 
 def profile_names_of(dataset_dir: Path) -> dict[str, str]:
@@ -547,17 +615,22 @@ def score_predictions(
     predictions_path: Path | str,
     variant: str = DEFAULT_REDUCED,
     allow_missing: bool = False,
+    reference: bool = False,
 ) -> ScoreReport:
-    """Score a predictions file (Parquet or CSV) on `dataset_dir/scenarios/<variant>/`."""
+    """Score a predictions file (Parquet or CSV) on `dataset_dir/scenarios/<variant>/`, reading the
+    scenario files batch by batch (eval.columnar). `reference`: today's pure-Python path, every
+    scenario a record (bench/bench_score.py measures the two)."""
     dataset_dir, predictions_path = Path(dataset_dir), Path(predictions_path)
-    scenarios = load_scenarios(dataset_dir, variant)
-    frame = read_predictions(predictions_path, PredictionBounds.of(scenarios, variant))
-    return score_frame(
-        scenarios,
-        frame,
-        source=predictions_path,
-        dataset=str(dataset_dir),
-        variant=variant,
-        allow_missing=allow_missing,
-        profile_names=profile_names_of(dataset_dir),
-    )
+    facts = {"predictions": str(predictions_path), "dataset": str(dataset_dir), "variant": variant,
+             "allow_missing": allow_missing, "profile_names": profile_names_of(dataset_dir)}
+    if reference:
+        scenarios = load_scenarios(dataset_dir, variant)
+        frame = read_predictions(predictions_path, PredictionBounds.of(scenarios, variant))
+        return _report(reference_scores(scenarios, frame, predictions_path, str(dataset_dir), allow_missing), **facts)
+    files = scenario_files(dataset_dir, variant)
+    for path in files.values():
+        check_scenario_file(path)
+    frame = read_predictions(predictions_path, PredictionBounds.of_files(files, variant))
+    result = score_batches(parquet_batches(files), _strict_table(frame), strict=True, allow_missing=allow_missing,
+                           where=str(dataset_dir))
+    return _report(_checked(result, predictions_path), **facts)
