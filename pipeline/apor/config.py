@@ -7,8 +7,6 @@ folder of the config file itself (./my-run.yaml -> ./catalogs).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import re
 from pathlib import Path
@@ -17,6 +15,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from apor.errors import InputError, SettingError, format_validation_error
+from apor.io import canonical_hash, canonical_json
 from apor.models import ROOMS, Room, display_model
 from apor.schema import DEFAULT_ABSTENTION_RATIO, DEFAULT_REDUCED, reduced_variant_name
 from apor.yamlfile import read_yaml
@@ -259,6 +258,10 @@ class RunConfig(Settings):
         return reduced_variant_name(self.abstention_ratio)
 
     def canonical_json(self) -> str:
+        """`canonical_data` as the canonical JSON text (apor.io.canonical_json)."""
+        return canonical_json(self.canonical_data())
+
+    def canonical_data(self) -> dict:
         """What determines the data: the config without where things live (root, paths),
         without how the endpoint is reached (TRANSPORT_SETTINGS) and without how the dataset is
         published (PUBLICATION_SETTINGS), so the hash is the same on every machine and does not
@@ -271,10 +274,11 @@ class RunConfig(Settings):
                 del data[section][key]
         if data["llm"]["model"]:
             data["llm"]["model"] = display_model(data["llm"]["model"])
-        return json.dumps(data, sort_keys=True, separators=(",", ":"))
+        return data
 
     def config_hash(self) -> str:
-        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+        """The sha256 of the canonical config (apor.io.canonical_hash): what the manifest records."""
+        return canonical_hash(self.canonical_data())
 
 
 def config_root(path: Path) -> Path:

@@ -1,4 +1,5 @@
-"""I/O at the edges: Arrow schemas derived from the records, atomic Parquet/JSON/text writes.
+"""I/O at the edges: Arrow schemas derived from the records, atomic Parquet/JSON/text writes,
+the canonical JSON of a value and its hash.
 
 Every file is written under a temporary name in the same folder and renamed into place, so a
 reader never sees half a file and a failed run leaves the previous file intact.
@@ -137,6 +138,17 @@ def write_text(text: str, path: Path) -> None:
 
 def write_json(data: object, path: Path) -> None:
     write_text(json.dumps(data, indent=2, sort_keys=True, ensure_ascii=False) + "\n", path)
+
+
+def canonical_json(value: object) -> str:
+    """The one text of a JSON value that is hashed: sorted keys, no spaces, ASCII escapes.
+    (llm/messages.py keeps its own variant, which keeps UTF-8 as is: other bytes, other hashes.)"""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def canonical_hash(value: object) -> str:
+    """sha256 hex digest of `canonical_json(value)`: a run config's hash (manifest `config_hash`)."""
+    return hashlib.sha256(canonical_json(value).encode()).hexdigest()
 
 
 def sha256_file(path: Path) -> str:
