@@ -9,6 +9,7 @@ import json
 from collections import Counter, defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -21,7 +22,7 @@ from apor.errors import InputError
 from apor.fidelity import FidelityReport, fidelity_report, fmt, ratio, render_markdown
 from apor.models import UNPLACED, display_model
 from apor.paper import PAPER_BIBTEX, PAPER_GLOBAL, PAPER_PROFILES
-from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, RAW, SPLITS
+from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, PROFILE_ID_COLUMNS, RAW, SPLITS, profile_id_column
 
 #: Version of the file contract (column names and meanings). Bump it with any schema change.
 SCHEMA_VERSION = "1.0"
@@ -183,8 +184,11 @@ def _span(values: Sequence[int | float]) -> dict[str, int | float | None]:
 # ------------------------------------------------------------------ stats (from the files alone)
 
 
-def _profile_ids(table: pa.Table) -> list[str]:
-    column = "id" if "id" in table.column_names else "profile_id"
+def _profile_ids(table: pa.Table, path: Path) -> list[str]:
+    """The ids of a profiles table (schema.profile_id_column); InputError naming `path` without one."""
+    column = profile_id_column(table.column_names)
+    if column is None:
+        raise InputError(path, PROFILE_ID_COLUMNS[0], "column missing: not a file of this dataset contract")
     return table.column(column).to_pylist()
 
 
@@ -235,7 +239,7 @@ def compute_stats(layout: DatasetLayout) -> dict:
     """Every figure of stats.json and the card, recomputed from the Parquet files of `layout`."""
     envs = read_table(layout.environments).to_pylist()
     users = read_table(layout.users, ["user_id", "profile_id"]).to_pylist()
-    profiles = _profile_ids(read_table(layout.profiles))
+    profiles = _profile_ids(read_table(layout.profiles), layout.profiles)
     raw = read_table(layout.arrangements(RAW), ["env_id", "placements"]).to_pylist()
     failures = read_table(layout.failures, ["env_id"]).column("env_id").to_pylist()
     catalog = {n: pq.read_metadata(layout.catalog(n)).num_rows for n in CATALOG_NAMES}
@@ -469,7 +473,7 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
     try:
         table = read_table(layout.profiles)
         if "name" in table.column_names:
-            profile_names = dict(zip(_profile_ids(table), table.column("name").to_pylist()))
+            profile_names = dict(zip(_profile_ids(table, layout.profiles), table.column("name").to_pylist()))
     except InputError:  # an unreadable profiles.parquet: the card names profiles by id
         pass
     global_rows = [

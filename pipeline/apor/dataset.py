@@ -9,14 +9,16 @@
       logs/     run logs (wall-clock timing)          } not data: neither in the manifest nor
       reviews/  human reviews (reviews.sqlite, WAL)   } validated; a re-export carries them over
 
-The exporter, the stage runners, the validator and the loader all go through `DatasetLayout`.
+The exporter, the stage runners, the validator and the loader all go through `DatasetLayout`,
+and every reader of the package reads Parquet through the readers at the end of this module
+(`read_table`, `read_records`, `read_scenarios`), which name the file and field of bad input.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TypeVar
@@ -26,7 +28,8 @@ import pyarrow.parquet as pq
 from pydantic import BaseModel, ValidationError
 
 from apor.errors import InputError, OutputError, format_validation_error
-from apor.models import Arrangement, Environment, GenerationFailure
+from apor.io import arrow_schema
+from apor.models import Arrangement, Environment, GenerationFailure, Scenario
 from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
 
 #: The catalog files every dataset holds (stage 1 writes exactly these). Fixed, not globbed from
@@ -264,9 +267,15 @@ def _parquet_read(path: Path) -> Iterator[None]:
         raise InputError(path, None, f"not a readable Parquet file ({detail}); `apor run` rewrites it") from None
 
 
-def read_table(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
+def read_table(path: Path, columns: Sequence[str] | None = None, required: Collection[str] = ()) -> pa.Table:
     """The Parquet file at `path` (only `columns`, when given); InputError naming the file when it
-    cannot be read."""
+    cannot be read, and naming the column when one of `required` is not in it (a file of another
+    contract, rather than Arrow's "no match for FieldRef")."""
+    if required:
+        have = set(read_schema(path).names)
+        missing = [c for c in required if c not in have]
+        if missing:
+            raise InputError(path, missing[0], "column missing: not a file of this dataset contract")
     with _parquet_read(path):
         return pq.read_table(path, columns=list(columns) if columns is not None else None)
 
@@ -277,23 +286,84 @@ def read_schema(path: Path) -> pa.Schema:
         return pq.read_schema(path)
 
 
+def schema_diff(have: pa.Schema, want: pa.Schema) -> str | None:
+    """None when a file's schema is the contract's; else what differs, in one line."""
+    if have.equals(want):
+        return None
+    missing = [n for n in want.names if n not in have.names]
+    extra = [n for n in have.names if n not in want.names]
+    changed = [n for n in want.names if n in have.names and have.field(n).type != want.field(n).type]
+    return f"schema differs from the contract: missing {missing}, extra {extra}, retyped {changed}"
+
+
 def row_to_record(row: dict, model: type[M]) -> M:
-    """A Parquet row back into its record; computed fields (n_objects, n_unplaced) are dropped."""
+    """A Parquet row back into its record (the one conversion); computed fields (n_objects,
+    n_unplaced) are dropped."""
     data = {k: v for k, v in row.items() if k not in model.model_computed_fields}
     return model.model_validate(data)
+
+
+def iter_records(table: pa.Table, model: type[M]) -> Iterator[tuple[int, dict, M | ValidationError]]:
+    """(row number, row, its record or why it is none) for every row of `table`: for a reader that
+    reports a bad row and goes on (the validator); `read_records` stops at the first."""
+    for i, row in enumerate(table.to_pylist()):
+        try:
+            yield i, row, row_to_record(row, model)
+        except ValidationError as exc:
+            yield i, row, exc
+
+
+def _invalid_row(path: Path, i: int, exc: ValidationError) -> InputError:
+    where, message = format_validation_error(exc)
+    return InputError(path, where, f"row {i}: {message}")
 
 
 def read_records(path: Path, model: type[M]) -> list[M]:
     """The rows of `path` as records; a row that is not a valid record is an InputError naming
     the file, the field and the row."""
     records = []
-    for i, row in enumerate(read_table(path).to_pylist()):
-        try:
-            records.append(row_to_record(row, model))
-        except ValidationError as exc:
-            where, message = format_validation_error(exc)
-            raise InputError(path, where, f"row {i}: {message}") from None
+    for i, _, record in iter_records(read_table(path), model):
+        if isinstance(record, ValidationError):
+            raise _invalid_row(path, i, record)
+        records.append(record)
     return records
+
+
+#: rows converted at a time when a scenario file is streamed (its history makes rows heavy)
+SCENARIO_BATCH_ROWS = 1024
+
+
+def scenario_row_batches(path: Path, batch_size: int = SCENARIO_BATCH_ROWS) -> Iterator[list[dict]]:
+    """The rows of a scenario file as dicts, `batch_size` at a time, after checking that its Arrow
+    schema is the contract's (InputError naming the file: unreadable, or the schema diff). The
+    file is opened and checked before the first batch is asked for."""
+    with _parquet_read(path):
+        parquet = pq.ParquetFile(path)
+    diff = schema_diff(parquet.schema_arrow, arrow_schema(Scenario))
+    if diff is not None:
+        raise InputError(path, None, diff)
+
+    def batches() -> Iterator[list[dict]]:
+        with _parquet_read(path):
+            for batch in parquet.iter_batches(batch_size=batch_size):
+                yield batch.to_pylist()
+
+    return batches()
+
+
+def read_scenarios(path: Path, batch_size: int = SCENARIO_BATCH_ROWS) -> Iterator[list[Scenario]]:
+    """The scenario file at `path` as `Scenario` records, one batch (a list) at a time, so a scorer
+    holds one batch in memory; InputError naming the file, the field and the row for a bad row."""
+    start = 0
+    for rows in scenario_row_batches(path, batch_size):
+        records = []
+        for i, row in enumerate(rows, start):
+            try:
+                records.append(row_to_record(row, Scenario))
+            except ValidationError as exc:
+                raise _invalid_row(path, i, exc) from None
+        start += len(rows)
+        yield records
 
 
 def read_arrangements(layout: DatasetLayout, variant: str) -> list[Arrangement]:

@@ -41,7 +41,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from apor.dataset import DatasetLayout, read_records, read_schema, read_table
+from apor.dataset import DatasetLayout, read_records, read_table
 from apor.errors import InputError
 from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound, canonical_object_id
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
@@ -511,20 +511,15 @@ def _required(layout: DatasetLayout, paths: Iterable[Path]) -> None:
             raise InputError(path, None, f"not found: {layout.root} is not a complete dataset folder (run `apor run`)")
 
 
-def _read(path: Path, columns: Sequence[str]) -> pa.Table:
-    """The columns of one file; a missing column is an InputError naming the file and the column."""
-    have = read_schema(path).names
-    missing = [c for c in columns if c not in have]
-    if missing:
-        raise InputError(path, missing[0], "column missing: not a file of this dataset contract")
-    return read_table(path, columns)
+def _read_columns(path: Path, columns: Sequence[str]) -> pa.Table:
+    return read_table(path, columns, required=columns)
 
 
 def _actionable(layout: DatasetLayout, variant: str, unplaced_of: Mapping[str, int]) -> dict[str, tuple[int, int]]:
     """profile -> (UNPLACED actionable, actionable) over the clean scenarios. Every UNPLACED object of
     a target is actionable (a validated invariant), so a scenario's UNPLACED actionable objects are
     its target's UNPLACED count and only the list lengths need reading."""
-    table = _read(layout.scenarios(variant, "clean"), ["profile_id", "target_arrangement_id", "actionable"])
+    table = _read_columns(layout.scenarios(variant, "clean"), ["profile_id", "target_arrangement_id", "actionable"])
     lengths = pc.list_value_length(table.column("actionable")).to_pylist()
     out: dict[str, list[int]] = defaultdict(lambda: [0, 0])
     for pid, target, n in zip(table.column("profile_id").to_pylist(), table.column("target_arrangement_id").to_pylist(), lengths):
@@ -557,10 +552,10 @@ def fidelity_report(path: Path | str | DatasetLayout) -> FidelityReport:
     needed += [layout.profiles, layout.catalog("objects"), layout.catalog("surfaces")]
     _required(layout, needed)
     columns = ["arrangement_id", "env_id", "user_id", "profile_id", "room", "placements"]
-    arrangements = {v: _arrangement_rows(_read(layout.arrangements(v), columns)) for v in variants}
-    objects_table = _read(layout.catalog("objects"), ["object_id", "category", "rooms"]).to_pylist()
+    arrangements = {v: _arrangement_rows(_read_columns(layout.arrangements(v), columns)) for v in variants}
+    objects_table = _read_columns(layout.catalog("objects"), ["object_id", "category", "rooms"]).to_pylist()
     objects = {o["object_id"]: ObjectFacts(o["category"], frozenset(o["rooms"] or ())) for o in objects_table}
-    surfaces_table = _read(layout.catalog("surfaces"), ["surface_id", "level", "enclosed"]).to_pylist()
+    surfaces_table = _read_columns(layout.catalog("surfaces"), ["surface_id", "level", "enclosed"]).to_pylist()
     surfaces = {s["surface_id"]: SurfaceFacts(s["level"], bool(s["enclosed"])) for s in surfaces_table}
     actionable = {}
     for v in variants:

@@ -1,7 +1,8 @@
 """The benchmark's vocabulary: variant and split names, scenario modes, complexity terciles.
 
 Ground floor (imports nothing of apor): the stages, the validator, the scorer and the dataset
-layout all take their names from here, so none of them imports another for a word.
+layout all take their names and rules from here (the split of a mode, the feasible modes of a
+target, the id column of profiles.parquet), so none of them imports another for a word.
 
     >>> reduced_variant_name(0.4), reduced_variant_name(0.405), DEFAULT_REDUCED
     ('reduced40', 'reduced40.5', 'reduced40')
@@ -9,12 +10,21 @@ layout all take their names from here, so none of them imports another for a wor
     ('empty', 'missing1', 'placed5_correct', 'placed10_correct', 'placed15_correct')
     >>> ERROR_MODES, PAIRED_MODE["placed10_err2"]
     (('placed5_err1', 'placed10_err2', 'placed15_err3'), 'placed10_correct')
+    >>> split_of("missing1"), split_of("placed5_err1"), split_of("placed7_correct")
+    ('clean', 'errors', None)
+    >>> feasible_modes(n_objects=12, n_placed=11, n_surfaces=3)
+    ('empty', 'missing1', 'placed5_correct', 'placed5_err1', 'placed10_correct', 'placed10_err2')
+    >>> feasible_modes(n_objects=3, n_placed=0, n_surfaces=1), feasible_modes(0, 0, 4)
+    (('empty',), ())
+    >>> profile_id_column(["id", "name"]), profile_id_column(["profile_id"]), profile_id_column(["name"])
+    ('id', 'profile_id', None)
     >>> round_half_up(0.4, 5), round_half_up(0.4, 4), round_half_up(0.5, 1), round_half_up(0.4, 0)
     (2, 2, 1, 0)
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from decimal import ROUND_HALF_UP, Decimal
 
 # ------------------------------------------------------------------ variants and splits
@@ -80,8 +90,47 @@ MODE_SHAPE: dict[str, tuple[int | None, int]] = {
     **{correct_mode(k): (k, 0) for k in PLACED_KS},
     **{error_mode(k): (k, ERRORS_PER_K[k]) for k in PLACED_KS},
 }
+
+
+def split_of(mode: str) -> str | None:
+    """The split a mode's scenarios are written to (clean or errors); None for a mode outside the
+    vocabulary."""
+    if mode in CLEAN_MODES:
+        return "clean"
+    return "errors" if mode in ERROR_MODES else None
+
+
+def feasible_modes(n_objects: int, n_placed: int, n_surfaces: int) -> tuple[str, ...]:
+    """The modes built for a target of `n_objects` objects, `n_placed` of them not UNPLACED, in an
+    environment of `n_surfaces` real surfaces (that has a history, i.e. >= 2 arrangements), in
+    build order. The rule: a mode is feasible only if its actionable list is non-empty (nothing to
+    predict cannot be scored); empty needs an object, missing1 a placed one, placed{k}_correct more
+    than k placed, and placed{k}_err{e} its _correct twin and a wrong real surface to show."""
+    modes = ["empty"] if n_objects >= 1 else []
+    if n_placed >= 1:  # actionable: the one moved away, and every UNPLACED object
+        modes.append("missing1")
+    for k in PLACED_KS:
+        if n_placed > k:  # actionable: the n_objects - k objects not shown
+            modes.append(correct_mode(k))
+            if n_surfaces >= 2:
+                modes.append(error_mode(k))
+    return tuple(modes)
+
+
 #: (k, clean mode, corrupted mode) for the paper's correct-vs-corrupted table (k = 5, 10)
 MODE_PAIRS: tuple[tuple[int, str, str], ...] = tuple((k, correct_mode(k), error_mode(k)) for k in (5, 10))
+
+# ------------------------------------------------------------------ profiles
+
+#: profiles.parquet names its id `id` (the Profile record's field); `profile_id` is accepted too
+PROFILE_ID_COLUMNS: tuple[str, ...] = ("id", "profile_id")
+
+
+def profile_id_column(columns: Iterable[str]) -> str | None:
+    """The column of a profiles table that holds the profile ids (None when it has neither)."""
+    names = set(columns)
+    return next((c for c in PROFILE_ID_COLUMNS if c in names), None)
+
 
 # ------------------------------------------------------------------ environments
 

@@ -35,7 +35,6 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from collections import defaultdict
@@ -62,9 +61,9 @@ from apor.card import (
 from apor.config import OWNED_CARD_KEYS, RunConfig
 from apor.croissant import croissant
 from apor.croissant import description as croissant_description
-from apor.dataset import CATALOG_NAMES, DatasetLayout
-from apor.errors import AporError
-from apor.io import arrow_schema, sha256_file
+from apor.dataset import CATALOG_NAMES, DatasetLayout, iter_records, read_table, scenario_row_batches, schema_diff
+from apor.errors import AporError, InputError
+from apor.io import arrow_schema, canonical_hash, sha256_file
 from apor.models import (
     ROOMS,
     UNPLACED,
@@ -79,17 +78,15 @@ from apor.models import (
     cyclic_gc_paused,
 )
 from apor.schema import (
-    CLEAN_MODES,
-    ERROR_MODES,
     MODE_SHAPE,
     PAIRED_MODE,
-    PLACED_KS,
     RAW,
     SPLITS,
     TERCILES,
-    correct_mode,
-    error_mode,
+    feasible_modes,
+    profile_id_column,
     round_half_up,
+    split_of,
 )
 
 
@@ -170,23 +167,19 @@ class _Validator:
         self.violations.append(Violation(rel, row, message))
 
     def table(self, path: Path, model: type[BaseModel] | None = None) -> pa.Table | None:
+        """The file as a table (None when missing or unreadable), its schema diffed against the
+        contract of `model`."""
         if not path.exists():
             self.bad(path, None, "file is missing")
             return None
         try:
-            table = pq.read_table(path)
-        except (OSError, pa.ArrowException) as exc:
-            self.bad(path, None, f"not a readable Parquet file ({exc})")
+            table = read_table(path)
+        except InputError as exc:
+            self.bad(path, None, exc.message)
             return None
-        if model is not None:
-            expected = arrow_schema(model)
-            if not table.schema.equals(expected):
-                have = {f.name: f.type for f in table.schema}
-                want = {f.name: f.type for f in expected}
-                missing = [n for n in want if n not in have]
-                extra = [n for n in have if n not in want]
-                changed = [n for n in want if n in have and have[n] != want[n]]
-                self.bad(path, None, f"schema differs from the contract: missing {missing}, extra {extra}, retyped {changed}")
+        diff = schema_diff(table.schema, arrow_schema(model)) if model is not None else None
+        if diff is not None:
+            self.bad(path, None, diff)
         return table
 
     def records(self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str) -> list:
@@ -194,17 +187,13 @@ class _Validator:
         out: list = []
         if table is None:
             return out
-        computed = list(model.model_computed_fields)
-        for i, row in enumerate(table.to_pylist()):
-            data = {k: v for k, v in row.items() if k not in computed}
-            try:
-                record = model.model_validate(data)
-            except ValidationError as exc:
-                first = exc.errors()[0]
+        for i, row, record in iter_records(table, model):
+            if isinstance(record, ValidationError):
+                first = record.errors()[0]
                 where = ".".join(str(p) for p in first["loc"])
                 self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
                 continue
-            for name in computed:
+            for name in model.model_computed_fields:
                 if name in row and row[name] != getattr(record, name):
                     self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
             out.append(record)
@@ -215,28 +204,21 @@ class _Validator:
 
         Scenario files are the bulk of a dataset; validating every nested placement as a pydantic
         record costs several seconds at paper scale. The Arrow schema is checked against the
-        contract instead, nulls and enumerated values row by row here, and the history is compared
-        to the arrangements as read. Rows are converted a batch at a time."""
+        contract instead (dataset.scenario_row_batches), nulls and enumerated values row by row
+        here, and the history is compared to the arrangements as read."""
         if not path.exists():
             self.bad(path, None, "file is missing")
             return None
         try:
-            parquet = pq.ParquetFile(path)
-        except (OSError, pa.ArrowException) as exc:
-            self.bad(path, None, f"not a readable Parquet file ({exc})")
-            return None
-        have, want = parquet.schema_arrow, arrow_schema(Scenario)
-        if not have.equals(want):
-            missing = [n for n in want.names if n not in have.names]
-            extra = [n for n in have.names if n not in want.names]
-            changed = [n for n in want.names if n in have.names and have.field(n).type != want.field(n).type]
-            self.bad(path, None, f"schema differs from the contract: missing {missing}, extra {extra}, retyped {changed}")
+            batches = scenario_row_batches(path)
+        except InputError as exc:
+            self.bad(path, None, exc.message)
             return None
 
         def rows() -> Iterator[_Row]:
             i = -1
-            for batch in parquet.iter_batches(batch_size=1024):
-                for row in batch.to_pylist():
+            for batch in batches:
+                for row in batch:
                     i += 1
                     try:
                         yield _scenario_row(row)
@@ -276,7 +258,7 @@ class _Validator:
             self.check_arrangements(path, recs, catalog)
         self.check_failures(fail_t)
         self.check_reduction()
-        self.partials: dict[str, dict[str, list[tuple[str, str, str]]]] = {}
+        self.partials: dict[str, dict[str, tuple[Path, list]]] = {}  # variant -> scenario -> (file, partial)
         for variant in lay.variants:
             self.check_scenarios(variant)
         self.check_cross_variant()
@@ -355,8 +337,7 @@ class _Validator:
         if not isinstance(config, dict):
             self.bad(lay.manifest, "config", "no config recorded")
             return
-        digest = hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-        if digest != manifest.get("config_hash"):
+        if canonical_hash(config) != manifest.get("config_hash"):
             self.bad(lay.manifest, "config_hash", "is not the sha256 of the canonical config recorded beside it")
         if manifest.get("name") != config.get("name"):
             self.bad(lay.manifest, "name", f"is {manifest.get('name')!r}, the config recorded beside it names {config.get('name')!r}")
@@ -381,7 +362,7 @@ class _Validator:
         lay = self.layout
         profile_ids: set[str] = set()
         if profiles_t is not None:
-            col = "id" if "id" in profiles_t.column_names else "profile_id" if "profile_id" in profiles_t.column_names else None
+            col = profile_id_column(profiles_t.column_names)
             if col is None:
                 self.bad(lay.profiles, None, "no id column")
             else:
@@ -535,7 +516,7 @@ class _Validator:
                 if s.scenario_id in scenarios:
                     self.bad(path, s.scenario_id, "duplicate scenario_id in this variant")
                     continue
-                expected_split = "clean" if s.mode in CLEAN_MODES else "errors" if s.mode in ERROR_MODES else None
+                expected_split = split_of(s.mode)
                 if expected_split is None:
                     self.bad(path, s.scenario_id, f"unknown mode {s.mode!r}")
                     scenarios[s.scenario_id] = (path, s._replace(history=[]))
@@ -544,7 +525,7 @@ class _Validator:
                     self.bad(path, s.scenario_id, f"mode {s.mode} belongs to the {expected_split} split")
                 self.check_scenario(path, s, variant, arrangements, placements, goals, by_env)
                 scenarios[s.scenario_id] = (path, s._replace(history=[]))  # checked; drop the bulk
-        self.partials[variant] = {sid: s.partial for sid, (_, s) in scenarios.items()}
+        self.partials[variant] = {sid: (path, s.partial) for sid, (path, s) in scenarios.items()}
         # pairing
         for sid, (path, s) in scenarios.items():
             if s.mode not in PAIRED_MODE:
@@ -559,28 +540,19 @@ class _Validator:
                 self.bad(path, sid, f"its in-scene objects differ from those of {pair_id}")
             if s.actionable != c.actionable:
                 self.bad(path, sid, f"its actionable objects differ from those of {pair_id}")
-        # completeness: every feasible mode of every target, nothing else
+        # completeness: every feasible mode of every target (schema.feasible_modes, the rule the
+        # stage builds by), nothing else
         expected: set[str] = set()
         for env_id, group in by_env.items():
             if len(group) < 2:
                 continue
             env = self.envs.get(env_id)
+            n_surfaces = len(env.surface_ids) if env is not None else 0
             for a in group:
-                # a mode is feasible only if its actionable list (the objects not shown) is non-empty
-                n_objects = len(a.placements)
                 n_placed = sum(p.surface_id != UNPLACED for p in a.placements)
-                if n_objects >= 1:
-                    expected.add(f"{a.arrangement_id}-empty")
-                if n_placed >= 1 and n_objects - (n_placed - 1) >= 1:
-                    expected.add(f"{a.arrangement_id}-missing1")
-                for k in PLACED_KS:
-                    if n_placed > k and n_objects - k >= 1:
-                        expected.add(f"{a.arrangement_id}-{correct_mode(k)}")
-                        if env is not None and len(env.surface_ids) >= 2:  # _err follows its _correct twin
-                            expected.add(f"{a.arrangement_id}-{error_mode(k)}")
+                expected.update(f"{a.arrangement_id}-{m}" for m in feasible_modes(len(a.placements), n_placed, n_surfaces))
         for sid in sorted(expected - set(scenarios)):
-            mode = sid.rsplit("-", 1)[1]
-            split = "clean" if mode in CLEAN_MODES else "errors"
+            split = split_of(sid.rsplit("-", 1)[1])
             if split in usable:
                 self.bad(lay.scenarios(variant, split), sid, "feasible scenario is missing")
         for sid in sorted(set(scenarios) - expected):
@@ -592,6 +564,9 @@ class _Validator:
     def check_scenario(
         self, path: Path, s: _Row, variant: str, arrangements: dict, placements: dict, goals: dict, by_env: dict
     ) -> None:
+        """One scenario against its target and environment. An independent oracle on purpose: the
+        history, partial scene, actionable list and injected errors are derived again here from
+        the arrangements, not by calling stages/scenarios.py, so a fault in the stage shows."""
         sid = s.scenario_id
         bad = lambda message: self.bad(path, sid, message)  # noqa: E731
         if s.variant != variant:
@@ -680,11 +655,10 @@ class _Validator:
     def check_cross_variant(self) -> None:
         reduced, raw = (self.partials.get(v, {}) for v in self.layout.variants)
         for sid in sorted(set(reduced) & set(raw)):
-            if reduced[sid] != raw[sid]:
-                mode = sid.rsplit("-", 1)[1]
-                split = "clean" if mode in CLEAN_MODES else "errors"
+            (path, partial), (_, raw_partial) = reduced[sid], raw[sid]
+            if partial != raw_partial:
                 self.bad(
-                    self.layout.scenarios(self.layout.reduced_variant, split), sid,
+                    path, sid,
                     "partial scene differs from the raw variant's (the placed objects are the same, so must the choices be)",
                 )
 

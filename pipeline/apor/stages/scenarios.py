@@ -45,7 +45,7 @@ from apor.models import (
     Scenario,
     cyclic_gc_paused,
 )
-from apor.schema import ERRORS_PER_K, MODE_SHAPE, PLACED_KS, correct_mode, error_mode
+from apor.schema import ERRORS_PER_K, MODE_SHAPE, PLACED_KS, correct_mode, error_mode, feasible_modes
 from apor.seeding import derive_rng
 
 
@@ -178,33 +178,26 @@ def _target_scenarios(
             **common,
         )
 
+    # schema.feasible_modes is the rule (every mode it names has a non-empty actionable list); the
+    # choices below exist whenever it names the mode
+    feasible = feasible_modes(len(goal), len(placed), len(env.surface_ids))
     clean: list[Scenario] = []
     errors: list[Scenario] = []
-
-    def add(into: list[Scenario], s: Scenario) -> bool:
-        """Keep `s` only when it has something to predict (so something to score)."""
-        if not s.actionable:
-            return False
-        into.append(s)
-        return True
-
-    add(clean, scenario("empty", []))
-    missing = missing_choice(master_seed, target)
-    if missing is not None:
-        add(clean, scenario("missing1", [p for p in placed if p.instance_id != missing]))
+    if "empty" in feasible:
+        clean.append(scenario("empty", []))
+    if "missing1" in feasible:
+        missing = missing_choice(master_seed, target)
+        clean.append(scenario("missing1", [p for p in placed if p.instance_id != missing]))
     for k in PLACED_KS:
-        kept = kept_choice(master_seed, target, k)
-        if kept is None:
+        if correct_mode(k) not in feasible:
             continue
-        keep = set(kept)
+        keep = set(kept_choice(master_seed, target, k))
         partial = [p for p in placed if p.instance_id in keep]
-        if not add(clean, scenario(correct_mode(k), partial)):
-            continue  # the _err twin has the same actionable objects: not built either
-        shown = error_choice(master_seed, target, k, kept, env.surface_ids)
-        if shown is None:
+        clean.append(scenario(correct_mode(k), partial))
+        if error_mode(k) not in feasible:
             continue
-        add(
-            errors,
+        shown = error_choice(master_seed, target, k, sorted(keep), env.surface_ids)
+        errors.append(
             scenario(
                 error_mode(k),
                 [p.model_copy(update={"surface_id": shown[p.instance_id]}) if p.instance_id in shown else p for p in partial],

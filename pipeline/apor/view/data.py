@@ -20,6 +20,7 @@ import pyarrow as pa
 
 from apor.dataset import (
     RAW, SPLITS, DatasetLayout, read_arrangements, read_environments, read_failures, read_records, read_table,
+    row_to_record,
 )
 from apor.errors import InputError
 from apor.models import Arrangement, Environment, GenerationFailure, Profile, Scenario, User, canonical_object_id
@@ -175,10 +176,7 @@ class DatasetView:
 
     def _index_scenarios(self, variant: str, split: str) -> None:
         path = self.layout.scenarios(variant, split)
-        table = read_table(path)
-        absent = [c for c in Scenario.model_fields if c not in table.column_names]
-        if absent:
-            raise InputError(path, absent[0], "column missing")
+        table = read_table(path, required=Scenario.model_fields).select(list(Scenario.model_fields))
         self._scenario_tables[(variant, split)] = table
         columns = {c: table.column(c).to_pylist() for c in SCENARIO_KEYS}
         for row in range(table.num_rows):
@@ -240,7 +238,7 @@ class DatasetView:
         if key is None:
             return None
         row = self._scenario_tables[(variant, key.split)].slice(key.row, 1).to_pylist()[0]
-        return key, Scenario.model_validate({f: row[f] for f in Scenario.model_fields})
+        return key, row_to_record(row, Scenario)
 
     def failures_of(self, env_id: str) -> list[GenerationFailure]:
         return [f for f in self.failures if f.env_id == env_id]
