@@ -6,6 +6,7 @@ requests, the command, and bad input refused with one line, exit 2 and nothing w
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -24,6 +25,7 @@ from apor.eval.command import eval_command, parse_seeds
 from apor.eval.config import EvalConfig, load_eval_config
 from apor.eval.layout import EvalLayout
 from apor.eval.models import REGISTRY, UnknownModelError, check_models
+from apor.eval.report.files import write_eval
 from apor.eval.run import METRIC_COLUMNS, EvalError, run_eval, run_sweep, select_targets
 from apor.eval.score import load_scenarios, score_predictions
 from apor.io import sha256_file
@@ -167,6 +169,19 @@ def test_a_cached_rerun_makes_no_request_and_reports_the_same(dataset, answering
     llm_rows = a.index.get_level_values("model") == "cslm"
     assert (a.loc[llm_rows, "t_s"] == b.loc[llm_rows, "t_s"]).all()  # request latencies come from the cache
     assert first.summary["runtime"]["cslm_s"] == second.summary["runtime"]["cslm_s"]
+
+
+def test_write_eval_returns_what_it_wrote_and_leaves_the_run_as_it_was(dataset, fault_server, tmp_path, no_llm_env):
+    """The result is built from what write_eval returns (the report's text, the files, the
+    manifest last); write_eval never sets anything on the run it renders."""
+    result = _eval(dataset, fault_server(), tmp_path, models=["random", "majority"])
+    layout = result.layout
+    assert result.markdown == layout.report.read_text() and result.files[-1] == layout.manifest
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        result.markdown = ""  # type: ignore[misc]
+    markdown, files = write_eval(result)  # once more, into the same folder
+    assert markdown == layout.report.read_text() and files == result.files
+    assert set(json.loads(layout.manifest.read_text())["files"]) == {layout.relative(f) for f in files[:-1]}
 
 
 def test_the_sweep_from_files_makes_no_request(dataset, fault_server, tmp_path, no_llm_env):

@@ -21,7 +21,6 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
@@ -35,6 +34,7 @@ from apor.eval.metrics import HISTORY_COUNTS
 from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
 from apor.eval.parsec_metrics import PARSEC_METRICS
 from apor.eval.report.files import write_eval, write_sweep
+from apor.eval.results import EvalInputs, EvalResult, ScoredEval, SweepResult
 from apor.eval.score import ScoreReport, answers_by_scenario, load_scenarios, profile_names_of, score_answers
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
@@ -89,24 +89,6 @@ def object_descriptions(layout: DatasetLayout) -> dict[str, str]:
     return {r["object_id"]: str(r["category"]).replace("_", " ") for r in t}
 
 
-@dataclass(frozen=True)
-class EvalInputs:
-    """A checked evaluation: the dataset, its chosen scenarios, the models in table order."""
-
-    dataset: DatasetLayout
-    variant: str
-    scenarios: dict[str, list[Scenario]]  # split -> scenarios
-    models: list[str]
-
-    @property
-    def all_scenarios(self) -> list[Scenario]:
-        return [s for rows in self.scenarios.values() for s in rows]
-
-    @property
-    def needs_llm(self) -> bool:
-        return any(REGISTRY[m].needs_llm for m in self.models)
-
-
 def check_inputs(dataset_dir: Path | str, config: EvalConfig, where: str = "models") -> EvalInputs:
     """The scenarios and models to evaluate; an error naming the file (or `where`, for the models)
     when a model is unknown or the dataset has no scenario to evaluate."""
@@ -149,26 +131,6 @@ async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, 
 
 
 # ---------------------------------------------------------------- the result
-
-
-@dataclass
-class EvalResult:
-    inputs: EvalInputs
-    config: EvalConfig
-    layout: EvalLayout
-    runs: dict[str, dict[int, ModelRun]]  # model -> seed -> answers
-    reports: dict[str, dict[int, ScoreReport]]  # model -> seed -> scores
-    metrics: pd.DataFrame  # one row per (model, seed, scenario): METRIC_COLUMNS
-    summary: dict[str, object]  # what eval.json holds
-    sweep: pd.DataFrame | None = None
-    runtime: list[RuntimeRow] = field(default_factory=list)  # the models' rows of Table IV
-    notes: list[str] = field(default_factory=list)  # the models' own report lines
-    markdown: str = ""
-    files: list[Path] = field(default_factory=list)
-
-    @property
-    def report_path(self) -> Path:
-        return self.layout.report
 
 
 def metrics_frame(runs: Mapping[str, Mapping[int, ModelRun]], reports: Mapping[str, Mapping[int, ScoreReport]]) -> pd.DataFrame:
@@ -216,17 +178,24 @@ def run_eval(
     if "pem" in runs and "cslm" in runs:
         pem_frame = context.model("pem").trained(inputs.scenarios).frame  # every seed's rows, as trained
         swept = sweep(inputs.scenarios, pem_frame, answers_by_scenario(runs["cslm"][config.seeds[0]].predictions))
-    result = EvalResult(inputs, config, layout, runs, reports, metrics_frame(runs, reports), {}, swept)
-    result.runtime = [row for m, by_seed in runs.items() for row in context.model(m).runtime(by_seed)]
-    result.notes = [line for m, by_seed in runs.items() for line in context.model(m).notes(by_seed)]
-    result.summary = summary(result, llm)
-    write_eval(result)
-    return result
+    runtime = [row for m, by_seed in runs.items() for row in context.model(m).runtime(by_seed)]
+    notes = [line for m, by_seed in runs.items() for line in context.model(m).notes(by_seed)]
+    facts = summary(inputs, config, runs, reports, runtime, swept, llm)
+    scored = ScoredEval(inputs, config, layout, runs, reports, metrics_frame(runs, reports), facts, swept, runtime, notes)
+    markdown, files = write_eval(scored)
+    return EvalResult.written(scored, markdown, files)
 
 
-def summary(result: EvalResult, llm: dict | None) -> dict[str, object]:
+def summary(
+    inputs: EvalInputs,
+    config: EvalConfig,
+    runs: Mapping[str, Mapping[int, ModelRun]],
+    reports: Mapping[str, Mapping[int, ScoreReport]],
+    runtime: Sequence[RuntimeRow],
+    sweep_frame: pd.DataFrame | None,
+    llm: dict | None,
+) -> dict[str, object]:
     """eval.json: the run's facts, each model's overall triplet per seed, runtime rows, model figures."""
-    inputs, config = result.inputs, result.config
     out: dict[str, object] = {
         "dataset": str(inputs.dataset.root),
         "variant": inputs.variant,
@@ -237,29 +206,21 @@ def summary(result: EvalResult, llm: dict | None) -> dict[str, object]:
         "config_hash": config.config_hash(),
         "scenarios": {split: len(rows) for split, rows in inputs.scenarios.items()},
         "targets": len({s.target_arrangement_id for s in inputs.all_scenarios}),
-        "overall": {m: {str(seed): r.overall.to_dict() for seed, r in by_seed.items()} for m, by_seed in result.reports.items()},
-        "parsec": {m: {str(seed): r.parsec_overall for seed, r in by_seed.items()} for m, by_seed in result.reports.items()},
-        "history": {m: {str(seed): r.history for seed, r in by_seed.items()} for m, by_seed in result.reports.items()},
-        "runtime": {row.key: [row.mean, row.std] for row in result.runtime},
+        "overall": {m: {str(seed): r.overall.to_dict() for seed, r in by_seed.items()} for m, by_seed in reports.items()},
+        "parsec": {m: {str(seed): r.parsec_overall for seed, r in by_seed.items()} for m, by_seed in reports.items()},
+        "history": {m: {str(seed): r.history for seed, r in by_seed.items()} for m, by_seed in reports.items()},
+        "runtime": {row.key: [row.mean, row.std] for row in runtime},
         "per_model": {m: {str(seed): run.info for seed, run in by_seed.items() if run.info}
-                      for m, by_seed in result.runs.items()},
+                      for m, by_seed in runs.items()},
     }
     if llm:
         out["llm"] = llm
-    if result.sweep is not None:
-        out["sweep_best_tau"] = best_tau(result.sweep)
+    if sweep_frame is not None:
+        out["sweep_best_tau"] = best_tau(sweep_frame)
     return out
 
 
 # ---------------------------------------------------------------- the sweep alone
-
-
-@dataclass
-class SweepResult:
-    frame: pd.DataFrame
-    best_tau: float
-    markdown: str
-    files: list[Path]
 
 
 def run_sweep(
@@ -292,9 +253,6 @@ def run_sweep(
 __all__ = [
     "METRIC_COLUMNS",
     "EvalError",
-    "EvalInputs",
-    "EvalResult",
-    "SweepResult",
     "check_inputs",
     "metrics_frame",
     "run_eval",

@@ -1,13 +1,12 @@
-"""Writing the eval folder (eval.layout) from a run's results: the answers, the metrics, the
-report with its charts, eval.json, and last the manifest (the config, its hash, the models,
-every file's sha256)."""
+"""Writing the eval folder (eval.layout) from a scored run (eval.results.ScoredEval): the answers,
+the metrics, the report with its charts, eval.json, and last the manifest (the config, its hash,
+the models, every file's sha256). Reads the run, never changes it: what it made comes back."""
 
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -17,11 +16,9 @@ from apor.eval.layout import EVAL_KIND, EvalLayout
 from apor.eval.models import REGISTRY
 from apor.eval.report.charts import profile_chart, sweep_chart
 from apor.eval.report.documents import EvalDocument, eval_markdown, sweep_markdown
+from apor.eval.results import ScoredEval
 from apor.io import sha256_file, write_json, write_parquet, write_text
 from apor.models import display_model
-
-if TYPE_CHECKING:
-    from apor.eval.run import EvalResult
 
 
 def _parquet(frame: pd.DataFrame, path: Path) -> Path:
@@ -29,67 +26,66 @@ def _parquet(frame: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def write_eval(result: EvalResult) -> list[Path]:
-    """Every file of the eval folder; returns them (the manifest last) and sets result.markdown/files.
-    The files an earlier run listed in its manifest that this run does not write are removed
-    (EvalLayout.remove_unlisted), just before the new manifest is written."""
-    layout, inputs, config = result.layout, result.inputs, result.config
+def write_eval(scored: ScoredEval) -> tuple[str, list[Path]]:
+    """Every file of the eval folder; returns the report's markdown and the files written (the
+    manifest last). The files an earlier run listed in its manifest that this run does not write
+    are removed (EvalLayout.remove_unlisted), just before the new manifest is written."""
+    layout, inputs, config = scored.layout, scored.inputs, scored.config
     earlier = layout.listed_files()
     layout.root.mkdir(parents=True, exist_ok=True)
-    files = [_parquet(result.metrics, layout.metrics)]
-    for name, by_seed in result.runs.items():
+    files = [_parquet(scored.metrics, layout.metrics)]
+    for name, by_seed in scored.runs.items():
         if REGISTRY[name].seeded:
             files += [_parquet(run.predictions, layout.predictions(name, seed)) for seed, run in by_seed.items()]
         else:
             files.append(_parquet(by_seed[config.seeds[0]].predictions, layout.predictions(name, None)))
-    if result.sweep is not None:
-        files.append(_parquet(result.sweep, layout.sweep))
+    if scored.sweep is not None:
+        files.append(_parquet(scored.sweep, layout.sweep))
 
-    runs = {REGISTRY[m].label: list(by_seed.values()) for m, by_seed in result.reports.items()}
+    runs = {REGISTRY[m].label: list(by_seed.values()) for m, by_seed in scored.reports.items()}
     charts = [profile_chart(runs, layout.chart("pa_mix_by_profile"))]
-    if result.sweep is not None:
-        charts.append(sweep_chart(result.sweep, config.tau, layout.chart("tau_sweep")))
+    if scored.sweep is not None:
+        charts.append(sweep_chart(scored.sweep, config.tau, layout.chart("tau_sweep")))
     charts = [c for c in charts if c is not None]
     n = {split: len(rows) for split, rows in inputs.scenarios.items()}
-    targets = result.summary["targets"]
+    targets = scored.summary["targets"]
     facts = (f"Dataset `{inputs.dataset.root}`, variant {inputs.variant}: {n.get('clean', 0)} clean and "
              f"{n.get('errors', 0)} corrupted scenarios of {targets} target arrangements"
              + (f" (limit: the first {config.limit} targets, profile-interleaved)." if config.limit else ".")
              + f" Seeds {', '.join(map(str, config.seeds))}; tau = {config.tau:g}. Config hash {config.config_hash()[:12]}.")
-    llm = result.summary.get("llm")
+    llm = scored.summary.get("llm")
     doc = EvalDocument(
         title=", ".join(REGISTRY[m].label for m in inputs.models),
         facts=facts,
         runs=runs,
-        runtime=result.runtime,
-        notes=result.notes,
+        runtime=scored.runtime,
+        notes=scored.notes,
         tau=config.tau,
         llm=f"model `{llm['model']}` via {llm['endpoint']}" if llm else None,  # type: ignore[index]
-        sweep=result.sweep,
+        sweep=scored.sweep,
         charts=[layout.relative(c) for c in charts],
     )
-    result.markdown = eval_markdown(doc)
-    write_text(result.markdown, layout.report)
-    write_json(jsonable(result.summary), layout.summary)
+    markdown = eval_markdown(doc)
+    write_text(markdown, layout.report)
+    write_json(jsonable(scored.summary), layout.summary)
     files += [*charts, layout.report, layout.summary]
     layout.remove_unlisted(earlier, files)
-    files.append(write_manifest(result, files))
-    result.files = files
-    return files
+    files.append(write_manifest(scored, files))
+    return markdown, files
 
 
-def write_manifest(result: EvalResult, files: list[Path]) -> Path:
+def write_manifest(scored: ScoredEval, files: list[Path]) -> Path:
     """manifest.json: what was evaluated, with what, and every file's sha256."""
-    config, layout = result.config, result.layout
-    llm = result.summary.get("llm")
+    config, layout = scored.config, scored.layout
+    llm = scored.summary.get("llm")
     manifest = {
         "kind": EVAL_KIND,
         "config": json.loads(config.canonical_json()),
         "config_hash": config.config_hash(),
-        "models": result.inputs.models,
+        "models": scored.inputs.models,
         "llm_model": display_model(str(llm["model"])) if llm else None,  # type: ignore[index]
-        "dataset": result.inputs.dataset.root.name,
-        "variant": result.inputs.variant,
+        "dataset": scored.inputs.dataset.root.name,
+        "variant": scored.inputs.variant,
         "files": {layout.relative(p): sha256_file(p) for p in files},
     }
     write_json(manifest, layout.manifest)

@@ -1,0 +1,89 @@
+"""What an evaluation returns, in the order it is made: the checked inputs (EvalInputs), the run
+scored (ScoredEval: what eval.report renders and writes), then the final EvalResult (the scored
+run plus the report's markdown and the files written) and, for the offline tau sweep,
+SweepResult.
+
+Contract: values only. Every class is frozen; nothing here runs a model, scores or writes.
+eval.run builds them and eval.report.files renders a ScoredEval, so neither imports the other.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from apor.dataset import DatasetLayout
+from apor.eval.config import EvalConfig
+from apor.eval.layout import EvalLayout
+from apor.eval.models import REGISTRY, ModelRun, RuntimeRow
+from apor.eval.score import ScoreReport
+from apor.models import Scenario
+
+
+@dataclass(frozen=True)
+class EvalInputs:
+    """A checked evaluation: the dataset, its chosen scenarios, the models in table order."""
+
+    dataset: DatasetLayout
+    variant: str
+    scenarios: dict[str, list[Scenario]]  # split -> scenarios
+    models: list[str]
+
+    @property
+    def all_scenarios(self) -> list[Scenario]:
+        return [s for rows in self.scenarios.values() for s in rows]
+
+    @property
+    def needs_llm(self) -> bool:
+        return any(REGISTRY[m].needs_llm for m in self.models)
+
+
+@dataclass(frozen=True)
+class ScoredEval:
+    """An evaluation run and scored, before anything is written."""
+
+    inputs: EvalInputs
+    config: EvalConfig
+    layout: EvalLayout
+    runs: dict[str, dict[int, ModelRun]]  # model -> seed -> answers
+    reports: dict[str, dict[int, ScoreReport]]  # model -> seed -> scores
+    metrics: pd.DataFrame  # one row per (model, seed, scenario): eval.run.METRIC_COLUMNS
+    summary: dict[str, object]  # what eval.json holds
+    sweep: pd.DataFrame | None  # APOLLO's tau sweep (when PEM and CSLM both ran)
+    runtime: list[RuntimeRow]  # the models' rows of Table IV
+    notes: list[str]  # the models' own report lines
+
+    @property
+    def report_path(self) -> Path:
+        return self.layout.report
+
+
+@dataclass(frozen=True)
+class EvalResult(ScoredEval):
+    """A finished evaluation: the scored run, the report's markdown and every file written (the
+    manifest last)."""
+
+    markdown: str
+    files: list[Path]
+
+    @classmethod
+    def written(cls, scored: ScoredEval, markdown: str, files: list[Path]) -> EvalResult:
+        """`scored` with what eval.report.files.write_eval returned for it."""
+        own = {f.name: getattr(scored, f.name) for f in dataclasses.fields(ScoredEval)}
+        return cls(**own, markdown=markdown, files=files)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """The offline tau sweep: its rows, the best tau, sweep.md's text and the files written."""
+
+    frame: pd.DataFrame
+    best_tau: float
+    markdown: str
+    files: list[Path]
+
+
+__all__ = ["EvalInputs", "EvalResult", "ScoredEval", "SweepResult"]
