@@ -12,15 +12,13 @@ from apor.errors import AporError
 from apor.eval.models.apollo import ApolloModel
 from apor.eval.models.apollo_live import ApolloLiveModel
 from apor.eval.models.apricot_ni import APRICOTNIModel
-from apor.eval.models.base import EvalContext, EvalModel, Model, ModelRun, RuntimeRow
+from apor.eval.models.base import EvalContext, EvalModel, Model, ModelRun, Registry, RuntimeRow
 from apor.eval.models.contextsortlm import ContextSortLMModel
 from apor.eval.models.cslm import CSLMModel
 from apor.eval.models.majority import MajorityModel
 from apor.eval.models.pem import PEMModel
 from apor.eval.models.random import RandomModel
 from apor.eval.models.tidybot_random import TidyBotRandomModel
-
-Registry = dict[str, type[EvalModel]]
 
 REGISTRY: Registry = {
     m.name: m  # type: ignore[misc]

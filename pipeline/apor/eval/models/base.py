@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, ClassVar, Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 import pandas as pd
@@ -27,10 +27,8 @@ from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.models import Scenario
 
-if TYPE_CHECKING:
-    from apor.eval.models import Registry
-
-
+#: Model name -> its class (the run's registry; apor.eval.models.REGISTRY by default).
+Registry = dict[str, type["EvalModel"]]
 
 
 @dataclass(frozen=True)
