@@ -248,3 +248,35 @@ def test_a_user_log_without_the_attention_check_is_named(tmp_path: Path):
     folder = write_parsec_folder(tmp_path / "source")
     folder.log.write_text(folder.log.read_text(encoding="utf-8").replace("ACQ", "Check", 1), encoding="utf-8")
     _refused(import_folder(folder, tmp_path, "--user-log", str(folder.log)), folder.log, "ACQ", tmp_path)
+
+
+@needs_parsec_rule
+def test_the_validator_holds_a_parsec_dataset_to_parsecs_rule(imported: Path, tmp_path: Path):
+    """A removal series with a scenario missing, one whose removed objects are not the previous
+    ones plus one, and an APOR mode are each named (a copy of the dataset, its manifest left stale)."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    copy = tmp_path / "parsec"
+    shutil.copytree(imported, copy)
+    path = copy / "scenarios" / NO_ABSTENTION / "clean.parquet"
+    rows = pq.read_table(path).to_pylist()
+    goal = rows[0]["target_arrangement_id"]
+    kept = [r for r in rows if r["scenario_id"] != f"{goal}-removed2"]  # a gap in the series
+    third = next(r for r in kept if r["scenario_id"] == f"{goal}-removed3")
+    third["mode"], third["scenario_id"] = "empty", f"{goal}-empty"  # an APOR mode
+    other = next(r for r in kept if r["target_arrangement_id"] != goal and r["mode"] == "removed2" and len(r["goal"]) >= 3)
+    first = next(r for r in kept if r["scenario_id"] == f"{other['target_arrangement_id']}-removed1")
+    (x,) = (a["instance_id"] for a in first["actionable"])
+    out = [p["instance_id"] for p in other["goal"] if p["instance_id"] != x][:2]  # two others out, x still shown
+    other["partial"] = [p for p in other["goal"] if p["instance_id"] not in out]
+    other["actionable"] = [{"instance_id": p["instance_id"], "object_id": p["object_id"]}
+                           for p in other["goal"] if p["instance_id"] in out]
+    pq.write_table(pa.Table.from_pylist(kept, schema=pq.read_schema(path)), path)
+    run = apor("validate", str(copy), cwd=tmp_path)
+    assert run.returncode == 1
+    assert f"[{goal}-removed2]: feasible scenario is missing" in run.stdout
+    assert f"[{goal}-empty]: unknown mode 'empty'" in run.stdout
+    assert f"[{other['scenario_id']}]: does not remove the objects of {first['scenario_id']}" in run.stdout
