@@ -122,17 +122,18 @@ def test_card_front_matter_and_contents(tmp_path):
         assert all((folder / f["path"]).is_file() for f in c["data_files"])
     stats = json.loads((folder / "stats.json").read_text())
     red = stats["by_variant"]["reduced40"]
+    fidelity = stats["fidelity"]  # stats.json keeps each figure once: the UNPLACED shares are the report's
     config = fixture_config(tmp_path)
     for needle in [
         f"`{LLM['model']}`", f"`{LLM['dialect']}`", str(config.seed), config.config_hash(), COMPLEXITY_DOC,
         f"| Total scenarios | {red['scenarios']['total']} | 5784 |",
         f"| Scenarios (w/out errors) | {red['scenarios']['clean']} | 3792 |",
         f"| Scenarios (w/ errors) | {red['scenarios']['errors']} | 1992 |",
-        f"| Overall GT-unplaced ratio (share of all objects) | {red['unplaced_ratio']:.2f} | 0.17 |",
+        f"| Overall GT-unplaced ratio (share of all objects) | {fidelity['overall']['gt_unplaced_ratio_all_objects']:.2f} | 0.17 |",
         f"| GT-unplaced ratio (pooled actionable objects, clean) | {red['gt_unplaced_ratio']:.2f} | – |",
         "## Profile fidelity", "![Profile fidelity: signatures per profile](fidelity.png)",
         f"| Arrangements total | {stats['global']['arrangements']} | 900 |",
-        f"| Lowreach | `lowreach` | {red['profiles']['lowreach']['clean']} | {red['profiles']['lowreach']['unp_ratio']:.2f} | 400 | 0.25 |",
+        f"| Lowreach | `lowreach` | {red['profiles']['lowreach']['clean']} | {fidelity['profiles']['lowreach']['reduced40']['unp_ratio_actionable']:.2f} | 400 | 0.25 |",
         "Arrangements that failed generation: 8 (in 2 environment(s))",
         "Environments with a single arrangement (no history, so no scenario): 1.",
         "Tiny CPU\n  models", "**Synthetic.**",

@@ -176,7 +176,8 @@ def test_faithful_users_pass_every_signature_and_are_separable(faithful: Path):
     assert s.scheme == "leave-one-user-out" and s.chance == 0.1
     assert s.accuracy >= 0.6, s  # six times chance; frequency and room leave similar traces in these features
     stats = json.loads((faithful / "stats.json").read_text())
-    assert stats["fidelity"] == report.to_json()  # the export wrote what the files give
+    assert stats["fidelity"] == report.stored_json()  # the export wrote what the files give, each figure once
+    assert FidelityReport.from_stats(stats).to_json() == report.to_json()
 
 
 def test_random_users_fail_most_signatures_and_are_not_separable(random_data: Path):
@@ -224,7 +225,8 @@ def test_cli_prints_the_report_and_writes_the_json(faithful: Path, tmp_path: Pat
     done = apor("fidelity", str(faithful), "--json", str(out))
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("## Profile fidelity") and "profile fidelity:" in done.stdout
-    assert json.loads(out.read_text()) == json.loads((faithful / "stats.json").read_text())["fidelity"]
+    stats = json.loads((faithful / "stats.json").read_text())
+    assert json.loads(out.read_text()) == FidelityReport.from_stats(stats).to_json()  # the whole report
 
 
 def test_cli_refuses_a_folder_without_arrangements(faithful: Path, tmp_path: Path):

@@ -6,26 +6,30 @@ with the same functions to check that what is on disk agrees (no import cycle be
 from __future__ import annotations
 
 import json
-from collections import Counter, defaultdict
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 import yaml
 from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 
-from apor.dataset import CATALOG_NAMES, DatasetLayout, read_table
+from apor.dataset import DatasetLayout, read_row_count, read_schema, read_table
 from apor.errors import InputError
-from apor.fidelity import FidelityReport, fidelity_report, fmt, ratio, render_markdown
-from apor.models import UNPLACED, display_model
+from apor.fidelity import FidelityReport, fidelity_of, render_markdown
+from apor.figures import DatasetFigures, fmt, pooled_ratio, read_figures
+from apor.models import display_model
 from apor.paper import PAPER_BIBTEX, PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, PROFILE_ID_COLUMNS, RAW, SPLITS, profile_id_column
 
 #: Version of the file contract (column names and meanings). Bump it with any schema change.
 SCHEMA_VERSION = "1.0"
+#: Version of stats.json's layout. 2: each figure is kept once (by_variant lost unplaced_ratio and
+#: the profiles' unp_ratio, which the fidelity report holds; fidelity.overall lost
+#: gt_unplaced_ratio_actionable, which by_variant holds as gt_unplaced_ratio).
+STATS_VERSION = 2
 
 # ------------------------------------------------------------------ column documentation
 
@@ -192,74 +196,50 @@ def _profile_ids(table: pa.Table, path: Path) -> list[str]:
     return table.column(column).to_pylist()
 
 
-def _variant_stats(layout: DatasetLayout, variant: str) -> dict:
-    arrangements = read_table(layout.arrangements(variant), ["placements"]).column("placements").to_pylist()
-    n_objects = sum(len(p) for p in arrangements)
-    n_unplaced = sum(x["surface_id"] == UNPLACED for p in arrangements for x in p)
-    modes: Counter[str] = Counter()
-    per_profile: dict[str, dict[str, int]] = defaultdict(lambda: {"clean": 0, "errors": 0, "actionable": 0, "unplaced": 0})
-    totals = {"actionable": 0, "unplaced": 0}
-    for split in SPLITS:
-        table = read_table(layout.scenarios(variant, split), ["mode", "profile_id", "actionable", "goal"])
-        for mode, profile, actionable, goal in zip(
-            table.column("mode").to_pylist(),
-            table.column("profile_id").to_pylist(),
-            table.column("actionable").to_pylist(),
-            table.column("goal").to_pylist(),
-        ):
-            modes[mode] += 1
-            counts = per_profile[profile]
-            counts[split] += 1
-            if split == "clean":
-                target = {g["instance_id"]: g["surface_id"] for g in goal}
-                unplaced = sum(target.get(a["instance_id"]) == UNPLACED for a in actionable)
-                counts["actionable"] += len(actionable)
-                counts["unplaced"] += unplaced
-                totals["actionable"] += len(actionable)
-                totals["unplaced"] += unplaced
-    clean = sum(modes[m] for m in CLEAN_MODES)
-    errors = sum(modes[m] for m in ERROR_MODES)
+def _variant_stats(figures: DatasetFigures, variant: str) -> dict:
+    """Table I's figures of one variant. Its UNPLACED shares are the fidelity report's (stats.json
+    keeps each figure once): unplaced_ratio is `fidelity.overall` gt_unplaced_ratio_all_objects
+    (reduced) or raw_unplaced_ratio, a profile's unp_ratio its unp_ratio_actionable."""
+    rows = figures.arrangements[variant]
+    counts = figures.scenarios[variant]
+    clean = sum(counts.modes[m] for m in CLEAN_MODES)
+    errors = sum(counts.modes[m] for m in ERROR_MODES)
     return {
-        "arrangements": len(arrangements),
-        "objects": n_objects,
-        "unplaced": n_unplaced,
-        "unplaced_ratio": ratio(n_unplaced, n_objects),
+        "arrangements": len(rows),
+        "objects": sum(len(a.placements) for a in rows),
+        "unplaced": sum(a.unplaced for a in rows),
         "scenarios": {"clean": clean, "errors": errors, "total": clean + errors},
-        "modes": {m: modes[m] for m in MODES},
-        "other_modes": {m: n for m, n in sorted(modes.items()) if m not in MODES},
-        "gt_unplaced_ratio": ratio(totals["unplaced"], totals["actionable"]),
-        "profiles": {
-            p: {"clean": c["clean"], "errors": c["errors"], "unp_ratio": ratio(c["unplaced"], c["actionable"])}
-            for p, c in sorted(per_profile.items())
-        },
+        "modes": {m: counts.modes[m] for m in MODES},
+        "other_modes": {m: n for m, n in sorted(counts.modes.items()) if m not in MODES},
+        "gt_unplaced_ratio": pooled_ratio(counts.actionable),
+        "profiles": {p: dict(c) for p, c in sorted(counts.per_profile.items())},
     }
 
 
 def compute_stats(layout: DatasetLayout) -> dict:
-    """Every figure of stats.json and the card, recomputed from the Parquet files of `layout`."""
-    envs = read_table(layout.environments).to_pylist()
-    users = read_table(layout.users, ["user_id", "profile_id"]).to_pylist()
-    profiles = _profile_ids(read_table(layout.profiles), layout.profiles)
-    raw = read_table(layout.arrangements(RAW), ["env_id", "placements"]).to_pylist()
-    failures = read_table(layout.failures, ["env_id"]).column("env_id").to_pylist()
-    catalog = {n: pq.read_metadata(layout.catalog(n)).num_rows for n in CATALOG_NAMES}
-
-    users_per_profile = Counter(u["profile_id"] for u in users)
-    per_env = Counter(a["env_id"] for a in raw)
+    """Every figure of stats.json and the card, from the Parquet files of `layout` read once
+    (figures.read_figures); the profile-fidelity report is computed from the same reading."""
+    figures = read_figures(layout)
+    envs, raw = figures.environments, figures.arrangements[RAW]
+    profiles = [p.id for p in figures.profiles]
+    users_per_profile = Counter(u["profile_id"] for u in figures.users)
+    per_env = Counter(a.env_id for a in raw)
     arrangement_counts = [per_env.get(e["env_id"], 0) for e in envs]
-    objects_used = {x["object_id"] for a in raw for x in a["placements"]}
+    objects_used = {o for a in raw for o in a.object_ids}
     furniture_used = {f for e in envs for f in e["furniture_ids"]}
     complexity = [e["complexity"] for e in envs]
+    failures = figures.failed_envs
     return {
         "schema_version": SCHEMA_VERSION,
+        "stats_version": STATS_VERSION,
         "variants": list(layout.variants),
         "evaluation_variant": layout.reduced_variant,
         "global": {
             "profiles": len(profiles),
             "room_types": len({e["room"] for e in envs}),
-            "users": len(users),
+            "users": len(figures.users),
             "users_per_profile": _span([users_per_profile.get(p, 0) for p in profiles]),
-            "furniture_catalog": catalog.get("furniture"),
+            "furniture_catalog": figures.catalog_rows.get("furniture"),
             "furniture_in_environments": len(furniture_used),
             "furniture_per_env": _span([len(e["furniture_ids"]) for e in envs]),
             "surfaces_per_env": _span([len(e["surface_ids"]) for e in envs]),
@@ -268,9 +248,9 @@ def compute_stats(layout: DatasetLayout) -> dict:
             "complexity_terciles": dict(sorted(Counter(e["complexity_tercile"] for e in envs).items())),
             "arrangements_per_env": _span(arrangement_counts),
             "arrangements": len(raw),
-            "object_vocabulary": catalog.get("objects"),
+            "object_vocabulary": figures.catalog_rows.get("objects"),
             "objects_in_arrangements": len(objects_used),
-            "objects_per_arrangement": _span([len(a["placements"]) for a in raw]),
+            "objects_per_arrangement": _span([len(a.placements) for a in raw]),
         },
         "generation": {
             "failed_arrangements": len(failures),
@@ -279,8 +259,8 @@ def compute_stats(layout: DatasetLayout) -> dict:
             "environments_with_one_arrangement": sum(n == 1 for n in arrangement_counts),
             "environments_without_arrangements": sum(n == 0 for n in arrangement_counts),
         },
-        "by_variant": {v: _variant_stats(layout, v) for v in layout.variants},
-        "fidelity": fidelity_report(layout).to_json(),
+        "by_variant": {v: _variant_stats(figures, v) for v in layout.variants},
+        "fidelity": fidelity_of(figures).stored_json(),
     }
 
 
@@ -309,7 +289,7 @@ def empty_files(layout: DatasetLayout) -> list[str]:
     """Scenario and arrangement files with no row (left out of the card's configs)."""
     files = [layout.scenarios(v, s) for v in layout.variants for s in SPLITS]
     files += [layout.arrangements(v) for v in (RAW, layout.reduced_variant)]
-    return [layout.relative(p) for p in files if pq.read_metadata(p).num_rows == 0]
+    return [layout.relative(p) for p in files if read_row_count(p) == 0]
 
 
 def owned_front_matter(layout: DatasetLayout, stats: Mapping, facts: CardFacts) -> dict:
@@ -391,19 +371,42 @@ def card_tables(body: str) -> dict[TableKey, list[tuple[str, ...]]]:
     return tables
 
 
+def card_table_differences(
+    have: Mapping[TableKey, list[tuple[str, ...]]], want: Mapping[TableKey, list[tuple[str, ...]]]
+) -> list[tuple[str, str]]:
+    """(where, what) for every table of `want` (the pipeline's card) missing from `have` (the card
+    on disk) or with a row that differs or is missing; tables, rows and prose added by hand are
+    accepted. `where` is the heading, with the row's first cell when a row is meant."""
+    out = []
+    for (heading, header), rows in want.items():
+        found = have.get((heading, header))
+        if found is None:
+            out.append((heading, f"table ({' | '.join(header)}) is missing"))
+            continue
+        by_first = {row[0]: row for row in found}
+        for row in rows:
+            if row in found:
+                continue
+            if row[0] in by_first:
+                out.append((f"{heading}: {row[0]}", f"row is {' | '.join(by_first[row[0]])}, the files give {' | '.join(row)}"))
+            else:
+                out.append((f"{heading}: {row[0]}", f"row is missing (the files give {' | '.join(row)})"))
+    return out
+
+
 def parquet_columns(layout: DatasetLayout) -> dict[str, list[dict[str, str | None]]]:
     """relpath -> [{name, type, description}] from the files' own schemas."""
     out: dict[str, list[dict[str, str | None]]] = {}
     for path in layout.data_files():
         rel = layout.relative(path)
         docs = COLUMN_DOCS.get(file_kind(rel), {})
-        schema = pq.read_schema(path)
+        schema = read_schema(path)
         out[rel] = [{"name": f.name, "type": type_name(f.type), "description": docs.get(f.name)} for f in schema]
     return out
 
 
 def parquet_rows(layout: DatasetLayout) -> dict[str, int]:
-    return {layout.relative(p): pq.read_metadata(p).num_rows for p in layout.data_files()}
+    return {layout.relative(p): read_row_count(p) for p in layout.data_files()}
 
 
 def _card_environment() -> JinjaEnvironment:
@@ -469,6 +472,8 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
     reduced = layout.reduced_variant
     g = stats["global"]
     rv = stats["by_variant"][reduced]
+    report = FidelityReport.from_stats(stats)
+    unplaced_ratio = {reduced: report.overall["gt_unplaced_ratio_all_objects"], RAW: report.overall["raw_unplaced_ratio"]}
     profile_names = {}
     try:
         table = read_table(layout.profiles)
@@ -496,19 +501,20 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         ("Scenarios (w/out errors)", fmt(rv["scenarios"]["clean"]), PAPER_GLOBAL["scenarios_clean"]),
         ("Scenarios (w/ errors)", fmt(rv["scenarios"]["errors"]), PAPER_GLOBAL["scenarios_errors"]),
         ("Total scenarios", fmt(rv["scenarios"]["total"]), PAPER_GLOBAL["scenarios_total"]),
-        (f"Overall {UNPLACED_SHARE_OF_ALL_OBJECTS}", fmt(rv["unplaced_ratio"]), PAPER_GLOBAL["gt_unplaced_ratio"]),
+        (f"Overall {UNPLACED_SHARE_OF_ALL_OBJECTS}", fmt(unplaced_ratio[reduced]), PAPER_GLOBAL["gt_unplaced_ratio"]),
         (UNPLACED_SHARE_OF_ACTIONABLE, fmt(rv["gt_unplaced_ratio"]), "–"),
     ]
     profile_rows = []
     for pid in sorted(set(rv["profiles"]) | set(profile_names)):
-        ours = rv["profiles"].get(pid, {"clean": 0, "unp_ratio": None})
+        ours = rv["profiles"].get(pid, {"clean": 0})
+        faithful = report.profiles.get(pid)
         paper = PAPER_PROFILES.get(pid.lower())
         profile_rows.append(
             (
                 profile_names.get(pid) or pid,
                 pid,
                 fmt(ours["clean"]),
-                fmt(ours["unp_ratio"]),
+                fmt(faithful.by_variant[reduced]["unp_ratio_actionable"] if faithful else None),
                 str(paper[1]) if paper else "–",
                 f"{paper[2]:.2f}" if paper else "–",
             )
@@ -522,7 +528,7 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
             fmt(stats["by_variant"][v]["arrangements"]),
             fmt(stats["by_variant"][v]["objects"]),
             fmt(stats["by_variant"][v]["unplaced"]),
-            fmt(stats["by_variant"][v]["unplaced_ratio"], 3),
+            fmt(unplaced_ratio[v], 3),
             fmt(stats["by_variant"][v]["scenarios"]["clean"]),
             fmt(stats["by_variant"][v]["scenarios"]["errors"]),
             fmt(stats["by_variant"][v]["gt_unplaced_ratio"], 3),
@@ -566,7 +572,7 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         scenario_files={v: {s: layout.relative(layout.scenarios(v, s)) for s in SPLITS} for v in layout.variants},
         empty_files=empty_files(layout),
         fidelity_section=render_markdown(
-            FidelityReport.from_json(stats["fidelity"]),
+            report,
             chart=layout.relative(layout.fidelity_chart) if layout.fidelity_chart.exists() else None,
         ),
     )

@@ -21,7 +21,7 @@ import os
 from collections.abc import Collection, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TypeVar
+from typing import NamedTuple, TypeVar
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -29,8 +29,17 @@ from pydantic import BaseModel, ValidationError
 
 from apor.errors import InputError, OutputError, format_validation_error
 from apor.io import arrow_schema
-from apor.models import Arrangement, Environment, GenerationFailure, Scenario
-from apor.schema import DEFAULT_REDUCED, RAW, SPLITS
+from apor.models import (
+    ROOMS,
+    ActionableObject,
+    Arrangement,
+    Environment,
+    GenerationFailure,
+    InjectedError,
+    Placement,
+    Scenario,
+)
+from apor.schema import DEFAULT_REDUCED, RAW, SPLITS, TERCILES
 
 #: The catalog files every dataset holds (stage 1 writes exactly these). Fixed, not globbed from
 #: the disk: a deleted catalog/ must be missing files, not a smaller dataset.
@@ -286,6 +295,13 @@ def read_schema(path: Path) -> pa.Schema:
         return pq.read_schema(path)
 
 
+def read_row_count(path: Path) -> int:
+    """The number of rows of the Parquet file at `path` (from its footer); InputError naming the
+    file when it cannot be read."""
+    with _parquet_read(path):
+        return pq.read_metadata(path).num_rows
+
+
 def schema_diff(have: pa.Schema, want: pa.Schema) -> str | None:
     """None when a file's schema is the contract's; else what differs, in one line."""
     if have.equals(want):
@@ -364,6 +380,63 @@ def read_scenarios(path: Path, batch_size: int = SCENARIO_BATCH_ROWS) -> Iterato
                 raise _invalid_row(path, i, exc) from None
         start += len(rows)
         yield records
+
+# A scenario row as light tuples, for a reader that checks every row (the validator): rows are
+# checked by the thousand, and a tuple is far cheaper to build than a validated pydantic model.
+
+
+def _light(model: type[BaseModel]) -> type:
+    """A NamedTuple with the fields of a record, in its order (derived from the record, so the
+    two cannot drift apart)."""
+    return NamedTuple(f"{model.__name__}Row", [(name, object) for name in model.model_fields])
+
+
+PlacementRow = _light(Placement)
+ActionableRow = _light(ActionableObject)
+InjectedErrorRow = _light(InjectedError)
+ScenarioRow = _light(Scenario)  # history kept as the dicts Arrow gives
+_NESTED = {"partial": PlacementRow, "actionable": ActionableRow, "goal": PlacementRow, "injected_errors": InjectedErrorRow}
+
+
+def light_scenario(row: dict) -> ScenarioRow:
+    """A scenario row as a ScenarioRow of light tuples; ValueError naming the first null or
+    out-of-range value (the Arrow schema, checked by `scenario_row_batches`, gives the types)."""
+    for name in ScenarioRow._fields:
+        if name != "k" and row.get(name) is None:
+            raise ValueError(f"{name} is null")
+    if row["room"] not in ROOMS:
+        raise ValueError(f"room {row['room']!r} is not one of {', '.join(ROOMS)}")
+    if row["complexity_tercile"] not in TERCILES:
+        raise ValueError(f"complexity_tercile {row['complexity_tercile']!r} is not low, mid or high")
+    for name in ("surfaces", "history_ids"):
+        if None in row[name]:
+            raise ValueError(f"{name} holds a null")
+    for name, kind in _NESTED.items():
+        items = []
+        for item in row[name]:
+            if item is None or None in item.values():
+                raise ValueError(f"{name} holds a null")
+            items.append(kind(**item))
+        row[name] = items
+    return ScenarioRow(**row)
+
+
+def read_scenario_rows(path: Path) -> Iterator[tuple[int, dict, ScenarioRow | ValueError]]:
+    """(row number, row, its ScenarioRow or why it is none) for every row of a scenario file,
+    streamed; InputError (before the first row) for an unreadable file or another schema."""
+    batches = scenario_row_batches(path)
+
+    def rows() -> Iterator[tuple[int, dict, ScenarioRow | ValueError]]:
+        i = 0
+        for batch in batches:
+            for row in batch:
+                try:
+                    yield i, row, light_scenario(row)
+                except ValueError as exc:
+                    yield i, row, exc
+                i += 1
+
+    return rows()
 
 
 def read_arrangements(layout: DatasetLayout, variant: str) -> list[Arrangement]:

@@ -1,8 +1,11 @@
 """Profile fidelity: do a dataset's arrangements follow their profiles? (`apor fidelity DATASET`)
 
 Computed from the files of a dataset folder alone (arrangements, catalog, profiles, scenarios),
-so the exporter (stats.json key `fidelity`, the card's "Profile fidelity" section and chart), the
-validator and a viewer all get the same figures. Pure apart from `fidelity_report`, which reads.
+as apor.figures.read_figures reads them once for card.compute_stats too, so the exporter
+(stats.json key `fidelity`, the card's "Profile fidelity" section and chart), the validator and a
+viewer all get the same figures. Pure apart from `fidelity_report`, which reads. stats.json keeps
+`stored_json()`: the report without the pooled GT-unplaced ratio its `by_variant` holds
+(`FidelityReport.from_stats` joins them again).
 
 Figures, per profile and per variant (raw and the reduced one), pooled over its arrangements:
 
@@ -33,16 +36,23 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from collections.abc import Collection, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
 
-from apor.dataset import DatasetLayout, read_records, read_table
-from apor.errors import InputError
+from apor.dataset import DatasetLayout
+from apor.figures import (  # ObjectFacts, SurfaceFacts: what the ObjectLike / SurfaceLike protocols describe
+    ArrangementRow,
+    DatasetFigures,
+    ObjectFacts,  # noqa: F401
+    SurfaceFacts,  # noqa: F401
+    fmt,
+    pooled_ratio,
+    ratio,
+    read_figures,
+)
 from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound, canonical_object_id
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import RAW
@@ -53,6 +63,8 @@ DEGENERATE_MIN_PLACED = 5
 SEPARABILITY_FEATURES: tuple[str, ...] = (
     "low_share", "mid_share", "high_share", "enclosed_share", "unplaced_ratio", "distinct_surfaces", "category_purity",
 )
+#: the overall figure stats.json keeps once, as by_variant[<reduced>].gt_unplaced_ratio (Table I's)
+STORED_IN_BY_VARIANT = "gt_unplaced_ratio_actionable"
 #: figures that one arrangement cannot show (they compare arrangements)
 ACROSS_ARRANGEMENTS: frozenset[str] = frozenset({"consistency"})
 
@@ -65,18 +77,6 @@ class SurfaceLike(Protocol):
 class ObjectLike(Protocol):
     category: str
     rooms: Collection[str]
-
-
-@dataclass(frozen=True)
-class SurfaceFacts:
-    level: str
-    enclosed: bool
-
-
-@dataclass(frozen=True)
-class ObjectFacts:
-    category: str
-    rooms: frozenset[str]
 
 
 # ------------------------------------------------------------------ counting one arrangement
@@ -136,11 +136,6 @@ class Tally:
             "in_room_unplaced_ratio": ratio(self.in_room_unplaced, self.in_room),
             "spare_unplaced_ratio": ratio(self.spares_unplaced, self.spares),
         }
-
-
-def ratio(num: float, den: float) -> float | None:
-    """num / den to 6 decimals, None when there is nothing to divide by (the card's figures too)."""
-    return round(num / den, 6) if den else None
 
 
 def tally_arrangement(
@@ -365,6 +360,21 @@ class FidelityReport:
             "overall": dict(self.overall),
         }
 
+    def stored_json(self) -> dict:
+        """What stats.json keeps under `fidelity`: `to_json` without the figure its `by_variant`
+        holds (STORED_IN_BY_VARIANT: one copy of each figure); `from_stats` reads it back."""
+        data = self.to_json()
+        del data["overall"][STORED_IN_BY_VARIANT]
+        return data
+
+    @classmethod
+    def from_stats(cls, stats: Mapping) -> FidelityReport:
+        """The whole report from a stats.json (its `fidelity`, and the pooled GT-unplaced ratio of
+        the evaluation variant from `by_variant`)."""
+        report = cls.from_json(stats["fidelity"])
+        pooled = stats["by_variant"][report.reduced_variant]["gt_unplaced_ratio"]
+        return replace(report, overall={**report.overall, STORED_IN_BY_VARIANT: pooled})
+
     @classmethod
     def from_json(cls, data: Mapping) -> FidelityReport:
         """Read back what `to_json` wrote (stats.json's `fidelity`), e.g. to render it again."""
@@ -382,18 +392,6 @@ class FidelityReport:
         s = data["separability"]
         separability = Separability(s["accuracy"], s["chance"], s["scheme"], s["arrangements"], tuple(s["features"]))
         return cls(variants, profiles, separability, dict(data["overall"]))  # type: ignore[arg-type]
-
-
-@dataclass(frozen=True)
-class ArrangementRow:
-    """What the figures need of one arrangement."""
-
-    arrangement_id: str
-    env_id: str
-    user_id: str
-    profile_id: str
-    room: str
-    placements: tuple[tuple[str, str], ...]  # (instance_id, surface_id)
 
 
 def compute_fidelity(
@@ -440,12 +438,10 @@ def compute_fidelity(
             signatures=judge_signatures(declared.get(pid, ProfileSignatures()), figures[pid][RAW], others),
         )
     totals = {v: sum((t for _, t in tallied[v]), Tally()) for v in variants}
-    unp = sum(u for u, _ in actionable.get(reduced, {}).values())
-    act = sum(n for _, n in actionable.get(reduced, {}).values())
     signatures = [s for p in results.values() for s in p.signatures]
     overall = {
         "gt_unplaced_ratio_all_objects": ratio(totals[reduced].unplaced, totals[reduced].objects),
-        "gt_unplaced_ratio_actionable": ratio(unp, act),
+        STORED_IN_BY_VARIANT: pooled_ratio(actionable.get(reduced, {})),
         "paper_gt_unplaced_ratio": float(PAPER_GLOBAL["gt_unplaced_ratio"]),
         "raw_unplaced_ratio": ratio(totals[RAW].unplaced, totals[RAW].objects),
         "arrangements": totals[RAW].arrangements,
@@ -505,63 +501,17 @@ def separate(rows: Sequence[tuple[ArrangementRow, Tally]]) -> Separability:
 # ------------------------------------------------------------------ from a dataset folder
 
 
-def _required(layout: DatasetLayout, paths: Iterable[Path]) -> None:
-    for path in paths:
-        if not path.is_file():
-            raise InputError(path, None, f"not found: {layout.root} is not a complete dataset folder (run `apor run`)")
-
-
-def _read_columns(path: Path, columns: Sequence[str]) -> pa.Table:
-    return read_table(path, columns, required=columns)
-
-
-def _actionable(layout: DatasetLayout, variant: str, unplaced_of: Mapping[str, int]) -> dict[str, tuple[int, int]]:
-    """profile -> (UNPLACED actionable, actionable) over the clean scenarios. Every UNPLACED object of
-    a target is actionable (a validated invariant), so a scenario's UNPLACED actionable objects are
-    its target's UNPLACED count and only the list lengths need reading."""
-    table = _read_columns(layout.scenarios(variant, "clean"), ["profile_id", "target_arrangement_id", "actionable"])
-    lengths = pc.list_value_length(table.column("actionable")).to_pylist()
-    out: dict[str, list[int]] = defaultdict(lambda: [0, 0])
-    for pid, target, n in zip(table.column("profile_id").to_pylist(), table.column("target_arrangement_id").to_pylist(), lengths):
-        out[pid][0] += unplaced_of.get(target, 0)
-        out[pid][1] += n or 0
-    return {pid: (u, n) for pid, (u, n) in out.items()}
-
-
-def _arrangement_rows(table: pa.Table) -> list[ArrangementRow]:
-    rows = []
-    for r in table.to_pylist():
-        rows.append(
-            ArrangementRow(
-                r["arrangement_id"], r["env_id"], r["user_id"], r["profile_id"], r["room"],
-                tuple((p["instance_id"], p["surface_id"]) for p in r["placements"]),
-            )
-        )
-    return rows
+def fidelity_of(figures: DatasetFigures) -> FidelityReport:
+    """The report of what `read_figures` read (card.compute_stats hands it the figures it read)."""
+    actionable = {v: figures.scenarios[v].actionable for v in figures.variants}
+    return compute_fidelity(figures.arrangements, figures.profiles, figures.surfaces, figures.objects, actionable, figures.variants)
 
 
 def fidelity_report(path: Path | str | DatasetLayout) -> FidelityReport:
     """The fidelity report of the dataset folder `path`, from its files alone. Raises InputError
     naming the file (and field) when a file it needs is missing or a profile row is malformed."""
     layout = path if isinstance(path, DatasetLayout) else DatasetLayout.discover(path)
-    if not layout.root.is_dir():
-        raise InputError(layout.root, None, "dataset folder not found")
-    variants = layout.variants
-    needed = [layout.arrangements(v) for v in (RAW, layout.reduced_variant)]
-    needed += [layout.scenarios(v, "clean") for v in variants]
-    needed += [layout.profiles, layout.catalog("objects"), layout.catalog("surfaces")]
-    _required(layout, needed)
-    columns = ["arrangement_id", "env_id", "user_id", "profile_id", "room", "placements"]
-    arrangements = {v: _arrangement_rows(_read_columns(layout.arrangements(v), columns)) for v in variants}
-    objects_table = _read_columns(layout.catalog("objects"), ["object_id", "category", "rooms"]).to_pylist()
-    objects = {o["object_id"]: ObjectFacts(o["category"], frozenset(o["rooms"] or ())) for o in objects_table}
-    surfaces_table = _read_columns(layout.catalog("surfaces"), ["surface_id", "level", "enclosed"]).to_pylist()
-    surfaces = {s["surface_id"]: SurfaceFacts(s["level"], bool(s["enclosed"])) for s in surfaces_table}
-    actionable = {}
-    for v in variants:
-        unplaced_of = {a.arrangement_id: sum(s == UNPLACED for _, s in a.placements) for a in arrangements[v]}
-        actionable[v] = _actionable(layout, v, unplaced_of)
-    return compute_fidelity(arrangements, read_records(layout.profiles, Profile), surfaces, objects, actionable, variants)
+    return fidelity_of(read_figures(layout))
 
 
 # ------------------------------------------------------------------ rendering
@@ -579,15 +529,6 @@ TABLE_FIGURES: tuple[tuple[str, str], ...] = (
     ("lone_object_share", "lone"),
     ("consistency", "consistency"),
 )
-
-
-def fmt(value: object, digits: int = 2) -> str:
-    """A figure as the card's tables print it: "–" for none, floats to `digits` decimals."""
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}"
-    return str(value)
 
 
 def _mark(passed: bool | None) -> str:

@@ -151,6 +151,22 @@ def canonical_hash(value: object) -> str:
     return hashlib.sha256(canonical_json(value).encode()).hexdigest()
 
 
+def json_type(value: object) -> str:
+    """What a JSON value is, in JSON's words: object, array, string, number, boolean, null."""
+    kinds = ((dict, "object"), (list, "array"), (str, "string"), (bool, "boolean"), ((int, float), "number"))
+    return next((name for kind, name in kinds if isinstance(value, kind)), "null")
+
+
+def json_differences(have: object, want: object, key: str = "") -> list[tuple[str, object, object]]:
+    """(dotted key, have, want) for every leaf where two JSON values differ."""
+    if isinstance(have, dict) and isinstance(want, dict):
+        out = []
+        for k in sorted(set(have) | set(want), key=str):
+            out += json_differences(have.get(k), want.get(k), f"{key}.{k}" if key else str(k))
+        return out
+    return [] if have == want else [(key or "(root)", have, want)]
+
+
 def sha256_file(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as fh:

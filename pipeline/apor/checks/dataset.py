@@ -23,7 +23,8 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
   scored), the mode's shape (k, n_errors, partial size, feasibility), paired error/correct
   scenarios share their k objects and actionable set, every feasible mode present,
   and the raw/reduced versions of a scenario share their partial scene;
-- stats.json: equal to what the files give (recomputed; its `fidelity` is the profile-fidelity
+- stats.json: equal to what the files give (recomputed by card.compute_stats, which reads them
+  through figures.read_figures as the exporter does; its `fidelity` is the profile-fidelity
   report of the files, apor/fidelity.py); a fidelity chart, when there is one, is in the manifest;
 - README.md, the dataset card, which may be edited after export: its facts, not its bytes. The
   front matter's owned keys (configs, size category, license) are what the files and manifest
@@ -37,19 +38,18 @@ from __future__ import annotations
 
 import json
 import re
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 import yaml
 from pydantic import BaseModel, ValidationError
 
 from apor.card import (
     CardFacts,
+    card_table_differences,
     card_tables,
     compute_stats,
     owned_front_matter,
@@ -61,19 +61,24 @@ from apor.card import (
 from apor.config import OWNED_CARD_KEYS, RunConfig
 from apor.croissant import croissant
 from apor.croissant import description as croissant_description
-from apor.dataset import CATALOG_NAMES, DatasetLayout, iter_records, read_table, scenario_row_batches, schema_diff
+from apor.dataset import (
+    CATALOG_NAMES,
+    DatasetLayout,
+    ScenarioRow,
+    iter_records,
+    read_row_count,
+    read_scenario_rows,
+    read_table,
+    schema_diff,
+)
 from apor.errors import AporError, InputError
-from apor.io import arrow_schema, canonical_hash, sha256_file
+from apor.io import arrow_schema, canonical_hash, json_differences, json_type, sha256_file
 from apor.models import (
-    ROOMS,
     UNPLACED,
-    ActionableObject,
     Arrangement,
     Environment,
     GenerationFailure,
-    InjectedError,
     Placement,
-    Scenario,
     canonical_object_id,
     cyclic_gc_paused,
 )
@@ -82,7 +87,6 @@ from apor.schema import (
     PAIRED_MODE,
     RAW,
     SPLITS,
-    TERCILES,
     feasible_modes,
     profile_id_column,
     round_half_up,
@@ -109,46 +113,8 @@ def validate_dataset(path: Path | str) -> list[Violation]:
 _INSTANCE = re.compile(r"^(?P<object>[a-z0-9]+(?:_[a-z0-9]+)*)(?:#(?P<n>[2-9]|[1-9][0-9]+))?$")
 
 
-def _placements(items: Iterable[Placement]) -> list[tuple[str, str, str]]:
-    return [(p.instance_id, p.object_id, p.surface_id) for p in items]
-
-
-def _light(model: type[BaseModel]) -> type:
-    """A NamedTuple with the fields of a record, in its order: rows are checked by the thousand,
-    and a tuple is far cheaper to build than a validated pydantic model. Deriving the fields
-    from the record keeps the two from drifting apart."""
-    return NamedTuple(f"_{model.__name__}Row", [(name, object) for name in model.model_fields])
-
-
-_P = _light(Placement)
-_A = _light(ActionableObject)
-_E = _light(InjectedError)
-_Row = _light(Scenario)  # a scenario row as read (history kept as the dicts Arrow gives)
-
-
-_NESTED = {"partial": _P, "actionable": _A, "goal": _P, "injected_errors": _E}
-
-
-def _scenario_row(row: dict) -> _Row:
-    """Raises ValueError naming the first null or out-of-range value."""
-    for name in _Row._fields:
-        if name != "k" and row.get(name) is None:
-            raise ValueError(f"{name} is null")
-    if row["room"] not in ROOMS:
-        raise ValueError(f"room {row['room']!r} is not one of {', '.join(ROOMS)}")
-    if row["complexity_tercile"] not in TERCILES:
-        raise ValueError(f"complexity_tercile {row['complexity_tercile']!r} is not low, mid or high")
-    for name in ("surfaces", "history_ids"):
-        if None in row[name]:
-            raise ValueError(f"{name} holds a null")
-    for name, kind in _NESTED.items():
-        items = []
-        for item in row[name]:
-            if item is None or None in item.values():
-                raise ValueError(f"{name} holds a null")
-            items.append(kind(**item))
-        row[name] = items
-    return _Row(**row)
+#: what `_Validator.json_file` returns for a file it could not read as JSON (null is a JSON value)
+_UNREADABLE = object()
 
 
 class _Validator:
@@ -165,6 +131,16 @@ class _Validator:
     def bad(self, path: Path | str, row: str | None, message: str) -> None:
         rel = self.layout.relative(path) if isinstance(path, Path) else path
         self.violations.append(Violation(rel, row, message))
+
+    def json_file(self, path: Path) -> object:
+        """The JSON value in `path`, or _UNREADABLE (a violation says why: missing, not JSON)."""
+        try:
+            return json.loads(path.read_text(encoding="utf-8"))
+        except OSError:
+            self.bad(path, None, "file is missing")
+        except ValueError as exc:
+            self.bad(path, None, f"not valid JSON ({exc})")
+        return _UNREADABLE
 
     def table(self, path: Path, model: type[BaseModel] | None = None) -> pa.Table | None:
         """The file as a table (None when missing or unreadable), its schema diffed against the
@@ -199,7 +175,7 @@ class _Validator:
             out.append(record)
         return out
 
-    def scenario_rows(self, path: Path) -> Iterator[_Row] | None:
+    def scenario_rows(self, path: Path) -> Iterator[ScenarioRow] | None:
         """The rows of a scenario file as light tuples, streamed (None when the file is unusable).
 
         Scenario files are the bulk of a dataset; validating every nested placement as a pydantic
@@ -210,29 +186,24 @@ class _Validator:
             self.bad(path, None, "file is missing")
             return None
         try:
-            batches = scenario_row_batches(path)
+            rows = read_scenario_rows(path)
         except InputError as exc:
             self.bad(path, None, exc.message)
             return None
 
-        def rows() -> Iterator[_Row]:
-            i = -1
-            for batch in batches:
-                for row in batch:
-                    i += 1
-                    try:
-                        yield _scenario_row(row)
-                    except ValueError as exc:
-                        self.bad(path, str(row.get("scenario_id") or f"row {i}"), f"invalid row: {exc}")
+        def checked() -> Iterator[ScenarioRow]:
+            for i, row, light in rows:
+                if isinstance(light, ValueError):
+                    self.bad(path, str(row.get("scenario_id") or f"row {i}"), f"invalid row: {light}")
+                else:
+                    yield light
 
-        return rows()
+        return checked()
 
     def unique(self, path: Path, ids: Iterable[str], what: str) -> None:
-        seen: set[str] = set()
-        for i in ids:
-            if i in seen:
+        for i, n in Counter(ids).items():
+            if n > 1:
                 self.bad(path, i, f"duplicate {what}")
-            seen.add(i)
 
     # -------------------------------------------------------------- run
 
@@ -271,16 +242,11 @@ class _Validator:
         """manifest.json of any shape: every field of the wrong type is a violation naming it,
         never an exception (the rest of the validator reads only what passed here)."""
         lay = self.layout
-        try:
-            manifest = json.loads(lay.manifest.read_text(encoding="utf-8"))
-        except OSError:
-            self.bad(lay.manifest, None, "file is missing")
-            return
-        except ValueError as exc:
-            self.bad(lay.manifest, None, f"not valid JSON ({exc})")
+        manifest = self.json_file(lay.manifest)
+        if manifest is _UNREADABLE:
             return
         if not isinstance(manifest, dict):
-            self.bad(lay.manifest, None, f"is a JSON {_json_type(manifest)}, not an object")
+            self.bad(lay.manifest, None, f"is a JSON {json_type(manifest)}, not an object")
             return
         self.manifest = manifest
         self.check_recorded_facts()
@@ -298,7 +264,7 @@ class _Validator:
                 self.bad(lay.manifest, rel, "is not a path inside the dataset folder")
                 continue
             if not isinstance(info, dict):
-                self.bad(lay.manifest, rel, f"entry is a JSON {_json_type(info)}, not an object with sha256, bytes and rows")
+                self.bad(lay.manifest, rel, f"entry is a JSON {json_type(info)}, not an object with sha256, bytes and rows")
                 continue
             if not path.is_file():
                 self.bad(lay.manifest, rel, "listed file is missing")
@@ -309,8 +275,8 @@ class _Validator:
                 self.bad(lay.manifest, rel, f"size {info.get('bytes')} != {path.stat().st_size} bytes on disk")
             if path.suffix == ".parquet":
                 try:
-                    rows = pq.read_metadata(path).num_rows
-                except (OSError, pa.ArrowException):
+                    rows = read_row_count(path)
+                except InputError:
                     continue  # reported when the file is read
                 if info.get("rows") != rows:
                     self.bad(lay.manifest, rel, f"rows {info.get('rows')} != {rows} in the file")
@@ -404,10 +370,9 @@ class _Validator:
                     self.bad(lay.environments, env.env_id, f"surface {s} is not on one of its furniture pieces")
                 if surfaces is not None and s not in surfaces:
                     self.bad(lay.environments, env.env_id, f"surface {s} is not in catalog/surfaces")
-            if furniture is not None:
-                for f in env.furniture_ids:
-                    if f not in furniture:
-                        self.bad(lay.environments, env.env_id, f"furniture {f} is not in catalog/furniture")
+            for f in env.furniture_ids if furniture is not None else ():
+                if f not in furniture:
+                    self.bad(lay.environments, env.env_id, f"furniture {f} is not in catalog/furniture")
 
     def _catalog_ids(self, catalog: dict, name: str, column: str) -> set[str] | None:
         table = catalog.get(name)
@@ -503,8 +468,8 @@ class _Validator:
         for group in by_env.values():
             group.sort(key=lambda a: a.index)
         placements = {aid: [p.model_dump() for p in a.placements] for aid, a in arrangements.items()}
-        goals = {aid: _placements(a.placements) for aid, a in arrangements.items()}
-        scenarios: dict[str, tuple[Path, _Row]] = {}
+        goals = {aid: [(p.instance_id, p.object_id, p.surface_id) for p in a.placements] for aid, a in arrangements.items()}
+        scenarios: dict[str, tuple[Path, ScenarioRow]] = {}
         usable: set[str] = set()
         for split in SPLITS:
             path = lay.scenarios(variant, split)
@@ -562,7 +527,7 @@ class _Validator:
                 self.bad(path, sid, "scenario is not feasible (too few placed objects, or no history)")
 
     def check_scenario(
-        self, path: Path, s: _Row, variant: str, arrangements: dict, placements: dict, goals: dict, by_env: dict
+        self, path: Path, s: ScenarioRow, variant: str, arrangements: dict, placements: dict, goals: dict, by_env: dict
     ) -> None:
         """One scenario against its target and environment. An independent oracle on purpose: the
         history, partial scene, actionable list and injected errors are derived again here from
@@ -665,7 +630,6 @@ class _Validator:
     # -------------------------------------------------------------- stats and card
 
     def check_stats_and_card(self) -> None:
-
         lay = self.layout
         if not all(p.exists() for p in lay.data_files()):
             return  # missing files reported above; the stats cannot be recomputed
@@ -674,16 +638,9 @@ class _Validator:
         except (OSError, pa.ArrowException, KeyError, TypeError, AporError) as exc:
             self.bad(lay.stats, None, f"cannot recompute the statistics from the files ({exc})")
             return
-        try:
-            written = json.loads(lay.stats.read_text(encoding="utf-8"))
-        except OSError:
-            self.bad(lay.stats, None, "file is missing")
-            written = None
-        except ValueError as exc:
-            self.bad(lay.stats, None, f"not valid JSON ({exc})")
-            written = None
-        if written is not None:
-            for key, have, want in _differences(written, json.loads(json.dumps(stats))):
+        written = self.json_file(lay.stats)
+        if written is not _UNREADABLE:
+            for key, have, want in json_differences(written, json.loads(json.dumps(stats))):
                 self.bad(lay.stats, key, f"is {have!r}, the files give {want!r}")
         for rel, column in undocumented_columns(parquet_columns(lay)):
             self.bad(lay.readme, rel, f"column {column} is not described in the card")
@@ -713,39 +670,18 @@ class _Validator:
         for key in OWNED_CARD_KEYS:
             if key in meta and key not in owned:
                 self.bad(lay.readme, key, f"front matter {key} is set, but the pipeline owns it and the manifest has none")
-        self.check_card_tables(card_tables(body), card_tables(split_card(render_card(lay, stats=stats, facts=facts))[1]))
+        want = card_tables(split_card(render_card(lay, stats=stats, facts=facts))[1])
+        for where, message in card_table_differences(card_tables(body), want):
+            self.bad(lay.readme, where, message)
 
     def check_croissant(self, want: dict) -> None:
         """croissant.json is what the files give (the record sets, the distribution's sha256)."""
         lay = self.layout
-        try:
-            have = json.loads(lay.croissant.read_text(encoding="utf-8"))
-        except OSError:
-            self.bad(lay.croissant, None, "file is missing")
+        have = self.json_file(lay.croissant)
+        if have is _UNREADABLE:
             return
-        except ValueError as exc:
-            self.bad(lay.croissant, None, f"not valid JSON ({exc})")
-            return
-        for key, found, expected in _differences(have, json.loads(json.dumps(want)))[:20]:
+        for key, found, expected in json_differences(have, json.loads(json.dumps(want)))[:20]:
             self.bad(lay.croissant, key, f"is {found!r}, the files give {expected!r}")
-
-    def check_card_tables(self, have: dict, want: dict) -> None:
-        """Every table the pipeline writes (figures, columns, files) is in the card with the same
-        rows; tables, rows and prose added by hand are accepted."""
-        lay = self.layout
-        for (heading, header), rows in want.items():
-            found = have.get((heading, header))
-            if found is None:
-                self.bad(lay.readme, heading, f"table ({' | '.join(header)}) is missing")
-                continue
-            by_first = {row[0]: row for row in found}
-            for row in rows:
-                if row in found:
-                    continue
-                if row[0] in by_first:
-                    self.bad(lay.readme, f"{heading}: {row[0]}", f"row is {' | '.join(by_first[row[0]])}, the files give {' | '.join(row)}")
-                else:
-                    self.bad(lay.readme, f"{heading}: {row[0]}", f"row is missing (the files give {' | '.join(row)})")
 
     def check_front_matter(self, meta: dict) -> None:
         lay = self.layout
@@ -753,7 +689,7 @@ class _Validator:
         names = {c.get("config_name") for c in configs}
         for variant in lay.variants:
             has_rows = any(
-                p.exists() and pq.read_metadata(p).num_rows for p in (lay.scenarios(variant, s) for s in SPLITS)
+                p.exists() and read_row_count(p) for p in (lay.scenarios(variant, s) for s in SPLITS)
             )
             if has_rows and variant not in names:
                 self.bad(lay.readme, "configs", f"no config for variant {variant}")
@@ -761,19 +697,3 @@ class _Validator:
             for f in c.get("data_files") or []:
                 if not (self.root / str(f.get("path"))).is_file():
                     self.bad(lay.readme, c.get("config_name"), f"data file {f.get('path')} does not exist")
-
-
-def _json_type(value: object) -> str:
-    """What a JSON value is, in JSON's words: object, array, string, number, boolean, null."""
-    kinds = ((dict, "object"), (list, "array"), (str, "string"), (bool, "boolean"), ((int, float), "number"))
-    return next((name for kind, name in kinds if isinstance(value, kind)), "null")
-
-
-def _differences(have: object, want: object, key: str = "") -> list[tuple[str, object, object]]:
-    """(dotted key, have, want) for every leaf where two JSON values differ."""
-    if isinstance(have, dict) and isinstance(want, dict):
-        out = []
-        for k in sorted(set(have) | set(want), key=str):
-            out += _differences(have.get(k), want.get(k), f"{key}.{k}" if key else str(k))
-        return out
-    return [] if have == want else [(key or "(root)", have, want)]

@@ -41,12 +41,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 from pydantic import BaseModel
 
 from apor.checks.dataset import validate_dataset
-from apor.dataset import CATALOG_NAMES, NON_DATA_DIRS, DatasetLayout
-from apor.errors import DataInvalid, OutputError
+from apor.dataset import CATALOG_NAMES, NON_DATA_DIRS, DatasetLayout, read_row_count
+from apor.errors import DataInvalid, InputError, OutputError
 from apor.croissant import croissant
 from apor.croissant import description as croissant_description
 from apor.fidelity import FidelityReport, chart_available, render_chart
@@ -124,7 +123,7 @@ def build_manifest(layout: DatasetLayout, facts: CardFacts, versions: Mapping[st
     files: dict[str, dict] = {}
     for path in layout.data_files():
         files[layout.relative(path)] = {
-            "rows": pq.read_metadata(path).num_rows,
+            "rows": read_row_count(path),
             "bytes": path.stat().st_size,
             "sha256": sha256_file(path),
         }
@@ -156,7 +155,7 @@ def write_metadata(layout: DatasetLayout, facts: CardFacts) -> dict:
     write_json(stats, layout.stats)
     if chart_available():
         with atomic_path(layout.fidelity_chart) as tmp:
-            render_chart(FidelityReport.from_json(stats["fidelity"]), tmp)
+            render_chart(FidelityReport.from_stats(stats), tmp)
     else:  # a chart left by an earlier export draws other stats
         layout.fidelity_chart.unlink(missing_ok=True)
     write_text(render_card(layout, stats=stats, facts=facts), layout.readme)
@@ -446,9 +445,9 @@ def _refuse_unreadable(layout: DatasetLayout, dest: Path) -> None:
     bad = []
     for path in layout.data_files():
         try:
-            pq.read_metadata(path)
-        except (OSError, pa.ArrowException) as exc:
-            bad.append(f"  {layout.relative(path)}: {'missing' if not path.exists() else exc}")
+            read_row_count(path)
+        except InputError as exc:
+            bad.append(f"  {layout.relative(path)}: {'missing' if not path.exists() else exc.message}")
     if bad:
         raise DataInvalid(f"{dest} lacks {len(bad)} readable data file(s), left unchanged; rebuild it with `apor run`:\n"
                           + "\n".join(bad))
