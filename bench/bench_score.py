@@ -103,17 +103,18 @@ def majority_predictions(dataset: Path) -> Path:
     return out
 
 
-def measured(command: list[str]) -> tuple[float, int, str]:
-    """(wall seconds, peak RSS bytes, stdout) of one child process; its rusage is its own (os.wait4)."""
+def measured(command: list[str], logs: Path) -> tuple[float, int]:
+    """(wall seconds, peak RSS bytes) of one child process: os.wait4 reaps it and returns its own
+    rusage (its output goes to files, so nothing else waits for it first)."""
     started = time.perf_counter()
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    out, err = child.communicate()  # reads the pipes to the end; the child is then a zombie until reaped
-    _, status, usage = os.wait4(child.pid, 0)
+    with open(logs / "stdout", "w") as out, open(logs / "stderr", "w") as err:
+        child = subprocess.Popen(command, stdout=out, stderr=err)
+        _, status, usage = os.wait4(child.pid, 0)
     wall = time.perf_counter() - started
     child.returncode = os.waitstatus_to_exitcode(status)
     if child.returncode != 0:
-        raise SystemExit(f"{' '.join(command[:4])} ... failed ({child.returncode}):\n{err}")
-    return wall, usage.ru_maxrss * 1024, out
+        raise SystemExit(f"{' '.join(command[:4])} ... failed ({child.returncode}):\n{(logs / 'stderr').read_text()}")
+    return wall, usage.ru_maxrss * 1024
 
 
 def same_figures(a: object, b: object, path: str = "") -> list[str]:
@@ -144,7 +145,7 @@ def bench_scale(workdir: Path, scale: int, repeat: int) -> dict[str, tuple[float
     }
     results: dict[str, tuple[float, int]] = {}
     for name, command in commands.items():
-        runs = [measured(command) for _ in range(repeat)]
+        runs = [measured(command, workdir) for _ in range(repeat)]
         wall, peak = min(r[0] for r in runs), max(r[1] for r in runs)
         results[name] = (wall, peak)
         print(f"  {name:9s}  {wall:6.1f} s  {peak / 1e9:5.2f} GB peak RSS", flush=True)

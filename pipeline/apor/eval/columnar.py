@@ -405,6 +405,7 @@ def score_batches(
     n_missing = first = 0
     with tempfile.TemporaryDirectory(prefix="apor-score-") as spill, duckdb.connect(
             config={"memory_limit": DUCKDB_MEMORY, "temp_directory": spill}) as con:
+        con.execute("SET enable_progress_bar = false")  # a long query would draw one on the terminal
         con.register("preds", predictions)
         con.execute("CREATE TEMP TABLE known (sid VARCHAR)")
         for split, batch in batches:

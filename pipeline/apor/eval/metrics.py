@@ -1,5 +1,9 @@
 """Placement accuracy on APOR (paper *Metrics*; DESIGN.md "Reference scorer").
 
+These functions define the figures one scenario at a time; the scorer computes the same figures
+column by column (eval.columnar) and tests/test_score_columnar.py holds it to them to 1e-12. The
+aggregation below (profile macro, tercile, mode) runs on the per-scenario scores of either.
+
 A scenario is scored over its actionable objects only (objects shown in the partial scene,
 corrupted ones included, are context, never scored). Three numbers per scenario:
 

@@ -1,5 +1,8 @@
 """PARSEC's scene metrics on APOR: SED, IPC, IGO and placement accuracy (issue 18).
 
+The reference, one scene at a time: the scorer computes them column by column (eval.columnar,
+IGO as goal objects minus the heaviest overlap assignment) and is tested against these.
+
 PARSEC (kartikvrama/parsec, `utils/utils_eval.py`, `compare_results.py`) compares a predicted
 scene with the goal scene. A scene puts every object of a scenario on one surface of S+, the
 unplaced surface included; objects are matched by object id, so twins (`mug`, `mug#2`) are

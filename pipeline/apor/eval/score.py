@@ -21,7 +21,11 @@ to rebuild a DataFrame index) is ignored: the three columns are all that is read
 
 Each scenario gets the paper's triplet (eval.metrics), PARSEC's SED, IPC, IGO and placement
 accuracy (eval.parsec_metrics) and its actionable objects split by whether the history has seen
-them (metrics.history_counts): `score_in_full`.
+them (metrics.history_counts). They are computed column by column, a batch of scenarios at a
+time, by eval.columnar (DuckDB over Arrow), so memory follows a batch and the predictions' three
+id columns, not the dataset: the scenario files are never turned into records. The pure-Python
+path (`check_predictions`, `score_in_full` per scenario; `reference=True`) is the reference the
+tests compare with to 1e-12, refusals and messages included, and bench/bench_score.py times.
 
 Scope: overall, per profile (Table III), per tercile (Table V) and PARSEC's metrics are computed
 on the clean scenarios (scenarios/<variant>/clean.parquet), PARSEC's as the triplet (per
