@@ -101,3 +101,30 @@ def test_score_escapes_a_profile_name_in_its_table(hostile_dataset, tmp_path):
     assert run.returncode == 0, run.stdout + run.stderr
     assert_no_raw_controls(run)
     assert "Evil\\x1b]52;c;" in run.stdout
+
+
+def test_the_terminal_formatter_leaves_the_record_to_other_handlers():
+    """configure_logging escapes what its handler prints, never the record: another handler (a
+    test's log capture, a file) still gets the message and its arguments as logged."""
+    import logging
+
+    from apor.cli import configure_logging
+
+    seen: list[logging.LogRecord] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            seen.append(record)
+
+    configure_logging(verbose=1, quiet=False)
+    terminal = logging.getLogger().handlers[0]
+    keep = Keep()
+    logging.getLogger().addHandler(keep)
+    try:
+        logging.getLogger("apor.test").warning("profile %s at %s", HOSTILE_NAME, "http://u:SeKrEt@h/v1")
+    finally:
+        logging.getLogger().removeHandler(keep)
+        logging.basicConfig(force=True)
+    assert seen[0].args == (HOSTILE_NAME, "http://u:SeKrEt@h/v1")  # as logged
+    shown = terminal.format(seen[0])
+    assert "\x1b" not in shown and "\\x1b]52;" in shown and "SeKrEt" not in shown

@@ -41,28 +41,22 @@ def _version(show: bool) -> None:
         raise typer.Exit()
 
 
-class _ForTerminal(logging.Filter):
-    """Makes every record the handler shows fit for the terminal (`for_terminal`), whichever
+class _ForTerminal(logging.Formatter):
+    """Formats every record the handler shows fit for the terminal (`for_terminal`), whichever
     logger it comes from: the HTTP library's request lines quote the endpoint URL, user-info and
-    all; other lines may quote a file. The traceback of a record is folded into its text first,
-    so it is made fit too."""
+    all; other lines may quote a file. The traceback is part of the formatted text, so it is made
+    fit too. A formatter, not a filter: the record itself is left as it was, for every other
+    handler that sees it."""
 
-    def filter(self, record: logging.LogRecord) -> bool:
-        text = record.getMessage()
-        if record.exc_info:
-            text += "\n" + logging.Formatter().formatException(record.exc_info)
-        if record.stack_info:
-            text += "\n" + record.stack_info
-        record.msg, record.args = for_terminal(text), None
-        record.exc_info = record.exc_text = record.stack_info = None
-        return True
+    def format(self, record: logging.LogRecord) -> str:
+        return for_terminal(super().format(record))
 
 
 def configure_logging(verbose: int, quiet: bool) -> None:
     """apor's log lines (the dialect probe, failed requests) on stderr through rich: warnings by
     default, info with -v, debug (other libraries' lines included) with -vv, errors only with -q.
     Python warnings (a library's, e.g. matplotlib on a glyph of a profile name) are log lines too,
-    so every line shown passes the same filter (`_ForTerminal`)."""
+    so every line shown passes the same formatter (`_ForTerminal`)."""
     from rich.console import Console
     from rich.logging import RichHandler
 
@@ -71,7 +65,7 @@ def configure_logging(verbose: int, quiet: bool) -> None:
     else:
         level = {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)
     handler = RichHandler(console=Console(stderr=True), show_time=False, show_path=False, markup=False)
-    handler.addFilter(_ForTerminal())
+    handler.setFormatter(_ForTerminal("%(message)s"))
     others = logging.DEBUG if level == logging.DEBUG else max(level, logging.WARNING)
     logging.basicConfig(level=others, handlers=[handler], format="%(message)s", force=True)
     logging.getLogger("apor").setLevel(level)
