@@ -4,19 +4,21 @@ hash (apor.io), on a real exported dataset: every caller takes them from there (
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from apor.checks.dataset import validate_dataset
+from apor.checks.dataset import Violation, arrangement_problems, validate_dataset
 from apor.dataset import DatasetLayout, read_records, read_scenarios, read_table, schema_diff
 from apor.errors import InputError
 from apor.io import arrow_schema, canonical_hash
-from apor.models import UNPLACED, Scenario
+from apor.models import UNPLACED, Arrangement, Environment, Scenario
 from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, SPLITS, feasible_modes, profile_id_column, split_of
-from dataset_fixtures import build_world, fixture_config, write_dataset
+from apor.stages.scenarios import build_scenarios
+from dataset_fixtures import fixture_config, write_dataset
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +81,7 @@ def test_every_mode_has_one_split():
 def test_the_stage_builds_exactly_the_feasible_modes_of_every_target(dataset: Path):
     """schema.feasible_modes is the rule the stage builds by and the validator checks by."""
     layout = DatasetLayout.discover(dataset)
-    envs = {e.env_id: e for e in read_records(layout.environments, type(build_world().environments[0]))}
+    envs = {e.env_id: e for e in read_records(layout.environments, Environment)}
     for variant in layout.variants:
         built: dict[str, set[str]] = {}
         for split in SPLITS:
@@ -115,3 +117,26 @@ def test_the_config_hash_is_the_one_canonical_hash(dataset: Path, tmp_path: Path
     assert config.config_hash() == canonical_hash(json.loads(config.canonical_json()))
     assert manifest["config_hash"] == canonical_hash(manifest["config"])
     assert validate_dataset(dataset) == []
+
+
+def test_the_stage_and_the_validator_refuse_an_arrangement_by_one_rule(dataset: Path, tmp_path: Path):
+    """A placement on a surface its environment lacks: the scenario stage refuses it with the
+    words the validator reports it with (checks.dataset.arrangement_problems)."""
+    copy = tmp_path / "dataset"
+    shutil.copytree(dataset, copy)
+    layout = DatasetLayout.discover(copy)
+    path = layout.arrangements("raw")
+    table = read_table(path)
+    rows = table.to_pylist()
+    rows[0]["placements"][0]["surface_id"] = "nowhere_a.top"
+    pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), path)
+
+    arrangements = read_records(path, Arrangement)
+    envs = {e.env_id: e for e in read_records(layout.environments, Environment)}
+    problems = list(arrangement_problems(arrangements, envs))
+    aid, problem = problems[0]
+    assert len(problems) == 1 and problem == f"{rows[0]['placements'][0]['instance_id']} is on nowhere_a.top, which is not in {rows[0]['env_id']}"
+    with pytest.raises(ValueError) as caught:
+        build_scenarios(arrangements, list(envs.values()), "raw", 1)
+    assert str(caught.value) == f"arrangement {aid}: {problem}"
+    assert Violation("arrangements/raw.parquet", aid, problem) in validate_dataset(copy)

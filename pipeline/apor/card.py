@@ -371,6 +371,22 @@ def card_tables(body: str) -> dict[TableKey, list[tuple[str, ...]]]:
     return tables
 
 
+def front_matter_problems(layout: DatasetLayout, meta: Mapping) -> list[tuple[str | None, str]]:
+    """(where, what) for a card front matter (`meta`) that lacks the config of a variant with
+    scenario rows, or names a data file that does not exist."""
+    configs = meta.get("configs") or []
+    names = {c.get("config_name") for c in configs}
+    out: list[tuple[str | None, str]] = []
+    for variant in layout.variants:
+        if variant not in names and any(p.exists() and read_row_count(p) for p in (layout.scenarios(variant, s) for s in SPLITS)):
+            out.append(("configs", f"no config for variant {variant}"))
+    for c in configs:
+        for f in c.get("data_files") or []:
+            if not (layout.root / str(f.get("path"))).is_file():
+                out.append((c.get("config_name"), f"data file {f.get('path')} does not exist"))
+    return out
+
+
 def card_table_differences(
     have: Mapping[TableKey, list[tuple[str, ...]]], want: Mapping[TableKey, list[tuple[str, ...]]]
 ) -> list[tuple[str, str]]:

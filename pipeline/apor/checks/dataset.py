@@ -5,8 +5,8 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
 
 - manifest.json: every file of the layout is listed, and every listed file exists with its row
   count, size and sha256; no other file lies in the folder (logs/, reviews/ and the editable
-  README.md aside); the config hash is the
-  sha256 of the canonical config it records, and its name is that config's;
+  README.md aside); the config hash is the sha256 of the canonical config it records (apor.io.
+  canonical_hash), and its name is that config's;
 - schemas: environments, arrangements, failures and scenarios have the contract's columns;
 - identifiers: user `<profile_id>-<n>`, env `<user_id>-<room>`, arrangement `<env_id>-a<index>`,
   scenario `<target>-<mode>`; every reference (profile, user, environment, arrangement) exists and
@@ -39,7 +39,7 @@ from __future__ import annotations
 import json
 import re
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +52,7 @@ from apor.card import (
     card_table_differences,
     card_tables,
     compute_stats,
+    front_matter_problems,
     owned_front_matter,
     parquet_columns,
     render_card,
@@ -102,6 +103,28 @@ class Violation:
 
     def __str__(self) -> str:
         return f"{self.file}" + (f" [{self.row}]" if self.row else "") + f": {self.message}"
+
+
+def arrangement_problems(arrangements: Iterable[Arrangement], envs: Mapping[str, Environment]) -> Iterator[tuple[str, str]]:
+    """(arrangement_id, what is wrong) for each arrangement that does not fit its environment: an
+    unknown one, another user/profile/room, a surface it lacks, an id or (env_id, index) twice. One
+    rule: the validator lists every problem, the scenario stage refuses inputs at the first."""
+    seen: set[object] = set()
+    for a in arrangements:
+        env = envs.get(a.env_id)
+        if env is None:
+            yield a.arrangement_id, f"unknown environment {a.env_id}"
+            continue
+        if (a.user_id, a.profile_id, a.room) != (env.user_id, env.profile_id, env.room):
+            yield a.arrangement_id, f"user/profile/room differ from its environment {env.env_id}"
+        real = set(env.surface_ids)
+        for p in a.placements:
+            if p.surface_id != UNPLACED and p.surface_id not in real:
+                yield a.arrangement_id, f"{p.instance_id} is on {p.surface_id}, which is not in {env.env_id}"
+        for key, what in (((a.env_id, a.index), f"index {a.index} of {a.env_id}"), (a.arrangement_id, "arrangement_id")):
+            if key in seen:
+                yield a.arrangement_id, f"{what} appears twice"
+            seen.add(key)
 
 
 @cyclic_gc_paused()
@@ -224,7 +247,6 @@ class _Validator:
             path = lay.arrangements(variant)
             table = self.table(path, Arrangement)
             recs = self.records(path, table, Arrangement, "arrangement_id")
-            self.unique(path, (a.arrangement_id for a in recs), "arrangement_id")
             self.arrangements[variant] = {a.arrangement_id: a for a in recs}
             self.check_arrangements(path, recs, catalog)
         self.check_failures(fail_t)
@@ -383,32 +405,19 @@ class _Validator:
     # -------------------------------------------------------------- arrangements
 
     def check_arrangements(self, path: Path, recs: list[Arrangement], catalog: dict) -> None:
+        for aid, problem in arrangement_problems(recs, self.envs):
+            self.bad(path, aid, problem)
         objects = self._catalog_ids(catalog, "objects", "object_id")
         for a in recs:
-            env = self.envs.get(a.env_id)
-            if env is None:
-                self.bad(path, a.arrangement_id, f"unknown environment {a.env_id}")
-                continue
             if a.arrangement_id != f"{a.env_id}-a{a.index}":
                 self.bad(path, a.arrangement_id, f"arrangement_id is not <env_id>-a<index> ({a.env_id}-a{a.index})")
-            if (a.user_id, a.profile_id, a.room) != (env.user_id, env.profile_id, env.room):
-                self.bad(path, a.arrangement_id, "user/profile/room differ from its environment")
-            real = set(env.surface_ids)
             for p in a.placements:
-                m = _INSTANCE.match(p.instance_id)
-                if m is None:
+                if _INSTANCE.match(p.instance_id) is None:
                     self.bad(path, a.arrangement_id, f"instance id {p.instance_id!r} is not <object_id> or <object_id>#<n>")
                 if p.object_id != canonical_object_id(p.instance_id):
                     self.bad(path, a.arrangement_id, f"{p.instance_id} has object_id {p.object_id}")
-                if p.surface_id != UNPLACED and p.surface_id not in real:
-                    self.bad(path, a.arrangement_id, f"{p.instance_id} is on {p.surface_id}, not a surface of {env.env_id}")
                 if objects is not None and p.object_id not in objects:
                     self.bad(path, a.arrangement_id, f"object {p.object_id} is not in catalog/objects")
-        by_env: dict[tuple[str, int], str] = {}
-        for a in recs:
-            if (a.env_id, a.index) in by_env:
-                self.bad(path, a.arrangement_id, f"index {a.index} of {a.env_id} appears twice")
-            by_env[(a.env_id, a.index)] = a.arrangement_id
 
     def check_failures(self, fail_t) -> None:
         path = self.layout.failures
@@ -658,7 +667,8 @@ class _Validator:
         if not isinstance(meta, dict):
             self.bad(lay.readme, None, "front matter is not a YAML mapping")
             return
-        self.check_front_matter(meta)
+        for where, message in front_matter_problems(lay, meta):
+            self.bad(lay.readme, where, message)
         facts = self.facts
         if facts is None:  # the manifest's violations say why
             return
@@ -682,18 +692,3 @@ class _Validator:
             return
         for key, found, expected in json_differences(have, json.loads(json.dumps(want)))[:20]:
             self.bad(lay.croissant, key, f"is {found!r}, the files give {expected!r}")
-
-    def check_front_matter(self, meta: dict) -> None:
-        lay = self.layout
-        configs = meta.get("configs") or []
-        names = {c.get("config_name") for c in configs}
-        for variant in lay.variants:
-            has_rows = any(
-                p.exists() and read_row_count(p) for p in (lay.scenarios(variant, s) for s in SPLITS)
-            )
-            if has_rows and variant not in names:
-                self.bad(lay.readme, "configs", f"no config for variant {variant}")
-        for c in configs:
-            for f in c.get("data_files") or []:
-                if not (self.root / str(f.get("path"))).is_file():
-                    self.bad(lay.readme, c.get("config_name"), f"data file {f.get('path')} does not exist")

@@ -4,7 +4,8 @@ Per (user, environment), every arrangement is once the target A*_G and the other
 the same environment, ordered by index, are its history H. A scenario shows a partial scene (what
 lies on real surfaces) and asks for the actionable objects; the goal is always the whole target.
 
-Modes, each built only when feasible (n_objects = target objects, n_placed = those not on UNPLACED):
+Modes, each built only when feasible (schema.feasible_modes; n_objects = target objects, n_placed =
+those not on UNPLACED):
 
     mode               partial scene (on real surfaces)              actionable                 feasible
     empty              nothing                                        every object               n_objects >= 1
@@ -35,6 +36,7 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from typing import NamedTuple
 
+from apor.checks.dataset import arrangement_problems
 from apor.models import (
     UNPLACED,
     ActionableObject,
@@ -91,24 +93,13 @@ def error_choice(
 
 
 def _check_inputs(arrangements: Sequence[Arrangement], envs: dict[str, Environment]) -> None:
-    seen: set[tuple[str, int]] = set()
-    ids: set[str] = set()
-    for a in arrangements:
-        env = envs.get(a.env_id)
-        if env is None:
-            raise ValueError(f"arrangement {a.arrangement_id}: unknown environment {a.env_id}")
-        if (a.user_id, a.profile_id, a.room) != (env.user_id, env.profile_id, env.room):
-            raise ValueError(f"arrangement {a.arrangement_id}: user/profile/room differ from environment {env.env_id}")
-        if (a.env_id, a.index) in seen or a.arrangement_id in ids:
-            raise ValueError(f"arrangement {a.arrangement_id}: index {a.index} of {a.env_id} appears twice")
-        seen.add((a.env_id, a.index))
-        ids.add(a.arrangement_id)
-        real = set(env.surface_ids)
-        if UNPLACED in real:
+    """ValueError at the first arrangement that does not fit its environment (the validator's rule,
+    checks.dataset.arrangement_problems) or an environment listing UNPLACED as a real surface."""
+    for env in {a.env_id: envs[a.env_id] for a in arrangements if a.env_id in envs}.values():
+        if UNPLACED in env.surface_ids:
             raise ValueError(f"environment {env.env_id}: UNPLACED is listed as a real surface")
-        unknown = sorted({p.surface_id for p in a.placements} - real - {UNPLACED})
-        if unknown:
-            raise ValueError(f"arrangement {a.arrangement_id}: surfaces {unknown} are not in {env.env_id}")
+    for arrangement_id, problem in arrangement_problems(arrangements, envs):
+        raise ValueError(f"arrangement {arrangement_id}: {problem}")
 
 
 @cyclic_gc_paused()
