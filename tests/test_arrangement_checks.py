@@ -9,7 +9,7 @@ import pytest
 from functools import partial
 
 from apor.checks.arrangement import RATIONALE, answer_schema, check_answer, signature_misses
-from apor.fidelity import ObjectFacts
+from apor.figures import ObjectFacts
 from apor.models import ObjectInstance, ProfileSignatures, Surface
 
 SURFACES = {

@@ -130,7 +130,7 @@ def test_the_summary_names_each_unplaced_figure_as_the_card_does(project: Path):
     evaluated = stats["by_variant"][stats["evaluation_variant"]]
     summary, verdict_line = done.stdout.splitlines()[1:3]
     assert summary.endswith(f", {UNPLACED_SHARE_OF_ACTIONABLE} {evaluated['gt_unplaced_ratio']}")
-    assert f"GT-unplaced {evaluated['unplaced_ratio']:.2f} of all objects (paper 0.17)" in verdict_line
+    assert f"GT-unplaced {stats['fidelity']['overall']['gt_unplaced_ratio_all_objects']:.2f} of all objects (paper 0.17)" in verdict_line
 
 
 def test_killed_run_resumes_to_identical_bytes(tmp_path: Path):

@@ -213,7 +213,7 @@ def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool |
     )
     from apor.fidelity import FidelityReport, verdict
 
-    echo(verdict(FidelityReport.from_json(stats["fidelity"])))
+    echo(verdict(FidelityReport.from_stats(stats)))
 
 
 @app.command()

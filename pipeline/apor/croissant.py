@@ -16,10 +16,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from apor.card import COLUMN_DOCS, SCHEMA_VERSION, CardFacts, file_kind
-from apor.dataset import DatasetLayout
+from apor.dataset import DatasetLayout, read_schema
 from apor.io import sha256_file
 from apor.paper import PAPER_BIBTEX
 from apor.schema import RAW, SPLITS
@@ -113,7 +112,7 @@ def _record_set(layout: DatasetLayout, set_id: str, path, description: str, refe
     rel = layout.relative(path)
     docs = COLUMN_DOCS.get(file_kind(rel), {})
     fields = []
-    for f in pq.read_schema(path):
+    for f in read_schema(path):
         if not streamable(f.type):
             continue
         field = _field(f"{set_id}/{f.name}", f.name, f.type, {"fileObject": {"@id": rel}, "extract": {"column": f.name}}, docs.get(f.name))

@@ -43,11 +43,9 @@ from typing import Protocol
 import numpy as np
 
 from apor.dataset import DatasetLayout
-from apor.figures import (  # ObjectFacts, SurfaceFacts: what the ObjectLike / SurfaceLike protocols describe
+from apor.figures import (
     ArrangementRow,
     DatasetFigures,
-    ObjectFacts,  # noqa: F401
-    SurfaceFacts,  # noqa: F401
     fmt,
     pooled_ratio,
     ratio,

@@ -94,12 +94,7 @@ class Hit:
 
 
 def _catalog_rows(layout: DatasetLayout, name: str, columns: tuple[str, ...]) -> list[dict]:
-    path = layout.catalog(name)
-    table = read_table(path)
-    absent = [c for c in columns if c not in table.column_names]
-    if absent:
-        raise InputError(path, absent[0], "column missing; the viewer draws furniture and objects from it")
-    return table.select(list(columns)).to_pylist()
+    return read_table(layout.catalog(name), columns, required=columns).to_pylist()
 
 
 #: What `DatasetView.change` says of a folder that is no longer the dataset the viewer read.

@@ -131,7 +131,7 @@ def fidelity_section(templates: Jinja2Templates, data: DatasetView, charts: Mapp
     if not fidelity:
         return Markup(template.render(data=data, report=None))
     try:
-        report = FidelityReport.from_json(fidelity)
+        report = FidelityReport.from_stats(data.stats)
         return Markup(template.render(data=data, report=report, verdict=verdict(report), charts=charts))
     except (LookupError, TypeError, ValueError, AttributeError, ZeroDivisionError, UndefinedError) as exc:
         return Markup('<h2>Profile fidelity</h2>\n<p class="error">The fidelity report in stats.json is unreadable '
