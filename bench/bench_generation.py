@@ -54,7 +54,7 @@ from project_copy import copy_project  # noqa: E402
 
 from apor.config import LLMSettings, RunConfig, load_config  # noqa: E402
 from apor.llm.dialects import wire_body  # noqa: E402
-from apor.llm.server import EmbeddedServer  # noqa: E402
+from apor.llm.embedded import EmbeddedServer  # noqa: E402
 from apor.runner import generate  # noqa: E402
 
 

@@ -29,7 +29,7 @@ from apor.llm import (
 )
 from apor.llm.limiter import LimitPolicy
 from apor.llm.messages import normalize_messages, request_identity, request_key
-from apor.llm.server import EmbeddedModel
+from apor.llm.embedded import EmbeddedModel
 
 pytestmark = [pytest.mark.usefixtures("no_llm_env"), pytest.mark.timeout(120)]
 

@@ -26,7 +26,7 @@ from apor.llm import (
     ResponseCache,
     schema_errors,
 )
-from apor.llm.server import EmbeddedModel
+from apor.llm.embedded import EmbeddedModel
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 

@@ -6,7 +6,7 @@ import pytest
 
 from apor.config import LLMSettings
 from apor.llm import EMBEDDED_MODELS, EmbeddedServer, EndpointDown, RemoteEndpoint, endpoint_for
-from apor.llm.server import display_url, normalize_base_url
+from apor.llm.endpoint import display_url, normalize_base_url
 
 pytestmark = pytest.mark.usefixtures("no_llm_env")
 

@@ -1,9 +1,12 @@
 """The LLM layer: one async client (cache first, then any OpenAI-compatible server), the
-SQLite response cache, the embedded llama-cpp-python server, and prompt templates."""
+SQLite response cache, the endpoints (remote servers, the embedded llama-cpp-python server),
+and prompt templates."""
 
 from apor.llm.cache import CacheCounts, FailedAttempt, ResponseCache, StoredAnswer
 from apor.llm.client import ChatRequest, ChatResult, ClientStats, LLMClient, probe
 from apor.llm.dialects import DIALECTS, ProbeReport, parse_json_answer, schema_errors
+from apor.llm.embedded import EMBEDDED_MODELS, EmbeddedServer, serve_forever
+from apor.llm.endpoint import Endpoint, RemoteEndpoint, endpoint_for
 from apor.llm.errors import (
     AnswerError,
     CacheUnreadable,
@@ -16,7 +19,6 @@ from apor.llm.errors import (
 )
 from apor.llm.messages import normalize_messages, request_key
 from apor.llm.prompts import PromptLibrary
-from apor.llm.server import EMBEDDED_MODELS, EmbeddedServer, Endpoint, RemoteEndpoint, endpoint_for, serve_forever
 
 __all__ = [
     "DIALECTS",

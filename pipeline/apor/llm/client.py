@@ -62,7 +62,7 @@ from apor.llm.dialects import (
 from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
 from apor.llm.limiter import ConcurrencyLimit, Decision, LimitPolicy, Ticket
 from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
-from apor.llm.server import Endpoint, display_url, endpoint_for
+from apor.llm.endpoint import Endpoint, display_url, endpoint_for
 from apor.llm.untrusted import DeadlineExceeded, Reply, ResponseTooLarge, fetch, redact, safe_to_show
 
 log = logging.getLogger("apor.llm")
