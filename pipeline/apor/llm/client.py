@@ -33,7 +33,6 @@ or put in an exception message or repr.
 from __future__ import annotations
 
 import asyncio
-import collections
 import email.utils
 import json
 import logging
@@ -42,7 +41,6 @@ import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Literal
 
 import httpx2
 from pydantic import BaseModel, Field, ValidationError
@@ -60,7 +58,7 @@ from apor.llm.dialects import (
     wire_body,
 )
 from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
-from apor.llm.limiter import ConcurrencyLimit, Decision, LimitPolicy, Ticket
+from apor.llm.limiter import ConcurrencyLimit, LimitPolicy, LoadSignal, Slots
 from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
 from apor.llm.endpoint import Endpoint, display_url, endpoint_for
 from apor.llm.untrusted import DeadlineExceeded, Reply, ResponseTooLarge, fetch, redact, safe_to_show
@@ -197,78 +195,6 @@ class ClientStats:
         return asdict(self) | {"tokens_per_s": self.tokens_per_s}
 
 
-class _Slots:
-    """Requests in flight per URL within its limit (llm/limiter.py: adaptive, or fixed); a new
-    request goes to the least busy URL. Every released slot reports what its request met."""
-
-    def __init__(self, limits: dict[str, ConcurrencyLimit], stats: ClientStats):
-        self.limits = limits
-        self.sent = {u: 0 for u in limits}
-        self._stats = stats
-        self._waiters: collections.deque[asyncio.Future] = collections.deque()
-        stats.in_flight_limit = self._total_limit()
-
-    def _pick(self) -> str | None:
-        free = [u for u, limit in self.limits.items() if limit.has_room()]
-        if not free:
-            return None
-        return min(free, key=lambda u: (self.limits[u].in_flight, self.sent[u]))
-
-    async def acquire(self) -> tuple[str, Ticket]:
-        while True:
-            url = self._pick()
-            if url is not None:
-                self.sent[url] += 1
-                return url, self.limits[url].start(time.perf_counter())
-            waiter = asyncio.get_running_loop().create_future()
-            self._waiters.append(waiter)
-            try:
-                await waiter
-            except asyncio.CancelledError:
-                if waiter in self._waiters:
-                    self._waiters.remove(waiter)
-                elif waiter.done() and not waiter.cancelled():
-                    self._wake()  # we were woken but will not use the slot: pass it on
-                raise
-
-    def answered(self, url: str, ticket: Ticket, latency_s: float, completion_tokens: int) -> None:
-        self._released(url, self.limits[url].answered(ticket, latency_s, completion_tokens, time.perf_counter()))
-
-    def failed(self, url: str, ticket: Ticket, signal: LoadSignal | None) -> None:
-        """An attempt failed: "overloaded" backs the URL's limit off, "refused" eases it off
-        (llm/limiter.py), anything else says nothing about load."""
-        if signal is None:
-            self.ended(url, ticket)
-            return
-        limit = self.limits[url]
-        report = limit.overloaded if signal == "overloaded" else limit.refused
-        self._released(url, report(ticket, time.perf_counter()))
-
-    def ended(self, url: str, ticket: Ticket) -> None:
-        """Any other outcome (an error that says nothing about load, a cancelled request)."""
-        self.limits[url].ended(ticket, time.perf_counter())
-        self._released(url, None)
-
-    def _released(self, url: str, decision: Decision | None) -> None:
-        if decision is not None and decision.action != "hold":
-            self._stats.in_flight_limit = self._total_limit()
-            level = logging.INFO if decision.action in ("back off", "ease off", "shrink") else logging.DEBUG
-            log.log(level, "LLM in-flight limit at %s: %s to %d", display_url(url), decision.action, decision.limit)
-        self._wake()
-
-    def _total_limit(self) -> int:
-        return sum(limit.limit for limit in self.limits.values())
-
-    def _wake(self) -> None:
-        """Wake as many waiters as there are free slots (a grown limit frees several at once)."""
-        free = sum(max(0, limit.limit - limit.in_flight) for limit in self.limits.values())
-        while free and self._waiters:
-            waiter = self._waiters.popleft()
-            if not waiter.done():
-                waiter.set_result(None)
-                free -= 1
-
-
 class _Flight:
     """One request being fetched; twins wait for its outcome."""
 
@@ -314,11 +240,6 @@ class _Answer:
     prompt_tokens: int
     completion_tokens: int
     served_model: str | None  # the model the server says answered (None: it did not say)
-
-
-#: What a failed attempt says about the URL's load: "overloaded" (429, 503, a timeout) or
-#: "refused" (its connection refused or reset before the server took the request).
-LoadSignal = Literal["overloaded", "refused"]
 
 
 @dataclass(frozen=True)
@@ -373,7 +294,7 @@ class LLMClient:
         self._lock = asyncio.Lock()
         self._down: EndpointDown | None = None
         self._dialects: dict[str, str] = {}
-        self._slots: _Slots | None = None
+        self._slots: Slots | None = None
         self._flights: dict[str, _Flight] = {}
         self._consecutive_failures = 0
         self._busy_count = 0
@@ -494,12 +415,15 @@ class LLMClient:
                 for line in self.probe_report.lines():
                     log.info("LLM %s", line)
                 limits = {url: ConcurrencyLimit(self._limit_policy()) for url in self.endpoint.base_urls}
-                self._slots = _Slots(limits, self.stats)
+                self._slots = Slots(limits, self._limit_changed)
                 self._ready = True
         assert self.probe_report is not None
         return self.probe_report
 
     # ------------------------------------------------------------------ internals
+
+    def _limit_changed(self, total: int) -> None:
+        self.stats.in_flight_limit = total
 
     def _limit_policy(self) -> LimitPolicy:
         """A URL's in-flight limit: adaptive up to the endpoint's maximum, or fixed at it."""

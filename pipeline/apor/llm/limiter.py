@@ -63,13 +63,30 @@ paper scale against tests/batching_server.py, 0.86-0.88 with x4 from 16; README 
 An overshoot costs one window: the revert or the latency guard takes it back.
 
 A fixed policy (minimum = maximum) learns nothing and decides nothing.
+
+`Slots` is the asyncio side, one per client: a limit per URL, a new request to the least busy
+URL with room (waiting for one otherwise), and every released slot reports what its request
+met (`LoadSignal`) to its URL's limit, with the monotonic clock `time.perf_counter`.
 """
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import math
-from collections import Counter
+import time
+from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
+
+from apor.llm.endpoint import display_url
+
+log = logging.getLogger("apor.llm")
+
+#: What a failed attempt says about the URL's load: "overloaded" (429, 503, a timeout) or
+#: "refused" (its connection refused or reset before the server took the request).
+LoadSignal = Literal["overloaded", "refused"]
 
 
 @dataclass(frozen=True)
@@ -290,3 +307,76 @@ class ConcurrencyLimit:
 
     def _clamp(self, limit: int) -> int:
         return max(self.policy.minimum, min(self.policy.maximum, limit))
+
+
+class Slots:
+    """Requests in flight per URL within its limit (adaptive, or fixed); a new request goes to
+    the least busy URL. Every released slot reports what its request met. `on_limit` is told
+    the total limit of all URLs at the start and whenever a decision changes it."""
+
+    def __init__(self, limits: dict[str, ConcurrencyLimit], on_limit: Callable[[int], None]):
+        self.limits = limits
+        self.sent = {u: 0 for u in limits}
+        self._on_limit = on_limit
+        self._waiters: deque[asyncio.Future] = deque()
+        on_limit(self._total_limit())
+
+    def _pick(self) -> str | None:
+        free = [u for u, limit in self.limits.items() if limit.has_room()]
+        if not free:
+            return None
+        return min(free, key=lambda u: (self.limits[u].in_flight, self.sent[u]))
+
+    async def acquire(self) -> tuple[str, Ticket]:
+        while True:
+            url = self._pick()
+            if url is not None:
+                self.sent[url] += 1
+                return url, self.limits[url].start(time.perf_counter())
+            waiter = asyncio.get_running_loop().create_future()
+            self._waiters.append(waiter)
+            try:
+                await waiter
+            except asyncio.CancelledError:
+                if waiter in self._waiters:
+                    self._waiters.remove(waiter)
+                elif waiter.done() and not waiter.cancelled():
+                    self._wake()  # we were woken but will not use the slot: pass it on
+                raise
+
+    def answered(self, url: str, ticket: Ticket, latency_s: float, completion_tokens: int) -> None:
+        self._released(url, self.limits[url].answered(ticket, latency_s, completion_tokens, time.perf_counter()))
+
+    def failed(self, url: str, ticket: Ticket, signal: LoadSignal | None) -> None:
+        """An attempt failed: "overloaded" backs the URL's limit off, "refused" eases it off,
+        anything else says nothing about load."""
+        if signal is None:
+            self.ended(url, ticket)
+            return
+        limit = self.limits[url]
+        report = limit.overloaded if signal == "overloaded" else limit.refused
+        self._released(url, report(ticket, time.perf_counter()))
+
+    def ended(self, url: str, ticket: Ticket) -> None:
+        """Any other outcome (an error that says nothing about load, a cancelled request)."""
+        self.limits[url].ended(ticket, time.perf_counter())
+        self._released(url, None)
+
+    def _released(self, url: str, decision: Decision | None) -> None:
+        if decision is not None and decision.action != "hold":
+            self._on_limit(self._total_limit())
+            level = logging.INFO if decision.action in ("back off", "ease off", "shrink") else logging.DEBUG
+            log.log(level, "LLM in-flight limit at %s: %s to %d", display_url(url), decision.action, decision.limit)
+        self._wake()
+
+    def _total_limit(self) -> int:
+        return sum(limit.limit for limit in self.limits.values())
+
+    def _wake(self) -> None:
+        """Wake as many waiters as there are free slots (a grown limit frees several at once)."""
+        free = sum(max(0, limit.limit - limit.in_flight) for limit in self.limits.values())
+        while free and self._waiters:
+            waiter = self._waiters.popleft()
+            if not waiter.done():
+                waiter.set_result(None)
+                free -= 1
