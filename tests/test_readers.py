@@ -11,7 +11,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from apor.checks.dataset import Violation, arrangement_problems, validate_dataset
+from apor.checks.arrangement import arrangement_problems
+from apor.checks.dataset import Violation, validate_dataset
 from apor.dataset import DatasetLayout, read_records, read_scenarios, read_table, schema_diff
 from apor.errors import InputError
 from apor.io import arrow_schema, canonical_hash
@@ -121,7 +122,7 @@ def test_the_config_hash_is_the_one_canonical_hash(dataset: Path, tmp_path: Path
 
 def test_the_stage_and_the_validator_refuse_an_arrangement_by_one_rule(dataset: Path, tmp_path: Path):
     """A placement on a surface its environment lacks: the scenario stage refuses it with the
-    words the validator reports it with (checks.dataset.arrangement_problems)."""
+    words the validator reports it with (checks.arrangement.arrangement_problems)."""
     copy = tmp_path / "dataset"
     shutil.copytree(dataset, copy)
     layout = DatasetLayout.discover(copy)

@@ -22,7 +22,7 @@ from apor.fidelity import FidelityReport, fidelity_of, render_markdown
 from apor.figures import DatasetFigures, fmt, pooled_ratio, read_figures
 from apor.models import display_model
 from apor.paper import PAPER_BIBTEX, PAPER_GLOBAL, PAPER_PROFILES
-from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, PROFILE_ID_COLUMNS, RAW, SPLITS, profile_id_column
+from apor.schema import MODES, PROFILE_ID_COLUMNS, RAW, SPLITS, profile_id_column
 
 #: Version of the file contract (column names and meanings). Bump it with any schema change.
 SCHEMA_VERSION = "1.0"
@@ -202,8 +202,8 @@ def _variant_stats(figures: DatasetFigures, variant: str) -> dict:
     (reduced) or raw_unplaced_ratio, a profile's unp_ratio its unp_ratio_actionable."""
     rows = figures.arrangements[variant]
     counts = figures.scenarios[variant]
-    clean = sum(counts.modes[m] for m in CLEAN_MODES)
-    errors = sum(counts.modes[m] for m in ERROR_MODES)
+    # by file, not by APOR's mode names: a PARSEC dataset's modes are not APOR's
+    clean, errors = (sum(c[split] for c in counts.per_profile.values()) for split in ("clean", "errors"))
     return {
         "arrangements": len(rows),
         "objects": sum(len(a.placements) for a in rows),

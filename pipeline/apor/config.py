@@ -168,7 +168,7 @@ LICENSE_ID = re.compile(r"[a-z0-9][a-z0-9.+-]*")
 
 # Settings added after datasets were published, left out of the canonical config at the value
 # that reproduces the earlier behaviour: existing config hashes, and so every file, stay the same.
-OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {("llm", "system_role"): "merge"}
+OMITTED_AT_DEFAULT: dict[tuple[str, ...], object] = {("llm", "system_role"): "merge", ("scenario_rule",): "apor"}
 
 
 class RunConfig(Settings):
@@ -180,6 +180,11 @@ class RunConfig(Settings):
     profiles: list[str] | None = Field(None, description="Profile ids to use; None = every file in profiles/.")
     users_per_profile: int = Field(3, ge=1)
     rooms: list[Room] = Field(default_factory=lambda: list(ROOMS))
+    scenario_rule: Literal["apor", "parsec"] = Field(
+        "apor",
+        description="apor: the scenario modes of stage 5; parsec: PARSEC's removal series (written by "
+        "`apor import parsec`; the validator checks the rule the dataset's config names).",
+    )
     abstention_ratio: float = Field(
         DEFAULT_ABSTENTION_RATIO, ge=0.0, le=1.0, description=f"Share of UNPLACED objects kept ({DEFAULT_REDUCED})."
     )
@@ -269,9 +274,12 @@ class RunConfig(Settings):
         data = self.model_dump(mode="json", exclude={"root", "output_root", "paths", *PUBLICATION_SETTINGS})
         for transport_only in TRANSPORT_SETTINGS:
             data["llm"].pop(transport_only, None)
-        for (section, key), default in OMITTED_AT_DEFAULT.items():
-            if data[section].get(key) == default:
-                del data[section][key]
+        for (*sections, key), default in OMITTED_AT_DEFAULT.items():
+            holder = data
+            for section in sections:
+                holder = holder[section]
+            if holder.get(key) == default:
+                del holder[key]
         if data["llm"]["model"]:
             data["llm"]["model"] = display_model(data["llm"]["model"])
         return data

@@ -92,20 +92,52 @@ MODE_SHAPE: dict[str, tuple[int | None, int]] = {
 }
 
 
-def split_of(mode: str) -> str | None:
-    """The split a mode's scenarios are written to (clean or errors); None for a mode outside the
-    vocabulary."""
+#: How a dataset's scenarios are built (its run config's `scenario_rule`): APOR's modes above, or
+#: PARSEC's removal series (`apor import parsec`): one `removed<m>` scenario per number m of the
+#: goal's objects removed, m = 1..n, all clean.
+SCENARIO_RULES: tuple[str, ...] = ("apor", "parsec")
+
+
+def removed_mode(m: int) -> str:
+    """PARSEC's scenario with the first m objects of its goal's removal order removed.
+
+    >>> removed_mode(3), removed_count("removed3"), removed_count("removed0"), removed_count("empty")
+    ('removed3', 3, None, None)
+    """
+    return f"removed{m}"
+
+
+def removed_count(mode: str) -> int | None:
+    """m of a `removed<m>` mode (m >= 1), None for any other mode."""
+    digits = mode.removeprefix("removed")
+    if digits == mode or not (digits.isascii() and digits.isdigit()) or digits.startswith("0"):
+        return None
+    return int(digits)
+
+
+def split_of(mode: str, rule: str = "apor") -> str | None:
+    """The split a mode's scenarios are written to (clean or errors) under `rule`; None for a mode
+    outside that rule's vocabulary.
+
+    >>> split_of("missing1"), split_of("placed5_err1"), split_of("removed2"), split_of("removed2", "parsec")
+    ('clean', 'errors', None, 'clean')
+    """
+    if rule == "parsec":
+        return "clean" if removed_count(mode) is not None else None
     if mode in CLEAN_MODES:
         return "clean"
     return "errors" if mode in ERROR_MODES else None
 
 
-def feasible_modes(n_objects: int, n_placed: int, n_surfaces: int) -> tuple[str, ...]:
+def feasible_modes(n_objects: int, n_placed: int, n_surfaces: int, rule: str = "apor") -> tuple[str, ...]:
     """The modes built for a target of `n_objects` objects, `n_placed` of them not UNPLACED, in an
     environment of `n_surfaces` real surfaces (that has a history, i.e. >= 2 arrangements), in
     build order. The rule: a mode is feasible only if its actionable list is non-empty (nothing to
     predict cannot be scored); empty needs an object, missing1 a placed one, placed{k}_correct more
-    than k placed, and placed{k}_err{e} its _correct twin and a wrong real surface to show."""
+    than k placed, and placed{k}_err{e} its _correct twin and a wrong real surface to show. Under
+    PARSEC's rule, removed1 .. removed<n_objects>."""
+    if rule == "parsec":
+        return tuple(removed_mode(m) for m in range(1, n_objects + 1))
     modes = ["empty"] if n_objects >= 1 else []
     if n_placed >= 1:  # actionable: the one moved away, and every UNPLACED object
         modes.append("missing1")

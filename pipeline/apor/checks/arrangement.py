@@ -5,19 +5,22 @@ truncated answer) make an answer unusable. Soft misses (with `generation.profile
 the profile's signatures that one arrangement can show) are re-prompted a bounded number of times
 and then kept, flagged. The paper checks structure only (`report`, the default): signatures are
 then measured in the fidelity report, not enforced.
+
+`arrangement_problems` is the one rule for an arrangement that does not fit its environment
+(the validator lists every problem, the scenario stage refuses its inputs at the first).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import jsonschema
 
 from apor.fidelity import ACROSS_ARRANGEMENTS, ObjectLike, arrangement_figures, bound_text, judge
 from apor.llm.dialects import parse_json_answer
-from apor.models import UNPLACED, ObjectInstance, ProfileSignatures, Surface
+from apor.models import UNPLACED, Arrangement, Environment, ObjectInstance, ProfileSignatures, Surface
 
 #: instance_id -> surface_id of a structurally valid answer -> what it misses (empty: nothing)
 SoftCheck = Callable[[Mapping[str, str]], list[str]]
@@ -111,3 +114,28 @@ def signature_misses(
             what = ProfileSignatures.model_fields[name].description.rstrip(".").lower()
             misses.append(f"for this user the {what} is {bound_text(bound)}; this answer gives {value:.2f}")
     return misses
+
+
+# ------------------------------------------------------------------ an arrangement in its environment
+
+
+def arrangement_problems(arrangements: Iterable[Arrangement], envs: Mapping[str, Environment]) -> Iterator[tuple[str, str]]:
+    """(arrangement_id, what is wrong) for each arrangement that does not fit its environment: an
+    unknown one, another user/profile/room, a surface it lacks, an id or (env_id, index) twice. One
+    rule: the validator lists every problem, the scenario stage refuses inputs at the first."""
+    seen: set[object] = set()
+    for a in arrangements:
+        env = envs.get(a.env_id)
+        if env is None:
+            yield a.arrangement_id, f"unknown environment {a.env_id}"
+            continue
+        if (a.user_id, a.profile_id, a.room) != (env.user_id, env.profile_id, env.room):
+            yield a.arrangement_id, f"user/profile/room differ from its environment {env.env_id}"
+        real = set(env.surface_ids)
+        for p in a.placements:
+            if p.surface_id != UNPLACED and p.surface_id not in real:
+                yield a.arrangement_id, f"{p.instance_id} is on {p.surface_id}, which is not in {env.env_id}"
+        for key, what in (((a.env_id, a.index), f"index {a.index} of {a.env_id}"), (a.arrangement_id, "arrangement_id")):
+            if key in seen:
+                yield a.arrangement_id, f"{what} appears twice"
+            seen.add(key)

@@ -39,7 +39,7 @@ from __future__ import annotations
 import json
 import re
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,6 +59,7 @@ from apor.card import (
     split_card,
     undocumented_columns,
 )
+from apor.checks.arrangement import arrangement_problems
 from apor.config import OWNED_CARD_KEYS, RunConfig
 from apor.croissant import croissant
 from apor.croissant import description as croissant_description
@@ -90,6 +91,8 @@ from apor.schema import (
     SPLITS,
     feasible_modes,
     profile_id_column,
+    removed_count,
+    removed_mode,
     round_half_up,
     split_of,
 )
@@ -103,28 +106,6 @@ class Violation:
 
     def __str__(self) -> str:
         return f"{self.file}" + (f" [{self.row}]" if self.row else "") + f": {self.message}"
-
-
-def arrangement_problems(arrangements: Iterable[Arrangement], envs: Mapping[str, Environment]) -> Iterator[tuple[str, str]]:
-    """(arrangement_id, what is wrong) for each arrangement that does not fit its environment: an
-    unknown one, another user/profile/room, a surface it lacks, an id or (env_id, index) twice. One
-    rule: the validator lists every problem, the scenario stage refuses inputs at the first."""
-    seen: set[object] = set()
-    for a in arrangements:
-        env = envs.get(a.env_id)
-        if env is None:
-            yield a.arrangement_id, f"unknown environment {a.env_id}"
-            continue
-        if (a.user_id, a.profile_id, a.room) != (env.user_id, env.profile_id, env.room):
-            yield a.arrangement_id, f"user/profile/room differ from its environment {env.env_id}"
-        real = set(env.surface_ids)
-        for p in a.placements:
-            if p.surface_id != UNPLACED and p.surface_id not in real:
-                yield a.arrangement_id, f"{p.instance_id} is on {p.surface_id}, which is not in {env.env_id}"
-        for key, what in (((a.env_id, a.index), f"index {a.index} of {a.env_id}"), (a.arrangement_id, "arrangement_id")):
-            if key in seen:
-                yield a.arrangement_id, f"{what} appears twice"
-            seen.add(key)
 
 
 @cyclic_gc_paused()
@@ -148,6 +129,11 @@ class _Validator:
         self.manifest: dict = {}
         self.run_config: RunConfig | None = None  # the config the manifest records, when it is one
         self.facts: CardFacts | None = None  # what the manifest records, when it is all of the right shape
+
+    @property
+    def rule(self) -> str:
+        """The scenario rule of the recorded config (APOR's when there is none to read)."""
+        return self.run_config.scenario_rule if self.run_config is not None else "apor"
 
     # -------------------------------------------------------------- plumbing
 
@@ -418,6 +404,8 @@ class _Validator:
                     self.bad(path, a.arrangement_id, f"{p.instance_id} has object_id {p.object_id}")
                 if objects is not None and p.object_id not in objects:
                     self.bad(path, a.arrangement_id, f"object {p.object_id} is not in catalog/objects")
+                if self.rule == "parsec" and p.surface_id == UNPLACED:
+                    self.bad(path, a.arrangement_id, f"{p.instance_id} is UNPLACED, but a PARSEC goal places every object")
 
     def check_failures(self, fail_t) -> None:
         path = self.layout.failures
@@ -490,7 +478,7 @@ class _Validator:
                 if s.scenario_id in scenarios:
                     self.bad(path, s.scenario_id, "duplicate scenario_id in this variant")
                     continue
-                expected_split = split_of(s.mode)
+                expected_split = split_of(s.mode, self.rule)
                 if expected_split is None:
                     self.bad(path, s.scenario_id, f"unknown mode {s.mode!r}")
                     scenarios[s.scenario_id] = (path, s._replace(history=[]))
@@ -514,6 +502,8 @@ class _Validator:
                 self.bad(path, sid, f"its in-scene objects differ from those of {pair_id}")
             if s.actionable != c.actionable:
                 self.bad(path, sid, f"its actionable objects differ from those of {pair_id}")
+        if self.rule == "parsec":
+            self.check_removal_series(scenarios)
         # completeness: every feasible mode of every target (schema.feasible_modes, the rule the
         # stage builds by), nothing else
         expected: set[str] = set()
@@ -524,14 +514,14 @@ class _Validator:
             n_surfaces = len(env.surface_ids) if env is not None else 0
             for a in group:
                 n_placed = sum(p.surface_id != UNPLACED for p in a.placements)
-                expected.update(f"{a.arrangement_id}-{m}" for m in feasible_modes(len(a.placements), n_placed, n_surfaces))
+                expected.update(f"{a.arrangement_id}-{m}" for m in feasible_modes(len(a.placements), n_placed, n_surfaces, self.rule))
         for sid in sorted(expected - set(scenarios)):
-            split = split_of(sid.rsplit("-", 1)[1])
+            split = split_of(sid.rsplit("-", 1)[1], self.rule)
             if split in usable:
                 self.bad(lay.scenarios(variant, split), sid, "feasible scenario is missing")
         for sid in sorted(set(scenarios) - expected):
             path, s = scenarios[sid]
-            if s.target_arrangement_id in arrangements and s.mode in MODE_SHAPE and s.actionable:
+            if s.target_arrangement_id in arrangements and split_of(s.mode, self.rule) and s.actionable:
                 # (one with no actionable object is reported as such by check_scenario)
                 self.bad(path, sid, "scenario is not feasible (too few placed objects, or no history)")
 
@@ -547,13 +537,14 @@ class _Validator:
             bad(f"variant column is {s.variant!r}, the file is {variant}")
         if sid != f"{s.target_arrangement_id}-{s.mode}":
             bad("scenario_id is not <target_arrangement_id>-<mode>")
-        k, n_errors = MODE_SHAPE[s.mode]
-        if (s.k, s.n_errors) != (k, n_errors):
-            bad(f"k={s.k}, n_errors={s.n_errors} but mode {s.mode} means k={k}, n_errors={n_errors}")
         target = arrangements.get(s.target_arrangement_id)
         if target is None:
             bad(f"target {s.target_arrangement_id} is not in arrangements/{variant}.parquet")
             return
+        removed = removed_count(s.mode)  # PARSEC: n - m of the goal's n objects stay shown
+        k, n_errors = MODE_SHAPE[s.mode] if removed is None else (len(target.placements) - removed, 0)
+        if (s.k, s.n_errors) != (k, n_errors):
+            bad(f"k={s.k}, n_errors={s.n_errors} but mode {s.mode} means k={k}, n_errors={n_errors}")
         env = self.envs.get(target.env_id)
         if env is None:
             return  # reported with the arrangement
@@ -625,6 +616,15 @@ class _Validator:
             bad(f"missing1 shows {len(s.partial)} of the {n_placed} placed objects, expected {n_placed - 1}")
         elif k is not None and len(s.partial) != k:
             bad(f"{s.mode} shows {len(s.partial)} objects, expected {k}")
+
+    def check_removal_series(self, scenarios: dict[str, tuple[Path, _Row]]) -> None:
+        """PARSEC: one removal order per goal, so removed<m> takes out removed<m-1>'s objects and one more."""
+        for sid, (path, s) in scenarios.items():
+            m = removed_count(s.mode)
+            before = scenarios.get(f"{s.target_arrangement_id}-{removed_mode(m - 1)}") if m else None
+            if before is not None and not {a.instance_id for a in before[1].actionable} < {a.instance_id for a in s.actionable}:
+                self.bad(path, sid, f"does not remove the objects of {before[1].scenario_id} and one more "
+                         "(one removal order per goal)")
 
     def check_cross_variant(self) -> None:
         reduced, raw = (self.partials.get(v, {}) for v in self.layout.variants)

@@ -92,7 +92,7 @@ def _config(name: str, seed: int, datasets_dir: Path) -> RunConfig:
     """The run config the manifest records: the name, the seed, one profile, no abstention."""
     try:
         config = RunConfig(name=name, seed=seed, profiles=[PROFILE_ID], abstention_ratio=NO_ABSTENTION,
-                           license="unknown", card_metadata=CARD_METADATA)
+                           scenario_rule="parsec", license="unknown", card_metadata=CARD_METADATA)
     except ValidationError as exc:
         first = exc.errors()[0]
         raise AporError(f"--{first['loc'][0]}: {first['msg']}") from None

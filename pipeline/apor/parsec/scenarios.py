@@ -21,15 +21,11 @@ from collections import defaultdict
 from collections.abc import Sequence
 
 from apor.models import UNPLACED, ActionableObject, Arrangement, Environment, Scenario
+from apor.schema import removed_mode
 from apor.seeding import derive_rng
 from apor.stages.scenarios import canonical_order, scenario_id
 
 REMOVAL_PURPOSE = "parsec-removal"
-
-
-def removed_mode(m: int) -> str:
-    """The mode of the scenario with the first m objects of the removal order removed."""
-    return f"removed{m}"
 
 
 def removal_order(seed: int, goal: Arrangement) -> list[str]:

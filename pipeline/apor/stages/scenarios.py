@@ -36,7 +36,7 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from typing import NamedTuple
 
-from apor.checks.dataset import arrangement_problems
+from apor.checks.arrangement import arrangement_problems
 from apor.models import (
     UNPLACED,
     ActionableObject,
@@ -94,7 +94,7 @@ def error_choice(
 
 def _check_inputs(arrangements: Sequence[Arrangement], envs: dict[str, Environment]) -> None:
     """ValueError at the first arrangement that does not fit its environment (the validator's rule,
-    checks.dataset.arrangement_problems) or an environment listing UNPLACED as a real surface."""
+    checks.arrangement.arrangement_problems) or an environment listing UNPLACED as a real surface."""
     for env in {a.env_id: envs[a.env_id] for a in arrangements if a.env_id in envs}.values():
         if UNPLACED in env.surface_ids:
             raise ValueError(f"environment {env.env_id}: UNPLACED is listed as a real surface")
