@@ -28,47 +28,35 @@ After `settings.early_stop_failures` requests in a row failed, or at once on HTT
 "model not found" answer, every further miss raises `EndpointDown`.
 The API key is sent as a Bearer header to remote endpoints only; it is never logged, stored,
 or put in an exception message or repr.
+
+The client composes the rooms of llm/: the endpoint and its dialect probing (endpoint.py,
+embedded.py), one HTTP attempt with its classification (transport.py), the back-off
+(retry.py), the per-URL slots and limits (limiter.py) and the cache (cache.py); it keeps the
+cache-first lookup, the de-duplication of requests in flight, the retry loop and the counters.
 """
 
 from __future__ import annotations
 
 import asyncio
-import email.utils
+import dataclasses
 import json
 import logging
-import random
 import time
 from dataclasses import asdict, dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
-import httpx2
-from pydantic import BaseModel, Field, ValidationError
-
 from apor.config import LLMSettings
-from apor.errors import format_validation_error
 from apor.llm.cache import ResponseCache, StoredAnswer
-from apor.llm.dialects import (
-    DIALECTS,
-    ProbeAnswer,
-    ProbeReport,
-    UrlProbe,
-    parse_json_answer,
-    probe_dialect,
-    wire_body,
-)
+from apor.llm.dialects import DIALECTS, ProbeAnswer, ProbeReport, parse_json_answer, wire_body
+from apor.llm.endpoint import Endpoint, display_url, endpoint_for, probe_endpoint
 from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
-from apor.llm.limiter import ConcurrencyLimit, LimitPolicy, LoadSignal, Slots
+from apor.llm.limiter import ConcurrencyLimit, LimitPolicy, Slots
 from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
-from apor.llm.endpoint import Endpoint, display_url, endpoint_for
-from apor.llm.untrusted import DeadlineExceeded, Reply, ResponseTooLarge, fetch, redact, safe_to_show
+from apor.llm.retry import RetryPolicy
+from apor.llm.transport import Answer, Failure, Transport, refuses_dialect
+from apor.llm.untrusted import safe_to_show
 
 log = logging.getLogger("apor.llm")
-
-RETRYABLE_STATUS = frozenset({408, 409, 425, 429})
-OVERLOAD_STATUS = frozenset({429, 503})  # besides timeouts: the URL's limit backs off
-_DETAIL_CHARS = 300
-_NAME_CHARS = 200  # a model name or finish reason from a server, as stored
 
 
 @dataclass(frozen=True)
@@ -129,6 +117,22 @@ class ChatResult:
         """finish_reason "length": the answer was cut off. The caller must treat it as a failed answer."""
         return self.finish_reason == "length"
 
+    @classmethod
+    def from_stored(cls, key: str, stored: StoredAnswer, *, cached: bool) -> ChatResult:
+        """The result of a stored answer (just received, or found in the cache)."""
+        return cls(
+            content=stored.content,
+            finish_reason=stored.finish_reason,
+            prompt_tokens=stored.prompt_tokens,
+            completion_tokens=stored.completion_tokens,
+            request_hash=key,
+            model=stored.model,
+            dialect=stored.dialect,
+            cached=cached,
+            latency_s=stored.latency_s,
+            served_model=stored.served_model,
+        )
+
     def parsed_json(self) -> object:
         """The answer as JSON (whitespace and one Markdown code fence tolerated); AnswerError if not JSON."""
         try:
@@ -136,22 +140,6 @@ class ChatResult:
         except json.JSONDecodeError as exc:
             snippet = self.content[:120]
             raise AnswerError(f"the answer is not valid JSON ({exc.msg} at char {exc.pos}): {snippet!r}") from exc
-
-
-def _result(key: str, stored: StoredAnswer, *, cached: bool) -> ChatResult:
-    """The ChatResult of a stored answer (just received, or found in the cache)."""
-    return ChatResult(
-        content=stored.content,
-        finish_reason=stored.finish_reason,
-        prompt_tokens=stored.prompt_tokens,
-        completion_tokens=stored.completion_tokens,
-        request_hash=key,
-        model=stored.model,
-        dialect=stored.dialect,
-        cached=cached,
-        latency_s=stored.latency_s,
-        served_model=stored.served_model,
-    )
 
 
 @dataclass
@@ -195,6 +183,27 @@ class ClientStats:
         return asdict(self) | {"tokens_per_s": self.tokens_per_s}
 
 
+class _BusyTime:
+    """Adds to `stats.busy_seconds` the wall time with at least one completion in flight, as
+    each such span ends."""
+
+    def __init__(self, stats: ClientStats):
+        self._stats = stats
+        self._in_flight = 0
+        self._since = 0.0
+
+    def enter(self) -> None:
+        if self._in_flight == 0:
+            self._since = time.perf_counter()
+        self._in_flight += 1
+
+    def leave(self) -> None:
+        now = time.perf_counter()
+        self._in_flight -= 1
+        if self._in_flight == 0:
+            self._stats.busy_seconds += now - self._since
+
+
 class _Flight:
     """One request being fetched; twins wait for its outcome."""
 
@@ -202,80 +211,6 @@ class _Flight:
         self.done = asyncio.Event()
         self.result: ChatResult | None = None
         self.error: BaseException | None = None
-
-
-# No answer has 2**31 tokens; the bound keeps a count, and the sum over an arrangement's attempts,
-# within the 64-bit integers of the cache (SQLite) and of provenance (Parquet).
-_MAX_TOKENS = 2**31 - 1
-
-
-class _Usage(BaseModel):
-    prompt_tokens: int | None = Field(default=None, ge=0, le=_MAX_TOKENS)
-    completion_tokens: int | None = Field(default=None, ge=0, le=_MAX_TOKENS)
-
-
-class _Message(BaseModel):
-    content: str | None = None
-
-
-class _Choice(BaseModel):
-    message: _Message | None = None
-    finish_reason: str | None = None
-
-
-class _Completion(BaseModel):
-    """What the client reads of an OpenAI chat-completion body (other fields are ignored)."""
-
-    choices: list[_Choice] = Field(min_length=1)
-    usage: _Usage | None = None
-    model: str | None = None
-
-
-@dataclass(frozen=True)
-class _Answer:
-    """An HTTP 200 chat completion, the API key removed from its texts."""
-
-    content: str
-    finish_reason: str
-    prompt_tokens: int
-    completion_tokens: int
-    served_model: str | None  # the model the server says answered (None: it did not say)
-
-
-@dataclass(frozen=True)
-class _Failure:
-    detail: str
-    kind: str  # "retry" | "reject" | "down"
-    status: int | None = None
-    retry_after: float | None = None
-    signal: LoadSignal | None = None
-
-
-class _Progress:
-    """How far one attempt got, from httpcore's trace events (httpx2's "trace" extension)."""
-
-    def __init__(self) -> None:
-        self.connecting = False  # it opened a connection of its own (no idle one in the pool)
-        self.connected = False
-        self.answered = False  # the head of an answer arrived
-
-    async def trace(self, event: str, info: dict) -> None:
-        if event == "connection.connect_tcp.started":
-            self.connecting = True
-        elif event == "connection.connect_tcp.complete":
-            self.connected = True
-        elif event.endswith(".receive_response_headers.complete"):
-            self.answered = True
-
-    def signal(self, *, timed_out: bool) -> LoadSignal:
-        """"refused" when the server never took the request: the connection opened for it was
-        not established in time, or was refused or reset before any answer (a full accept
-        queue does that to a burst of new connections: Linux drops the SYN, or accepts with a
-        SYN cookie and resets when the request comes). A timeout on an established connection,
-        and any failure of a reused one (that server took requests on it), is "overloaded"."""
-        if self.connecting and not (self.connected if timed_out else self.answered):
-            return "refused"
-        return "overloaded"
 
 
 class LLMClient:
@@ -288,7 +223,8 @@ class LLMClient:
         self.stats = ClientStats()
         self.probe_report: ProbeReport | None = None
         self._secret = settings.api_key
-        self._http: httpx2.AsyncClient | None = None
+        self._transport = Transport(settings, self.endpoint)
+        self._retry = RetryPolicy(settings)
         self._started = False
         self._ready = False
         self._lock = asyncio.Lock()
@@ -297,9 +233,7 @@ class LLMClient:
         self._slots: Slots | None = None
         self._flights: dict[str, _Flight] = {}
         self._consecutive_failures = 0
-        self._busy_count = 0
-        self._busy_since = 0.0
-        self._jitter = random.Random()
+        self._busy = _BusyTime(self.stats)
         self._sleep = asyncio.sleep  # the one place the client waits between attempts (tests record it)
         self._owns_cache = False
 
@@ -323,9 +257,7 @@ class LLMClient:
     async def aclose(self) -> None:
         """Close the HTTP client and the endpoint (stops an embedded server). Idempotent."""
         try:
-            if self._http is not None:
-                await self._http.aclose()
-                self._http = None
+            await self._transport.aclose()
         finally:
             await self.endpoint.close()
             self._started = self._ready = False
@@ -368,13 +300,13 @@ class LLMClient:
         while True:
             stored = self.cache.get(key)
             if stored is not None:
-                return self._hit(key, stored, per_purpose)
+                return self._hit(ChatResult.from_stored(key, stored, cached=True), per_purpose)
             twin = self._flights.get(key)
             if twin is None:
                 break
             await twin.done.wait()
             if twin.result is not None:
-                return self._hit(key, self._stored_from(twin.result), per_purpose)
+                return self._hit(dataclasses.replace(twin.result, cached=True), per_purpose)
             if isinstance(twin.error, asyncio.CancelledError) or twin.error is None:
                 continue  # the twin was cancelled: fetch it ourselves
             raise twin.error
@@ -408,7 +340,9 @@ class LLMClient:
             if not self._ready:
                 try:
                     await self._start_endpoint()
-                    self.probe_report = await self._probe_all(exhaustive=exhaustive)
+                    self.probe_report, self._dialects = await probe_endpoint(
+                        self.endpoint, self.settings.dialect, self._probe_send, exhaustive=exhaustive, secret=self._secret
+                    )
                 except EndpointDown as exc:
                     self._down = exc
                     raise
@@ -439,37 +373,13 @@ class LLMClient:
     def _untrusted(self, text: str) -> str:
         return safe_to_show(text, self._secret)
 
-    def _hit(self, key: str, stored: StoredAnswer, per_purpose: PurposeStats) -> ChatResult:
+    def _hit(self, result: ChatResult, per_purpose: PurposeStats) -> ChatResult:
+        """A call answered without a request of its own (`result.cached`), counted."""
         self.stats.cache_hits += 1
         per_purpose.cache_hits += 1
-        if stored.finish_reason == "length":
+        if result.truncated:
             self.stats.truncated += 1
-        return _result(key, stored, cached=True)
-
-    @staticmethod
-    def _stored_from(result: ChatResult) -> StoredAnswer:
-        return StoredAnswer(
-            content=result.content,
-            finish_reason=result.finish_reason,
-            prompt_tokens=result.prompt_tokens,
-            completion_tokens=result.completion_tokens,
-            model=result.model,
-            dialect=result.dialect,
-            latency_s=result.latency_s,
-            served_model=result.served_model,
-        )
-
-    def _client(self) -> httpx2.AsyncClient:
-        if self._http is None:
-            total = self.settings.request_timeout_s
-            timeout = httpx2.Timeout(total, connect=min(10.0, total), pool=None)
-            urls = max(1, len(self.endpoint.base_urls) or len(self.settings.base_urls))
-            connections = self.endpoint.max_in_flight * urls + 2  # + the probe's
-            limits = httpx2.Limits(max_connections=connections, max_keepalive_connections=None)
-            # Proxy variables must not capture requests to the embedded server on 127.0.0.1.
-            trust_env = self.endpoint.kind != "embedded"
-            self._http = httpx2.AsyncClient(timeout=timeout, limits=limits, trust_env=trust_env)
-        return self._http
+        return result
 
     async def _start_endpoint(self) -> None:
         if self._started:
@@ -497,48 +407,20 @@ class LLMClient:
         assert self.endpoint.model
         return self.endpoint.model
 
-    async def _probe_all(self, *, exhaustive: bool) -> ProbeReport:
-        urls = self.endpoint.base_urls
-        report = ProbeReport(
-            endpoint=self.endpoint.kind,
-            description=self.endpoint.describe(),
-            model=self.endpoint.model or "",
-            startup_s=getattr(self.endpoint, "startup_s", None),
-            notes=list(getattr(self.endpoint, "notes", [])),
-        )
-        for url in urls:
-            if self.settings.dialect != "auto":
-                probed = UrlProbe(url=display_url(url), dialect=self.settings.dialect, how="configured")
-            else:
-                probed = await probe_dialect(
-                    display_url(url), report.model, lambda body, u=url: self._probe_send(u, body), exhaustive=exhaustive
-                )
-                if probed.dialect is None:
-                    tried = "; ".join(f"{o.dialect}: {o.outcome} ({o.detail})" for o in probed.outcomes)
-                    raise EndpointDown(
-                        self._untrusted(
-                            f"{self.endpoint.describe()}: no structured-output dialect works at {display_url(url)} "
-                            f"({tried}). {self.endpoint.hint()}"
-                        )
-                    )
-            self._dialects[url] = probed.dialect  # type: ignore[assignment]
-            report.urls.append(probed)
-        return report
-
     async def _probe_send(self, url: str, body: dict) -> ProbeAnswer:
         """One probe request. Transport failures and 5xx are retried a few times: llama-cpp-python
         answers 500 to a dialect it does not know, and only a repeated error is taken as that."""
         attempts = 3
-        last: _Failure | None = None
+        last: Failure | None = None
         latency = 0.0
         for attempt in range(attempts):
             if attempt:
-                await self._sleep(self._backoff(attempt, last.retry_after if last else None))
+                await self._sleep(self._retry.delay(attempt, last.retry_after if last else None))
             self.stats.probe_requests += 1
             start = time.perf_counter()
-            outcome = await self._post(url, body)
+            outcome = await self._transport.post(url, body)
             latency = time.perf_counter() - start
-            if isinstance(outcome, _Answer):
+            if isinstance(outcome, Answer):
                 return ProbeAnswer(200, content=outcome.content, latency_s=latency)
             if outcome.kind == "down":
                 raise EndpointDown(f"{self.endpoint.describe()} cannot serve this run: {outcome.detail}")
@@ -550,112 +432,14 @@ class LLMClient:
         # A 200 that is not a chat completion answered nothing: no dialect may be chosen on it.
         return ProbeAnswer(None if last.status == 200 else last.status, detail=detail, latency_s=latency)
 
-    def _backoff(self, attempt: int, retry_after: float | None) -> float:
-        """Delay before attempt `attempt + 1` (attempt >= 1): Retry-After if given (at most the request
-        timeout), else capped exponential backoff with jitter: a uniform draw in [ceiling / 2, ceiling]."""
-        if retry_after is not None:
-            return max(0.0, min(retry_after, self.settings.request_timeout_s))
-        ceiling = min(self.settings.backoff_max_s, self.settings.backoff_base_s * 2 ** (attempt - 1))
-        return ceiling / 2 + self._jitter.uniform(0, ceiling / 2)
-
-    def _later(self, failure: _Failure, spent_s: float) -> float | None:
-        """The wait before asking again when `failure` means "later" (HTTP 429 with Retry-After: the
-        server is busy, not broken) and the request's time on such answers (`spent_s` so far)
-        stays within `rate_limit_wait_s`; None when it is a failed attempt. Jitter spreads the
-        requests that were turned away together."""
-        if failure.status != 429 or failure.retry_after is None:
-            return None
-        wait = failure.retry_after + self._jitter.uniform(0, self.settings.backoff_base_s)
-        return wait if spent_s + wait <= self.settings.rate_limit_wait_s else None
-
-    def _busy(self, delta: int) -> None:
-        now = time.perf_counter()
-        if delta > 0 and self._busy_count == 0:
-            self._busy_since = now
-        self._busy_count += delta
-        if delta < 0 and self._busy_count == 0:
-            self.stats.busy_seconds += now - self._busy_since
-
-    async def _post(self, url: str, body: dict) -> _Answer | _Failure:
-        """One HTTP attempt, bounded as a whole (`request_timeout_s` for the entire exchange,
-        `max_response_bytes` raw and decompressed): the answer, or what went wrong."""
-        settings = self.settings
-        progress = _Progress()
-        try:
-            response = await fetch(
-                self._client(),
-                "POST",
-                f"{url}/chat/completions",
-                json=body,
-                headers=self.endpoint.auth_headers(),
-                deadline_s=settings.request_timeout_s,
-                max_bytes=settings.max_response_bytes,
-                extensions={"trace": progress.trace},
-            )
-        except (httpx2.TimeoutException, DeadlineExceeded) as exc:
-            detail = f"timed out after {settings.request_timeout_s:g} s ({type(exc).__name__})"
-            return _Failure(detail, "retry", signal=progress.signal(timed_out=True))
-        except ResponseTooLarge as exc:
-            return _Failure(f"{self._untrusted(str(exc))} (llm.max_response_bytes)", "retry")
-        except httpx2.TransportError as exc:
-            text = str(exc)
-            detail = self._untrusted(f"{type(exc).__name__}: {text}" if text else type(exc).__name__)
-            return _Failure(detail, "retry", signal=progress.signal(timed_out=False))
-        status = response.status_code
-        if status == 200:
-            return self._read_answer(response)
-        detail = self._untrusted(_error_detail(response))
-        where = display_url(url)
-        if status in (401, 403):
-            key_state = "was refused" if self._secret else "is not set"
-            return _Failure(
-                f"{where} answered HTTP {status} (unauthorized: {detail}); APOR_LLM_API_KEY {key_state}. "
-                f"{self.endpoint.hint()}",
-                "down",
-                status,
-            )
-        if status == 404 or (status in (400, 422) and _says_model_missing(detail)):
-            return _Failure(
-                f"{where} answered HTTP {status} to a chat completion for model {body.get('model')!r}: {detail}. "
-                f"{self.endpoint.hint()}",
-                "down",
-                status,
-            )
-        if status in RETRYABLE_STATUS or status >= 500:
-            signal: LoadSignal | None = "overloaded" if status in OVERLOAD_STATUS else None
-            return _Failure(f"HTTP {status}: {detail}", "retry", status, _retry_after(response), signal)
-        return _Failure(f"HTTP {status}: {detail}", "reject", status)
-
-    def _read_answer(self, response: Reply) -> _Answer | _Failure:
-        """A 200 body read as a chat completion, with the API key removed from every text in it
-        (a server may echo it; the cache must never hold it); a failed attempt when the body is
-        not JSON or not shaped like a chat completion."""
-        try:
-            data = _Completion.model_validate(response.json())
-        except ValueError as exc:  # not JSON, not UTF-8, or (ValidationError) the wrong shape
-            if isinstance(exc, ValidationError):
-                where, what = format_validation_error(exc)
-                return _Failure(f"HTTP 200 with an answer of the wrong shape ({where}: {what})", "retry", 200)
-            return _Failure(f"HTTP 200 with an unreadable body: {redact(response.text[:120], self._secret)!r}", "retry", 200)
-        choice = data.choices[0]
-        content = choice.message.content if choice.message is not None else None
-        usage = data.usage or _Usage()
-        return _Answer(
-            content=redact(content or "", self._secret),
-            finish_reason=self._untrusted(choice.finish_reason or "unknown")[:_NAME_CHARS],
-            prompt_tokens=usage.prompt_tokens or 0,
-            completion_tokens=usage.completion_tokens or 0,
-            served_model=self._untrusted(data.model)[:_NAME_CHARS] if data.model else None,
-        )
-
     async def _fetch(self, key: str, identity: dict, request: ChatRequest) -> ChatResult:
+        """The answer to a request not in the cache: attempts until one is answered, within
+        `max_attempts_per_request` failed ones (a "later" is not one, see retry.py)."""
         if not self._ready:
             await self.ready()
-        assert self.cache is not None and self._slots is not None
-        settings = self.settings
-        budget = settings.max_attempts_per_request
-        failure: _Failure | None = None
-        attempt = 0  # failed attempts so far; a 429 with Retry-After is "later", not failed (see _later)
+        budget = self.settings.max_attempts_per_request
+        failure: Failure | None = None
+        attempt = 0  # failed attempts so far
         later_s = 0.0  # time spent on "later" answers and their waits, bounded by rate_limit_wait_s
         wait = 0.0
         while attempt < budget:
@@ -664,77 +448,19 @@ class LLMClient:
             if failure is not None:
                 await self._sleep(wait)
                 self.stats.retries += 1
-            url, ticket = await self._slots.acquire()
-            dialect = self._dialects[url]
-            body = wire_body(
-                dialect,
-                model=identity["model"],  # type: ignore[arg-type]
-                messages=identity["messages"],  # type: ignore[arg-type]
-                schema=request.schema,
-                temperature=request.temperature,
-                top_p=request.top_p,
-                max_tokens=request.max_tokens,
-                seed=request.seed,
-            )
-            self.stats.requests_sent += 1
-            self._busy(+1)
-            start = time.perf_counter()
-            try:
-                outcome = await self._post(url, body)
-            except BaseException:
-                self._slots.ended(url, ticket)
-                raise
-            finally:
-                latency = time.perf_counter() - start
-                self._busy(-1)
-            if isinstance(outcome, _Answer):
-                self._slots.answered(url, ticket, latency, outcome.completion_tokens)
-                stored = StoredAnswer(
-                    content=outcome.content,
-                    finish_reason=outcome.finish_reason,
-                    prompt_tokens=outcome.prompt_tokens,
-                    completion_tokens=outcome.completion_tokens,
-                    model=str(identity["model"]),
-                    dialect=dialect,
-                    latency_s=round(latency, 6),
-                    request=canonical_json(identity),
-                    served_model=outcome.served_model,
-                )
-                self.cache.put(key, stored)
-                # Another process sharing the cache may have stored this key first: its answer wins,
-                # so this run and any rerun see the same one.
-                stored = self.cache.get(key) or stored
-                self._consecutive_failures = 0
-                self.stats.answers += 1
-                self.stats.prompt_tokens += outcome.prompt_tokens
-                self.stats.completion_tokens += outcome.completion_tokens
-                self.stats.latency_s += latency
-                return _result(key, stored, cached=False)
-            self._slots.failed(url, ticket, outcome.signal)
-            failure = _refuses_dialect(outcome, dialect, url) or outcome
-            later = self._later(failure, later_s + latency)
+            url, outcome, latency = await self._attempt(identity, request)
+            if isinstance(outcome, Answer):
+                return self._store(key, identity, url, outcome, latency)
+            failure = refuses_dialect(outcome, self._dialects[url], url) or outcome
+            later = self._retry.later(failure, later_s + latency)
             if later is not None:
                 wait, later_s = later, later_s + latency + later
                 self.stats.rate_limited += 1
                 log.info("LLM request %s: %s at %s, again in %.2f s", key[:12], failure.detail, display_url(url), wait)
                 continue
             attempt += 1
-            wait = self._backoff(attempt, failure.retry_after)
-            self.stats.transport_failures += 1
-            where = f"attempt {attempt}/{budget} at {display_url(url)}"
-            self.cache.record_failure(key, f"{where}: {failure.detail}")
-            log.warning("LLM request %s, %s failed: %s", key[:12], where, failure.detail)
-            if failure.kind == "down":
-                self._down = EndpointDown(f"{self.endpoint.describe()} cannot serve this run: {failure.detail}")
-                raise self._down
-            if failure.kind == "reject":
-                self._request_failed()
-                raise RequestRejected(
-                    f"request {key[:12]} was rejected by {display_url(url)}: {failure.detail}",
-                    status=failure.status or 0,
-                    request_hash=key,
-                    attempts=attempt,
-                )
+            wait = self._retry.delay(attempt, failure.retry_after)
+            self._attempt_failed(key, url, failure, attempt)
         assert failure is not None
         self._request_failed(failure.detail)
         raise TransportError(
@@ -742,6 +468,84 @@ class LLMClient:
             request_hash=key,
             attempts=budget,
         )
+
+    async def _attempt(self, identity: dict, request: ChatRequest) -> tuple[str, Answer | Failure, float]:
+        """One attempt at the least busy URL with room: the URL, what came back, its latency. The
+        slot is held for the exchange alone and told its outcome; busy time counts it."""
+        assert self._slots is not None
+        url, ticket = await self._slots.acquire()
+        body = wire_body(
+            self._dialects[url],
+            model=identity["model"],  # type: ignore[arg-type]
+            messages=identity["messages"],  # type: ignore[arg-type]
+            schema=request.schema,
+            temperature=request.temperature,
+            top_p=request.top_p,
+            max_tokens=request.max_tokens,
+            seed=request.seed,
+        )
+        self.stats.requests_sent += 1
+        self._busy.enter()
+        start = time.perf_counter()
+        try:
+            outcome = await self._transport.post(url, body)
+        except BaseException:
+            self._slots.ended(url, ticket)
+            raise
+        finally:
+            latency = time.perf_counter() - start
+            self._busy.leave()
+        if isinstance(outcome, Answer):
+            self._slots.answered(url, ticket, latency, outcome.completion_tokens)
+        else:
+            self._slots.failed(url, ticket, outcome.signal)
+        return url, outcome, latency
+
+    def _store(self, key: str, identity: dict, url: str, answer: Answer, latency: float) -> ChatResult:
+        """Store an answer, counted, and return it (or the one another process stored first)."""
+        assert self.cache is not None
+        stored = StoredAnswer(
+            content=answer.content,
+            finish_reason=answer.finish_reason,
+            prompt_tokens=answer.prompt_tokens,
+            completion_tokens=answer.completion_tokens,
+            model=str(identity["model"]),
+            dialect=self._dialects[url],
+            latency_s=round(latency, 6),
+            request=canonical_json(identity),
+            served_model=answer.served_model,
+        )
+        self.cache.put(key, stored)
+        # Another process sharing the cache may have stored this key first: its answer wins,
+        # so this run and any rerun see the same one.
+        stored = self.cache.get(key) or stored
+        self._consecutive_failures = 0
+        self.stats.answers += 1
+        self.stats.prompt_tokens += answer.prompt_tokens
+        self.stats.completion_tokens += answer.completion_tokens
+        self.stats.latency_s += latency
+        return ChatResult.from_stored(key, stored, cached=False)
+
+    def _attempt_failed(self, key: str, url: str, failure: Failure, attempt: int) -> None:
+        """Record and log failed attempt number `attempt`; raise when it ends the request
+        (RequestRejected) or the run (EndpointDown)."""
+        assert self.cache is not None
+        budget = self.settings.max_attempts_per_request
+        self.stats.transport_failures += 1
+        where = f"attempt {attempt}/{budget} at {display_url(url)}"
+        self.cache.record_failure(key, f"{where}: {failure.detail}")
+        log.warning("LLM request %s, %s failed: %s", key[:12], where, failure.detail)
+        if failure.kind == "down":
+            self._down = EndpointDown(f"{self.endpoint.describe()} cannot serve this run: {failure.detail}")
+            raise self._down
+        if failure.kind == "reject":
+            self._request_failed()
+            raise RequestRejected(
+                f"request {key[:12]} was rejected by {display_url(url)}: {failure.detail}",
+                status=failure.status or 0,
+                request_hash=key,
+                attempts=attempt,
+            )
 
     def _request_failed(self, last_detail: str = "") -> None:
         self.stats.failed_requests += 1
@@ -753,61 +557,6 @@ class LLMClient:
                 + f"; stopping. Answers obtained so far are cached; rerun to resume. {self.endpoint.hint()}"
             )
             raise self._down
-
-
-def _refuses_dialect(failure: _Failure, dialect: str, url: str) -> _Failure | None:
-    """llama-cpp-python's answer to a configured json_schema dialect: no retry can help."""
-    if failure.status == 500 and dialect == "json_schema" and "'json_object'" in failure.detail:
-        return _Failure(
-            f"{display_url(url)} refuses response_format json_schema ({failure.detail}). This is how "
-            "llama-cpp-python's server answers: set llm.dialect to auto (probe) or json_object.",
-            "down",
-            500,
-        )
-    return None
-
-
-def _error_detail(response: httpx2.Response) -> str:
-    """The server's error message: OpenAI-style {"error": {"message"}}, FastAPI {"detail"}, or text."""
-    text = response.text
-    try:
-        data = response.json()
-    except ValueError:
-        data = None
-    if isinstance(data, dict):
-        error = data.get("error")
-        if isinstance(error, dict) and error.get("message"):
-            text = str(error["message"])
-        elif isinstance(error, str):
-            text = error
-        elif data.get("detail"):
-            text = data["detail"] if isinstance(data["detail"], str) else json.dumps(data["detail"])
-        elif data.get("message"):
-            text = str(data["message"])
-    text = " ".join(text.split())
-    return text[:_DETAIL_CHARS] + ("..." if len(text) > _DETAIL_CHARS else "")
-
-
-def _says_model_missing(detail: str) -> bool:
-    d = detail.lower()
-    return "model" in d and ("not found" in d or "does not exist" in d or "not exist" in d or "unknown model" in d)
-
-
-def _retry_after(response: httpx2.Response) -> float | None:
-    value = response.headers.get("retry-after")
-    if value is None:
-        return None
-    try:
-        return max(0.0, float(value))
-    except ValueError:
-        pass
-    try:
-        when = email.utils.parsedate_to_datetime(value)
-    except (TypeError, ValueError):
-        return None
-    if when.tzinfo is None:
-        when = when.replace(tzinfo=timezone.utc)
-    return max(0.0, (when - datetime.now(timezone.utc)).total_seconds())
 
 
 async def probe(settings: LLMSettings, *, exhaustive: bool = True, endpoint: Endpoint | None = None) -> ProbeReport:

@@ -6,6 +6,8 @@
   `start()` and `close()` are idempotent.
 - `RemoteEndpoint` is one or more servers named by APOR_LLM_URL; `start()` lists their models.
 - The embedded llama-cpp-python server is llm/embedded.py; `endpoint_for` picks one of the two.
+- `probe_endpoint` chooses each URL's structured-output dialect (llm/dialects.py): the one
+  configured, or the first whose probe answer validates; EndpointDown when none works.
 - `display_url` is a URL fit for messages and logs (no user:password); `normalize_base_url`
   turns an APOR_LLM_URL entry into a base URL or raises EndpointSettingError naming it.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import re
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 from urllib.parse import urlsplit, urlunsplit
@@ -21,6 +24,7 @@ from urllib.parse import urlsplit, urlunsplit
 import httpx2
 
 from apor.config import LLMSettings
+from apor.llm.dialects import ProbeAnswer, ProbeReport, UrlProbe, probe_dialect
 from apor.llm.embedded import EmbeddedServer
 from apor.llm.errors import EndpointDown, EndpointSettingError
 from apor.llm.untrusted import DeadlineExceeded, ResponseTooLarge, escape_controls, fetch, safe_to_show
@@ -258,3 +262,44 @@ def endpoint_for(settings: LLMSettings) -> Endpoint:
     if settings.base_urls:
         return RemoteEndpoint(settings)
     return EmbeddedServer.from_settings(settings)
+
+
+async def probe_endpoint(
+    endpoint: Endpoint,
+    dialect: str,
+    send: Callable[[str, dict], Awaitable[ProbeAnswer]],
+    *,
+    exhaustive: bool,
+    secret: str | None,
+) -> tuple[ProbeReport, dict[str, str]]:
+    """The dialect of each of the started `endpoint`'s URLs: `dialect` unless it is "auto", else
+    probed with `send(url, body)` (see dialects.probe_dialect; `exhaustive` tries them all).
+    Returns the report and the dialect of each base URL; EndpointDown, without `secret`, when
+    no dialect works at a URL."""
+    report = ProbeReport(
+        endpoint=endpoint.kind,
+        description=endpoint.describe(),
+        model=endpoint.model or "",
+        startup_s=getattr(endpoint, "startup_s", None),
+        notes=list(getattr(endpoint, "notes", [])),
+    )
+    dialects: dict[str, str] = {}
+    for url in endpoint.base_urls:
+        if dialect != "auto":
+            probed = UrlProbe(url=display_url(url), dialect=dialect, how="configured")
+        else:
+            probed = await probe_dialect(
+                display_url(url), report.model, lambda body, u=url: send(u, body), exhaustive=exhaustive
+            )
+            if probed.dialect is None:
+                tried = "; ".join(f"{o.dialect}: {o.outcome} ({o.detail})" for o in probed.outcomes)
+                raise EndpointDown(
+                    safe_to_show(
+                        f"{endpoint.describe()}: no structured-output dialect works at {display_url(url)} "
+                        f"({tried}). {endpoint.hint()}",
+                        secret,
+                    )
+                )
+        dialects[url] = probed.dialect  # type: ignore[assignment]
+        report.urls.append(probed)
+    return report, dialects
