@@ -2,7 +2,8 @@
 # A command-line flag (--models, --seeds, --limit, --tau, --variant, --generation-config) overrides its field.
 models: [random, majority, tidybot-random, apricot-ni, cslm, pem, apollo]   # the paper's; `apor eval --list-models` lists all (cslm-json, apollo-live are ours)
 seeds: [42, 43, 44, 45, 46]
-tau: 0.05                 # APOLLO routes objects whose PEM margin p1 - p2 is below tau (the paper's APOR value)
+# tau: 0.05               # APOLLO routes objects whose PEM margin p1 - p2 is below tau; unset = the dataset's
+                          # (the paper's: 0.05 on APOR, 0.15 on PARSEC); set here, it holds on both
 limit: null               # only the first N target arrangements (profile-interleaved); null = all
 variant: null             # null = the dataset's reduced variant
 pem:                      # the paper's hyper-parameters (Implementation details)

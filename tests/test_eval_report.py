@@ -309,6 +309,10 @@ def test_the_eval_endpoint_falls_back_to_the_generation_one(tmp_path, monkeypatc
 
 def test_parse_options_and_select_targets(dataset):
     assert EvalConfig().tau == apollo.DEFAULT_TAU == 0.05
+    assert EvalConfig().explicit_tau is None and EvalConfig().for_dataset("apor", "manifest.json").tau == 0.05
+    assert EvalConfig().for_dataset("parsec", "manifest.json").tau == 0.15  # unset: the dataset's
+    for explicit in (0.3, 0.05):  # set, even to APOR's default: it holds on PARSEC too
+        assert EvalConfig(tau=explicit).for_dataset("parsec", "manifest.json").tau == explicit
     assert parse_seeds("42-46") == [42, 43, 44, 45, 46]
     assert parse_seeds("42, 44,44") == [42, 44]
     assert check_models(["apollo", "pem"], "--models") == ["pem", "apollo"]  # table order
@@ -336,3 +340,4 @@ def test_the_bundled_eval_config_is_the_papers_evaluation():
     bundled, defaults = load_eval_config(Path(__file__).resolve().parents[1] / "configs" / "eval.yaml"), EvalConfig()
     for field in ("models", "seeds", "tau", "pem", "cslm", "tidybot", "apricot"):
         assert getattr(bundled, field) == getattr(defaults, field), field
+    assert bundled.explicit_tau is None, "the bundled config leaves tau to the dataset (0.15 on PARSEC)"

@@ -1,11 +1,12 @@
 """The `apor eval` and `apor score` commands (registered in cli.py).
 
     apor eval --dataset D [--config configs/eval.yaml] [--models pem,cslm,apollo] [--seeds 42-46]
-              [--limit N] [--tau 0.05] [--variant V] [--generation-config PATH] [--out DIR] [--no-progress]
+              [--limit N] [--tau T] [--variant V] [--generation-config PATH] [--out DIR] [--no-progress]
     apor eval --dataset D --sweep [--out DIR]      # the tau sweep from DIR's predictions, no LLM call
     apor eval --list-models                        # the registry
 
 The eval config (EvalConfig, configs/eval.yaml) says everything; a flag overrides its field.
+On a PARSEC dataset (`apor import parsec`) it prints Table II too, and tau unset is 0.15 (the paper's).
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ def eval_command(
     models: str | None = typer.Option(None, "--models", "-m", help="Comma-separated model names (see --list-models)."),
     seeds: str | None = typer.Option(None, "--seeds", help=f"Seeds: a range (42-46) or a list (42,43); at most {MAX_SEEDS}, each below 2**32."),
     limit: int | None = typer.Option(None, "--limit", "-n", min=1, help="Only the first N target arrangements (profile-interleaved)."),
-    tau: float | None = typer.Option(None, "--tau", min=0.0, help="APOLLO routes objects whose PEM margin is below tau."),
+    tau: float | None = typer.Option(None, "--tau", min=0.0, help="APOLLO routes objects whose PEM margin is below tau (default: the config's, else the dataset's: 0.05 on APOR, 0.15 on PARSEC)."),
     variant: str | None = typer.Option(None, "--variant", help="Scenario variant (default: the dataset's reduced one)."),
     generation_config: Path | None = typer.Option(None, "--generation-config", help="The run preset (a file or a bundled preset's name): cache, prompts, endpoint."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Output folder: new, empty or an earlier eval's (default: <dataset>.eval beside the dataset)."),
@@ -69,7 +70,7 @@ def eval_command(
     from apor.eval.config import load_eval_config
     from apor.eval.layout import EvalLayout
     from apor.eval.models import REGISTRY, describe
-    from apor.eval.report.tables import table_iii
+    from apor.eval.report.tables import table_ii, table_iii
     from apor.eval.run import run_eval, run_sweep
 
     if list_models:
@@ -88,13 +89,16 @@ def eval_command(
     cfg = load_eval_config(config, overrides)
     if sweep:
         layout = EvalLayout(out) if out is not None else EvalLayout.beside(dataset)
-        result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.tau)
+        result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.explicit_tau)
         echo(result.markdown)
         echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return
     where = "--models" if models is not None else f"{config}: field 'models'"
     outcome = run_eval(dataset, cfg, out, progress=progress, where=where)
-    echo(table_iii({REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}))
+    runs = {REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}
+    echo(table_iii(runs))
+    if outcome.inputs.parsec:
+        echo(table_ii(runs))
     echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {outcome.layout.root})")
 
 

@@ -1,6 +1,9 @@
 """EvalConfig: the whole evaluation in one validated file (configs/eval.yaml), like RunConfig.
 
-    models, seeds, tau, limit, variant      what to evaluate (the CLI flags override them)
+    models, seeds, tau, limit, variant      what to evaluate (the CLI flags override them); tau
+                                            unset (in neither the file nor a flag) is the dataset's
+                                            default (DATASET_TAU: 0.05 on APOR, 0.15 on PARSEC),
+                                            settled by for_dataset
     pem                                     PEM's hyper-parameters (paper, Implementation details)
     cslm                                    the two CSLMs' sampling per step, the paper's values by
                                             default (section "LLM-Based Models": max_new_tokens 2048,
@@ -46,6 +49,9 @@ MAX_SEEDS = 1_000
 #: A seed is below 2**32: what every seeded generator accepts, and it fits the int64 seed column.
 SEED_LIMIT = 2**32
 Seed = Annotated[int, Field(ge=0, lt=SEED_LIMIT)]
+#: APOLLO's tau when neither the config file nor --tau sets it, by the dataset's scenario rule
+#: (its manifest's config.scenario_rule): the paper's values, 0.05 on APOR and 0.15 on PARSEC.
+DATASET_TAU: dict[str, float] = {"apor": 0.05, "parsec": 0.15}
 
 
 class _Settings(BaseModel):
@@ -120,7 +126,7 @@ class EvalConfig(_Settings):
                               min_length=1)
     seeds: list[Seed] = Field(default_factory=lambda: [42, 43, 44, 45, 46], min_length=1, max_length=MAX_SEEDS,
                               description=f"Seeds of the seeded models (1 to {MAX_SEEDS} seeds, each 0 to 2**32 - 1).")
-    tau: float = Field(0.05, ge=0.0, le=1.0, description="APOLLO routes objects whose PEM margin (0-1) is below tau.")
+    tau: float = Field(DATASET_TAU["apor"], ge=0.0, le=1.0, description="APOLLO routes objects whose PEM margin (0-1) is below tau; unset: the dataset's default (DATASET_TAU).")
     limit: int | None = Field(None, ge=1, le=1_000_000, description="Only the first N target arrangements (profile-interleaved).")
     variant: str | None = Field(None, description="Scenario variant; None = the dataset's reduced one.")
     pem: PEMSettings = PEMSettings()
@@ -141,6 +147,20 @@ class EvalConfig(_Settings):
     @classmethod
     def _unique_seeds(cls, seeds: list[int]) -> list[int]:
         return list(dict.fromkeys(seeds))
+
+    @property
+    def explicit_tau(self) -> float | None:
+        """`tau` as the file or a flag set it; None when neither did (then it is the dataset's).
+        Told apart by what was given, not by the value: `tau: 0.05` in the file is 0.05 on PARSEC too."""
+        return self.tau if "tau" in self.model_fields_set else None
+
+    def for_dataset(self, scenario_rule: str, where: Path | str) -> EvalConfig:
+        """This config with what it leaves to the dataset settled: an unset `tau` becomes the
+        default of the dataset's scenario rule (DATASET_TAU). InputError naming `where` (the
+        dataset's manifest) for a rule without one."""
+        if self.explicit_tau is not None:
+            return self
+        return self.model_copy(update={"tau": dataset_tau(scenario_rule, where)})
 
     def path(self, p: Path) -> Path:
         return p if p.is_absolute() else self.root / p
@@ -178,6 +198,15 @@ class EvalConfig(_Settings):
         return hashlib.sha256(self.canonical_json().encode()).hexdigest()
 
 
+def dataset_tau(scenario_rule: str, where: Path | str) -> float:
+    """APOLLO's default tau on a dataset of that scenario rule (DATASET_TAU); InputError naming
+    `where` (the dataset's manifest) and its config.scenario_rule for a rule without one."""
+    if scenario_rule not in DATASET_TAU:
+        raise InputError(where, "config.scenario_rule", f"unknown scenario rule {scenario_rule!r} "
+                         f"(known: {', '.join(DATASET_TAU)})")
+    return DATASET_TAU[scenario_rule]
+
+
 def eval_config_file(spec: Path | str) -> tuple[Path, bool]:
     """The eval config file `spec` names, and whether it is the bundled one: the file of that name
     if there is one; else, for `eval`, `eval.yaml` or the default configs/eval.yaml (absent outside
@@ -209,6 +238,7 @@ def load_eval_config(spec: Path | str, overrides: dict[str, object] | None = Non
 
 
 __all__ = [
+    "DATASET_TAU",
     "DEFAULT_EVAL_CONFIG",
     "APRICOTSettings",
     "CSLMSettings",
@@ -219,6 +249,7 @@ __all__ = [
     "SEED_LIMIT",
     "Sampling",
     "TidyBotSettings",
+    "dataset_tau",
     "eval_config_file",
     "load_eval_config",
 ]

@@ -25,12 +25,19 @@ from apor.models import Scenario
 
 @dataclass(frozen=True)
 class EvalInputs:
-    """A checked evaluation: the dataset, its chosen scenarios, the models in table order."""
+    """A checked evaluation: the dataset, its chosen scenarios, the models in table order, and the
+    dataset's scenario rule (its manifest's config.scenario_rule: apor or parsec)."""
 
     dataset: DatasetLayout
     variant: str
     scenarios: dict[str, list[Scenario]]  # split -> scenarios
     models: list[str]
+    scenario_rule: str = "apor"
+
+    @property
+    def parsec(self) -> bool:
+        """A PARSEC dataset (`apor import parsec`): its report shows Table II."""
+        return self.scenario_rule == "parsec"
 
     @property
     def all_scenarios(self) -> list[Scenario]:

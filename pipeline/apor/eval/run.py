@@ -19,6 +19,7 @@ bad input leaves no file behind. What is written is listed in eval.layout.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,12 +29,13 @@ import pandas as pd
 from apor.dataset import DatasetLayout, read_table
 from apor.errors import AporError, InputError
 from apor.eval.apollo import best_tau, sweep
-from apor.eval.config import EvalConfig
+from apor.eval.config import EvalConfig, dataset_tau
 from apor.eval.layout import EvalLayout
 from apor.eval.metrics import HISTORY_COUNTS
 from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
 from apor.eval.parsec_metrics import PARSEC_METRICS
 from apor.eval.report.files import write_eval, write_sweep
+from apor.eval.report.tables import table_ii_figures
 from apor.eval.results import EvalInputs, EvalResult, ScoredEval, SweepResult
 from apor.eval.score import ScoreReport, answers_by_scenario, load_scenarios, profile_names_of, score_answers
 from apor.llm.client import LLMClient
@@ -89,6 +91,19 @@ def object_descriptions(layout: DatasetLayout) -> dict[str, str]:
     return {r["object_id"]: str(r["category"]).replace("_", " ") for r in t}
 
 
+def scenario_rule(dataset: DatasetLayout) -> str:
+    """How the dataset's scenarios were built: its manifest's config.scenario_rule (`parsec` for
+    `apor import parsec`); `apor` when the manifest does not say (an APOR run records the rule
+    only when it is not the default, and a bare folder of scenario files has no manifest)."""
+    try:
+        manifest = json.loads(dataset.manifest.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return "apor"
+    config = manifest.get("config") if isinstance(manifest, dict) else None
+    rule = config.get("scenario_rule", "apor") if isinstance(config, dict) else "apor"
+    return rule if isinstance(rule, str) else "apor"
+
+
 def check_inputs(dataset_dir: Path | str, config: EvalConfig, where: str = "models") -> EvalInputs:
     """The scenarios and models to evaluate; an error naming the file (or `where`, for the models)
     when a model is unknown or the dataset has no scenario to evaluate."""
@@ -99,7 +114,7 @@ def check_inputs(dataset_dir: Path | str, config: EvalConfig, where: str = "mode
     if not any(scenarios.values()):
         clean = dataset.root / "scenarios" / variant / "clean.parquet"
         raise InputError(clean, None, f"no scenario to evaluate (variant {variant}, limit {config.limit})")
-    return EvalInputs(dataset, variant, scenarios, models)
+    return EvalInputs(dataset, variant, scenarios, models, scenario_rule(dataset))
 
 
 # ---------------------------------------------------------------- running the models
@@ -162,8 +177,10 @@ def run_eval(
     where: str = "models",
 ) -> EvalResult:
     """Evaluate `config.models` on the dataset; write the eval folder (default `<dataset>.eval`
-    beside it; EvalLayout.refuse_foreign says where it may be) and return what it holds. `where` names the models' origin in errors (a flag or the file)."""
+    beside it; EvalLayout.refuse_foreign says where it may be) and return what it holds. `where` names the models' origin in errors (a flag or the file).
+    An unset `config.tau` is the dataset's default (EvalConfig.for_dataset); the result's config has it set."""
     inputs = check_inputs(dataset_dir, config, where)
+    config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)  # tau unset: the dataset's
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
     layout.refuse_foreign()
     context, runs, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
@@ -195,7 +212,8 @@ def summary(
     sweep_frame: pd.DataFrame | None,
     llm: dict | None,
 ) -> dict[str, object]:
-    """eval.json: the run's facts, each model's overall triplet per seed, runtime rows, model figures."""
+    """eval.json: the run's facts, each model's overall triplet per seed, runtime rows, model figures;
+    on a PARSEC dataset, `table_ii`: each model's Table II row per seed (tables.table_ii_figures)."""
     out: dict[str, object] = {
         "dataset": str(inputs.dataset.root),
         "variant": inputs.variant,
@@ -213,6 +231,8 @@ def summary(
         "per_model": {m: {str(seed): run.info for seed, run in by_seed.items() if run.info}
                       for m, by_seed in runs.items()},
     }
+    if inputs.parsec:
+        out["table_ii"] = {m: {str(seed): table_ii_figures(r) for seed, r in by_seed.items()} for m, by_seed in reports.items()}
     if llm:
         out["llm"] = llm
     if sweep_frame is not None:
@@ -227,13 +247,15 @@ def run_sweep(
     dataset_dir: Path | str,
     layout: EvalLayout,
     variant: str | None = None,
-    tau: float = 0.05,
+    tau: float | None = None,
     taus: Sequence[float] | None = None,
 ) -> SweepResult:
     """The offline tau sweep from a previous run_eval's PEM and CSLM answers in `layout`: no LLM
-    client, no request. Writes sweep.parquet, sweep.md and the sweep chart (when matplotlib imports)."""
+    client, no request. Writes sweep.parquet, sweep.md and the sweep chart (when matplotlib imports).
+    `tau` (the one marked) None: the dataset's default (DATASET_TAU)."""
     dataset = DatasetLayout.discover(dataset_dir)
     variant = variant or dataset.reduced_variant
+    tau = dataset_tau(scenario_rule(dataset), dataset.manifest) if tau is None else tau
     layout.refuse_foreign()
     pem_files, cslm_file = layout.seeded_predictions("pem"), layout.predictions("cslm", None)
     if not pem_files or not cslm_file.is_file():
@@ -258,5 +280,6 @@ __all__ = [
     "run_eval",
     "run_models",
     "run_sweep",
+    "scenario_rule",
     "select_targets",
 ]

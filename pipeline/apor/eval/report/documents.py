@@ -15,7 +15,10 @@ from apor.eval.report.tables import (
     Runs,
     mode_detail,
     profile_detail,
+    TABLE_II_COLUMNS,
     table_history,
+    table_ii,
+    table_ii_scenes,
     table_iii,
     table_iv,
     table_parsec,
@@ -58,6 +61,23 @@ class EvalDocument:
     llm: str | None = None  # "model `x` via y"
     sweep: pd.DataFrame | None = None
     charts: Sequence[str] = field(default_factory=list)  # paths relative to report.md
+    parsec: bool = False  # a PARSEC dataset (scenario rule parsec): Table II instead of V, no Table VI
+    routing: Sequence[str] = ()  # the routing models' routed shares (tables.routed_share), under Table II
+
+
+TABLE_II_TITLE = ("Table II: PARSEC's placement accuracy by environment group, clean scenarios "
+                  "(Average: over all scenes, scene-weighted)")
+NO_TABLE_VI = ("PARSEC's scenarios are all clean (no corrupted partial scene), so Table VI (correct vs corrupted) "
+               "has nothing to show and is left out.")
+
+
+def table_ii_section(doc: EvalDocument) -> list[str]:
+    """Table II with how many scenes each column averages and the routed shares under it."""
+    first = next(iter(doc.runs.values()))[0]
+    scenes = table_ii_scenes(first)
+    counts = ", ".join(f"{column} {scenes[column]:,}" for column in TABLE_II_COLUMNS)
+    return [f"## {TABLE_II_TITLE}", "", table_ii(doc.runs), "", f"Scenes: {counts}.", "",
+            *(line for routed in doc.routing for line in (routed, ""))]
 
 
 def eval_markdown(doc: EvalDocument) -> str:
@@ -68,11 +88,16 @@ def eval_markdown(doc: EvalDocument) -> str:
         parts += [line, ""]
     parts += ["## Table III: by user profile (pa_mix; Average: pa_mix | pa_place | pa_abs), clean scenarios", "",
               table_iii(doc.runs), ""]
+    if doc.parsec:
+        parts += table_ii_section(doc)
     parts += ["## Table IV: runtime per evaluated case", "", table_iv(doc.runtime), ""]
-    parts += ["## Table V: by environment complexity tercile (pa_mix | pa_place | pa_abs), clean scenarios", "",
-              table_v(doc.runs), ""]
-    parts += ["## Table VI: clean vs corrupted partial scenes (pa_mix; Δ = errors − correct)", "",
-              table_vi(doc.runs), ""]
+    if doc.parsec:  # Table II is the per-group table there: its groups are the terciles
+        parts += [NO_TABLE_VI, ""]
+    else:
+        parts += ["## Table V: by environment complexity tercile (pa_mix | pa_place | pa_abs), clean scenarios", "",
+                  table_v(doc.runs), ""]
+        parts += ["## Table VI: clean vs corrupted partial scenes (pa_mix; Δ = errors − correct)", "",
+                  table_vi(doc.runs), ""]
     parts += [f"## {PARSEC_TITLE}", "", table_parsec(doc.runs), ""]
     parts += [f"## {HISTORY_TITLE}", "", table_history(doc.runs), ""]
     if doc.sweep is not None:

@@ -16,6 +16,7 @@ from apor.eval.layout import EVAL_KIND, EvalLayout
 from apor.eval.models import REGISTRY
 from apor.eval.report.charts import profile_chart, sweep_chart
 from apor.eval.report.documents import EvalDocument, eval_markdown, sweep_markdown
+from apor.eval.report.tables import routed_share
 from apor.eval.results import ScoredEval
 from apor.io import sha256_file, write_json, write_parquet, write_text
 from apor.models import display_model
@@ -64,6 +65,8 @@ def write_eval(scored: ScoredEval) -> tuple[str, list[Path]]:
         llm=f"model `{llm['model']}` via {llm['endpoint']}" if llm else None,  # type: ignore[index]
         sweep=scored.sweep,
         charts=[layout.relative(c) for c in charts],
+        parsec=inputs.parsec,
+        routing=routing_lines(scored),
     )
     markdown = eval_markdown(doc)
     write_text(markdown, layout.report)
@@ -72,6 +75,17 @@ def write_eval(scored: ScoredEval) -> tuple[str, list[Path]]:
     layout.remove_unlisted(earlier, files)
     files.append(write_manifest(scored, files))
     return markdown, files
+
+
+def routing_lines(scored: ScoredEval) -> list[str]:
+    """The routed shares of every model that routes (its runs' info has rho_obj: APOLLO, apollo-live)."""
+    lines = []
+    for name, by_seed in scored.runs.items():
+        runs = list(by_seed.values())
+        if runs and all("rho_obj" in run.info for run in runs):
+            lines.append(routed_share(REGISTRY[name].label, [run.info["rho_obj"] for run in runs],  # type: ignore[misc]
+                                      [run.info["rho_scen"] for run in runs]))  # type: ignore[misc]
+    return lines
 
 
 def write_manifest(scored: ScoredEval, files: list[Path]) -> Path:

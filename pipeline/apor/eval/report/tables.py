@@ -1,7 +1,7 @@
-"""The one table renderer of `apor score` and `apor eval`, numbered as in the paper: Table III
-(per profile), IV (runtime), V (complexity terciles), VI (correct vs corrupted partial scenes);
-then PARSEC's metrics (SED, IPC, IGO, placement accuracy) and the accuracy on objects seen and
-unseen in the history.
+"""The one table renderer of `apor score` and `apor eval`, numbered as in the paper: Table II
+(PARSEC's environment groups, on a PARSEC dataset), III (per profile), IV (runtime), V
+(complexity terciles), VI (correct vs corrupted partial scenes); then PARSEC's metrics (SED, IPC,
+IGO, placement accuracy) and the accuracy on objects seen and unseen in the history.
 
 Every table takes `runs`: label -> the ScoreReports of that model, one per seed; a cell is the
 mean ± sample std over them (no ± when they agree), so a single predictions file is a list of
@@ -17,14 +17,19 @@ import pandas as pd
 
 from apor.eval.apollo import best_tau, sweep_summary
 from apor.eval.metrics import METRICS, Triplet
+from apor.eval.models.apollo import percent
 from apor.eval.models.base import RuntimeRow, mean_std
 from apor.eval.parsec_metrics import PARSEC_METRICS
 from apor.eval.score import ScoreReport
 from apor.paper import PROFILE_NAMES
+from apor.parsec.instances import GROUP_TERCILE, GROUPS
 from apor.schema import MODE_PAIRS, TERCILES
 
 Runs = Mapping[str, Sequence[ScoreReport]]
 SWEEP_SHOWN: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 1.01)
+#: Table II's last column: the mean over every scenario of the groups (scene-weighted), as the paper's.
+TABLE_II_AVERAGE = "Average"
+TABLE_II_COLUMNS: tuple[str, ...] = (*GROUPS, TABLE_II_AVERAGE)
 
 
 def fmt(mean: float | None, std: float | None = None, digits: int = 2) -> str:
@@ -86,6 +91,44 @@ def _speedup(reference: float | None, t: float | None) -> str:
         return "–"
     x = reference / t
     return f"{x / 1000:.1f}k×" if x >= 1000 else f"{x:.1f}×"
+
+
+def table_ii_figures(report: ScoreReport) -> dict[str, float | None]:
+    """One seed's Table II row: PARSEC's placement accuracy averaged over the clean scenarios of
+    each environment group (a PARSEC scenario's complexity_tercile: apor.parsec.instances), and
+    over all of them (TABLE_II_AVERAGE: scene-weighted, not the mean of the groups); None for a
+    group without a scenario."""
+    group_of = {tercile: group for group, tercile in GROUP_TERCILE.items()}
+    values: dict[str, list[float]] = {column: [] for column in TABLE_II_COLUMNS}
+    for s in report.scenarios:
+        if s.split != "clean" or s.parsec is None or s.complexity_tercile not in group_of:
+            continue
+        values[group_of[s.complexity_tercile]].append(s.parsec.placement_accuracy)
+        values[TABLE_II_AVERAGE].append(s.parsec.placement_accuracy)
+    return {column: (sum(v) / len(v) if v else None) for column, v in values.items()}
+
+
+def table_ii_scenes(report: ScoreReport) -> dict[str, int]:
+    """How many clean scenarios each Table II column averages (the same for every seed)."""
+    terciles = [s.complexity_tercile for s in report.scenarios if s.split == "clean"]
+    counts = {group: terciles.count(tercile) for group, tercile in GROUP_TERCILE.items()}
+    return {**counts, TABLE_II_AVERAGE: sum(counts.values())}
+
+
+def table_ii(runs: Runs) -> str:
+    """PARSEC's placement accuracy per environment group (U-1D, U-2D, Non-Uniform) and its
+    scene-weighted Average, clean scenarios."""
+    lines = header(["Model", *TABLE_II_COLUMNS])
+    for label, reports in runs.items():
+        figures = [table_ii_figures(r) for r in reports]
+        lines.append(row([label, *(cell(f[column] for f in figures) for column in TABLE_II_COLUMNS)]))
+    return "\n".join(lines)
+
+
+def routed_share(label: str, rho_obj: Sequence[float], rho_scen: Sequence[float]) -> str:
+    """The line under Table II for a routing model: its routed share of objects and of scenes."""
+    return (f"{label} routes {percent(mean_std(list(rho_obj)))} % of the objects and "
+            f"{percent(mean_std(list(rho_scen)))} % of the scenes to CSLM (mean ± std over seeds).")
 
 
 def table_iv(rows: Sequence[RuntimeRow], reference_key: str = "cslm_s") -> str:
