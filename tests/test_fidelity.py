@@ -18,8 +18,6 @@ from apor.dataset import DatasetLayout
 from apor.fidelity import (
     ArrangementRow,
     FidelityReport,
-    ObjectFacts,
-    SurfaceFacts,
     compute_fidelity,
     consistency_pairs,
     fidelity_report,
@@ -28,6 +26,7 @@ from apor.fidelity import (
     tally_arrangement,
     verdict,
 )
+from apor.figures import ObjectFacts, SurfaceFacts
 from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound
 from apor.runner import run_all
 from fault_server import FaultServer
