@@ -26,20 +26,12 @@ from parsec_fixtures import (
     write_parsec_folder,
 )
 
-from apor.config import RunConfig
 from apor.models import UNPLACED
 from apor.schema import reduced_variant_name
 
 NO_ABSTENTION = reduced_variant_name(0.0)
 TERCILE_OF_GROUP = {"U-1D": "low", "U-2D": "mid", "Non-Uniform": "high"}
 PASSING = [u for u in USERS if u.acq != "FAIL"]
-
-# The validator accepts PARSEC's removal series only once the run config names its scenario rule
-# (the schema/config/validator/card change proposed with issue 19); until then an import is refused.
-needs_parsec_rule = pytest.mark.skipif(
-    "scenario_rule" not in RunConfig.model_fields,
-    reason="the validator does not know PARSEC's scenario rule yet (RunConfig.scenario_rule, issue 19)",
-)
 
 
 def apor(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -64,7 +56,6 @@ def scenarios(dataset: Path, variant: str = NO_ABSTENTION, split: str = "clean")
     return pd.read_parquet(dataset / "scenarios" / variant / f"{split}.parquet")
 
 
-@needs_parsec_rule
 def test_the_import_validates_and_perfect_predictions_score_one(imported: Path, tmp_path: Path):
     run = apor("validate", str(imported), cwd=tmp_path)
     assert run.returncode == 0, run.stdout + run.stderr
@@ -77,7 +68,6 @@ def test_the_import_validates_and_perfect_predictions_score_one(imported: Path, 
     assert summary["parsec"]["overall"]["placement_accuracy"] == 1.0
 
 
-@needs_parsec_rule
 def test_the_scenario_count_is_parsecs_rule(imported: Path):
     """n scenarios per kept goal of n objects, users with two kept arrangements or more, the user
     that failed the attention check left out; the raw variant is the same, nothing in errors."""
@@ -88,7 +78,6 @@ def test_the_scenario_count_is_parsecs_rule(imported: Path):
     assert sorted(users.persona_name) == sorted(u.turk_id for u in PASSING)
 
 
-@needs_parsec_rule
 def test_each_goal_is_a_seeded_removal_series_over_the_other_arrangements(imported: Path):
     frame = scenarios(imported)
     arrangements = pd.read_parquet(imported / "arrangements" / "raw.parquet")
@@ -113,7 +102,6 @@ def test_each_goal_is_a_seeded_removal_series_over_the_other_arrangements(import
         assert UNPLACED not in {g["surface_id"] for g in goal}
 
 
-@needs_parsec_rule
 def test_instances_households_and_groups_are_recorded(imported: Path):
     """S+ is the instance's bins (PARSEC's order) plus UNPLACED; the furniture piece is the instance
     (variant letter = household); the Table II group is the complexity tercile."""
@@ -136,7 +124,6 @@ def test_instances_households_and_groups_are_recorded(imported: Path):
     assert set(frame.complexity_tercile) == {"low", "mid", "high"}
 
 
-@needs_parsec_rule
 def test_the_filter_drops_are_recorded_and_duplicates_kept(imported: Path):
     users = pd.read_parquet(imported / "users.parquet").set_index("persona_name")
     second = users.loc[USERS[1].turk_id, "user_id"]
@@ -154,7 +141,6 @@ def test_the_filter_drops_are_recorded_and_duplicates_kept(imported: Path):
     assert lemonade in [p["object_id"] for p in arrangements.loc[f"{first}-kitchen-a1", "placements"]]  # `:1` stripped
 
 
-@needs_parsec_rule
 def test_without_a_user_log_every_user_is_imported_and_the_seed_decides_the_orders(tmp_path: Path):
     folder = write_parsec_folder(tmp_path / "source")
     for name, seed in (("a", "42"), ("b", "42"), ("c", "7")):
@@ -250,7 +236,6 @@ def test_a_user_log_without_the_attention_check_is_named(tmp_path: Path):
     _refused(import_folder(folder, tmp_path, "--user-log", str(folder.log)), folder.log, "ACQ", tmp_path)
 
 
-@needs_parsec_rule
 def test_the_validator_holds_a_parsec_dataset_to_parsecs_rule(imported: Path, tmp_path: Path):
     """A removal series with a scenario missing, one whose removed objects are not the previous
     ones plus one, and an APOR mode are each named (a copy of the dataset, its manifest left stale)."""
@@ -280,3 +265,19 @@ def test_the_validator_holds_a_parsec_dataset_to_parsecs_rule(imported: Path, tm
     assert f"[{goal}-removed2]: feasible scenario is missing" in run.stdout
     assert f"[{goal}-empty]: unknown mode 'empty'" in run.stdout
     assert f"[{other['scenario_id']}]: does not remove the objects of {first['scenario_id']}" in run.stdout
+
+
+def test_fidelity_and_the_viewer_work_on_it_unchanged(imported: Path, tmp_path: Path):
+    """`apor fidelity` measures it (no signatures declared: nothing to judge) and `apor view`
+    serves its pages, as on any dataset."""
+    import httpx2
+    from view_fixtures import Viewer
+
+    run = apor("fidelity", str(imported), cwd=tmp_path)
+    assert run.returncode == 0 and "PARSEC participant" in run.stdout, run.stderr
+    scenario = scenarios(imported).iloc[0]
+    with Viewer(imported) as viewer:
+        for page in ("", "arrangements", "scenarios", f"scenario/{scenario.scenario_id}",
+                     f"arrangement/{scenario.target_arrangement_id}", f"environment/{scenario.env_id}"):
+            answer = httpx2.get(viewer.url + page, timeout=60)
+            assert answer.status_code == 200, (page, answer.text[-1000:])
