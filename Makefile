@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 # machines (general-protection fault in libggml-cpu), so build a portable AVX2 binary.
 export CMAKE_ARGS ?= -DGGML_NATIVE=OFF -DGGML_AVX2=ON -DGGML_FMA=ON -DGGML_F16C=ON
 
-.PHONY: install apor apor-mini test test-fast bench llm-serve eval clean
+.PHONY: install apor apor-mini test test-unit test-fast bench llm-serve eval clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ apor-mini: install
 
 test: install
 	$(BIN)/python -m pytest
+
+# The pure tier (tests/unit: no server, no subprocess, no browser), under a minute.
+test-unit: install
+	$(BIN)/python -m pytest tests/unit
 
 test-fast: install
 	$(BIN)/python -m pytest -m "not slow"

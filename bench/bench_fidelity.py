@@ -1,7 +1,7 @@
 """The fidelity report at paper scale: `fidelity_report` vs reading the dataset's Parquet files.
 
 Generates a paper-scale dataset (configs/apor.yaml: 900 arrangements of 20 objects, every
-scenario) end to end with `apor run`'s code against the simulated users of tests/simulated_users.py
+scenario) end to end with `apor run`'s code against the simulated users of tests/support/simulated_users.py
 on 127.0.0.1 (rule-following by default, `--users random` for uniform answers), in a temporary copy
 of the project. Then, best of --repeat: the whole fidelity report (every figure, signatures,
 separability) and the plain read of every Parquet file of the folder (pyarrow.parquet.read_table).
@@ -24,8 +24,8 @@ import pyarrow.parquet as pq
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from project_copy import copy_project  # noqa: E402
-from simulated_users import faithful_server, random_server  # noqa: E402
+from support.project_copy import copy_project  # noqa: E402
+from support.simulated_users import faithful_server, random_server  # noqa: E402
 
 from apor.config import load_config  # noqa: E402
 from apor.dataset import DatasetLayout  # noqa: E402

@@ -14,7 +14,7 @@ utilisation: completion tokens/s through the pipeline divided by completion toke
 loop sending the same requests to the same embedded server. Aim: >= 0.95.
 
 gpu-sim: paper-scale stage 3 against a simulated continuous-batching GPU server on 127.0.0.1
-(tests/batching_server.py: C completion tokens/s in all, S per request), with the default
+(tests/support/batching_server.py: C completion tokens/s in all, S per request), with the default
 settings (adaptive in-flight limit) and with each fixed concurrency of 4, 16, 64, 256. Prints
 the tokens/s of each, the defaults over the best fixed one (aim >= 0.8) and the share of the
 server's capacity used; then the same with the overload mode (HTTP 429 + Retry-After above
@@ -48,9 +48,9 @@ import httpx2
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from batching_server import batching_server_process  # noqa: E402
-from fault_server import FaultConfig, FaultServer  # noqa: E402
-from project_copy import copy_project  # noqa: E402
+from support.batching_server import batching_server_process  # noqa: E402
+from support.fault_server import FaultConfig, FaultServer  # noqa: E402
+from support.project_copy import copy_project  # noqa: E402
 
 from apor.config import LLMSettings, RunConfig, load_config  # noqa: E402
 from apor.llm.dialects import wire_body  # noqa: E402

@@ -2,7 +2,7 @@
 
 Builds the paper-scale dataset (configs/apor.yaml: 3 users per profile, 900 arrangements) and a
 10x one (30 users per profile, 9,000 arrangements) end to end with `apor run`'s code against the
-rule-following test server of tests/simulated_users.py on 127.0.0.1 (about 2 minutes at 10x),
+rule-following test server of tests/support/simulated_users.py on 127.0.0.1 (about 2 minutes at 10x),
 once: a dataset already in --workdir is reused. For each it writes the majority model's
 predictions for every reduced scenario (clean and corrupted), then scores them in child
 processes, one at a time:
@@ -40,8 +40,8 @@ import pyarrow.parquet as pq
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from project_copy import copy_project  # noqa: E402
-from simulated_users import faithful_server  # noqa: E402
+from support.project_copy import copy_project  # noqa: E402
+from support.simulated_users import faithful_server  # noqa: E402
 
 from apor.config import load_config  # noqa: E402
 from apor.dataset import SPLITS, DatasetLayout, row_to_record  # noqa: E402

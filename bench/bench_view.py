@@ -30,9 +30,9 @@ import pyarrow.parquet as pq
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from dataset_fixtures import goal_predictions  # noqa: E402
-from fault_server import FaultConfig, FaultServer  # noqa: E402
-from project_copy import copy_project  # noqa: E402
+from support.dataset_fixtures import goal_predictions  # noqa: E402
+from support.fault_server import FaultConfig, FaultServer  # noqa: E402
+from support.project_copy import copy_project  # noqa: E402
 
 from apor.config import load_config  # noqa: E402
 from apor.dataset import RAW, SPLITS, DatasetLayout, row_to_record  # noqa: E402

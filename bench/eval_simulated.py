@@ -7,9 +7,9 @@ accuracy. All on 127.0.0.1, in a temporary copy of the project (so the response 
 and nothing in the checkout is written):
 
 1. the dataset: configs/apor.yaml (900 arrangements of up to 20 objects, every scenario) generated
-   with `apor run`'s code against tests/simulated_users.py's rule-following users (about 15-30 s),
+   with `apor run`'s code against tests/support/simulated_users.py's rule-following users (about 15-30 s),
    or an existing one given with --dataset (validated first, never written);
-2. the eval endpoint: tests/codeform_users.py's rule-following user, which answers the code-form
+2. the eval endpoint: tests/support/codeform_users.py's rule-following user, which answers the code-form
    prompts of cslm, tidybot-random and apricot-ni (and so apollo, which takes cslm's fixed
    answers). cslm-json and apollo-live send JSON-schema prompts, which that server answers with
    the fault server's random schema-valid answers: their figures measure the pipeline on noise,
@@ -40,9 +40,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from codeform_users import codeform_server  # noqa: E402
-from project_copy import copy_project  # noqa: E402
-from simulated_users import faithful_server  # noqa: E402
+from support.codeform_users import codeform_server  # noqa: E402
+from support.project_copy import copy_project  # noqa: E402
+from support.simulated_users import faithful_server  # noqa: E402
 
 from apor.config import load_config  # noqa: E402
 from apor.runner import run_all  # noqa: E402

@@ -8,8 +8,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from fault_server import FaultConfig, FaultServer
-from hostile_server import HostileServer, Hostility
+from support.fault_server import FaultConfig, FaultServer
+from support.hostile_server import HostileServer, Hostility
 
 
 @pytest.fixture
@@ -68,6 +68,6 @@ def no_llm_env(monkeypatch: pytest.MonkeyPatch) -> None:
 def mini_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A mini dataset generated once per session against the test server. Read-only: tests that
     write (reviews) copy it first."""
-    from view_fixtures import build_mini_dataset
+    from support.view_fixtures import build_mini_dataset
 
     return build_mini_dataset(tmp_path_factory.mktemp("mini") / "project")

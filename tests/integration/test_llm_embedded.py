@@ -1,0 +1,210 @@
+"""The real embedded server: llama-cpp-python running Gemma 3 270M (a handful of requests)."""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import httpx2
+import pytest
+from support.fault_server import keyed_enum_schema
+
+from apor.config import LLMSettings
+from apor.llm import (
+    ChatRequest,
+    EmbeddedServer,
+    EmbeddedServerError,
+    LLMClient,
+    RemoteEndpoint,
+    ResponseCache,
+    schema_errors,
+)
+from apor.llm.embedded import EmbeddedModel
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+
+SURFACES = ["counter_a.top", "shelf_b.shelf_1", "UNPLACED"]
+SCHEMA = keyed_enum_schema(["coffee_mug", "cutting_board", "spatula"], SURFACES)
+MESSAGES = [
+    {"role": "system", "content": "You are a tidy person who keeps kitchen tools near the counter."},
+    {
+        "role": "user",
+        "content": "Surfaces: counter_a.top, shelf_b.shelf_1, or UNPLACED (leave it out).\n"
+        "Objects: coffee_mug, cutting_board, spatula.\nGive each object one surface as JSON.",
+    },
+]
+
+
+@pytest.fixture(autouse=True)
+def llama_cpp_required(no_llm_env):
+    if importlib.util.find_spec("llama_cpp") is None:
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail("llama_cpp is not importable but CI is set: install the `local` extra")
+        pytest.skip("llama_cpp is not importable: install the `local` extra to run the embedded-server tests")
+
+
+def request(seed: int) -> ChatRequest:
+    return ChatRequest(messages=MESSAGES, schema=SCHEMA, seed=seed, temperature=0.7, top_p=0.95, max_tokens=96)
+
+
+def gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    try:  # a zombie is gone for our purpose (it holds no memory, no port)
+        return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1].startswith("Z")
+    except (FileNotFoundError, IndexError):
+        return True
+
+
+def wait_gone(pid: int, timeout_s: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if gone(pid):
+            return True
+        time.sleep(0.1)
+    return gone(pid)
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(") ", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def test_gemma_answers_validate_repeat_with_the_seed_and_the_server_stops(tmp_path):
+    settings = LLMSettings()
+    server = EmbeddedServer.from_settings(settings)
+
+    async def main():
+        with ResponseCache(tmp_path / "a.sqlite") as cache:
+            async with LLMClient(settings, cache, server) as client:
+                report = await client.ready()
+                first = await client.complete(request(7))
+                other = await client.complete(request(8))
+                pid = server.process.pid
+                # The same request again, to the same server, through a second client and cache.
+                remote = LLMSettings(base_urls=server.base_urls, model=server.model, dialect="json_object")
+                with ResponseCache(tmp_path / "b.sqlite") as cache_b:
+                    async with LLMClient(remote, cache_b, RemoteEndpoint(remote)) as again_client:
+                        again = await again_client.complete(request(7))
+                return report, first, other, again, pid
+
+    report, first, other, again, pid = asyncio.run(main())
+    assert report.urls[0].dialect == "json_object"
+    assert [o.outcome for o in report.urls[0].outcomes][:2] == ["rejected", "ok"]
+    for result in (first, other):
+        assert not result.cached and not result.truncated
+        assert schema_errors(result.parsed_json(), SCHEMA) == []
+        assert (result.model, result.dialect) == ("gemma-3-270m-q4_k_m", "json_object")
+        assert result.served_model == result.model  # the server names the model asked for: provenance unchanged
+    assert again.request_hash == first.request_hash and not again.cached
+    assert again.content == first.content  # same seed, same answer
+    assert wait_gone(pid), "the embedded server outlived its client"
+    assert server.process is None and server.startup_s is not None
+
+
+def test_the_server_dies_with_a_killed_pipeline():
+    """SIGKILL leaves the pipeline no chance to clean up: PR_SET_PDEATHSIG stops the server."""
+    script = textwrap.dedent(
+        """
+        import asyncio, time
+        from apor.config import LLMSettings
+        from apor.llm import EmbeddedServer
+        server = EmbeddedServer.from_settings(LLMSettings())
+        asyncio.run(server.start())
+        print(server.process.pid, flush=True)
+        time.sleep(600)
+        """
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        line = parent.stdout.readline()
+        assert line.strip().isdigit(), f"the server did not start: {line!r}"
+        server_pid = int(line)
+        assert not gone(server_pid)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=30)
+        assert wait_gone(server_pid), "orphan embedded server left running"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+
+
+def test_ctrl_c_during_a_run_stops_the_server():
+    script = textwrap.dedent(
+        """
+        import asyncio
+        from apor.config import LLMSettings
+        from apor.llm import LLMClient, endpoint_for
+
+        async def main():
+            settings = LLMSettings(dialect="json_object")
+            async with LLMClient(settings, None, endpoint_for(settings)) as client:
+                await client.ready()
+                print(client.endpoint.process.pid, flush=True)
+                await asyncio.sleep(600)
+
+        asyncio.run(main())
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.strip().isdigit(), f"the server did not start: {line!r}"
+        server_pid = int(line)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert "KeyboardInterrupt" in err
+        assert wait_gone(server_pid), "the embedded server survived Ctrl-C"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_serve_forever_serves_until_ctrl_c():
+    script = "from apor.config import LLMSettings\nfrom apor.llm import serve_forever\nserve_forever(LLMSettings())\n"
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("Serving gemma-3-270m-q4_k_m"), line + proc.stderr.read() if proc.poll() is not None else line
+        url = line.rsplit(" at ", 1)[1].strip()
+        listed = httpx2.get(f"{url}/models", timeout=30).json()
+        assert [m["id"] for m in listed["data"]] == ["gemma-3-270m-q4_k_m"]
+        [server_pid] = children_of(proc.pid)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0 and "Stopping the server." in out
+        assert wait_gone(server_pid)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_a_server_that_cannot_load_its_model_fails_with_its_output(tmp_path):
+    bogus = tmp_path / "not-a-model.gguf"
+    bogus.write_bytes(b"this is not a GGUF file")
+    server = EmbeddedServer(EmbeddedModel("bogus", "bogus-model", "gemma", 2048, "none", lambda: bogus))
+    with pytest.raises(EmbeddedServerError) as info:
+        asyncio.run(server.start())
+    message = str(info.value)
+    assert "exited with code" in message and "before it was ready" in message
+    assert str(bogus) in message or "gguf" in message.lower()  # the tail of the server's own output
+    assert server.process is None

@@ -1,0 +1,143 @@
+"""The one set of readers (apor.dataset), the vocabulary's rules (apor.schema) and the one canonical
+hash (apor.io), on a real exported dataset: every caller takes them from there (issue 20, item 1)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from apor.checks.arrangement import arrangement_problems
+from apor.checks.dataset import Violation, validate_dataset
+from apor.dataset import DatasetLayout, read_records, read_scenarios, read_table, schema_diff
+from apor.errors import InputError
+from apor.io import arrow_schema, canonical_hash
+from apor.models import UNPLACED, Arrangement, Environment, Scenario
+from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, SPLITS, feasible_modes, profile_id_column, split_of
+from apor.stages.scenarios import build_scenarios
+from support.dataset_fixtures import fixture_config, write_dataset
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_dataset(tmp_path_factory.mktemp("readers")).path
+
+
+def test_read_scenarios_streams_every_row_as_records_in_batches(dataset: Path):
+    layout = DatasetLayout.discover(dataset)
+    path = layout.scenarios(layout.reduced_variant, "clean")
+    batches = list(read_scenarios(path, batch_size=7))
+    assert all(1 <= len(b) <= 7 for b in batches) and len(batches) > 1
+    records = [s for b in batches for s in b]
+    assert all(isinstance(s, Scenario) for s in records)
+    assert [s.scenario_id for s in records] == read_table(path, ["scenario_id"]).column("scenario_id").to_pylist()
+
+
+def test_read_scenarios_refuses_a_file_of_another_schema_naming_the_file_and_the_diff(dataset: Path, tmp_path: Path):
+    layout = DatasetLayout.discover(dataset)
+    table = read_table(layout.scenarios(layout.reduced_variant, "clean")).drop_columns(["history"])
+    path = tmp_path / "clean.parquet"
+    pq.write_table(table, path)
+    with pytest.raises(InputError) as caught:
+        next(read_scenarios(path))
+    assert caught.value.path == path
+    assert caught.value.message == "schema differs from the contract: missing ['history'], extra [], retyped []"
+
+
+def test_read_scenarios_names_the_row_and_field_of_a_bad_row(dataset: Path, tmp_path: Path):
+    layout = DatasetLayout.discover(dataset)
+    rows = read_table(layout.scenarios(layout.reduced_variant, "clean")).to_pylist()
+    rows[3]["room"] = "garage"
+    path = tmp_path / "clean.parquet"
+    pq.write_table(pa.Table.from_pylist(rows, schema=arrow_schema(Scenario)), path)
+    with pytest.raises(InputError) as caught:
+        [s for batch in read_scenarios(path, batch_size=2) for s in batch]
+    assert (caught.value.field, caught.value.message.split(":")[0]) == ("room", "row 3")
+
+
+def test_read_table_names_a_required_column_the_file_lacks(dataset: Path):
+    layout = DatasetLayout.discover(dataset)
+    with pytest.raises(InputError) as caught:
+        read_table(layout.users, ["user_id", "room"], required=["user_id", "room"])
+    assert (caught.value.path, caught.value.field) == (layout.users, "room")
+    assert "column missing" in caught.value.message
+
+
+def test_schema_diff_says_what_differs_once():
+    want = pa.schema([("a", pa.string()), ("b", pa.int64())])
+    assert schema_diff(want, want) is None
+    have = pa.schema([("b", pa.string()), ("c", pa.int64())])
+    assert schema_diff(have, want) == "schema differs from the contract: missing ['a'], extra ['c'], retyped ['b']"
+
+
+def test_every_mode_has_one_split():
+    assert [split_of(m) for m in MODES] == ["clean"] * len(CLEAN_MODES) + ["errors"] * len(ERROR_MODES)
+    assert split_of("placed20_correct") is None
+
+
+def test_the_stage_builds_exactly_the_feasible_modes_of_every_target(dataset: Path):
+    """schema.feasible_modes is the rule the stage builds by and the validator checks by."""
+    layout = DatasetLayout.discover(dataset)
+    envs = {e.env_id: e for e in read_records(layout.environments, Environment)}
+    for variant in layout.variants:
+        built: dict[str, set[str]] = {}
+        for split in SPLITS:
+            for batch in read_scenarios(layout.scenarios(variant, split)):
+                for s in batch:
+                    assert split_of(s.mode) == split
+                    built.setdefault(s.target_arrangement_id, set()).add(s.mode)
+        arrangements = read_table(layout.arrangements(variant)).to_pylist()
+        per_env: dict[str, int] = {}
+        for a in arrangements:
+            per_env[a["env_id"]] = per_env.get(a["env_id"], 0) + 1
+        checked = 0
+        for a in arrangements:
+            if per_env[a["env_id"]] < 2:
+                continue
+            n_placed = sum(p["surface_id"] != UNPLACED for p in a["placements"])
+            modes = feasible_modes(len(a["placements"]), n_placed, len(envs[a["env_id"]].surface_ids))
+            assert built.get(a["arrangement_id"], set()) == set(modes), a["arrangement_id"]
+            checked += 1
+        assert checked > 10
+
+
+def test_the_profile_id_column_is_found_by_one_rule(dataset: Path):
+    layout = DatasetLayout.discover(dataset)
+    assert profile_id_column(read_table(layout.profiles).column_names) == "id"
+    assert profile_id_column(["profile_id", "name"]) == "profile_id"
+    assert profile_id_column(["name"]) is None
+
+
+def test_the_config_hash_is_the_one_canonical_hash(dataset: Path, tmp_path: Path):
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    config = fixture_config(tmp_path)
+    assert config.config_hash() == canonical_hash(json.loads(config.canonical_json()))
+    assert manifest["config_hash"] == canonical_hash(manifest["config"])
+    assert validate_dataset(dataset) == []
+
+
+def test_the_stage_and_the_validator_refuse_an_arrangement_by_one_rule(dataset: Path, tmp_path: Path):
+    """A placement on a surface its environment lacks: the scenario stage refuses it with the
+    words the validator reports it with (checks.arrangement.arrangement_problems)."""
+    copy = tmp_path / "dataset"
+    shutil.copytree(dataset, copy)
+    layout = DatasetLayout.discover(copy)
+    path = layout.arrangements("raw")
+    table = read_table(path)
+    rows = table.to_pylist()
+    rows[0]["placements"][0]["surface_id"] = "nowhere_a.top"
+    pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), path)
+
+    arrangements = read_records(path, Arrangement)
+    envs = {e.env_id: e for e in read_records(layout.environments, Environment)}
+    problems = list(arrangement_problems(arrangements, envs))
+    aid, problem = problems[0]
+    assert len(problems) == 1 and problem == f"{rows[0]['placements'][0]['instance_id']} is on nowhere_a.top, which is not in {rows[0]['env_id']}"
+    with pytest.raises(ValueError) as caught:
+        build_scenarios(arrangements, list(envs.values()), "raw", 1)
+    assert str(caught.value) == f"arrangement {aid}: {problem}"
+    assert Violation("arrangements/raw.parquet", aid, problem) in validate_dataset(copy)
