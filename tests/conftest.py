@@ -71,3 +71,12 @@ def mini_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from support.view_fixtures import build_mini_dataset
 
     return build_mini_dataset(tmp_path_factory.mktemp("mini") / "project")
+
+
+@pytest.fixture(scope="session")
+def synthetic_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The synthetic world of support/dataset_fixtures.py exported once per session with the real
+    exporter. Read-only: a test that changes a file writes its own copy (`write_dataset`)."""
+    from support.dataset_fixtures import write_dataset
+
+    return write_dataset(tmp_path_factory.mktemp("synthetic")).path

@@ -12,15 +12,14 @@ import mlcroissant as mlc
 import numpy as np
 import pandas as pd
 import pytest
-from support.dataset_fixtures import write_dataset
 
 from apor.checks.dataset import validate_dataset
 
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory) -> Path:
-    return write_dataset(tmp_path_factory.mktemp("croissant")).path
+def folder(synthetic_dataset: Path) -> Path:
+    return synthetic_dataset
 
 
 def plain(value: object) -> object:

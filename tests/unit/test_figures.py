@@ -19,12 +19,11 @@ from apor.errors import InputError
 from apor.fidelity import FidelityReport, fidelity_report
 from apor.figures import read_figures
 from apor.models import UNPLACED
-from support.dataset_fixtures import write_dataset
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_dataset(tmp_path_factory.mktemp("figures")).path
+def dataset(synthetic_dataset: Path) -> Path:
+    return synthetic_dataset
 
 
 def _unplaced_actionable_by_hand(layout: DatasetLayout, variant: str) -> dict[str, list[int]]:

@@ -19,12 +19,12 @@ from apor.io import arrow_schema, canonical_hash
 from apor.models import UNPLACED, Arrangement, Environment, Scenario
 from apor.schema import CLEAN_MODES, ERROR_MODES, MODES, SPLITS, feasible_modes, profile_id_column, split_of
 from apor.stages.scenarios import build_scenarios
-from support.dataset_fixtures import fixture_config, write_dataset
+from support.dataset_fixtures import fixture_config
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_dataset(tmp_path_factory.mktemp("readers")).path
+def dataset(synthetic_dataset: Path) -> Path:
+    return synthetic_dataset
 
 
 def test_read_scenarios_streams_every_row_as_records_in_batches(dataset: Path):

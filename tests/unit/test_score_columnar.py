@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import math
 import random
+from pathlib import Path
 
 import pandas as pd
 import pytest
-from support.dataset_fixtures import goal_predictions, write_dataset
+from support.dataset_fixtures import goal_predictions
 from unit.test_eval_score import PERFECT, _dataset
 
 from apor.errors import InputError
@@ -48,9 +49,9 @@ def assert_same(columnar_report, reference_report) -> None:
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
+def dataset(synthetic_dataset: Path) -> Path:
     """The exported synthetic world (twins, both splits, three profiles)."""
-    return write_dataset(tmp_path_factory.mktemp("columnar")).path
+    return synthetic_dataset
 
 
 def _files(dataset, tmp_path):
