@@ -11,7 +11,7 @@
 
 The exporter, the stage runners, the validator and the loader all go through `DatasetLayout`,
 and every reader of the package reads Parquet through the readers at the end of this module
-(`read_table`, `read_records`, `read_scenarios`), which name the file and field of bad input.
+(`read_table`, `read_batches`, `read_records`, `read_scenarios`), which name the file and field of bad input.
 """
 
 from __future__ import annotations
@@ -266,40 +266,78 @@ def refuse_output_in_dataset(path: Path, option: str) -> None:
 # ------------------------------------------------------------------ records <-> Parquet
 
 
+#: What a bad file of a dataset needs (its messages say so); a file from elsewhere (a predictions
+#: file) is read with `advice=None`.
+REWRITE_ADVICE = "`apor run` rewrites it"
+
+
 @contextmanager
-def _parquet_read(path: Path) -> Iterator[None]:
+def _parquet_read(path: Path, advice: str | None = REWRITE_ADVICE) -> Iterator[None]:
     """A file missing, unreadable or not Parquet (truncated, overwritten) as an InputError naming it."""
     try:
         yield
     except (OSError, pa.ArrowException) as exc:
         detail = " ".join(str(exc).split())
-        raise InputError(path, None, f"not a readable Parquet file ({detail}); `apor run` rewrites it") from None
+        raise InputError(path, None, f"not a readable Parquet file ({detail})" + (f"; {advice}" if advice else "")) from None
 
 
-def read_table(path: Path, columns: Sequence[str] | None = None, required: Collection[str] = ()) -> pa.Table:
+def _require_columns(path: Path, have: Collection[str], required: Collection[str]) -> None:
+    """InputError naming `path` and the first of `required` absent from `have` (and how many more)."""
+    missing = [c for c in required if c not in have]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise InputError(path, missing[0], f"column missing{more}: not a file of this dataset contract")
+
+
+def read_table(path: Path, columns: Sequence[str] | None = None, required: Collection[str] = (), *,
+               read_dictionary: Sequence[str] | None = None, advice: str | None = REWRITE_ADVICE) -> pa.Table:
     """The Parquet file at `path` (only `columns`, when given); InputError naming the file when it
     cannot be read, and naming the column when one of `required` is not in it (a file of another
-    contract, rather than Arrow's "no match for FieldRef")."""
+    contract, rather than Arrow's "no match for FieldRef"). `read_dictionary`: columns kept
+    dictionary-encoded (a value repeated on every row held once); `advice` ends the message of a
+    bad file (None for a file no APOR command writes)."""
     if required:
-        have = set(read_schema(path).names)
-        missing = [c for c in required if c not in have]
-        if missing:
-            raise InputError(path, missing[0], "column missing: not a file of this dataset contract")
-    with _parquet_read(path):
-        return pq.read_table(path, columns=list(columns) if columns is not None else None)
+        _require_columns(path, read_schema(path, advice=advice).names, required)
+    with _parquet_read(path, advice):
+        return pq.read_table(path, columns=list(columns) if columns is not None else None,
+                             read_dictionary=read_dictionary)
 
 
-def read_schema(path: Path) -> pa.Schema:
+def read_batches(path: Path, columns: Sequence[str], batch_rows: int, *,
+                 advice: str | None = REWRITE_ADVICE) -> Iterator[pa.Table]:
+    """The `columns` of the Parquet file at `path` as tables of at most `batch_rows` rows, so a
+    reader holds one batch in memory. The file is opened and its columns checked when this is
+    called, before the first batch is asked for (InputError naming the file, or the first absent
+    column); a file that fails mid-read is an InputError naming it too."""
+    with _parquet_read(path, advice):
+        parquet = pq.ParquetFile(path)
+    _require_columns(path, parquet.schema_arrow.names, columns)
+
+    def batches() -> Iterator[pa.Table]:
+        with _parquet_read(path, advice), parquet:
+            for batch in parquet.iter_batches(batch_size=batch_rows, columns=list(columns)):
+                yield pa.Table.from_batches([batch])
+
+    return batches()
+
+
+def read_schema(path: Path, *, advice: str | None = REWRITE_ADVICE) -> pa.Schema:
     """The schema of the Parquet file at `path`; InputError naming the file when it cannot be read."""
-    with _parquet_read(path):
+    with _parquet_read(path, advice):
         return pq.read_schema(path)
+
+
+def read_metadata(path: Path, *, advice: str | None = REWRITE_ADVICE) -> pq.FileMetaData:
+    """The footer of the Parquet file at `path` (schema, row count, each column chunk's declared
+    sizes), no row read; InputError naming the file when it cannot be read."""
+    with _parquet_read(path, advice):
+        return pq.read_metadata(path)
 
 
 def read_row_count(path: Path) -> int:
     """The number of rows of the Parquet file at `path` (from its footer); InputError naming the
     file when it cannot be read."""
-    with _parquet_read(path):
-        return pq.read_metadata(path).num_rows
+    return read_metadata(path).num_rows
 
 
 def schema_diff(have: pa.Schema, want: pa.Schema) -> str | None:

@@ -1,7 +1,7 @@
 """The scorer's figures computed column by column, batch by batch (issue 21): DuckDB over Arrow.
 
 Scoring is a join and a group-by, so it is done as one: the scenarios come in batches of
-`BATCH_SCENARIOS` rows (Arrow record batches read from the Parquet files, or built from
+`BATCH_SCENARIOS` rows (read from the Parquet files by apor.dataset.read_batches, or built from
 Scenario records), each batch's `actionable`, `goal`, `partial`, `surfaces` and `history` lists
 are exploded into rows by DuckDB, the prediction rows of the batch's scenarios are joined to
 them, and each figure is a group-by:
@@ -29,17 +29,14 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import duckdb
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 from scipy.optimize import linear_sum_assignment
 
-from apor.dataset import read_schema
 from apor.errors import InputError
-from apor.eval.echo import quoted, reason
+from apor.eval.echo import quoted
 from apor.eval.metrics import HistoryCounts, ScenarioScore, ScoringError
 from apor.eval.parsec_metrics import ParsecScore
 from apor.models import UNPLACED, Placement, Scenario
@@ -128,28 +125,6 @@ def record_batches(scenarios: Mapping[str, Sequence[Scenario]]) -> Iterator[tupl
     for split, rows in scenarios.items():
         for start in range(0, len(rows), BATCH_SCENARIOS):
             yield split, records_batch(rows[start:start + BATCH_SCENARIOS])
-
-
-def check_scenario_file(path: Path) -> None:
-    """InputError naming `path` when it is no readable Parquet file with the scorer's columns."""
-    if not path.is_file():
-        raise InputError(path, None, "missing scenario file")
-    names = read_schema(path).names
-    absent = [c for c in SCENARIO_COLUMNS if c not in names]
-    if absent:
-        raise InputError(path, absent[0], f"column missing (and {len(absent) - 1} more)" if len(absent) > 1 else "column missing")
-
-
-def parquet_batches(files: Mapping[str, Path]) -> Iterator[tuple[str, pa.Table]]:
-    """(split, batch) of each scenario file's SCENARIO_COLUMNS, read BATCH_SCENARIOS rows at a time
-    (check_scenario_file first); a file that fails mid-read is an InputError naming it."""
-    for split, path in files.items():
-        try:
-            with pq.ParquetFile(path) as file:
-                for batch in file.iter_batches(batch_size=BATCH_SCENARIOS, columns=list(SCENARIO_COLUMNS)):
-                    yield split, pa.Table.from_batches([batch])
-        except (OSError, pa.ArrowException) as exc:
-            raise InputError(path, None, f"not a readable Parquet file ({reason(exc)})") from None
 
 
 # ---------------------------------------------------------------- SQL, per batch

@@ -30,8 +30,6 @@ reads the eval config shipped with the package, and its run preset is the bundle
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 from pathlib import Path
 from typing import Annotated, Literal
@@ -41,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from apor.bundled import EVAL_CONFIG_NAME, bundled_dir, bundled_preset, preset_names
 from apor.config import LLMSettings, RunConfig, config_root, load_config, split_urls
 from apor.errors import InputError, format_validation_error
+from apor.io import canonical_hash, canonical_json
 from apor.yamlfile import read_yaml
 
 DEFAULT_EVAL_CONFIG = Path("configs/eval.yaml")
@@ -191,11 +190,14 @@ class EvalConfig(_Settings):
 
     def canonical_json(self) -> str:
         """What determines the evaluation: not where files live, nor how the endpoint is reached."""
-        data = self.model_dump(mode="json", exclude={"root", "generation_config", "llm"})
-        return json.dumps(data, sort_keys=True, separators=(",", ":"))
+        return canonical_json(self._canonical_data())
 
     def config_hash(self) -> str:
-        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+        """sha256 of `canonical_json` (apor.io.canonical_hash, the run config's hash too)."""
+        return canonical_hash(self._canonical_data())
+
+    def _canonical_data(self) -> dict:
+        return self.model_dump(mode="json", exclude={"root", "generation_config", "llm"})
 
 
 def dataset_tau(scenario_rule: str, where: Path | str) -> float:

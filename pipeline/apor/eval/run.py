@@ -261,13 +261,13 @@ def run_sweep(
     if not pem_files or not cslm_file.is_file():
         raise EvalError(f"{layout.root}: no PEM and CSLM predictions to sweep "
                         f"(run `apor eval --models pem,cslm --out {layout.root}` first)")
-    pem_frame = pd.concat([pd.read_parquet(p) for p in pem_files], ignore_index=True)
+    pem_frame = pd.concat([read_table(p).to_pandas() for p in pem_files], ignore_index=True)
     named = set(pem_frame["scenario_id"])
     scenarios = {split: [s for s in rows if s.scenario_id in named]
                  for split, rows in load_scenarios(dataset.root, variant).items()}
     if sum(map(len, scenarios.values())) != len(named):
         raise InputError(pem_files[0], "scenario_id", f"predictions name scenarios that {dataset.root} (variant {variant}) lacks")
-    frame = sweep(scenarios, pem_frame, answers_by_scenario(pd.read_parquet(cslm_file)), *(() if taus is None else (taus,)))
+    frame = sweep(scenarios, pem_frame, answers_by_scenario(read_table(cslm_file).to_pandas()), *(() if taus is None else (taus,)))
     markdown, files = write_sweep(layout, frame, tau, len(pem_files))
     return SweepResult(frame, best_tau(frame), markdown, files)
 

@@ -48,11 +48,12 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
-from apor.dataset import read_table
+from apor.dataset import read_batches, read_metadata, read_table
 from apor.errors import DataInvalid, InputError
 from apor.eval.columnar import (
+    BATCH_SCENARIOS,
+    SCENARIO_COLUMNS,
     DUPLICATED,
     EMPTY,
     IN_PARTIAL,
@@ -63,8 +64,6 @@ from apor.eval.columnar import (
     UNKNOWN_SCENARIO,
     ColumnarScores,
     Problem,
-    check_scenario_file,
-    parquet_batches,
     record_batches,
     score_batches,
 )
@@ -235,8 +234,8 @@ def _read_csv(path: Path, bounds: PredictionBounds | None) -> pd.DataFrame:
 
 
 def _read_parquet(path: Path, bounds: PredictionBounds | None) -> pd.DataFrame:
-    with pq.ParquetFile(path) as file:  # the footer only: the schema and the sizes it declares
-        schema, meta = file.schema_arrow, file.metadata
+    meta = read_metadata(path, advice=None)  # the footer only: the schema and the sizes it declares
+    schema = meta.schema.to_arrow_schema()
     _require_columns(path, schema.names)
     for name in PREDICTION_COLUMNS:
         if schema.names.count(name) > 1:
@@ -258,8 +257,7 @@ def _read_parquet(path: Path, bounds: PredictionBounds | None) -> pd.DataFrame:
         bounds.check_bytes(path, declared, PARQUET_ROW_BYTES, "its columns scenario_id, instance_id and surface_id take")
     # Text columns stay dictionary-encoded (pandas categories): a value repeated on every row is
     # held once, so memory follows the sizes the metadata declares.
-    table = pq.read_table(path, columns=list(PREDICTION_COLUMNS), read_dictionary=PREDICTION_COLUMNS,
-                          use_pandas_metadata=False)
+    table = read_table(path, PREDICTION_COLUMNS, read_dictionary=PREDICTION_COLUMNS, advice=None)
     # pandas' own metadata says how to rebuild a DataFrame index: no part of the predictions, and a
     # malformed one (bad JSON, a missing index column) would stop the conversion.
     return table.replace_schema_metadata(None).to_pandas()
@@ -604,12 +602,9 @@ def score_answers(
 
 def profile_names_of(dataset_dir: Path) -> dict[str, str]:
     """Display names from profiles.parquet when the dataset has it (id -> name); else none."""
-    path = dataset_dir / "profiles.parquet"
-    if not path.is_file():
-        return {}
     try:
-        table = pq.read_table(path, columns=["id", "name"])
-    except (KeyError, ValueError, OSError):
+        table = read_table(dataset_dir / "profiles.parquet", ["id", "name"])
+    except InputError:  # absent, unreadable or without the columns: the ids are shown instead
         return {}
     return dict(zip(table.column("id").to_pylist(), table.column("name").to_pylist()))
 
@@ -632,9 +627,10 @@ def score_predictions(
         frame = read_predictions(predictions_path, PredictionBounds.of(scenarios, variant))
         return _report(reference_scores(scenarios, frame, predictions_path, str(dataset_dir), allow_missing), **facts)
     files = scenario_files(dataset_dir, variant)
-    for path in files.values():
-        check_scenario_file(path)
+    # Every scenario file is opened and its columns checked before the predictions are read.
+    opened = {split: read_batches(path, SCENARIO_COLUMNS, BATCH_SCENARIOS) for split, path in files.items()}
     frame = read_predictions(predictions_path, PredictionBounds.of_files(files, variant))
-    result = score_batches(parquet_batches(files), _strict_table(frame), strict=True, allow_missing=allow_missing,
+    batches = ((split, batch) for split, tables in opened.items() for batch in tables)
+    result = score_batches(batches, _strict_table(frame), strict=True, allow_missing=allow_missing,
                            where=str(dataset_dir))
     return _report(_checked(result, predictions_path), **facts)
