@@ -59,7 +59,7 @@ off again, from the limit reached, so refusals that keep coming settle lower.
 Why slow start starts at 16 and quadruples: a run's critical path begins when its last chain
 of requests gets its first slot, so every window spent below the server's knee delays the end.
 From 16, x4 reaches 256 in two windows (x2 from 8 needed five: 0.71 of the best fixed limit at
-paper scale against tests/batching_server.py, 0.86-0.88 with x4 from 16; README "Benchmarks").
+paper scale against tests/support/batching_server.py, 0.86-0.88 with x4 from 16; README "Benchmarks").
 An overshoot costs one window: the revert or the latency guard takes it back.
 
 A fixed policy (minimum = maximum) learns nothing and decides nothing.
