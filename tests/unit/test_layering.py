@@ -4,6 +4,7 @@ import each other's way up, and a variant name is never spelled out as a literal
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[2] / "pipeline" / "apor"
@@ -111,3 +112,15 @@ def test_no_module_imports_another_in_a_circle():
 
 def test_the_circle_check_finds_a_circle():
     assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_parquet_is_read_only_through_the_dataset_readers():
+    """dataset.py holds the readers (io.py writes, loader.py is the public loader): no other
+    module opens a Parquet file its own way."""
+    allowed = {"dataset.py", "io.py", "loader.py"}
+    offenders = sorted(
+        p.relative_to(PACKAGE).as_posix() for p in PACKAGE.rglob("*.py")
+        if p.relative_to(PACKAGE).as_posix() not in allowed
+        and ("pyarrow.parquet" in imported_modules(p) or re.search(r"\b(pd|pandas)\.read_parquet\(", p.read_text(encoding="utf-8")))
+    )
+    assert offenders == []

@@ -141,3 +141,19 @@ def test_the_stage_and_the_validator_refuse_an_arrangement_by_one_rule(dataset: 
         build_scenarios(arrangements, list(envs.values()), "raw", 1)
     assert str(caught.value) == f"arrangement {aid}: {problem}"
     assert Violation("arrangements/raw.parquet", aid, problem) in validate_dataset(copy)
+
+
+def test_read_batches_names_the_file_and_column_before_any_batch(tmp_path):
+    from apor.dataset import read_batches
+
+    good = tmp_path / "ok.parquet"
+    pq.write_table(pa.table({"a": [1, 2, 3], "b": [4, 5, 6]}), good)
+    assert [t.num_rows for t in read_batches(good, ["a"], 2)] == [2, 1]
+    with pytest.raises(InputError) as caught:
+        read_batches(good, ["a", "x", "y"], 2)  # at the call, before any batch is asked for
+    assert caught.value.field == "x" and "(and 1 more)" in caught.value.message
+    bad = tmp_path / "bad.parquet"
+    bad.write_bytes(b"PAR1 not parquet")
+    with pytest.raises(InputError, match="not a readable Parquet file") as caught:
+        read_batches(bad, ["a"], 2)
+    assert caught.value.path == bad
