@@ -23,7 +23,7 @@ T0 = datetime(2026, 12, 15, 9, 0, tzinfo=timezone.utc)
 
 #: Right after each step of the export's swap that a real run reaches: the reviews moved into the
 #: new folder; the new folder and the dataset traded places (RENAME_EXCHANGE), the old not yet deleted.
-#: (The two-rename fallback's window, no dataset folder at all, is built by hand in test_export_recovery.py.)
+#: (The two-rename fallback's window, no dataset folder at all, is built by hand in tests/unit/stages/test_export_recovery.py.)
 KILL_POINTS = {
     "reviews moved into the new folder": "rename:*/.apor-mini.new-*/reviews",
     "folders exchanged, old one not yet deleted": "exchange",

@@ -124,3 +124,12 @@ def test_parquet_is_read_only_through_the_dataset_readers():
         and ("pyarrow.parquet" in imported_modules(p) or re.search(r"\b(pd|pandas)\.read_parquet\(", p.read_text(encoding="utf-8")))
     )
     assert offenders == []
+
+
+def test_unit_tests_mirror_the_package():
+    """tests/unit/ has a folder for a subpackage of apor, and no other folder: a module's unit
+    tests are found where the module is."""
+    tests = Path(__file__).resolve().parent
+    folders = {p.relative_to(tests).as_posix() for p in tests.rglob("*") if p.is_dir() and p.name != "__pycache__"}
+    stray = sorted(f for f in folders if not (PACKAGE / f / "__init__.py").is_file())
+    assert stray == []

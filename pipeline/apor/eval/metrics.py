@@ -1,7 +1,7 @@
 """Placement accuracy on APOR (paper *Metrics*; DESIGN.md "Reference scorer").
 
 These functions define the figures one scenario at a time; the scorer computes the same figures
-column by column (eval.columnar) and tests/unit/test_score_columnar.py holds it to them to 1e-12. The
+column by column (eval.columnar) and tests/unit/eval/test_columnar.py holds it to them to 1e-12. The
 aggregation below (profile macro, tercile, mode) runs on the per-scenario scores of either.
 
 A scenario is scored over its actionable objects only (objects shown in the partial scene,
@@ -20,7 +20,7 @@ object_id and each target surface t,
 pa_mix = sum over every t / #actionable, pa_place = sum over t != UNPLACED / #(target != UNPLACED),
 pa_abs = sum over t == UNPLACED / #(target == UNPLACED).
 
-Worked cases (each is also a pytest case in tests/unit/test_eval_metrics.py):
+Worked cases (each is also a pytest case in tests/unit/eval/test_metrics.py):
 
     actionable (instance: target)            predicted                      mix   place  abs
     mug: shelf, mug#2: drawer                mug: drawer, mug#2: shelf      1     1      None  (swapped twins)

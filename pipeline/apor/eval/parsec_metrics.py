@@ -33,7 +33,7 @@ Surfaces empty in both scenes are left out of the cluster lists: each would add 
 cluster (cost 0 anywhere) and an empty predicted cluster, which never lowers or raises the optimum.
 
 Worked cases (goal | predicted, surfaces a, b and UNPLACED = U; each is a test in
-tests/unit/test_eval_parsec_metrics.py):
+tests/unit/eval/test_parsec_metrics.py):
 
     goal                    predicted               SED  IPC  IGO
     a: mug mug              a: mug   b: mug         1    1    1    (one twin off its surface)

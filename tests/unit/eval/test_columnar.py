@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from support.dataset_fixtures import goal_predictions
-from unit.test_eval_score import PERFECT, _dataset
+from unit.eval.test_score import PERFECT, _dataset
 
 from apor.errors import InputError
 from apor.eval import columnar
@@ -96,7 +96,7 @@ def test_in_memory_frames_and_model_answers_score_as_the_reference(dataset, tmp_
 
 
 def test_the_hand_made_dataset_scores_as_the_reference(tmp_path):
-    """Swapped twins, a twin on a surface another already fills, a corrupted pair (tests/test_eval_score.py)."""
+    """Swapped twins, a twin on a surface another already fills, a corrupted pair (tests/unit/eval/test_score.py)."""
     ds = _dataset(tmp_path)
     path = tmp_path / "perfect.csv"
     pd.DataFrame(PERFECT, columns=["scenario_id", "instance_id", "surface_id"]).to_csv(path, index=False)

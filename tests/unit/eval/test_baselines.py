@@ -68,7 +68,7 @@ def test_random_is_uniform_over_s_plus_and_reproducible_per_seed():
 
 def test_the_documented_recipe_adds_a_model(monkeypatch):
     """docs/evaluation.md's "Adding a model" snippet, as written, is a model the registry can run."""
-    page = (Path(__file__).resolve().parents[2] / "docs" / "evaluation.md").read_text()
+    page = (Path(__file__).resolve().parents[3] / "docs" / "evaluation.md").read_text()
     snippet = page.split("**Adding a model**", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
     namespace: dict = {}
     exec(compile(snippet, "docs/evaluation.md", "exec"), namespace)

@@ -28,7 +28,7 @@ from apor.llm.messages import normalize_messages
 from apor.llm.prompts import PromptLibrary
 from apor.models import UNPLACED
 
-PROMPTS = PromptLibrary(Path(__file__).resolve().parents[2] / "prompts")
+PROMPTS = PromptLibrary(Path(__file__).resolve().parents[3] / "prompts")
 SURFACES = ["counter_a.top", "shelf_b.shelf_1"]
 INFO = {"counter_a.top": "top, mid, open"}
 TOP, SHELF = "counter top (top; mid; open)", "shelf shelf 1"

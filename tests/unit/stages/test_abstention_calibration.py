@@ -15,7 +15,7 @@ from apor.schema import DEFAULT_ABSTENTION_RATIO, reduced_variant_name
 from apor.stages.abstention import reduce_all
 from apor.stages.scenarios import build_scenarios
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 ENVIRONMENTS_PER_PROFILE = 40  # 240 arrangements per profile: sampling noise about +-0.01
 OBJECTS, SURFACES, SEED = 20, 12, 7
 
