@@ -14,7 +14,7 @@ import typer
 from apor.cli import app
 
 ROOT = Path(__file__).resolve().parents[2]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PAGES = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md"))]
 GLOBAL_OPTIONS = {"-v", "-vv", "-q", "--verbose", "--quiet", "--version"}
 #: Where a shown command line ends: a pipe, a chain, a comment, a placeholder for more.
 STOPS = {"|", "&&", ";", "#", "...", "\\"}
@@ -91,7 +91,8 @@ def test_the_checker_notices_a_wrong_command():
 def test_every_docs_page_is_linked_from_the_readme():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     for page in PAGES[1:]:
-        assert f"](docs/{page.name})" in readme, f"docs/{page.name} is not linked from the README"
+        target = page.relative_to(ROOT).as_posix()
+        assert f"]({target})" in readme, f"{target} is not linked from the README"
 
 
 def test_every_relative_link_points_at_a_file():
