@@ -38,7 +38,8 @@ from __future__ import annotations
 
 import json
 import re
-from collections import Counter, defaultdict
+from sys import intern  # an id held per placement: one string for its many copies
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,42 +61,23 @@ from apor.card import (
     undocumented_columns,
 )
 from apor.checks.arrangement import arrangement_problems
+from apor.checks.scenarios import ScenarioChecks, Target, VariantArrangements
 from apor.config import OWNED_CARD_KEYS, RunConfig
 from apor.croissant import croissant
 from apor.croissant import description as croissant_description
 from apor.dataset import (
     CATALOG_NAMES,
     DatasetLayout,
-    ScenarioRow,
+    PlacementRow,
     iter_records,
     read_row_count,
-    read_scenario_rows,
     read_table,
     schema_diff,
 )
 from apor.errors import AporError, InputError
 from apor.io import arrow_schema, canonical_hash, json_differences, json_type, sha256_file
-from apor.models import (
-    UNPLACED,
-    Arrangement,
-    Environment,
-    GenerationFailure,
-    Placement,
-    canonical_object_id,
-    cyclic_gc_paused,
-)
-from apor.schema import (
-    MODE_SHAPE,
-    PAIRED_MODE,
-    RAW,
-    SPLITS,
-    feasible_modes,
-    profile_id_column,
-    removed_count,
-    removed_mode,
-    round_half_up,
-    split_of,
-)
+from apor.models import UNPLACED, Arrangement, Environment, GenerationFailure, canonical_object_id, cyclic_gc_paused
+from apor.schema import RAW, profile_id_column, round_half_up
 
 
 @dataclass(frozen=True, order=True)
@@ -116,6 +98,9 @@ def validate_dataset(path: Path | str) -> list[Violation]:
 
 _INSTANCE = re.compile(r"^(?P<object>[a-z0-9]+(?:_[a-z0-9]+)*)(?:#(?P<n>[2-9]|[1-9][0-9]+))?$")
 
+
+#: rows turned into pydantic records at a time (a whole arrangements file of them is ~175 MB at 10x)
+RECORD_BATCH_ROWS = 2_048
 
 #: what `_Validator.json_file` returns for a file it could not read as JSON (null is a JSON value)
 _UNREADABLE = object()
@@ -167,47 +152,22 @@ class _Validator:
             self.bad(path, None, diff)
         return table
 
-    def records(self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str) -> list:
-        """Rows as records; a row that is not a valid record is a violation and is skipped."""
-        out: list = []
-        if table is None:
-            return out
-        for i, row, record in iter_records(table, model):
-            if isinstance(record, ValidationError):
-                first = record.errors()[0]
-                where = ".".join(str(p) for p in first["loc"])
-                self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
-                continue
-            for name in model.model_computed_fields:
-                if name in row and row[name] != getattr(record, name):
-                    self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
-            out.append(record)
-        return out
-
-    def scenario_rows(self, path: Path) -> Iterator[ScenarioRow] | None:
-        """The rows of a scenario file as light tuples, streamed (None when the file is unusable).
-
-        Scenario files are the bulk of a dataset; validating every nested placement as a pydantic
-        record costs several seconds at paper scale. The Arrow schema is checked against the
-        contract instead (dataset.scenario_row_batches), nulls and enumerated values row by row
-        here, and the history is compared to the arrangements as read."""
-        if not path.exists():
-            self.bad(path, None, "file is missing")
-            return None
-        try:
-            rows = read_scenario_rows(path)
-        except InputError as exc:
-            self.bad(path, None, exc.message)
-            return None
-
-        def checked() -> Iterator[ScenarioRow]:
-            for i, row, light in rows:
-                if isinstance(light, ValueError):
-                    self.bad(path, str(row.get("scenario_id") or f"row {i}"), f"invalid row: {light}")
-                else:
-                    yield light
-
-        return checked()
+    def records(self, path: Path, table: pa.Table | None, model: type[BaseModel], key: str) -> Iterator[tuple[int, BaseModel]]:
+        """(row number, record) for the rows of `table`, converted RECORD_BATCH_ROWS at a time (so
+        the records of a whole file never exist at once); a row that is not a valid record is a
+        violation and is skipped."""
+        for start in range(0, table.num_rows if table is not None else 0, RECORD_BATCH_ROWS):
+            for i, row, record in iter_records(table.slice(start, RECORD_BATCH_ROWS), model):
+                i += start
+                if isinstance(record, ValidationError):
+                    first = record.errors()[0]
+                    where = ".".join(str(p) for p in first["loc"])
+                    self.bad(path, str(row.get(key) or f"row {i}"), f"invalid row: {where}: {first['msg']}")
+                    continue
+                for name in model.model_computed_fields:
+                    if name in row and row[name] != getattr(record, name):
+                        self.bad(path, getattr(record, key), f"{name} is {row[name]}, the placements give {getattr(record, name)}")
+                yield i, record
 
     def unique(self, path: Path, ids: Iterable[str], what: str) -> None:
         for i, n in Counter(ids).items():
@@ -226,21 +186,16 @@ class _Validator:
         env_t = self.table(lay.environments, Environment)
         fail_t = self.table(lay.failures, GenerationFailure)
         catalog = {n: self.table(lay.catalog(n)) for n in CATALOG_NAMES}
-        self.envs = {e.env_id: e for e in self.records(lay.environments, env_t, Environment, "env_id")}
+        self.envs = {e.env_id: e for _, e in self.records(lay.environments, env_t, Environment, "env_id")}
         self.check_ids(profiles_t, users_t, env_t, catalog)
-        self.arrangements: dict[str, dict[str, Arrangement]] = {}
-        for variant in (RAW, lay.reduced_variant):
-            path = lay.arrangements(variant)
-            table = self.table(path, Arrangement)
-            recs = self.records(path, table, Arrangement, "arrangement_id")
-            self.arrangements[variant] = {a.arrangement_id: a for a in recs}
-            self.check_arrangements(path, recs, catalog)
+        self.arrangements = {variant: self.check_arrangements(variant, catalog) for variant in (RAW, lay.reduced_variant)}
         self.check_failures(fail_t)
         self.check_reduction()
-        self.partials: dict[str, dict[str, tuple[Path, list]]] = {}  # variant -> scenario -> (file, partial)
+        scenarios = ScenarioChecks(lay, self.rule, self.envs, self.bad)
         for variant in lay.variants:
-            self.check_scenarios(variant)
-        self.check_cross_variant()
+            scenarios.check_variant(variant, self.arrangements[variant])
+        scenarios.check_cross_variant()
+        del scenarios, self.arrangements  # light as they are, not held while the statistics are recomputed
         self.check_stats_and_card()
         return sorted(set(self.violations), key=self.violations.index)
 
@@ -390,28 +345,46 @@ class _Validator:
 
     # -------------------------------------------------------------- arrangements
 
-    def check_arrangements(self, path: Path, recs: list[Arrangement], catalog: dict) -> None:
-        for aid, problem in arrangement_problems(recs, self.envs):
-            self.bad(path, aid, problem)
+    def check_arrangements(self, variant: str, catalog: dict) -> VariantArrangements:
+        """The arrangements file of `variant`: its rows, how each fits its environment
+        (arrangement_problems) and its ids; its valid rows as light Targets, record by record."""
+        path = self.layout.arrangements(variant)
+        table = self.table(path, Arrangement)
+        found = VariantArrangements(table.column("placements") if table is not None and "placements" in table.column_names else None)
         objects = self._catalog_ids(catalog, "objects", "object_id")
-        for a in recs:
-            if a.arrangement_id != f"{a.env_id}-a{a.index}":
-                self.bad(path, a.arrangement_id, f"arrangement_id is not <env_id>-a<index> ({a.env_id}-a{a.index})")
-            for p in a.placements:
-                if _INSTANCE.match(p.instance_id) is None:
-                    self.bad(path, a.arrangement_id, f"instance id {p.instance_id!r} is not <object_id> or <object_id>#<n>")
-                if p.object_id != canonical_object_id(p.instance_id):
-                    self.bad(path, a.arrangement_id, f"{p.instance_id} has object_id {p.object_id}")
-                if objects is not None and p.object_id not in objects:
-                    self.bad(path, a.arrangement_id, f"object {p.object_id} is not in catalog/objects")
-                if self.rule == "parsec" and p.surface_id == UNPLACED:
-                    self.bad(path, a.arrangement_id, f"{p.instance_id} is UNPLACED, but a PARSEC goal places every object")
+        own: list[tuple[str, str]] = []  # (arrangement_id, problem) of its ids, said after those of its environment
+
+        def records() -> Iterator[Arrangement]:
+            for i, a in self.records(path, table, Arrangement, "arrangement_id"):
+                own.extend(self.id_problems(a, objects))
+                found.add(i, Target(a.arrangement_id, a.env_id, a.index,
+                                    tuple(PlacementRow(*map(intern, (p.instance_id, p.object_id, p.surface_id))) for p in a.placements),
+                                    a.model_dump(exclude={"placements", *Arrangement.model_computed_fields})))
+                yield a
+
+        for aid, problem in [*arrangement_problems(records(), self.envs), *own]:
+            self.bad(path, aid, problem)
+        return found.finish()
+
+    def id_problems(self, a: Arrangement, objects: set[str] | None) -> Iterator[tuple[str, str]]:
+        """(arrangement_id, problem) for its id, its instances' ids and their objects."""
+        if a.arrangement_id != f"{a.env_id}-a{a.index}":
+            yield a.arrangement_id, f"arrangement_id is not <env_id>-a<index> ({a.env_id}-a{a.index})"
+        for p in a.placements:
+            if _INSTANCE.match(p.instance_id) is None:
+                yield a.arrangement_id, f"instance id {p.instance_id!r} is not <object_id> or <object_id>#<n>"
+            if p.object_id != canonical_object_id(p.instance_id):
+                yield a.arrangement_id, f"{p.instance_id} has object_id {p.object_id}"
+            if objects is not None and p.object_id not in objects:
+                yield a.arrangement_id, f"object {p.object_id} is not in catalog/objects"
+            if self.rule == "parsec" and p.surface_id == UNPLACED:
+                yield a.arrangement_id, f"{p.instance_id} is UNPLACED, but a PARSEC goal places every object"
 
     def check_failures(self, fail_t) -> None:
         path = self.layout.failures
-        recs = self.records(path, fail_t, GenerationFailure, "arrangement_id")
+        recs = [f for _, f in self.records(path, fail_t, GenerationFailure, "arrangement_id")]
         self.unique(path, (f.arrangement_id for f in recs), "arrangement_id")
-        raw = self.arrangements.get(RAW, {})
+        raw = self.arrangements[RAW].targets
         for f in recs:
             env = self.envs.get(f.env_id)
             if env is None:
@@ -431,14 +404,13 @@ class _Validator:
         variant = self.layout.reduced_variant
         path = self.layout.arrangements(variant)
         ratio = self.run_config.abstention_ratio if self.run_config is not None else None  # None: said in check_manifest
-        raw, reduced = self.arrangements.get(RAW, {}), self.arrangements.get(variant, {})
+        raw, reduced = self.arrangements[RAW].targets, self.arrangements[variant].targets
         for aid in sorted(set(raw) ^ set(reduced)):
             where = "raw only" if aid in raw else f"{variant} only"
             self.bad(path, aid, f"arrangement in {where}")
         for aid in sorted(set(raw) & set(reduced)):
             r, d = raw[aid], reduced[aid]
-            derived = {"placements", *Arrangement.model_computed_fields}
-            if r.model_dump(exclude=derived) != d.model_dump(exclude=derived):
+            if r.other_fields != d.other_fields:
                 self.bad(path, aid, "fields other than placements differ from raw")
             if [p for p in r.placements if p.surface_id != UNPLACED] != [p for p in d.placements if p.surface_id != UNPLACED]:
                 self.bad(path, aid, "placed objects differ from raw")
@@ -452,188 +424,6 @@ class _Validator:
                     path, aid,
                     f"keeps {len(kept)} of {len(raw_unplaced)} unplaced objects, expected "
                     f"round_half_up({ratio} * {len(raw_unplaced)}) = {round_half_up(ratio, len(raw_unplaced))}",
-                )
-
-    # -------------------------------------------------------------- scenarios
-
-    def check_scenarios(self, variant: str) -> None:
-        lay = self.layout
-        arrangements = self.arrangements.get(variant, {})
-        by_env: dict[str, list[Arrangement]] = defaultdict(list)
-        for a in arrangements.values():
-            by_env[a.env_id].append(a)
-        for group in by_env.values():
-            group.sort(key=lambda a: a.index)
-        placements = {aid: [p.model_dump() for p in a.placements] for aid, a in arrangements.items()}
-        goals = {aid: [(p.instance_id, p.object_id, p.surface_id) for p in a.placements] for aid, a in arrangements.items()}
-        scenarios: dict[str, tuple[Path, ScenarioRow]] = {}
-        usable: set[str] = set()
-        for split in SPLITS:
-            path = lay.scenarios(variant, split)
-            recs = self.scenario_rows(path)
-            if recs is None:
-                continue  # missing, unreadable or not the contract's schema: reported, not checked further
-            usable.add(split)
-            for s in recs:
-                if s.scenario_id in scenarios:
-                    self.bad(path, s.scenario_id, "duplicate scenario_id in this variant")
-                    continue
-                expected_split = split_of(s.mode, self.rule)
-                if expected_split is None:
-                    self.bad(path, s.scenario_id, f"unknown mode {s.mode!r}")
-                    scenarios[s.scenario_id] = (path, s._replace(history=[]))
-                    continue
-                if expected_split != split:
-                    self.bad(path, s.scenario_id, f"mode {s.mode} belongs to the {expected_split} split")
-                self.check_scenario(path, s, variant, arrangements, placements, goals, by_env)
-                scenarios[s.scenario_id] = (path, s._replace(history=[]))  # checked; drop the bulk
-        self.partials[variant] = {sid: (path, s.partial) for sid, (path, s) in scenarios.items()}
-        # pairing
-        for sid, (path, s) in scenarios.items():
-            if s.mode not in PAIRED_MODE:
-                continue
-            pair_id = f"{s.target_arrangement_id}-{PAIRED_MODE[s.mode]}"
-            pair = scenarios.get(pair_id)
-            if pair is None:
-                self.bad(path, sid, f"its paired scenario {pair_id} is missing")
-                continue
-            _, c = pair
-            if {p.instance_id for p in s.partial} != {p.instance_id for p in c.partial}:
-                self.bad(path, sid, f"its in-scene objects differ from those of {pair_id}")
-            if s.actionable != c.actionable:
-                self.bad(path, sid, f"its actionable objects differ from those of {pair_id}")
-        if self.rule == "parsec":
-            self.check_removal_series(scenarios)
-        # completeness: every feasible mode of every target (schema.feasible_modes, the rule the
-        # stage builds by), nothing else
-        expected: set[str] = set()
-        for env_id, group in by_env.items():
-            if len(group) < 2:
-                continue
-            env = self.envs.get(env_id)
-            n_surfaces = len(env.surface_ids) if env is not None else 0
-            for a in group:
-                n_placed = sum(p.surface_id != UNPLACED for p in a.placements)
-                expected.update(f"{a.arrangement_id}-{m}" for m in feasible_modes(len(a.placements), n_placed, n_surfaces, self.rule))
-        for sid in sorted(expected - set(scenarios)):
-            split = split_of(sid.rsplit("-", 1)[1], self.rule)
-            if split in usable:
-                self.bad(lay.scenarios(variant, split), sid, "feasible scenario is missing")
-        for sid in sorted(set(scenarios) - expected):
-            path, s = scenarios[sid]
-            if s.target_arrangement_id in arrangements and split_of(s.mode, self.rule) and s.actionable:
-                # (one with no actionable object is reported as such by check_scenario)
-                self.bad(path, sid, "scenario is not feasible (too few placed objects, or no history)")
-
-    def check_scenario(
-        self, path: Path, s: ScenarioRow, variant: str, arrangements: dict, placements: dict, goals: dict, by_env: dict
-    ) -> None:
-        """One scenario against its target and environment. An independent oracle on purpose: the
-        history, partial scene, actionable list and injected errors are derived again here from
-        the arrangements, not by calling stages/scenarios.py, so a fault in the stage shows."""
-        sid = s.scenario_id
-        bad = lambda message: self.bad(path, sid, message)  # noqa: E731
-        if s.variant != variant:
-            bad(f"variant column is {s.variant!r}, the file is {variant}")
-        if sid != f"{s.target_arrangement_id}-{s.mode}":
-            bad("scenario_id is not <target_arrangement_id>-<mode>")
-        target = arrangements.get(s.target_arrangement_id)
-        if target is None:
-            bad(f"target {s.target_arrangement_id} is not in arrangements/{variant}.parquet")
-            return
-        removed = removed_count(s.mode)  # PARSEC: n - m of the goal's n objects stay shown
-        k, n_errors = MODE_SHAPE[s.mode] if removed is None else (len(target.placements) - removed, 0)
-        if (s.k, s.n_errors) != (k, n_errors):
-            bad(f"k={s.k}, n_errors={s.n_errors} but mode {s.mode} means k={k}, n_errors={n_errors}")
-        env = self.envs.get(target.env_id)
-        if env is None:
-            return  # reported with the arrangement
-        if (s.env_id, s.user_id, s.profile_id, s.room) != (env.env_id, env.user_id, env.profile_id, env.room):
-            bad("env/user/profile/room differ from the target's environment")
-        if (s.complexity, s.complexity_tercile) != (env.complexity, env.complexity_tercile):
-            bad("complexity differs from the environment's")
-        if s.surfaces != [*env.surface_ids, UNPLACED]:
-            bad("surfaces are not the environment's surfaces followed by UNPLACED")
-        if s.goal != goals[target.arrangement_id]:  # _P tuples == plain tuples field by field
-            bad(f"goal differs from the placements of {target.arrangement_id} ({variant})")
-        others = [a for a in by_env.get(target.env_id, []) if a.arrangement_id != target.arrangement_id]
-        if s.history_ids != [a.arrangement_id for a in others]:
-            bad(f"history_ids {s.history_ids} are not the other arrangements of {env.env_id} by index")
-        elif s.history != [placements[a.arrangement_id] for a in others]:
-            bad("history placements differ from the history arrangements")
-        truth = {p.instance_id: p for p in target.placements}
-        real = set(env.surface_ids)
-        in_scene: dict[str, Placement] = {}
-        for p in s.partial:
-            if p.instance_id in in_scene:
-                bad(f"{p.instance_id} is twice in the partial scene")
-            in_scene[p.instance_id] = p
-            if p.surface_id not in real:
-                bad(f"{p.instance_id} is in the partial scene on {p.surface_id}, not a real surface of {env.env_id}")
-            goal = truth.get(p.instance_id)
-            if goal is None:
-                bad(f"{p.instance_id} is in the partial scene but not in the goal")
-            elif goal.object_id != p.object_id:
-                bad(f"{p.instance_id} has object_id {p.object_id} in the partial scene, {goal.object_id} in the goal")
-        expected_actionable = [(p.instance_id, p.object_id) for p in target.placements if p.instance_id not in in_scene]
-        actionable = [(a.instance_id, a.object_id) for a in s.actionable]
-        if not actionable:
-            bad("no actionable object: nothing to predict, the scenario cannot be scored")
-        if actionable != expected_actionable:
-            bad("actionable is not the goal objects absent from the partial scene (in goal order)")
-        for p in target.placements:
-            if p.surface_id == UNPLACED and p.instance_id not in {a for a, _ in actionable}:
-                bad(f"{p.instance_id} has target UNPLACED but is not actionable")
-        wrong = {i: p.surface_id for i, p in in_scene.items() if i in truth and truth[i].surface_id != p.surface_id}
-        injected = {}
-        for e in s.injected_errors:
-            injected[e.instance_id] = e.shown_surface_id
-            goal = truth.get(e.instance_id)
-            if goal is None:
-                bad(f"injected error {e.instance_id} is not in the goal")
-                continue
-            if e.object_id != goal.object_id or e.true_surface_id != goal.surface_id:
-                bad(f"injected error {e.instance_id} does not record its true object/surface")
-            if e.shown_surface_id == goal.surface_id:
-                bad(f"injected error {e.instance_id} is shown on its true surface")
-            if e.shown_surface_id not in real:
-                bad(f"injected error {e.instance_id} is shown on {e.shown_surface_id}, not a real surface")
-            if e.instance_id in {a for a, _ in actionable}:
-                bad(f"injected error {e.instance_id} is actionable")
-            shown = in_scene.get(e.instance_id)
-            if shown is None or shown.surface_id != e.shown_surface_id:
-                bad(f"injected error {e.instance_id} is not in the partial scene at {e.shown_surface_id}")
-        if wrong != injected:
-            extra = sorted(set(wrong) - set(injected))
-            if extra:
-                bad(f"{extra} are in the partial scene on a wrong surface without being injected errors")
-        if len(s.injected_errors) != s.n_errors:
-            bad(f"{len(s.injected_errors)} injected errors but n_errors={s.n_errors}")
-        n_placed = sum(p.surface_id != UNPLACED for p in target.placements)
-        if s.mode == "empty" and s.partial:
-            bad("the empty mode has objects in the partial scene")
-        elif s.mode == "missing1" and len(s.partial) != n_placed - 1:
-            bad(f"missing1 shows {len(s.partial)} of the {n_placed} placed objects, expected {n_placed - 1}")
-        elif k is not None and len(s.partial) != k:
-            bad(f"{s.mode} shows {len(s.partial)} objects, expected {k}")
-
-    def check_removal_series(self, scenarios: dict[str, tuple[Path, _Row]]) -> None:
-        """PARSEC: one removal order per goal, so removed<m> takes out removed<m-1>'s objects and one more."""
-        for sid, (path, s) in scenarios.items():
-            m = removed_count(s.mode)
-            before = scenarios.get(f"{s.target_arrangement_id}-{removed_mode(m - 1)}") if m else None
-            if before is not None and not {a.instance_id for a in before[1].actionable} < {a.instance_id for a in s.actionable}:
-                self.bad(path, sid, f"does not remove the objects of {before[1].scenario_id} and one more "
-                         "(one removal order per goal)")
-
-    def check_cross_variant(self) -> None:
-        reduced, raw = (self.partials.get(v, {}) for v in self.layout.variants)
-        for sid in sorted(set(reduced) & set(raw)):
-            (path, partial), (_, raw_partial) = reduced[sid], raw[sid]
-            if partial != raw_partial:
-                self.bad(
-                    path, sid,
-                    "partial scene differs from the raw variant's (the placed objects are the same, so must the choices be)",
                 )
 
     # -------------------------------------------------------------- stats and card
