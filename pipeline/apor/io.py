@@ -125,10 +125,18 @@ def check_writable(folder: Path) -> None:
         raise OutputError(f"cannot write to {folder}: {exc.strerror or exc}") from None
 
 
+#: Rows per Parquet row group. A reader decodes a row group at a time at least, so this bounds
+#: it: a 10x scenario file (37k rows) was one ~0.3 GB piece. A file of at most this many rows is
+#: one row group, byte for byte what it was before row groups were bounded (issue 21).
+ROW_GROUP_ROWS = 8_192
+
+
 def write_parquet(table: pa.Table, path: Path) -> None:
-    """Deterministic Parquet: same table => same bytes (no timestamps, fixed compression)."""
+    """Deterministic Parquet: same table => same bytes (no timestamps, fixed compression), in row
+    groups of ROW_GROUP_ROWS rows (the last one shorter), whatever the table's chunks."""
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd", write_statistics=True, store_schema=True)
+        pq.write_table(table, tmp, compression="zstd", write_statistics=True, store_schema=True,
+                       row_group_size=ROW_GROUP_ROWS)
 
 
 def write_text(text: str, path: Path) -> None:
