@@ -1,0 +1,215 @@
+"""`apor validate` in bounded memory: today's validator against this tree's, in one run (issue 21).
+
+Today's code is a git worktree of the base commit (--base, 12bb8a8: the validator before issue 21)
+run with PYTHONPATH=<worktree>/pipeline and this same Python; the new code is this tree's pipeline/.
+Each `apor validate` runs in its own child process, one at a time, and its peak RSS is that
+child's own rusage (os.wait4). The datasets are bench_score.py's (paper scale and 10x, built with
+the rule-following test server into --workdir, or reused from there: pass bench_score's --workdir
+to reuse its datasets; they are never modified). Each is copied into a scratch folder and its
+metadata (stats.json, card, croissant.json, manifest) written again by today's code, so today's
+validator finds it sound whatever code exported it. Measured for each scale:
+
+    one row group      the files as exported before issue 21 (one row group per file)
+    8,192-row groups   the same tables written again by this tree's apor.io.write_parquet (row
+                       groups of ROW_GROUP_ROWS rows; only a file of more rows than that changes,
+                       and the bench checks that the others keep their bytes)
+
+and both validators must give the same verdict and the same lines. Then a copy of the paper-scale
+dataset is corrupted (one arrangement, four scenario rows: a history placement, the history
+order, a partial scene's surface, a dropped row) and both validators must list the same violations.
+Targets (issue 21): at 10x at most 0.6 GB peak; at 1x no worse than today. The machine may be
+shared: the load average is printed with the figures.
+
+    .venv/bin/python bench/bench_validate.py [--workdir DIR] [--scales 1,10] [--repeat 1] [--base 12bb8a8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from bench_score import build_dataset  # noqa: E402
+
+BASE_COMMIT = "12bb8a8"
+PAPER_SCALE = 1
+#: Run by today's code: the metadata of a copied dataset written again (so it is sound for it).
+METADATA_CHILD = """
+import json, sys
+from apor.card import CardFacts
+from apor.dataset import DatasetLayout
+from apor.stages.export import write_metadata
+layout = DatasetLayout.discover(sys.argv[1])
+write_metadata(layout, CardFacts.from_manifest(json.loads(layout.manifest.read_text())))
+"""
+#: Run by this tree's code: every data file written again by apor.io.write_parquet.
+REGROUP_CHILD = """
+import sys
+import pyarrow as pa
+import pyarrow.parquet as pq
+from apor.dataset import DatasetLayout
+from apor.io import write_parquet
+for path in DatasetLayout.discover(sys.argv[1]).data_files():
+    write_parquet(pq.read_table(path), path)
+"""
+
+
+@dataclass(frozen=True)
+class Run:
+    wall: float
+    peak: int  # bytes
+    code: int
+    lines: tuple[str, ...]  # stdout then stderr, the scratch folder's path replaced
+
+
+def child(tree: Path, args: list[str], scratch: Path) -> Run:
+    """One child process on the code of `tree` (PYTHONPATH=<tree>/pipeline): wall time, its own peak
+    RSS (os.wait4 reaps it: its output goes to files, so nothing else waits for it first) and output."""
+    env = {**os.environ, "PYTHONPATH": str(tree / "pipeline")}
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        started = time.perf_counter()
+        process = subprocess.Popen([sys.executable, *args], stdout=out, stderr=err, env=env)
+        _, status, usage = os.wait4(process.pid, 0)
+        wall = time.perf_counter() - started
+        text = []
+        for stream in (out, err):
+            stream.seek(0)
+            text += stream.read().decode().replace(str(scratch), "<scratch>").splitlines()
+    return Run(wall, usage.ru_maxrss * 1024, os.waitstatus_to_exitcode(status), tuple(text))
+
+
+def prepared(tree: Path, args: list[str], scratch: Path) -> None:
+    run = child(tree, args, scratch)
+    if run.code != 0:
+        raise SystemExit(f"{args[:2]} on {tree} failed ({run.code}):\n" + "\n".join(run.lines[-20:]))
+
+
+@contextmanager
+def base_tree(commit: str, given: Path | None):
+    """A worktree of `commit` (or `given`, an existing one, kept)."""
+    if given is not None:
+        yield given
+        return
+    with tempfile.TemporaryDirectory(prefix="apor-bench-validate-base-") as tmp:
+        tree = Path(tmp) / "tree"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), commit], check=True,
+                       stdout=subprocess.DEVNULL)
+        try:
+            yield tree
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=True)
+
+
+def good_copy(source: Path, dest: Path, base: Path, scratch: Path) -> Path:
+    shutil.copytree(source, dest, ignore=shutil.ignore_patterns("logs"))
+    prepared(base, ["-c", METADATA_CHILD, str(dest)], scratch)
+    return dest
+
+
+def regrouped_copy(good: Path, dest: Path, base: Path, scratch: Path) -> Path | None:
+    """`good` with every data file written again by this tree's write_parquet (None when no file has
+    more than ROW_GROUP_ROWS rows: the copy would be `good` byte for byte)."""
+    sys.path.insert(0, str(ROOT / "pipeline"))
+    from apor.io import ROW_GROUP_ROWS
+
+    shutil.copytree(good, dest)
+    prepared(ROOT, ["-c", REGROUP_CHILD, str(dest)], scratch)
+    changed = False
+    for path in sorted(good.rglob("*.parquet")):
+        rows = pq.read_metadata(path).num_rows
+        same = path.read_bytes() == (dest / path.relative_to(good)).read_bytes()
+        if rows <= ROW_GROUP_ROWS and not same:
+            raise SystemExit(f"{path.relative_to(good)} ({rows} rows) changed bytes when written in row groups")
+        changed |= not same
+    if not changed:
+        return None
+    prepared(base, ["-c", METADATA_CHILD, str(dest)], scratch)
+    return dest
+
+
+def corrupt(dataset: Path) -> None:
+    """Break a few invariants of a copy (its manifest then disagrees with the files too)."""
+    clean = dataset / "scenarios" / "reduced40" / "clean.parquet"
+    rows = pq.read_table(clean).to_pylist()
+    with_history = [i for i, r in enumerate(rows) if len(r["history_ids"]) >= 2 and r["history"][0] and r["partial"]]
+    a, b, c = with_history[:3]
+    rows[a]["history"][0][0]["surface_id"] = "UNPLACED" if rows[a]["history"][0][0]["surface_id"] != "UNPLACED" else rows[a]["surfaces"][0]
+    rows[b]["history_ids"].reverse()
+    rows[c]["partial"][0]["surface_id"] = "nowhere.top"
+    dropped = next(i for i, r in enumerate(rows) if r["mode"].endswith("_correct"))
+    del rows[dropped]
+    schema = pq.read_schema(clean)
+    pq.write_table(pa.Table.from_pylist(rows, schema=schema), clean, compression="zstd")
+    raw = dataset / "arrangements" / "raw.parquet"
+    table = pq.read_table(raw).to_pylist()
+    table[0]["index"] += 100
+    pq.write_table(pa.Table.from_pylist(table, schema=pq.read_schema(raw)), raw, compression="zstd")
+
+
+def compare(name: str, dataset: Path, base: Path, repeat: int, scratch: Path) -> tuple[Run, Run]:
+    """Both validators on `dataset`, `repeat` times each (best time, highest peak); they must agree."""
+    runs = {}
+    for label, tree in (("today", base), ("new", ROOT)):
+        measured = [child(tree, ["-m", "apor", "validate", str(dataset)], scratch) for _ in range(repeat)]
+        first = measured[0]
+        runs[label] = Run(min(r.wall for r in measured), max(r.peak for r in measured), first.code, first.lines)
+    today, new = runs["today"], runs["new"]
+    if (today.code, today.lines) != (new.code, new.lines):
+        shown = "\n".join(f"  today: {t}\n  new:   {n}" for t, n in zip(today.lines, new.lines) if t != n)
+        raise SystemExit(f"{name}: the validators disagree (exit {today.code} vs {new.code}):\n{shown[:4000]}")
+    verdict = "sound" if new.code == 0 else f"exit {new.code}, {len(new.lines) - 1} violation(s)"
+    print(f"  {name:18s} today {today.wall:5.1f} s {today.peak / 1e9:5.2f} GB | new {new.wall:5.1f} s "
+          f"{new.peak / 1e9:5.2f} GB | new/today: time {new.wall / today.wall:.2f}x, peak {new.peak / today.peak:.2f}x "
+          f"| same verdict and lines ({verdict})", flush=True)
+    return today, new
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workdir", type=Path, help="bench_score's folder of datasets (built there when absent)")
+    parser.add_argument("--scales", default="1,10", help="comma-separated multiples of the paper scale")
+    parser.add_argument("--repeat", type=int, default=1, help="runs per validator (best time, highest peak)")
+    parser.add_argument("--base", default=BASE_COMMIT, help="the commit of today's code")
+    parser.add_argument("--base-tree", type=Path, help="an existing worktree of --base (else one is made and removed)")
+    args = parser.parse_args()
+    scales = sorted({int(s) for s in args.scales.split(",")})
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="apor-bench-validate-") as tmp, base_tree(args.base, args.base_tree) as base:
+        scratch = Path(tmp)
+        workdir = (args.workdir or scratch / "built").resolve()
+        workdir.mkdir(parents=True, exist_ok=True)
+        for scale in scales:
+            source = build_dataset(workdir, scale)
+            print(f"\n{scale}x ({source}):", flush=True)
+            good = good_copy(source, scratch / f"good-{scale}x", base, scratch)
+            compare("one row group", good, base, args.repeat, scratch)
+            regrouped = regrouped_copy(good, scratch / f"regrouped-{scale}x", base, scratch)
+            if regrouped is None:
+                print("  8,192-row groups   no file has more rows: the same bytes as above")
+            else:
+                compare("8,192-row groups", regrouped, base, args.repeat, scratch)
+            if scale == PAPER_SCALE:
+                corrupted = scratch / "corrupted-1x"
+                shutil.copytree(good, corrupted)
+                corrupt(corrupted)
+                compare("corrupted copy", corrupted, base, 1, scratch)
+            for folder in scratch.glob(f"*-{scale}x"):
+                shutil.rmtree(folder)
+    print(f"\nload average at start {load:.1f} on {os.cpu_count()} cores, {os.getloadavg()[0]:.1f} at the end")
+
+
+if __name__ == "__main__":
+    main()
