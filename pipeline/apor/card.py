@@ -9,27 +9,28 @@ import json
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import pyarrow as pa
 import yaml
 from jinja2 import Environment as JinjaEnvironment
 from jinja2 import PackageLoader, StrictUndefined
 
-from apor.dataset import DatasetLayout, read_row_count, read_schema, read_table
-from apor.errors import InputError
+from apor.dataset import DatasetLayout, read_row_count, read_schema
 from apor.fidelity import FidelityReport, fidelity_of, render_markdown
-from apor.figures import DatasetFigures, fmt, pooled_ratio, read_figures
+from apor.figures import DatasetFigures, fmt, read_figures
 from apor.models import display_model
 from apor.paper import PAPER_BIBTEX, PAPER_GLOBAL, PAPER_PROFILES
-from apor.schema import MODES, PROFILE_ID_COLUMNS, RAW, SPLITS, profile_id_column
+from apor.schema import MODES, RAW, SPLITS
 
 #: Version of the file contract (column names and meanings). Bump it with any schema change.
 SCHEMA_VERSION = "1.0"
 #: Version of stats.json's layout. 2: each figure is kept once (by_variant lost unplaced_ratio and
 #: the profiles' unp_ratio, which the fidelity report holds; fidelity.overall lost
-#: gt_unplaced_ratio_actionable, which by_variant holds as gt_unplaced_ratio).
-STATS_VERSION = 2
+#: gt_unplaced_ratio_actionable, which by_variant holds as gt_unplaced_ratio). 3: the raw
+#: arrangement count is by_variant.raw.arrangements only (global.arrangements,
+#: fidelity.overall.arrangements and fidelity.separability.arrangements are gone), and a signature
+#: keeps no `value` (its profile's raw figure of that name). FidelityReport.from_stats joins them.
+STATS_VERSION = 3
 
 # ------------------------------------------------------------------ column documentation
 
@@ -188,31 +189,24 @@ def _span(values: Sequence[int | float]) -> dict[str, int | float | None]:
 # ------------------------------------------------------------------ stats (from the files alone)
 
 
-def _profile_ids(table: pa.Table, path: Path) -> list[str]:
-    """The ids of a profiles table (schema.profile_id_column); InputError naming `path` without one."""
-    column = profile_id_column(table.column_names)
-    if column is None:
-        raise InputError(path, PROFILE_ID_COLUMNS[0], "column missing: not a file of this dataset contract")
-    return table.column(column).to_pylist()
-
-
 def _variant_stats(figures: DatasetFigures, variant: str) -> dict:
     """Table I's figures of one variant. Its UNPLACED shares are the fidelity report's (stats.json
     keeps each figure once): unplaced_ratio is `fidelity.overall` gt_unplaced_ratio_all_objects
-    (reduced) or raw_unplaced_ratio, a profile's unp_ratio its unp_ratio_actionable."""
-    rows = figures.arrangements[variant]
+    (reduced) or raw_unplaced_ratio, a profile's unp_ratio its unp_ratio_actionable. The raw
+    variant's `arrangements` is the dataset's arrangement count (Table I's total)."""
+    total = figures.arrangements[variant].total
     counts = figures.scenarios[variant]
     # by file, not by APOR's mode names: a PARSEC dataset's modes are not APOR's
     clean, errors = (sum(c[split] for c in counts.per_profile.values()) for split in ("clean", "errors"))
     return {
-        "arrangements": len(rows),
-        "objects": sum(len(a.placements) for a in rows),
-        "unplaced": sum(a.unplaced for a in rows),
+        "arrangements": total.arrangements,
+        "objects": total.objects,
+        "unplaced": total.unplaced,
         "scenarios": {"clean": clean, "errors": errors, "total": clean + errors},
         "modes": {m: counts.modes[m] for m in MODES},
         "other_modes": {m: n for m, n in sorted(counts.modes.items()) if m not in MODES},
-        "gt_unplaced_ratio": pooled_ratio(counts.actionable),
-        "profiles": {p: dict(c) for p, c in sorted(counts.per_profile.items())},
+        "gt_unplaced_ratio": counts.gt_unplaced_ratio,
+        "profiles": {p: dict(c) for p, c in counts.per_profile.items()},
     }
 
 
@@ -223,9 +217,7 @@ def compute_stats(layout: DatasetLayout) -> dict:
     envs, raw = figures.environments, figures.arrangements[RAW]
     profiles = [p.id for p in figures.profiles]
     users_per_profile = Counter(u["profile_id"] for u in figures.users)
-    per_env = Counter(a.env_id for a in raw)
-    arrangement_counts = [per_env.get(e["env_id"], 0) for e in envs]
-    objects_used = {o for a in raw for o in a.object_ids}
+    arrangement_counts = [raw.per_env.get(e["env_id"], 0) for e in envs]
     furniture_used = {f for e in envs for f in e["furniture_ids"]}
     complexity = [e["complexity"] for e in envs]
     failures = figures.failed_envs
@@ -242,15 +234,14 @@ def compute_stats(layout: DatasetLayout) -> dict:
             "furniture_catalog": figures.catalog_rows.get("furniture"),
             "furniture_in_environments": len(furniture_used),
             "furniture_per_env": _span([len(e["furniture_ids"]) for e in envs]),
-            "surfaces_per_env": _span([len(e["surface_ids"]) for e in envs]),
+            "surfaces_per_env": _span([e["surfaces"] for e in envs]),
             "environments": len(envs),
             "complexity": _span(complexity),
             "complexity_terciles": dict(sorted(Counter(e["complexity_tercile"] for e in envs).items())),
             "arrangements_per_env": _span(arrangement_counts),
-            "arrangements": len(raw),
             "object_vocabulary": figures.catalog_rows.get("objects"),
-            "objects_in_arrangements": len(objects_used),
-            "objects_per_arrangement": _span([len(a.placements) for a in raw]),
+            "objects_in_arrangements": len(raw.object_ids),
+            "objects_per_arrangement": _span(list(raw.sizes)),
         },
         "generation": {
             "failed_arrangements": len(failures),
@@ -480,9 +471,10 @@ class CardFacts:
 
 
 def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> str:
-    """The README.md of the dataset: everything comes from stats (computed from the files), the
-    files' schemas and row counts, and the facts the manifest records; so the validator can
-    render it again from the folder alone and compare."""
+    """The README.md of the dataset: everything comes from stats (computed from the files; the
+    profiles' names too, from its fidelity report), the files' schemas and row counts (their
+    footers), and the facts the manifest records; so the validator can render it again from the
+    folder alone and compare."""
     config, config_hash, llm, license = facts.config, facts.config_hash, facts.llm, facts.license
     complexity_doc = facts.complexity_doc
     reduced = layout.reduced_variant
@@ -490,13 +482,8 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
     rv = stats["by_variant"][reduced]
     report = FidelityReport.from_stats(stats)
     unplaced_ratio = {reduced: report.overall["gt_unplaced_ratio_all_objects"], RAW: report.overall["raw_unplaced_ratio"]}
-    profile_names = {}
-    try:
-        table = read_table(layout.profiles)
-        if "name" in table.column_names:
-            profile_names = dict(zip(_profile_ids(table, layout.profiles), table.column("name").to_pylist()))
-    except InputError:  # an unreadable profiles.parquet: the card names profiles by id
-        pass
+    # the report names every profile of profiles.parquet and of the arrangements
+    profile_names = {pid: p.name for pid, p in report.profiles.items()}
     global_rows = [
         ("Profiles", fmt(g["profiles"]), PAPER_GLOBAL["profiles"]),
         ("Room types", fmt(g["room_types"]), PAPER_GLOBAL["room_types"]),
@@ -506,7 +493,7 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
         ("Furniture per environment", _fmt_span(g["furniture_per_env"]), PAPER_GLOBAL["furniture_per_env"]),
         ("Environments", fmt(g["environments"]), PAPER_GLOBAL["environments"]),
         ("Arrangements per (u, e)", _fmt_span(g["arrangements_per_env"]), PAPER_GLOBAL["arrangements_per_env"]),
-        ("Arrangements total", fmt(g["arrangements"]), PAPER_GLOBAL["arrangements"]),
+        ("Arrangements total", fmt(stats["by_variant"][RAW]["arrangements"]), PAPER_GLOBAL["arrangements"]),
         ("Env. complexity score (observed range)", _fmt_span(g["complexity"]), PAPER_GLOBAL["complexity"]),
         ("Object vocabulary (catalog)", fmt(g["object_vocabulary"]), PAPER_GLOBAL["object_vocabulary"]),
         (

@@ -199,6 +199,7 @@ def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool |
     """Every stage, then the dataset card, manifest and stats; the folder is replaced atomically."""
     from apor.card import UNPLACED_SHARE_OF_ACTIONABLE
     from apor.runner import run_all
+    from apor.schema import RAW
 
     cfg = _config(config)
     result = run_all(cfg, _show_progress(ctx, progress))
@@ -206,7 +207,7 @@ def run(ctx: typer.Context, config: Path | None = ConfigOption, progress: bool |
     evaluated = stats["by_variant"][stats["evaluation_variant"]]
     echo(f"dataset: {result.path}")
     echo(
-        f"  arrangements: {stats['global']['arrangements']} "
+        f"  arrangements: {stats['by_variant'][RAW]['arrangements']} "
         f"(failed: {stats['generation']['failed_arrangements']}), "
         f"{stats['evaluation_variant']} scenarios: {evaluated['scenarios']['clean']} clean, "
         f"{evaluated['scenarios']['errors']} with errors, {UNPLACED_SHARE_OF_ACTIONABLE} {evaluated['gt_unplaced_ratio']}"

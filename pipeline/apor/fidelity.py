@@ -4,8 +4,9 @@ Computed from the files of a dataset folder alone (arrangements, catalog, profil
 as apor.figures.read_figures reads them once for card.compute_stats too, so the exporter
 (stats.json key `fidelity`, the card's "Profile fidelity" section and chart), the validator and a
 viewer all get the same figures. Pure apart from `fidelity_report`, which reads. stats.json keeps
-`stored_json()`: the report without the pooled GT-unplaced ratio its `by_variant` holds
-(`FidelityReport.from_stats` joins them again).
+`stored_json()`: the report without the figures stats.json holds elsewhere (the pooled GT-unplaced
+ratio and the raw arrangement count, in `by_variant`) or holds in the report already (a
+signature's value, its profile's raw figure); `FidelityReport.from_stats` joins them again.
 
 Figures, per profile and per variant (raw and the reduced one), pooled over its arrangements:
 
@@ -34,161 +35,44 @@ leave-one-arrangement-out; accuracy against chance = 1 / number of profiles.
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
-from collections.abc import Collection, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
 from apor.dataset import DatasetLayout
 from apor.figures import (
-    ArrangementRow,
+    DEGENERATE_MIN_PLACED,
+    ArrangementCounts,
+    ArrangementTally,
     DatasetFigures,
+    ObjectLike,
+    ScenarioCounts,
+    SurfaceLike,
+    Tally,
     fmt,
-    pooled_ratio,
     ratio,
     read_figures,
+    tally_arrangement,
 )
-from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound, canonical_object_id
+from apor.models import Profile, ProfileSignatures, SignatureBound
 from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import RAW
 
-#: placed objects on one surface from which "all on one surface" counts as a degenerate answer
-DEGENERATE_MIN_PLACED = 5
 #: per-arrangement features of the separability classifier
 SEPARABILITY_FEATURES: tuple[str, ...] = (
     "low_share", "mid_share", "high_share", "enclosed_share", "unplaced_ratio", "distinct_surfaces", "category_purity",
 )
-#: the overall figure stats.json keeps once, as by_variant[<reduced>].gt_unplaced_ratio (Table I's)
-STORED_IN_BY_VARIANT = "gt_unplaced_ratio_actionable"
+#: the overall figures stats.json keeps once, in `by_variant`: Table I's pooled GT-unplaced ratio
+#: (by_variant[<reduced>].gt_unplaced_ratio) and the raw arrangements (by_variant.raw.arrangements)
+POOLED_UNPLACED, ARRANGEMENTS = "gt_unplaced_ratio_actionable", "arrangements"
 #: figures that one arrangement cannot show (they compare arrangements)
 ACROSS_ARRANGEMENTS: frozenset[str] = frozenset({"consistency"})
 
 
-class SurfaceLike(Protocol):
-    level: str
-    enclosed: bool
-
-
-class ObjectLike(Protocol):
-    category: str
-    rooms: Collection[str]
-
-
-# ------------------------------------------------------------------ counting one arrangement
-
-
-@dataclass
-class Tally:
-    """Numerators and denominators of the figures; tallies of arrangements add up to a pool's."""
-
-    arrangements: int = 0
-    objects: int = 0
-    unplaced: int = 0
-    placed: int = 0
-    low: int = 0
-    mid: int = 0
-    high: int = 0
-    enclosed: int = 0
-    surfaces_used: int = 0
-    degenerate: int = 0
-    groups: int = 0  # surfaces holding >= 2 objects
-    purity_sum: float = 0.0
-    lone: int = 0
-    off_room: int = 0
-    off_room_unplaced: int = 0
-    in_room: int = 0
-    in_room_unplaced: int = 0
-    spares: int = 0
-    spares_unplaced: int = 0
-    pairs: int = 0  # consistency: pairs of arrangements sharing an instance
-    same_pairs: int = 0
-
-    def add(self, other: Tally) -> Tally:
-        for f in fields(self):
-            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
-        return self
-
-    def __add__(self, other: Tally) -> Tally:
-        return Tally().add(self).add(other)
-
-    def figures(self) -> dict[str, float | int | None]:
-        placed = self.placed
-        return {
-            "arrangements": self.arrangements,
-            "objects": self.objects,
-            "unplaced_ratio": ratio(self.unplaced, self.objects),
-            "low_share": ratio(self.low, placed),
-            "mid_share": ratio(self.mid, placed),
-            "high_share": ratio(self.high, placed),
-            "enclosed_share": ratio(self.enclosed, placed),
-            "distinct_surfaces": ratio(self.surfaces_used, self.arrangements),
-            "degenerate": self.degenerate,
-            "degenerate_share": ratio(self.degenerate, self.arrangements),
-            "category_purity": ratio(self.purity_sum, self.groups),
-            "lone_object_share": ratio(self.lone, placed),
-            "consistency": ratio(self.same_pairs, self.pairs),
-            "off_room_unplaced_ratio": ratio(self.off_room_unplaced, self.off_room),
-            "in_room_unplaced_ratio": ratio(self.in_room_unplaced, self.in_room),
-            "spare_unplaced_ratio": ratio(self.spares_unplaced, self.spares),
-        }
-
-
-def tally_arrangement(
-    placements: Iterable[tuple[str, str]],
-    room: str,
-    surfaces: Mapping[str, SurfaceLike],
-    objects: Mapping[str, ObjectLike],
-) -> Tally:
-    """The counts of one arrangement: `placements` are (instance_id, surface_id) pairs, `surfaces`
-    and `objects` give level/enclosed and category/room hints (an object or surface missing from
-    them counts as placed but is left out of the level, enclosed, category and room figures)."""
-    t = Tally(arrangements=1)
-    by_surface: dict[str, list[str]] = defaultdict(list)
-    per_object: dict[str, list[bool]] = defaultdict(list)  # object_id -> unplaced flag per instance
-    for instance_id, surface_id in placements:
-        object_id = canonical_object_id(instance_id)
-        unplaced = surface_id == UNPLACED
-        t.objects += 1
-        per_object[object_id].append(unplaced)
-        facts = objects.get(object_id)
-        if facts is not None:
-            if room in facts.rooms:
-                t.in_room += 1
-                t.in_room_unplaced += unplaced
-            else:
-                t.off_room += 1
-                t.off_room_unplaced += unplaced
-        if unplaced:
-            t.unplaced += 1
-            continue
-        t.placed += 1
-        by_surface[surface_id].append(object_id)
-        surface = surfaces.get(surface_id)
-        if surface is not None:
-            t.low += surface.level == "low"
-            t.mid += surface.level == "mid"
-            t.high += surface.level == "high"
-            t.enclosed += bool(surface.enclosed)
-    t.surfaces_used = len(by_surface)
-    for held in by_surface.values():
-        if len(held) == 1:
-            t.lone += 1
-            continue
-        categories = Counter(objects[o].category for o in held if o in objects)
-        if categories:
-            t.groups += 1
-            t.purity_sum += categories.most_common(1)[0][1] / sum(categories.values())
-    for flags in per_object.values():
-        if len(flags) >= 2:
-            t.spares += 1
-            t.spares_unplaced += any(flags)
-    all_unplaced = t.objects > 0 and t.placed == 0
-    one_surface = t.placed >= DEGENERATE_MIN_PLACED and t.surfaces_used == 1
-    t.degenerate = int(all_unplaced or one_surface)
-    return t
+# ------------------------------------------------------------------ one arrangement
 
 
 def arrangement_figures(
@@ -199,21 +83,6 @@ def arrangement_figures(
 ) -> dict[str, float | int | None]:
     """The figures of a single arrangement (consistency is None: it needs several)."""
     return tally_arrangement(placements, room, surfaces, objects).figures()
-
-
-def consistency_pairs(arrangements: Sequence[Sequence[tuple[str, str]]]) -> tuple[int, int]:
-    """(pairs, same): over the arrangements of one environment, every pair of arrangements
-    holding the same instance id, and how many of them put it on the same surface."""
-    seen: dict[str, list[str]] = defaultdict(list)
-    for placements in arrangements:
-        for instance_id, surface_id in placements:
-            seen[instance_id].append(surface_id)
-    pairs = same = 0
-    for surfaces in seen.values():
-        n = len(surfaces)
-        pairs += n * (n - 1) // 2
-        same += sum(c * (c - 1) // 2 for c in Counter(surfaces).values())
-    return pairs, same
 
 
 # ------------------------------------------------------------------ signatures
@@ -359,19 +228,36 @@ class FidelityReport:
         }
 
     def stored_json(self) -> dict:
-        """What stats.json keeps under `fidelity`: `to_json` without the figure its `by_variant`
-        holds (STORED_IN_BY_VARIANT: one copy of each figure); `from_stats` reads it back."""
+        """What stats.json keeps under `fidelity` (one copy of each figure): `to_json` without the
+        pooled GT-unplaced ratio and the raw arrangement count (`overall` and `separability`),
+        which `by_variant` holds, and without each signature's value, its profile's raw figure of
+        that name. `from_stats` joins them again."""
         data = self.to_json()
-        del data["overall"][STORED_IN_BY_VARIANT]
+        del data["overall"][POOLED_UNPLACED], data["overall"][ARRANGEMENTS], data["separability"][ARRANGEMENTS]
+        for p in data["profiles"].values():
+            p["signatures"] = [{k: v for k, v in s.items() if k != "value"} for s in p["signatures"]]
         return data
 
     @classmethod
     def from_stats(cls, stats: Mapping) -> FidelityReport:
-        """The whole report from a stats.json (its `fidelity`, and the pooled GT-unplaced ratio of
-        the evaluation variant from `by_variant`)."""
-        report = cls.from_json(stats["fidelity"])
-        pooled = stats["by_variant"][report.reduced_variant]["gt_unplaced_ratio"]
-        return replace(report, overall={**report.overall, STORED_IN_BY_VARIANT: pooled})
+        """The whole report from a stats.json: its `fidelity`, the pooled GT-unplaced ratio of the
+        evaluation variant and the raw arrangements from `by_variant`, each signature's value from
+        its profile's raw figures. A `fidelity` of another shape raises LookupError or TypeError."""
+        stored, by_variant = stats["fidelity"], stats["by_variant"]
+        arrangements = by_variant[RAW][ARRANGEMENTS]
+        return cls.from_json({
+            **stored,
+            "profiles": {
+                pid: {**p, "signatures": [{**s, "value": p[RAW].get(s["name"])} for s in p["signatures"]]}
+                for pid, p in stored["profiles"].items()
+            },
+            "separability": {**stored["separability"], ARRANGEMENTS: arrangements},
+            "overall": {
+                **stored["overall"],
+                POOLED_UNPLACED: by_variant[stored["variants"][0]]["gt_unplaced_ratio"],
+                ARRANGEMENTS: arrangements,
+            },
+        })
 
     @classmethod
     def from_json(cls, data: Mapping) -> FidelityReport:
@@ -393,34 +279,23 @@ class FidelityReport:
 
 
 def compute_fidelity(
-    arrangements: Mapping[str, Sequence[ArrangementRow]],
+    arrangements: Mapping[str, ArrangementCounts],
     profiles: Sequence[Profile],
-    surfaces: Mapping[str, SurfaceLike],
-    objects: Mapping[str, ObjectLike],
-    actionable: Mapping[str, Mapping[str, tuple[int, int]]],
+    scenarios: Mapping[str, ScenarioCounts],
     variants: tuple[str, str],
 ) -> FidelityReport:
-    """The report from records: `arrangements` and `actionable` by variant (actionable: profile ->
-    (UNPLACED actionable objects, actionable objects) over the clean scenarios), `variants` =
-    (reduced, raw). Pure."""
+    """The report from counts (figures.count_arrangements, figures.ScenarioCounts), both by
+    variant, `variants` = (reduced, raw); the separability classifier needs the raw variant's
+    per-arrangement tallies. Pure."""
     reduced, _ = variants
     names = {p.id: p.name for p in profiles}
-    profile_ids = sorted(set(names) | {a.profile_id for rows in arrangements.values() for a in rows})
+    profile_ids = sorted(set(names) | {pid for counts in arrangements.values() for pid in counts.per_profile})
     figures: dict[str, dict[str, dict]] = {pid: {} for pid in profile_ids}
-    tallied: dict[str, list[tuple[ArrangementRow, Tally]]] = {}
     for variant in variants:
-        tallied[variant] = [(a, tally_arrangement(a.placements, a.room, surfaces, objects)) for a in arrangements.get(variant, ())]
-        per_profile = {pid: Tally() for pid in profile_ids}
-        per_env: dict[str, list[ArrangementRow]] = defaultdict(list)
-        for a, t in tallied[variant]:
-            per_profile[a.profile_id].add(t)
-            per_env[a.env_id].append(a)
-        for group in per_env.values():
-            pairs, same = consistency_pairs([a.placements for a in group])
-            per_profile[group[0].profile_id].add(Tally(pairs=pairs, same_pairs=same))
+        per_profile = arrangements[variant].per_profile
         for pid in profile_ids:
-            f = per_profile[pid].figures()
-            unp, act = actionable.get(variant, {}).get(pid, (0, 0))
+            f = per_profile.get(pid, Tally()).figures()
+            unp, act = scenarios[variant].actionable.get(pid, (0, 0))
             head = {k: f.pop(k) for k in ("arrangements", "objects", "unplaced_ratio")}
             figures[pid][variant] = {**head, "unp_ratio_actionable": ratio(unp, act), **f}
     declared = {p.id: p.signatures for p in profiles}
@@ -435,14 +310,14 @@ def compute_fidelity(
             by_variant={v: figures[pid][v] for v in variants},
             signatures=judge_signatures(declared.get(pid, ProfileSignatures()), figures[pid][RAW], others),
         )
-    totals = {v: sum((t for _, t in tallied[v]), Tally()) for v in variants}
+    totals = {v: arrangements[v].total for v in variants}
     signatures = [s for p in results.values() for s in p.signatures]
     overall = {
         "gt_unplaced_ratio_all_objects": ratio(totals[reduced].unplaced, totals[reduced].objects),
-        STORED_IN_BY_VARIANT: pooled_ratio(actionable.get(reduced, {})),
+        POOLED_UNPLACED: scenarios[reduced].gt_unplaced_ratio,  # computed once, by figures
         "paper_gt_unplaced_ratio": float(PAPER_GLOBAL["gt_unplaced_ratio"]),
         "raw_unplaced_ratio": ratio(totals[RAW].unplaced, totals[RAW].objects),
-        "arrangements": totals[RAW].arrangements,
+        ARRANGEMENTS: totals[RAW].arrangements,
         "degenerate_arrangements": totals[RAW].degenerate,
         "signatures_passed": sum(s.passed is True for s in signatures),
         "signatures_total": len(signatures),
@@ -452,7 +327,7 @@ def compute_fidelity(
         ),
         "profiles": len(results),
     }
-    separability = separate(tallied[RAW])
+    separability = separate(arrangements[RAW].tallies)
     return FidelityReport(variants, results, separability, overall)
 
 
@@ -469,17 +344,17 @@ def _features(t: Tally) -> list[float]:
     return values
 
 
-def separate(rows: Sequence[tuple[ArrangementRow, Tally]]) -> Separability:
+def separate(rows: Sequence[ArrangementTally]) -> Separability:
     """Nearest-centroid accuracy of telling arrangements' profiles apart, held out by user (or by
     arrangement when a profile has a single user), features z-scored on each training fold."""
-    profiles = sorted({a.profile_id for a, _ in rows})
+    profiles = sorted({a.profile_id for a in rows})
     if len(profiles) < 2:
         return Separability(None, None, "none", len(rows))
-    x = np.array([_features(t) for _, t in rows], dtype=float)
-    y = np.array([profiles.index(a.profile_id) for a, _ in rows])
-    users_per_profile = Counter(p for p, _ in {(a.profile_id, a.user_id) for a, _ in rows})
+    x = np.array([_features(a.tally) for a in rows], dtype=float)
+    y = np.array([profiles.index(a.profile_id) for a in rows])
+    users_per_profile = Counter(p for p, _ in {(a.profile_id, a.user_id) for a in rows})
     by_user = min(users_per_profile[p] for p in profiles) >= 2
-    folds = [a.user_id for a, _ in rows] if by_user else [a.arrangement_id for a, _ in rows]
+    folds = [a.user_id for a in rows] if by_user else [a.arrangement_id for a in rows]
     correct = 0
     for fold in sorted(set(folds)):
         test = np.array([f == fold for f in folds])
@@ -500,9 +375,8 @@ def separate(rows: Sequence[tuple[ArrangementRow, Tally]]) -> Separability:
 
 
 def fidelity_of(figures: DatasetFigures) -> FidelityReport:
-    """The report of what `read_figures` read (card.compute_stats hands it the figures it read)."""
-    actionable = {v: figures.scenarios[v].actionable for v in figures.variants}
-    return compute_fidelity(figures.arrangements, figures.profiles, figures.surfaces, figures.objects, actionable, figures.variants)
+    """The report of what `read_figures` counted (card.compute_stats hands it the figures it read)."""
+    return compute_fidelity(figures.arrangements, figures.profiles, figures.scenarios, figures.variants)
 
 
 def fidelity_report(path: Path | str | DatasetLayout) -> FidelityReport:
@@ -599,7 +473,7 @@ def render_markdown(report: FidelityReport, chart: str | None = None) -> str:
         f"- GT-unplaced ratio, share of all objects of the `{reduced}` arrangements (the paper's 0.17 fits this"
         f" definition): {fmt(o['gt_unplaced_ratio_all_objects'])} (paper {o['paper_gt_unplaced_ratio']:.2f})",
         f"- GT-unplaced ratio, pooled actionable objects of the `{reduced}` clean scenarios:"
-        f" {fmt(o['gt_unplaced_ratio_actionable'])}",
+        f" {fmt(o[POOLED_UNPLACED])}",
         f"- Unplaced share of all objects of the `raw` arrangements: {fmt(o['raw_unplaced_ratio'])}",
         f"- Degenerate `raw` arrangements: {o['degenerate_arrangements']} of {o['arrangements']}",
         f"- Profile separability ({s.scheme}, nearest centroid over {', '.join(s.features)}):"

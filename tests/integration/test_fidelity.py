@@ -15,18 +15,8 @@ import pytest
 from apor.checks.dataset import validate_dataset
 from apor.config import load_config
 from apor.dataset import DatasetLayout
-from apor.fidelity import (
-    ArrangementRow,
-    FidelityReport,
-    compute_fidelity,
-    consistency_pairs,
-    fidelity_report,
-    judge,
-    render_markdown,
-    tally_arrangement,
-    verdict,
-)
-from apor.figures import ObjectFacts, SurfaceFacts
+from apor.fidelity import FidelityReport, compute_fidelity, fidelity_report, judge, render_markdown, verdict
+from apor.figures import ArrangementRow, ObjectFacts, ScenarioCounts, SurfaceFacts, count_arrangements, tally_arrangement
 from apor.models import UNPLACED, Profile, ProfileSignatures, SignatureBound
 from apor.runner import run_all
 from support.fault_server import FaultServer
@@ -73,12 +63,19 @@ def test_degenerate_answers():
     assert nothing["degenerate"] == 0 and nothing["unplaced_ratio"] is None and nothing["category_purity"] is None
 
 
-def test_consistency_counts_pairs_of_arrangements():
+def test_consistency_counts_pairs_of_arrangements_of_one_environment_in_any_order():
     a = [("mug", "shelf.low"), ("pen", UNPLACED)]
     b = [("mug", "shelf.low"), ("pen", "counter.top")]
     c = [("mug", "shelf.high"), ("pen", UNPLACED), ("plate", "shelf.low")]
     # mug: 3 pairs, 1 same; pen: 3 pairs, 1 same (UNPLACED twice); plate: once, no pair
-    assert consistency_pairs([a, b, c]) == (6, 2)
+    rows = [_row(f"u-1-a{i}", "u-1", "up", p) for i, p in enumerate((a, b, c))]
+    # another environment of the same profile between them (a file need not be sorted): its pairs are its own
+    other = [_row(f"u-2-a{i}", "u-2", "up", [("mug", "shelf.low")]) for i in range(2)]
+    counts = count_arrangements([rows[0], other[0], rows[1], other[1], rows[2]], SURFACES, OBJECTS)
+    up = counts.per_profile["up"]
+    assert (up.pairs, up.same_pairs) == (6 + 1, 2 + 1)
+    assert counts.per_env == {"u-1-kitchen": 3, "u-2-kitchen": 2}
+    assert [t.arrangement_id for t in counts.tallies] == ["u-1-a0", "u-2-a0", "u-1-a1", "u-2-a1", "u-1-a2"]
 
 
 @pytest.mark.parametrize(
@@ -113,8 +110,9 @@ def test_report_shape_signatures_and_round_trip():
             for i in range(2)]
     profiles = [_profile("up", high_share={"min": 0.9, "vs_others": "above"}), _profile("down", high_share={"max": 0.0},
                                                                                       consistency={"min": 0.5})]
-    report = compute_fidelity({"raw": rows, "reduced40": rows}, profiles, SURFACES, OBJECTS,
-                              {"raw": {"up": (0, 8), "down": (4, 8)}, "reduced40": {"up": (0, 8), "down": (4, 8)}},
+    counts = count_arrangements(rows, SURFACES, OBJECTS)
+    actionable = ScenarioCounts(actionable={"up": (0, 8), "down": (4, 8)})
+    report = compute_fidelity({"raw": counts, "reduced40": counts}, profiles, {"raw": actionable, "reduced40": actionable},
                               ("reduced40", "raw"))
     data = report.to_json()
     assert set(data) == {"variants", "profiles", "separability", "overall"}
@@ -132,6 +130,15 @@ def test_report_shape_signatures_and_round_trip():
     assert data["overall"]["gt_unplaced_ratio_actionable"] == 0.25
     again = FidelityReport.from_json(json.loads(json.dumps(data)))
     assert again.to_json() == data and render_markdown(again) == render_markdown(report)
+    # stats.json keeps each figure once: a signature's value is its profile's raw figure, the pooled
+    # GT-unplaced ratio and the raw arrangements are by_variant's
+    stored = report.stored_json()
+    assert stored["profiles"]["up"]["signatures"] == [{"name": "high_share", "pass": True,
+                                                       "expected": ">= 0.9, above the other profiles' mean (0.00)"}]
+    assert "arrangements" not in stored["separability"] and "arrangements" not in stored["overall"]
+    assert "gt_unplaced_ratio_actionable" not in stored["overall"]
+    by_variant = {"raw": {"arrangements": 8}, "reduced40": {"gt_unplaced_ratio": 0.25}}
+    assert FidelityReport.from_stats({"fidelity": json.loads(json.dumps(stored)), "by_variant": by_variant}).to_json() == data
     assert verdict(report).startswith("profile fidelity: 3/3 signatures pass (2 of 2 profiles pass all)")
 
 

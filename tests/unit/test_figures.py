@@ -1,11 +1,12 @@
 """Every figure of stats.json has one route and one copy (issue 20, item 1): the card's Table I and the
 fidelity report are computed from one reading of the files (apor.figures), and stats.json (layout
-version 2) keeps each figure once."""
+version 3) keeps each figure once."""
 
 from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pyarrow as pa
@@ -17,6 +18,7 @@ from apor.checks.dataset import validate_dataset
 from apor.dataset import DatasetLayout
 from apor.errors import InputError
 from apor.fidelity import FidelityReport, fidelity_report
+from apor import figures
 from apor.figures import read_figures
 from apor.models import UNPLACED
 
@@ -42,17 +44,47 @@ def _unplaced_actionable_by_hand(layout: DatasetLayout, variant: str) -> dict[st
     return out
 
 
+def _leaves(data: object, path: str = "") -> Iterator[tuple[str, object]]:
+    """(key path, value) of every number of a JSON document (lists by index)."""
+    if isinstance(data, dict):
+        for key, value in data.items():
+            yield from _leaves(value, f"{path}.{key}" if path else key)
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            yield from _leaves(value, f"{path}[{i}]")
+    elif isinstance(data, (int, float)) and not isinstance(data, bool):
+        yield path, data
+
+
 def test_stats_json_keeps_each_figure_once(dataset: Path):
     stats = json.loads((dataset / "stats.json").read_text())
-    assert stats["stats_version"] == STATS_VERSION == 2
-    for variant, figures in stats["by_variant"].items():
-        assert "unplaced_ratio" not in figures  # the fidelity report's overall holds it
-        assert all(set(p) == {"clean", "errors"} for p in figures["profiles"].values())  # unp_ratio: the report's
-    assert "gt_unplaced_ratio_actionable" not in stats["fidelity"]["overall"]  # by_variant's gt_unplaced_ratio
-    # read back, the whole report is what the files give
-    assert FidelityReport.from_stats(stats).to_json() == fidelity_report(dataset).to_json()
+    assert stats["stats_version"] == STATS_VERSION == 3
+    for counts in stats["by_variant"].values():
+        assert "unplaced_ratio" not in counts  # the fidelity report's overall holds it
+        assert all(set(p) == {"clean", "errors"} for p in counts["profiles"].values())  # unp_ratio: the report's
+    overall, separability = stats["fidelity"]["overall"], stats["fidelity"]["separability"]
+    assert "gt_unplaced_ratio_actionable" not in overall  # by_variant's gt_unplaced_ratio
+    # the raw arrangement count: by_variant.raw.arrangements, once
+    arrangements = stats["by_variant"]["raw"]["arrangements"]
+    assert [k for k, v in _leaves(stats) if v == arrangements and k.endswith("arrangements")] == ["by_variant.raw.arrangements",
+                                                                                                "by_variant.reduced40.arrangements"]
+    assert "arrangements" not in stats["global"] and "arrangements" not in overall and "arrangements" not in separability
+    # read back, the whole report is what the files give (signatures: tests/integration/test_fidelity.py)
+    report = fidelity_report(dataset)
+    assert FidelityReport.from_stats(stats).to_json() == report.to_json()
+    assert report.overall["arrangements"] == report.separability.arrangements == arrangements
     card = (dataset / "README.md").read_text()
-    assert "`stats.json` layout version: **2**" in card
+    assert "`stats.json` layout version: **3**" in card
+    assert f"| Arrangements total | {arrangements} | 900 |" in card
+
+
+def test_the_figures_do_not_depend_on_how_the_files_are_batched(dataset: Path, monkeypatch: pytest.MonkeyPatch):
+    """Batches of 7 rows (an arrangement file of the fixture spans several; an environment's
+    arrangements are split across batches) give the stats.json of one batch per file."""
+    whole = compute_stats(DatasetLayout.discover(dataset))
+    monkeypatch.setattr(figures, "FIGURES_BATCH_ROWS", 7)
+    assert compute_stats(DatasetLayout.discover(dataset)) == whole
+    assert whole == json.loads((dataset / "stats.json").read_text())
 
 
 def test_the_unplaced_shares_are_counted_as_defined_by_one_route(dataset: Path, tmp_path: Path):

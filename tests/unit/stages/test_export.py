@@ -132,7 +132,7 @@ def test_card_front_matter_and_contents(tmp_path):
         f"| Overall GT-unplaced ratio (share of all objects) | {fidelity['overall']['gt_unplaced_ratio_all_objects']:.2f} | 0.17 |",
         f"| GT-unplaced ratio (pooled actionable objects, clean) | {red['gt_unplaced_ratio']:.2f} | – |",
         "## Profile fidelity", "![Profile fidelity: signatures per profile](fidelity.png)",
-        f"| Arrangements total | {stats['global']['arrangements']} | 900 |",
+        f"| Arrangements total | {stats['by_variant']['raw']['arrangements']} | 900 |",
         f"| Lowreach | `lowreach` | {red['profiles']['lowreach']['clean']} | {fidelity['profiles']['lowreach']['reduced40']['unp_ratio_actionable']:.2f} | 400 | 0.25 |",
         "Arrangements that failed generation: 8 (in 2 environment(s))",
         "Environments with a single arrangement (no history, so no scenario): 1.",
