@@ -10,13 +10,14 @@ metadata (stats.json, card, croissant.json, manifest) written again by today's c
 validator finds it sound whatever code exported it. Measured for each scale:
 
     one row group      the files as exported before issue 21 (one row group per file)
-    8,192-row groups   the same tables written again by this tree's apor.io.write_parquet (row
-                       groups of ROW_GROUP_ROWS rows; only a file of more rows than that changes,
-                       and the bench checks that the others keep their bytes)
+    8,192-row groups   the files of more than ROW_GROUP_ROWS rows written again by this tree's
+                       apor.io.write_parquet, as its export writes them (the others keep their
+                       bytes: tests/unit/test_io.py); written in one row group they must give the
+                       exported bytes, which the bench checks
 
 and both validators must give the same verdict and the same lines. Then a copy of the paper-scale
 dataset is corrupted (one arrangement, four scenario rows: a history placement, the history
-order, a partial scene's surface, a dropped row) and both validators must list the same violations.
+order, a partial scene's surface, a dropped row, each in another environment) and both validators must list the same violations.
 Targets (issue 21): at 10x at most 0.6 GB peak; at 1x no worse than today. The machine may be
 shared: the load average is printed with the figures.
 
@@ -40,11 +41,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-
-from bench_score import build_dataset  # noqa: E402
-
 BASE_COMMIT = "12bb8a8"
+#: Run by this tree's code: bench_score's dataset at a scale, built into a folder (or reused there).
+BUILD_CHILD = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from bench_score import build_dataset
+print(build_dataset(Path(sys.argv[2]), int(sys.argv[3])))
+"""
 PAPER_SCALE = 1
 #: Run by today's code: the metadata of a copied dataset written again (so it is sound for it).
 METADATA_CHILD = """
@@ -55,15 +60,29 @@ from apor.stages.export import write_metadata
 layout = DatasetLayout.discover(sys.argv[1])
 write_metadata(layout, CardFacts.from_manifest(json.loads(layout.manifest.read_text())))
 """
-#: Run by this tree's code: every data file written again by apor.io.write_parquet.
+#: Run by this tree's code: each data file of more than ROW_GROUP_ROWS rows written again by
+#: apor.io.write_parquet, as the export writes it (the contract's schema: Parquet reads lists back
+#: with other item names); written in one row group it must give the exported bytes, or the copy
+#: would not be what this tree's export writes.
 REGROUP_CHILD = """
-import sys
-import pyarrow as pa
+import io, sys
 import pyarrow.parquet as pq
 from apor.dataset import DatasetLayout
-from apor.io import write_parquet
-for path in DatasetLayout.discover(sys.argv[1]).data_files():
-    write_parquet(pq.read_table(path), path)
+from apor.io import ROW_GROUP_ROWS, arrow_schema, write_parquet
+from apor.models import Arrangement, Environment, Scenario
+layout = DatasetLayout.discover(sys.argv[1])
+models = {layout.environments: Environment, **{layout.arrangements(v): Arrangement for v in layout.variants},
+          **{layout.scenarios(v, s): Scenario for v in layout.variants for s in ("clean", "errors")}}
+for path in layout.data_files():
+    if pq.read_metadata(path).num_rows <= ROW_GROUP_ROWS:
+        continue
+    table = pq.read_table(path).cast(arrow_schema(models[path]))
+    one_group = io.BytesIO()
+    pq.write_table(table, one_group, compression="zstd", write_statistics=True, store_schema=True)
+    if one_group.getvalue() != path.read_bytes():
+        sys.exit(f"{path}: not the exported bytes when written again in one row group")
+    write_parquet(table, path)
+    print(layout.relative(path))
 """
 
 
@@ -77,7 +96,9 @@ class Run:
 
 def child(tree: Path, args: list[str], scratch: Path) -> Run:
     """One child process on the code of `tree` (PYTHONPATH=<tree>/pipeline): wall time, its own peak
-    RSS (os.wait4 reaps it: its output goes to files, so nothing else waits for it first) and output."""
+    RSS (os.wait4 reaps it: its output goes to files, so nothing else waits for it first) and output.
+    Linux counts the parent's peak RSS at the fork into a child's, so this process stays small:
+    every dataset is built, copied, regrouped and corrupted by children (or by file copies)."""
     env = {**os.environ, "PYTHONPATH": str(tree / "pipeline")}
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         started = time.perf_counter()
@@ -91,10 +112,12 @@ def child(tree: Path, args: list[str], scratch: Path) -> Run:
     return Run(wall, usage.ru_maxrss * 1024, os.waitstatus_to_exitcode(status), tuple(text))
 
 
-def prepared(tree: Path, args: list[str], scratch: Path) -> None:
+def prepared(tree: Path, args: list[str], scratch: Path) -> tuple[str, ...]:
+    """The output lines of a preparing child, which must succeed."""
     run = child(tree, args, scratch)
     if run.code != 0:
         raise SystemExit(f"{args[:2]} on {tree} failed ({run.code}):\n" + "\n".join(run.lines[-20:]))
+    return run.lines
 
 
 @contextmanager
@@ -120,43 +143,36 @@ def good_copy(source: Path, dest: Path, base: Path, scratch: Path) -> Path:
 
 
 def regrouped_copy(good: Path, dest: Path, base: Path, scratch: Path) -> Path | None:
-    """`good` with every data file written again by this tree's write_parquet (None when no file has
-    more than ROW_GROUP_ROWS rows: the copy would be `good` byte for byte)."""
-    sys.path.insert(0, str(ROOT / "pipeline"))
-    from apor.io import ROW_GROUP_ROWS
-
+    """`good` with its files of more than ROW_GROUP_ROWS rows written in row groups by this tree's
+    write_parquet (None when there is none: the copy would be `good` byte for byte)."""
     shutil.copytree(good, dest)
-    prepared(ROOT, ["-c", REGROUP_CHILD, str(dest)], scratch)
-    changed = False
-    for path in sorted(good.rglob("*.parquet")):
-        rows = pq.read_metadata(path).num_rows
-        same = path.read_bytes() == (dest / path.relative_to(good)).read_bytes()
-        if rows <= ROW_GROUP_ROWS and not same:
-            raise SystemExit(f"{path.relative_to(good)} ({rows} rows) changed bytes when written in row groups")
-        changed |= not same
-    if not changed:
+    if not prepared(ROOT, ["-c", REGROUP_CHILD, str(dest)], scratch):
+        shutil.rmtree(dest)
         return None
     prepared(base, ["-c", METADATA_CHILD, str(dest)], scratch)
     return dest
 
 
 def corrupt(dataset: Path) -> None:
-    """Break a few invariants of a copy (its manifest then disagrees with the files too)."""
+    """Break a few invariants of a copy, each in another environment (its manifest, stats and card
+    then disagree with the files too)."""
     clean = dataset / "scenarios" / "reduced40" / "clean.parquet"
     rows = pq.read_table(clean).to_pylist()
-    with_history = [i for i, r in enumerate(rows) if len(r["history_ids"]) >= 2 and r["history"][0] and r["partial"]]
-    a, b, c = with_history[:3]
-    rows[a]["history"][0][0]["surface_id"] = "UNPLACED" if rows[a]["history"][0][0]["surface_id"] != "UNPLACED" else rows[a]["surfaces"][0]
+    picked: dict[str, int] = {}  # env_id -> row
+    for i, r in enumerate(rows):
+        if len(r["history_ids"]) >= 2 and r["history"][0] and r["partial"] and r["mode"].endswith("_correct"):
+            picked.setdefault(r["env_id"], i)
+    a, b, c, dropped = list(picked.values())[:4]
+    placement = rows[a]["history"][0][0]
+    placement["surface_id"] = rows[a]["surfaces"][0] if placement["surface_id"] == "UNPLACED" else "UNPLACED"
     rows[b]["history_ids"].reverse()
     rows[c]["partial"][0]["surface_id"] = "nowhere.top"
-    dropped = next(i for i, r in enumerate(rows) if r["mode"].endswith("_correct"))
     del rows[dropped]
-    schema = pq.read_schema(clean)
-    pq.write_table(pa.Table.from_pylist(rows, schema=schema), clean, compression="zstd")
+    pq.write_table(pa.Table.from_pylist(rows, schema=pq.read_schema(clean)), clean, compression="zstd")
     raw = dataset / "arrangements" / "raw.parquet"
-    table = pq.read_table(raw).to_pylist()
-    table[0]["index"] += 100
-    pq.write_table(pa.Table.from_pylist(table, schema=pq.read_schema(raw)), raw, compression="zstd")
+    arrangements = pq.read_table(raw).to_pylist()
+    arrangements[-1]["index"] += 100
+    pq.write_table(pa.Table.from_pylist(arrangements, schema=pq.read_schema(raw)), raw, compression="zstd")
 
 
 def compare(name: str, dataset: Path, base: Path, repeat: int, scratch: Path) -> tuple[Run, Run]:
@@ -184,7 +200,10 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1, help="runs per validator (best time, highest peak)")
     parser.add_argument("--base", default=BASE_COMMIT, help="the commit of today's code")
     parser.add_argument("--base-tree", type=Path, help="an existing worktree of --base (else one is made and removed)")
+    parser.add_argument("--corrupt", type=Path, help=argparse.SUPPRESS)  # the child that corrupts a copy
     args = parser.parse_args()
+    if args.corrupt:
+        return corrupt(args.corrupt)
     scales = sorted({int(s) for s in args.scales.split(",")})
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="apor-bench-validate-") as tmp, base_tree(args.base, args.base_tree) as base:
@@ -192,7 +211,8 @@ def main() -> None:
         workdir = (args.workdir or scratch / "built").resolve()
         workdir.mkdir(parents=True, exist_ok=True)
         for scale in scales:
-            source = build_dataset(workdir, scale)
+            source = Path(prepared(ROOT, ["-c", BUILD_CHILD, str(ROOT / "bench"), str(workdir), str(scale)],
+                                   scratch)[-1])
             print(f"\n{scale}x ({source}):", flush=True)
             good = good_copy(source, scratch / f"good-{scale}x", base, scratch)
             compare("one row group", good, base, args.repeat, scratch)
@@ -204,7 +224,7 @@ def main() -> None:
             if scale == PAPER_SCALE:
                 corrupted = scratch / "corrupted-1x"
                 shutil.copytree(good, corrupted)
-                corrupt(corrupted)
+                prepared(ROOT, [__file__, "--corrupt", str(corrupted)], scratch)
                 compare("corrupted copy", corrupted, base, 1, scratch)
             for folder in scratch.glob(f"*-{scale}x"):
                 shutil.rmtree(folder)

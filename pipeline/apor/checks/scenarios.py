@@ -207,10 +207,11 @@ class ScenarioChecks:
         want = arrangements.expected_history(histories, history.type)
         if want is not None and have.equals(pa.chunked_array([want])):
             return set()  # the whole batch at once: the usual case
-        return {  # some row differs (or the types do): which, row by row, as Python values
-            i for i, h, others in zip(rows, have.to_pylist(), histories)
-            if h != [[p._asdict() for p in t.placements] for t in others]
-        }
+        # some row differs (or the types do): which, one row at a time as Python values, compared
+        # with the records' placements as the check always did
+        have = have.combine_chunks()
+        return {i for j, (i, others) in enumerate(zip(rows, histories))
+                if have[j].as_py() != [[p._asdict() for p in t.placements] for t in others]}
 
     def check_scenario(self, path: Path, s: ScenarioRow, variant: str, arrangements: VariantArrangements,
                        history_matches: bool) -> None:
