@@ -68,7 +68,7 @@ def test_index_lists_every_profile_with_its_summary_and_users(http, mini_dataset
         assert f'href="/arrangements?user={u}"' in page.text
     assert "No reviews yet" in page.text
     # every export carries the fidelity report (stats.json) and its chart
-    fidelity = FidelityReport.from_json(json.loads((mini_dataset / "stats.json").read_text())["fidelity"])
+    fidelity = FidelityReport.from_stats(json.loads((mini_dataset / "stats.json").read_text()))
     assert f"<b>{html.escape(verdict(fidelity))}</b>" in page.text and 'src="/fidelity/fidelity.png"' in page.text
     for p in fidelity.profiles.values():
         assert f"<td>{p.name}</td>" in page.text and f"{p.signatures_passed} / {p.signatures_total}" in page.text

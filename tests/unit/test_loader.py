@@ -77,7 +77,7 @@ def test_hf_datasets_by_card_configs(folder, stats, hf_offline):
     raw = load_dataset(str(folder), "raw", cache_dir=str(hf_offline))
     assert set(raw["errors"]["variant"]) == {"raw"}
     arrangements = load_dataset(str(folder), "arrangements", cache_dir=str(hf_offline))
-    assert arrangements["raw"].num_rows == arrangements["reduced40"].num_rows == stats["global"]["arrangements"]
+    assert arrangements["raw"].num_rows == arrangements["reduced40"].num_rows == stats["by_variant"]["raw"]["arrangements"]
 
 
 def test_apor_load(folder, stats):
@@ -87,7 +87,7 @@ def test_apor_load(folder, stats):
     errors = apor.load(folder, split="errors")
     assert (errors["n_errors"] > 0).all()
     raw = apor.load(str(folder), variant="raw", split="arrangements")
-    assert len(raw) == stats["global"]["arrangements"]
+    assert len(raw) == stats["by_variant"]["raw"]["arrangements"]
     assert raw["n_unplaced"].sum() == stats["by_variant"]["raw"]["unplaced"]
 
 
