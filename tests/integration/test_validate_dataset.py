@@ -17,6 +17,8 @@ import pyarrow.parquet as pq
 import pytest
 from support.dataset_fixtures import build_world, write_dataset
 
+from apor.checks import dataset as dataset_checks
+from apor.checks import scenarios as scenario_checks
 from apor.checks.dataset import Violation, validate_dataset
 from apor.io import write_parquet
 from apor.models import UNPLACED
@@ -512,3 +514,74 @@ def test_apor_validate_on_a_misshapen_manifest_lists_violations(ds, shape):
     assert run.returncode == 1, run.stderr[-3000:]
     assert "Traceback" not in run.stderr and "violation(s) in" in run.stderr
     assert run.stdout.startswith("manifest.json")
+
+
+# ------------------------------------------------------------------ batches (apor.checks.scenarios, issue 21)
+
+REDUCED_ARRANGEMENTS = "arrangements/reduced40.parquet"
+
+
+def test_the_violations_do_not_depend_on_the_batch_size(ds, monkeypatch):
+    """Corruptions late in the files, a duplicate far from its first row and an invalid record
+    are found with the same words, rows and order whether a file is one batch or many."""
+    marks: dict[str, str] = {}
+
+    def scenarios(rows: list[dict]) -> list[dict]:
+        late = max(i for i, r in enumerate(rows) if r["history"] and r["history"][0])
+        placement = rows[late]["history"][0][0]
+        placement["surface_id"] = "UNPLACED" if placement["surface_id"] != UNPLACED else rows[late]["surfaces"][0]
+        marks["history"] = rows[late]["scenario_id"]
+        reordered = next(i for i in range(late - 1, 0, -1) if len(rows[i]["history_ids"]) >= 2)
+        rows[reordered]["history_ids"].reverse()
+        marks["order"] = rows[reordered]["scenario_id"]
+        with_partial = next(i for i in range(len(rows) // 2, len(rows)) if rows[i]["partial"])
+        rows[with_partial]["partial"].append(None)
+        marks["null"] = rows[with_partial]["scenario_id"]
+        rows.append(dict(rows[1]))  # the same id, one file-length away
+        marks["duplicate"] = rows[1]["scenario_id"]
+        return rows
+
+    def arrangements(rows: list[dict]) -> list[dict]:
+        # late in the file, in an environment none of the edited scenarios is in
+        i = next(i for i in range(len(rows) - 2, 0, -1) if rows[i]["env_id"] not in touched)
+        marks["arrangement_row"] = f"row {i}"
+        rows[i].update(arrangement_id="", index=-1)  # not a record, and no id to name it by
+        return rows
+
+    edited = scenarios(rows(ds, RED_CLEAN))
+    rewrite(ds, RED_CLEAN, edited)
+    touched = {r["env_id"] for r in edited if r["scenario_id"] in marks.values()}
+    rewrite(ds, REDUCED_ARRANGEMENTS, arrangements(rows(ds, REDUCED_ARRANGEMENTS)))
+    whole = validate_dataset(ds)
+    monkeypatch.setattr(scenario_checks, "BATCH_ROWS", 3)
+    monkeypatch.setattr(dataset_checks, "RECORD_BATCH_ROWS", 5)
+    assert validate_dataset(ds) == whole
+    assert found(whole, RED_CLEAN, "history placements differ from the history arrangements", marks["history"])
+    assert found(whole, RED_CLEAN, "are not the other arrangements", marks["order"])
+    assert found(whole, RED_CLEAN, "invalid row: partial holds a null", marks["null"])
+    assert found(whole, RED_CLEAN, "duplicate scenario_id in this variant", marks["duplicate"])
+    assert found(whole, "arrangements/reduced40.parquet", "invalid row: index:", marks["arrangement_row"])
+
+
+def _zero_a_data_page(path: Path) -> None:
+    """Overwrite the header of a column chunk's first data page: the footer still reads, the rows do not."""
+    metadata = pq.read_metadata(path)
+    start = metadata.row_group(0).column(metadata.num_columns // 2).data_page_offset
+    data = bytearray(path.read_bytes())
+    data[start:start + 64] = bytes(64)
+    path.write_bytes(bytes(data))
+
+
+def test_a_scenario_file_that_cannot_be_decoded_is_one_violation_and_the_rest_is_checked(ds):
+    """A page that cannot be decoded (the footer intact) is a violation naming the file, not an
+    abort: `apor validate` exits 1 listing it, with no traceback, and still names a fault in
+    another file; the unreadable file's scenarios are not reported missing."""
+    _zero_a_data_page(ds / RAW_ERRORS)
+    row = edit_row(ds, RED_CLEAN, lambda r: True, lambda r: r["surfaces"].remove(UNPLACED))
+    run = subprocess.run([sys.executable, "-m", "apor", "validate", str(ds)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 1, run.stderr
+    lines = run.stdout.splitlines()
+    assert any(line.startswith(f"{RAW_ERRORS}: not a readable Parquet file (") for line in lines), run.stdout
+    assert f"{RED_CLEAN} [{row['scenario_id']}]: surfaces are not the environment's surfaces followed by UNPLACED" in lines
+    assert not any(line.startswith(f"{RAW_ERRORS} [") and "feasible scenario is missing" in line for line in lines)
+    assert "Traceback" not in run.stderr
