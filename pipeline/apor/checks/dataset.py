@@ -1,7 +1,9 @@
 """Dataset invariants (`apor validate DATASET`), checked from the files of the folder alone.
 
 `validate_dataset(path)` returns one `Violation` per problem found (an empty list for a good
-dataset): the file, the row (an id where there is one) and what is wrong. What it checks:
+dataset): the file, the row (an id where there is one) and what is wrong. Memory is bounded by
+a batch of rows, not by the dataset: no file is held as a Python object per row (the arrangements
+are light `Target`s, the scenario files are read in batches). What it checks:
 
 - manifest.json: every file of the layout is listed, and every listed file exists with its row
   count, size and sha256; no other file lies in the folder (logs/, reviews/ and the editable
@@ -22,7 +24,8 @@ dataset): the file, the row (an id where there is one) and what is wrong. What i
   scene there and not actionable, at least one actionable object (nothing to predict cannot be
   scored), the mode's shape (k, n_errors, partial size, feasibility), paired error/correct
   scenarios share their k objects and actionable set, every feasible mode present,
-  and the raw/reduced versions of a scenario share their partial scene;
+  and the raw/reduced versions of a scenario share their partial scene (apor/checks/scenarios.py,
+  a batch of rows at a time, derived again from the arrangements as an independent oracle);
 - stats.json: equal to what the files give (recomputed by card.compute_stats, which reads them
   through figures.read_figures as the exporter does; its `fidelity` is the profile-fidelity
   report of the files, apor/fidelity.py); a fidelity chart, when there is one, is in the manifest;
