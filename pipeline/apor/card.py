@@ -29,7 +29,10 @@ SCHEMA_VERSION = "1.0"
 #: gt_unplaced_ratio_actionable, which by_variant holds as gt_unplaced_ratio). 3: the raw
 #: arrangement count is by_variant.raw.arrangements only (global.arrangements,
 #: fidelity.overall.arrangements and fidelity.separability.arrangements are gone), and a signature
-#: keeps no `value` (its profile's raw figure of that name). FidelityReport.from_stats joins them.
+#: keeps no `value` (its profile's raw figure of that name); the reduced variant keeps no
+#: arrangement count, by_variant or per profile in `fidelity` (it holds the raw arrangements, which
+#: the validator checks), and fidelity.overall no `profiles` (global.profiles; the report's own
+#: count is len(fidelity.profiles)). FidelityReport.from_stats joins them.
 STATS_VERSION = 3
 
 # ------------------------------------------------------------------ column documentation
@@ -192,14 +195,15 @@ def _span(values: Sequence[int | float]) -> dict[str, int | float | None]:
 def _variant_stats(figures: DatasetFigures, variant: str) -> dict:
     """Table I's figures of one variant. Its UNPLACED shares are the fidelity report's (stats.json
     keeps each figure once): unplaced_ratio is `fidelity.overall` gt_unplaced_ratio_all_objects
-    (reduced) or raw_unplaced_ratio, a profile's unp_ratio its unp_ratio_actionable. The raw
-    variant's `arrangements` is the dataset's arrangement count (Table I's total)."""
+    (reduced) or raw_unplaced_ratio, a profile's unp_ratio its unp_ratio_actionable. Only the raw
+    variant has `arrangements`, the dataset's arrangement count (Table I's total): the reduced
+    variant holds the same arrangements."""
     total = figures.arrangements[variant].total
     counts = figures.scenarios[variant]
     # by file, not by APOR's mode names: a PARSEC dataset's modes are not APOR's
     clean, errors = (sum(c[split] for c in counts.per_profile.values()) for split in ("clean", "errors"))
     return {
-        "arrangements": total.arrangements,
+        **({"arrangements": total.arrangements} if variant == RAW else {}),
         "objects": total.objects,
         "unplaced": total.unplaced,
         "scenarios": {"clean": clean, "errors": errors, "total": clean + errors},
@@ -234,14 +238,14 @@ def compute_stats(layout: DatasetLayout) -> dict:
             "furniture_catalog": figures.catalog_rows.get("furniture"),
             "furniture_in_environments": len(furniture_used),
             "furniture_per_env": _span([len(e["furniture_ids"]) for e in envs]),
-            "surfaces_per_env": _span([e["surfaces"] for e in envs]),
+            "surfaces_per_env": _span([e["surface_count"] for e in envs]),
             "environments": len(envs),
             "complexity": _span(complexity),
             "complexity_terciles": dict(sorted(Counter(e["complexity_tercile"] for e in envs).items())),
             "arrangements_per_env": _span(arrangement_counts),
             "object_vocabulary": figures.catalog_rows.get("objects"),
             "objects_in_arrangements": len(raw.object_ids),
-            "objects_per_arrangement": _span(list(raw.sizes)),
+            "objects_per_arrangement": _span(sorted(raw.sizes)),
         },
         "generation": {
             "failed_arrangements": len(failures),
@@ -525,10 +529,10 @@ def render_card(layout: DatasetLayout, *, stats: Mapping, facts: CardFacts) -> s
     mode_rows = [
         (m, *(fmt(stats["by_variant"][v]["modes"][m]) for v in layout.variants)) for m in MODES
     ]
-    variant_rows = [
+    variant_rows = [  # one arrangement count: both variants hold the raw arrangements
         (
             v,
-            fmt(stats["by_variant"][v]["arrangements"]),
+            fmt(stats["by_variant"][RAW]["arrangements"]),
             fmt(stats["by_variant"][v]["objects"]),
             fmt(stats["by_variant"][v]["unplaced"]),
             fmt(unplaced_ratio[v], 3),

@@ -6,7 +6,9 @@ as apor.figures.read_figures reads them once for card.compute_stats too, so the 
 viewer all get the same figures. Pure apart from `fidelity_report`, which reads. stats.json keeps
 `stored_json()`: the report without the figures stats.json holds elsewhere (the pooled GT-unplaced
 ratio and the raw arrangement count, in `by_variant`) or holds in the report already (a
-signature's value, its profile's raw figure); `FidelityReport.from_stats` joins them again.
+signature's value, its profile's raw figure; a profile's arrangements in the reduced variant, the
+raw ones, as the reduced variant holds the same arrangements; the number of profiles, how many
+the report holds); `FidelityReport.from_stats` joins them again.
 
 Figures, per profile and per variant (raw and the reduced one), pooled over its arrangements:
 
@@ -66,8 +68,9 @@ SEPARABILITY_FEATURES: tuple[str, ...] = (
     "low_share", "mid_share", "high_share", "enclosed_share", "unplaced_ratio", "distinct_surfaces", "category_purity",
 )
 #: the overall figures stats.json keeps once, in `by_variant`: Table I's pooled GT-unplaced ratio
-#: (by_variant[<reduced>].gt_unplaced_ratio) and the raw arrangements (by_variant.raw.arrangements)
-POOLED_UNPLACED, ARRANGEMENTS = "gt_unplaced_ratio_actionable", "arrangements"
+#: (by_variant[<reduced>].gt_unplaced_ratio) and the raw arrangements (by_variant.raw.arrangements);
+#: and the count of profiles the report holds (stats.json: global.profiles, on a valid dataset)
+POOLED_UNPLACED, ARRANGEMENTS, PROFILES = "gt_unplaced_ratio_actionable", "arrangements", "profiles"
 #: figures that one arrangement cannot show (they compare arrangements)
 ACROSS_ARRANGEMENTS: frozenset[str] = frozenset({"consistency"})
 
@@ -173,7 +176,7 @@ class ProfileFidelity:
         return {
             "name": self.name,
             "paper_unp_ratio": self.paper_unp_ratio,
-            **self.by_variant,
+            **{variant: dict(figures) for variant, figures in self.by_variant.items()},  # copies: the report stays as measured
             "signatures": [s.to_json() for s in self.signatures],
             "signatures_passed": self.signatures_passed,
             "signatures_total": self.signatures_total,
@@ -230,32 +233,47 @@ class FidelityReport:
     def stored_json(self) -> dict:
         """What stats.json keeps under `fidelity` (one copy of each figure): `to_json` without the
         pooled GT-unplaced ratio and the raw arrangement count (`overall` and `separability`),
-        which `by_variant` holds, and without each signature's value, its profile's raw figure of
-        that name. `from_stats` joins them again."""
+        which `by_variant` holds; without `overall.profiles`, the number of `profiles` (which
+        global.profiles, profiles.parquet's rows, equals on a valid dataset: unique ids, and every
+        arrangement's profile among them); without a profile's `arrangements` in the reduced
+        variant, its raw ones (the validator requires both variants to hold the same
+        arrangements); and without each signature's value, its profile's raw figure of that name.
+        `from_stats` joins them again."""
         data = self.to_json()
         del data["overall"][POOLED_UNPLACED], data["overall"][ARRANGEMENTS], data["separability"][ARRANGEMENTS]
+        del data["overall"][PROFILES]
         for p in data["profiles"].values():
+            p[self.reduced_variant] = {k: v for k, v in p[self.reduced_variant].items() if k != ARRANGEMENTS}
             p["signatures"] = [{k: v for k, v in s.items() if k != "value"} for s in p["signatures"]]
         return data
 
     @classmethod
     def from_stats(cls, stats: Mapping) -> FidelityReport:
         """The whole report from a stats.json: its `fidelity`, the pooled GT-unplaced ratio of the
-        evaluation variant and the raw arrangements from `by_variant`, each signature's value from
-        its profile's raw figures. A `fidelity` of another shape raises LookupError or TypeError."""
+        evaluation variant and the raw arrangements from `by_variant`, each profile's reduced
+        arrangements and each signature's value from its raw figures, the number of profiles from
+        `fidelity.profiles`. A `fidelity` or `by_variant` of another shape (hand-edited, another
+        layout) raises LookupError, TypeError, ValueError or AttributeError, which a reader that
+        must go on (the viewer) catches."""
         stored, by_variant = stats["fidelity"], stats["by_variant"]
+        reduced = stored["variants"][0]
         arrangements = by_variant[RAW][ARRANGEMENTS]
         return cls.from_json({
             **stored,
             "profiles": {
-                pid: {**p, "signatures": [{**s, "value": p[RAW].get(s["name"])} for s in p["signatures"]]}
+                pid: {
+                    **p,
+                    reduced: {ARRANGEMENTS: p[RAW][ARRANGEMENTS], **p[reduced]},
+                    "signatures": [{**s, "value": p[RAW].get(s["name"])} for s in p["signatures"]],
+                }
                 for pid, p in stored["profiles"].items()
             },
             "separability": {**stored["separability"], ARRANGEMENTS: arrangements},
             "overall": {
                 **stored["overall"],
-                POOLED_UNPLACED: by_variant[stored["variants"][0]]["gt_unplaced_ratio"],
+                POOLED_UNPLACED: by_variant[reduced]["gt_unplaced_ratio"],
                 ARRANGEMENTS: arrangements,
+                PROFILES: len(stored["profiles"]),
             },
         })
 
@@ -284,9 +302,9 @@ def compute_fidelity(
     scenarios: Mapping[str, ScenarioCounts],
     variants: tuple[str, str],
 ) -> FidelityReport:
-    """The report from counts (figures.count_arrangements, figures.ScenarioCounts), both by
-    variant, `variants` = (reduced, raw); the separability classifier needs the raw variant's
-    per-arrangement tallies. Pure."""
+    """The report from one variant's counts each (figures.ArrangementCounts and
+    figures.ScenarioCounts, as figures.read_figures counts them), `variants` = (reduced, raw); the
+    separability classifier needs the raw variant's per-arrangement tallies. Pure."""
     reduced, _ = variants
     names = {p.id: p.name for p in profiles}
     profile_ids = sorted(set(names) | {pid for counts in arrangements.values() for pid in counts.per_profile})
@@ -325,7 +343,7 @@ def compute_fidelity(
         "profiles_passing_all": sum(
             p.signatures_total > 0 and p.signatures_passed == p.signatures_total for p in results.values()
         ),
-        "profiles": len(results),
+        PROFILES: len(results),
     }
     separability = separate(arrangements[RAW].tallies)
     return FidelityReport(variants, results, separability, overall)

@@ -1,8 +1,11 @@
 """Every figure of stats.json, the card and the fidelity report, counted in one pass over the
 files of a dataset folder (`read_figures`: each file read once, only the columns needed, the
-arrangement and scenario files batch by batch through apor.dataset.read_batches, so memory grows
-with the number of arrangements, never with the rows of a file), and the two helpers every table
-of figures uses (`ratio`, `fmt`).
+arrangement and scenario files batch by batch through apor.dataset.read_batches), and the two
+helpers every table of figures uses (`ratio`, `fmt`).
+
+Memory: one batch of rows, plus, for the variant being read, per-arrangement counts (a Tally per
+raw arrangement, for the separability classifier) and UNPLACED instance ids (dropped once its
+scenarios are matched with them), plus three integer codes per placement (consistency).
 
 card.compute_stats turns a `DatasetFigures` into stats.json (Table I's figures) and hands the same
 object to fidelity.fidelity_of (the profile-fidelity figures); `apor fidelity` reads it too. So
@@ -10,11 +13,11 @@ the exporter, the validator (which recomputes stats.json) and `apor fidelity` re
 the same way, and no figure has two routes.
 
 An arrangement is counted as it streams by (`tally_arrangement`: a `Tally` of numerators and
-denominators) and dropped: a variant keeps its totals, one Tally per profile, the arrangements per
-environment and, for the separability classifier, one Tally per raw arrangement
-(`ArrangementCounts`). Consistency (pairs of arrangements of one environment putting an instance
-on the same surface) is counted from integer codes of (environment, instance, surface), whatever
-the order of the file.
+denominators, all integers or exact fractions) and dropped: a variant keeps its totals, one Tally
+per profile, the arrangements per environment and, for the separability classifier, one Tally per
+raw arrangement (`ArrangementCounts`). Consistency (pairs of arrangements of one environment
+putting an instance on the same surface) is counted from integer codes of (environment, instance,
+surface). Every sum is exact, so no figure depends on the order of the rows in a file.
 
 Table I's UNPLACED counts per profile: over the clean scenarios of a variant, the actionable
 objects whose target surface is UNPLACED, and the actionable objects (`ScenarioCounts.actionable`);
@@ -28,6 +31,7 @@ from array import array
 from collections import Counter, defaultdict
 from collections.abc import Collection, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, fields
+from fractions import Fraction
 from pathlib import Path
 from typing import NamedTuple, Protocol
 
@@ -46,9 +50,10 @@ FIGURES_BATCH_ROWS = 1024
 DEGENERATE_MIN_PLACED = 5
 
 
-def ratio(num: float, den: float) -> float | None:
-    """num / den to 6 decimals, None when there is nothing to divide by (every figure's rounding)."""
-    return round(num / den, 6) if den else None
+def ratio(num: float | Fraction, den: float) -> float | None:
+    """num / den to 6 decimals, None when there is nothing to divide by (every figure's rounding;
+    a Fraction's exact quotient is rounded once, to a float)."""
+    return round(float(num / den), 6) if den else None
 
 
 def pooled_ratio(counts: Mapping[str, tuple[int, int]]) -> float | None:
@@ -106,7 +111,7 @@ class Tally:
     surfaces_used: int = 0
     degenerate: int = 0
     groups: int = 0  # surfaces holding >= 2 objects
-    purity_sum: float = 0.0
+    purity_sum: Fraction = Fraction(0)  # exact: a float sum would depend on the order of the arrangements
     lone: int = 0
     off_room: int = 0
     off_room_unplaced: int = 0
@@ -188,7 +193,7 @@ def tally_arrangement(
         categories = Counter(objects[o].category for o in held if o in objects)
         if categories:
             t.groups += 1
-            t.purity_sum += categories.most_common(1)[0][1] / sum(categories.values())
+            t.purity_sum += Fraction(categories.most_common(1)[0][1], sum(categories.values()))
     for flags in per_object.values():
         if len(flags) >= 2:
             t.spares += 1
@@ -226,18 +231,18 @@ class ArrangementTally(NamedTuple):
 
 @dataclass(frozen=True)
 class ArrangementCounts:
-    """One variant's arrangements, counted (`ArrangementPass`): what stats.json and the fidelity
+    """One variant's arrangements, counted (`count_arrangements`): what stats.json and the fidelity
     report need of them, without the arrangements themselves."""
 
-    total: Tally  # every arrangement's counts added up, in file order
-    per_profile: dict[str, Tally]  # added up in file order, consistency included
+    total: Tally  # every arrangement's counts added up; its consistency pairs are 0 (per_profile holds them)
+    per_profile: dict[str, Tally]  # profile_id -> its arrangements' counts added up, consistency pairs included
     per_env: Counter[str]  # env_id -> arrangements
-    sizes: Counter[int]  # objects in an arrangement -> arrangements
+    sizes: frozenset[int]  # the numbers of objects an arrangement holds (the card prints their span)
     object_ids: frozenset[str]  # the object ids of every placement
     tallies: list[ArrangementTally]  # per arrangement, file order (kept when asked: the raw variant)
 
 
-class ArrangementPass:
+class _ArrangementPass:
     """Counts arrangements one at a time (`add`), holding none of them: `counts()` gives the
     variant's `ArrangementCounts`; `unplaced_instances` holds the UNPLACED instance ids of each
     arrangement, which the clean scenarios' actionable objects are matched with."""
@@ -248,7 +253,7 @@ class ArrangementPass:
         self._per_profile: dict[str, Tally] = {}
         self._per_env: Counter[str] = Counter()
         self._env_profile: dict[str, str] = {}  # an environment's consistency counts for its first arrangement's profile
-        self._sizes: Counter[int] = Counter()
+        self._sizes: set[int] = set()
         self._object_ids: set[str] = set()
         self._tallies: list[ArrangementTally] = []
         self.unplaced_instances: dict[str, frozenset[str]] = {}
@@ -262,7 +267,7 @@ class ArrangementPass:
         self._per_profile.setdefault(row.profile_id, Tally()).add(t)
         self._per_env[row.env_id] += 1
         self._env_profile.setdefault(row.env_id, row.profile_id)
-        self._sizes[len(row.placements)] += 1
+        self._sizes.add(len(row.placements))
         self._object_ids.update(row.object_ids)
         if self._keep_tallies:
             self._tallies.append(ArrangementTally(row.arrangement_id, row.user_id, row.profile_id, t))
@@ -281,7 +286,7 @@ class ArrangementPass:
         for env_id, code in self._codes[0].items():
             per_profile[self._env_profile[env_id]].add(Tally(pairs=int(pairs[code]), same_pairs=int(same[code])))
         return ArrangementCounts(
-            Tally().add(self._total), per_profile, Counter(self._per_env), Counter(self._sizes),
+            Tally().add(self._total), per_profile, Counter(self._per_env), frozenset(self._sizes),
             frozenset(self._object_ids), list(self._tallies),
         )
 
@@ -304,13 +309,15 @@ class ArrangementPass:
 
 def count_arrangements(
     rows: Iterable[ArrangementRow], surfaces: Mapping[str, SurfaceLike], objects: Mapping[str, ObjectLike],
-    *, keep_tallies: bool = True,
-) -> ArrangementCounts:
-    """The counts of `rows` (one variant's arrangements, in file order). Pure."""
-    counting = ArrangementPass(surfaces, objects, keep_tallies=keep_tallies)
+    *, keep_tallies: bool,
+) -> tuple[ArrangementCounts, dict[str, frozenset[str]]]:
+    """The counts of `rows` (one variant's arrangements, in file order; `keep_tallies`: one Tally
+    per arrangement too, which the separability classifier needs of the raw variant), and each
+    arrangement's UNPLACED instance ids (arrangement_id -> ids). Pure; `rows` is read once."""
+    counting = _ArrangementPass(surfaces, objects, keep_tallies=keep_tallies)
     for row in rows:
         counting.add(row)
-    return counting.counts()
+    return counting.counts(), counting.unplaced_instances
 
 
 # ------------------------------------------------------------------ counting a variant's scenarios
@@ -369,7 +376,7 @@ class DatasetFigures:
     arrangements: dict[str, ArrangementCounts]  # variant -> counts
     scenarios: dict[str, ScenarioCounts]  # variant -> counts
     profiles: list[Profile]
-    environments: list[dict]  # ENVIRONMENT_COLUMNS, with `surfaces` (how many) for surface_ids
+    environments: list[dict]  # ENVIRONMENT_COLUMNS, with `surface_count` (how many) for surface_ids
     users: list[dict]  # user_id, profile_id
     failed_envs: list[str]  # env_id of every failure
     catalog_rows: dict[str, int]  # catalog name -> rows
@@ -412,11 +419,10 @@ def _count_variant(layout: DatasetLayout, variant: str, surfaces: Mapping[str, S
                    objects: Mapping[str, ObjectLike]) -> tuple[ArrangementCounts, ScenarioCounts]:
     """One variant's arrangements and scenarios, counted; its UNPLACED instance ids (what the
     scenarios are matched with) are dropped on return, before the next variant is read."""
-    counting = ArrangementPass(surfaces, objects, keep_tallies=variant == RAW)
-    for batch in read_batches(layout.arrangements(variant), ARRANGEMENT_COLUMNS, FIGURES_BATCH_ROWS):
-        for row in _arrangement_rows(batch):
-            counting.add(row)
-    return counting.counts(), _scenario_counts(layout, variant, counting.unplaced_instances)
+    batches = read_batches(layout.arrangements(variant), ARRANGEMENT_COLUMNS, FIGURES_BATCH_ROWS)
+    rows = (row for batch in batches for row in _arrangement_rows(batch))
+    counts, unplaced_instances = count_arrangements(rows, surfaces, objects, keep_tallies=variant == RAW)
+    return counts, _scenario_counts(layout, variant, unplaced_instances)
 
 
 def read_figures(layout: DatasetLayout) -> DatasetFigures:
@@ -436,7 +442,7 @@ def read_figures(layout: DatasetLayout) -> DatasetFigures:
     counted = {v: _count_variant(layout, v, surfaces, objects) for v in (RAW, layout.reduced_variant)}
     environments = _columns(layout.environments, ENVIRONMENT_COLUMNS)
     surface_counts = pc.list_value_length(environments.column("surface_ids"))
-    environments = environments.set_column(ENVIRONMENT_COLUMNS.index("surface_ids"), "surfaces", surface_counts)
+    environments = environments.set_column(ENVIRONMENT_COLUMNS.index("surface_ids"), "surface_count", surface_counts)
     return DatasetFigures(
         layout=layout,
         arrangements={v: arrangements for v, (arrangements, _) in counted.items()},

@@ -71,11 +71,15 @@ def test_consistency_counts_pairs_of_arrangements_of_one_environment_in_any_orde
     rows = [_row(f"u-1-a{i}", "u-1", "up", p) for i, p in enumerate((a, b, c))]
     # another environment of the same profile between them (a file need not be sorted): its pairs are its own
     other = [_row(f"u-2-a{i}", "u-2", "up", [("mug", "shelf.low")]) for i in range(2)]
-    counts = count_arrangements([rows[0], other[0], rows[1], other[1], rows[2]], SURFACES, OBJECTS)
+    counts, unplaced = count_arrangements([rows[0], other[0], rows[1], other[1], rows[2]], SURFACES, OBJECTS,
+                                          keep_tallies=True)
     up = counts.per_profile["up"]
     assert (up.pairs, up.same_pairs) == (6 + 1, 2 + 1)
     assert counts.per_env == {"u-1-kitchen": 3, "u-2-kitchen": 2}
     assert [t.arrangement_id for t in counts.tallies] == ["u-1-a0", "u-2-a0", "u-1-a1", "u-2-a1", "u-1-a2"]
+    assert unplaced["u-1-a0"] == unplaced["u-1-a2"] == {"pen"} and unplaced["u-1-a1"] == frozenset()
+    assert counts.sizes == {1, 2, 3}  # objects per arrangement, as the card's span reads them
+    assert (counts.total.pairs, counts.total.same_pairs) == (0, 0)  # consistency is counted per profile only
 
 
 @pytest.mark.parametrize(
@@ -110,7 +114,7 @@ def test_report_shape_signatures_and_round_trip():
             for i in range(2)]
     profiles = [_profile("up", high_share={"min": 0.9, "vs_others": "above"}), _profile("down", high_share={"max": 0.0},
                                                                                       consistency={"min": 0.5})]
-    counts = count_arrangements(rows, SURFACES, OBJECTS)
+    counts, _ = count_arrangements(rows, SURFACES, OBJECTS, keep_tallies=True)
     actionable = ScenarioCounts(actionable={"up": (0, 8), "down": (4, 8)})
     report = compute_fidelity({"raw": counts, "reduced40": counts}, profiles, {"raw": actionable, "reduced40": actionable},
                               ("reduced40", "raw"))
@@ -136,6 +140,9 @@ def test_report_shape_signatures_and_round_trip():
     assert stored["profiles"]["up"]["signatures"] == [{"name": "high_share", "pass": True,
                                                        "expected": ">= 0.9, above the other profiles' mean (0.00)"}]
     assert "arrangements" not in stored["separability"] and "arrangements" not in stored["overall"]
+    # ... the reduced variant's arrangements per profile are the raw ones, the profile count is how many the report holds
+    assert all("arrangements" not in p["reduced40"] and "arrangements" in p["raw"] for p in stored["profiles"].values())
+    assert "profiles" not in stored["overall"]
     assert "gt_unplaced_ratio_actionable" not in stored["overall"]
     by_variant = {"raw": {"arrangements": 8}, "reduced40": {"gt_unplaced_ratio": 0.25}}
     assert FidelityReport.from_stats({"fidelity": json.loads(json.dumps(stored)), "by_variant": by_variant}).to_json() == data

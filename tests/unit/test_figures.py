@@ -4,11 +4,13 @@ version 3) keeps each figure once."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -21,6 +23,7 @@ from apor.fidelity import FidelityReport, fidelity_report
 from apor import figures
 from apor.figures import read_figures
 from apor.models import UNPLACED
+from apor.schema import SPLITS
 
 
 @pytest.fixture(scope="module")
@@ -64,18 +67,27 @@ def test_stats_json_keeps_each_figure_once(dataset: Path):
         assert all(set(p) == {"clean", "errors"} for p in counts["profiles"].values())  # unp_ratio: the report's
     overall, separability = stats["fidelity"]["overall"], stats["fidelity"]["separability"]
     assert "gt_unplaced_ratio_actionable" not in overall  # by_variant's gt_unplaced_ratio
-    # the raw arrangement count: by_variant.raw.arrangements, once
+    # the arrangement count: by_variant.raw.arrangements, once (the reduced variant holds the same
+    # arrangements, which the validator checks), and per profile under the raw figures only
     arrangements = stats["by_variant"]["raw"]["arrangements"]
-    assert [k for k, v in _leaves(stats) if v == arrangements and k.endswith("arrangements")] == ["by_variant.raw.arrangements",
-                                                                                                "by_variant.reduced40.arrangements"]
+    assert [k for k, v in _leaves(stats) if v == arrangements and k.endswith("arrangements")] == ["by_variant.raw.arrangements"]
     assert "arrangements" not in stats["global"] and "arrangements" not in overall and "arrangements" not in separability
+    for p in stats["fidelity"]["profiles"].values():
+        assert "arrangements" in p["raw"] and "arrangements" not in p["reduced40"]
+    # the profile count: global.profiles, once (the report's own count is how many profiles it holds)
+    assert "profiles" not in overall
+    assert [k for k, _ in _leaves(stats) if k.endswith(".profiles")] == ["global.profiles"]
+    assert stats["global"]["profiles"] == len(stats["fidelity"]["profiles"])
     # read back, the whole report is what the files give (signatures: tests/integration/test_fidelity.py)
     report = fidelity_report(dataset)
     assert FidelityReport.from_stats(stats).to_json() == report.to_json()
     assert report.overall["arrangements"] == report.separability.arrangements == arrangements
+    assert report.overall["profiles"] == stats["global"]["profiles"]
     card = (dataset / "README.md").read_text()
     assert "`stats.json` layout version: **3**" in card
     assert f"| Arrangements total | {arrangements} | 900 |" in card
+    variant_rows = [line for line in card.splitlines() if line.startswith(("| raw |", "| reduced40 |"))]
+    assert len(variant_rows) == 2 and all(line.split("|")[2].strip() == str(arrangements) for line in variant_rows)
 
 
 def test_the_figures_do_not_depend_on_how_the_files_are_batched(dataset: Path, monkeypatch: pytest.MonkeyPatch):
@@ -85,6 +97,47 @@ def test_the_figures_do_not_depend_on_how_the_files_are_batched(dataset: Path, m
     monkeypatch.setattr(figures, "FIGURES_BATCH_ROWS", 7)
     assert compute_stats(DatasetLayout.discover(dataset)) == whole
     assert whole == json.loads((dataset / "stats.json").read_text())
+
+
+def test_the_figures_do_not_depend_on_the_order_of_the_rows(dataset: Path, tmp_path: Path):
+    """The arrangement and scenario files with their rows shuffled (each file its own order, an
+    environment's arrangements scattered) and rewritten in row groups of 5 give the same
+    stats.json: every figure, consistency and category purity included, is a sum of counts."""
+    copy = tmp_path / "dataset"
+    shutil.copytree(dataset, copy)
+    layout = DatasetLayout.discover(copy)
+    rng = np.random.default_rng(20)
+    shuffled = [layout.arrangements(v) for v in layout.variants] + [layout.scenarios(v, s) for v in layout.variants
+                                                                   for s in SPLITS]
+    for path in shuffled:
+        table = pq.read_table(path)
+        order = rng.permutation(table.num_rows)
+        assert table.num_rows < 10 or (order != np.arange(table.num_rows)).any()
+        pq.write_table(table.take(order), path, row_group_size=5)
+        assert pq.ParquetFile(path).metadata.num_row_groups > 1 or table.num_rows <= 5
+    assert compute_stats(layout) == compute_stats(DatasetLayout.discover(dataset))
+
+
+def test_category_purity_is_summed_exactly_whatever_the_order():
+    """Three arrangements whose purities (2/3, 3/5, 4/7) add up to three different floats in
+    different orders: the pooled sum is exact, so every order gives the same figure."""
+    surfaces = {"shelf.top": figures.SurfaceFacts("mid", False)}
+    objects = {"a": figures.ObjectFacts("kitchenware", frozenset()), "b": figures.ObjectFacts("stationery", frozenset())}
+
+    def one_surface(kitchenware: int, stationery: int) -> figures.Tally:
+        placed = [f"a#{i}" for i in range(kitchenware)] + [f"b#{i}" for i in range(stationery)]
+        return figures.tally_arrangement([(i, "shelf.top") for i in placed], "kitchen", surfaces, objects)
+
+    tallies = [one_surface(2, 1), one_surface(3, 2), one_surface(4, 3)]
+    assert len({sum(p) for p in itertools.permutations([2 / 3, 3 / 5, 4 / 7])}) > 1  # floats would differ
+    pooled = []
+    for order in itertools.permutations(tallies):
+        total = figures.Tally()
+        for t in order:
+            total.add(t)
+        pooled.append((total.purity_sum, total.figures()))
+    assert all(p == pooled[0] for p in pooled)
+    assert pooled[0][1]["category_purity"] == round((2 / 3 + 3 / 5 + 4 / 7) / 3, 6)
 
 
 def test_the_unplaced_shares_are_counted_as_defined_by_one_route(dataset: Path, tmp_path: Path):

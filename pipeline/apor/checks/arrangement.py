@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 
 import jsonschema
 
-from apor.fidelity import ACROSS_ARRANGEMENTS, ObjectLike, arrangement_figures, bound_text, judge
+from apor.fidelity import ACROSS_ARRANGEMENTS, arrangement_figures, bound_text, judge
+from apor.figures import ObjectLike
 from apor.llm.dialects import parse_json_answer
 from apor.models import UNPLACED, Arrangement, Environment, ObjectInstance, ProfileSignatures, Surface
 
