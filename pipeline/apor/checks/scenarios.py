@@ -32,14 +32,14 @@ from apor.io import arrow_schema
 from apor.models import UNPLACED, Environment, Scenario
 from apor.schema import MODE_SHAPE, PAIRED_MODE, SPLITS, feasible_modes, removed_count, removed_mode, split_of
 
-#: Scenario rows checked at a time: a batch of 2,048 rows of a 10x dataset is about 20 MB in Arrow.
+#: Scenario rows checked at a time: 2,048 rows of a 10x dataset are 16 MB in Arrow, 11 of them history.
 BATCH_ROWS = 2_048
 
 #: Where a light row's history would be: it stays in Arrow (`_history_mismatches` compares it).
 _IN_ARROW = ()
 
 #: (file, row, message) -> None: how a check reports a violation (the validator's `bad`).
-Report = Callable[[Path, "str | None", str], None]
+Report = Callable[[Path, str | None, str], None]
 
 
 class Target(NamedTuple):
