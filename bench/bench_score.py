@@ -103,12 +103,14 @@ def majority_predictions(dataset: Path) -> Path:
     return out
 
 
-def measured(command: list[str], logs: Path) -> tuple[float, int]:
-    """(wall seconds, peak RSS bytes) of one child process: os.wait4 reaps it and returns its own
-    rusage (its output goes to files, so nothing else waits for it first)."""
+def measured(command: list[str], logs: Path, *, env: dict[str, str] | None = None,
+             cwd: Path | None = None) -> tuple[float, int]:
+    """(wall seconds, peak RSS bytes) of one child process (in `cwd`, with `env` when given):
+    os.wait4 reaps it and returns its own rusage (its output goes to files, so nothing else waits
+    for it first)."""
     started = time.perf_counter()
     with open(logs / "stdout", "w") as out, open(logs / "stderr", "w") as err:
-        child = subprocess.Popen(command, stdout=out, stderr=err)
+        child = subprocess.Popen(command, stdout=out, stderr=err, env=env, cwd=cwd)
         _, status, usage = os.wait4(child.pid, 0)
     wall = time.perf_counter() - started
     child.returncode = os.waitstatus_to_exitcode(status)
@@ -172,13 +174,21 @@ def main() -> None:
         workdir.mkdir(parents=True, exist_ok=True)
         results = {scale: bench_scale(workdir, scale, args.repeat) for scale in scales}
     print(f"\nload average at start {load:.1f} on {os.cpu_count()} cores, {os.getloadavg()[0]:.1f} at the end")
-    if len(scales) >= 2:
-        low, high = scales[0], scales[-1]
-        for name in ("reference", "columnar"):
-            slope = (results[high][name][1] - results[low][name][1]) / (high - low)
-            base = results[low][name][1] - slope * low
-            fits = (MACHINE_BYTES - base) / slope if slope > 0 else math.inf
-            print(f"{name}: peak grows {slope / 1e6:.0f} MB per paper-scale unit; 24 GB holds about {fits:,.0f}x")
+    print_slopes(results, ("reference", "columnar"))
+
+
+def print_slopes(results: dict[int, dict[str, tuple[float, int]]], names: tuple[str, ...]) -> None:
+    """For each of `names`, the growth of its peak between the lowest and the highest scale
+    measured (scale -> name -> (seconds, peak bytes)), and the scale at which it reaches 24 GB."""
+    scales = sorted(results)
+    if len(scales) < 2:
+        return
+    low, high = scales[0], scales[-1]
+    for name in names:
+        slope = (results[high][name][1] - results[low][name][1]) / (high - low)
+        base = results[low][name][1] - slope * low
+        fits = (MACHINE_BYTES - base) / slope if slope > 0 else math.inf
+        print(f"{name}: peak grows {slope / 1e6:.0f} MB per paper-scale unit; 24 GB holds about {fits:,.0f}x")
 
 
 if __name__ == "__main__":

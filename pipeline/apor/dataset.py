@@ -11,17 +11,18 @@
 
 The exporter, the stage runners, the validator and the loader all go through `DatasetLayout`,
 and every reader of the package reads Parquet through the readers at the end of this module
-(`read_table`, `read_batches`, `read_records`, `read_scenarios`), which name the file and field of bad input.
+(`read_table`, `read_batches`, `read_records`, `read_scenarios`, `read_scenario_tables`), which name
+the file and field of bad input.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import NamedTuple, TypeVar
+from typing import TYPE_CHECKING, NamedTuple, TypeVar
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -40,6 +41,9 @@ from apor.models import (
     Scenario,
 )
 from apor.schema import DEFAULT_REDUCED, RAW, SPLITS, TERCILES
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: The catalog files every dataset holds (stage 1 writes exactly these). Fixed, not globbed from
 #: the disk: a deleted catalog/ must be missing files, not a smaller dataset.
@@ -372,6 +376,16 @@ def _invalid_row(path: Path, i: int, exc: ValidationError) -> InputError:
     return InputError(path, where, f"row {i}: {message}")
 
 
+def frame_records(frame: pd.DataFrame, model: type[M]) -> list[M]:
+    """The rows of a DataFrame holding a file's rows (`pd.read_parquet` of it; columns beyond the
+    record's ignored) as records, through the one conversion (`row_to_record`): the frame goes back
+    to Arrow in the record's contract schema, so pandas' forms (numpy arrays for lists, NaN for a
+    missing integer) read as the file's own values. ValidationError for a row that is not a record."""
+    schema = pa.schema([field for field in arrow_schema(model) if field.name in model.model_fields])
+    table = pa.Table.from_pandas(frame[schema.names], schema=schema, preserve_index=False)
+    return [row_to_record(row, model) for row in table.to_pylist()]
+
+
 def read_records(path: Path, model: type[M]) -> list[M]:
     """The rows of `path` as records; a row that is not a valid record is an InputError naming
     the file, the field and the row."""
@@ -410,14 +424,25 @@ def read_scenarios(path: Path, batch_size: int = SCENARIO_BATCH_ROWS) -> Iterato
     holds one batch in memory; InputError naming the file, the field and the row for a bad row."""
     start = 0
     for rows in scenario_row_batches(path, batch_size):
-        records = []
-        for i, row in enumerate(rows, start):
-            try:
-                records.append(row_to_record(row, Scenario))
-            except ValidationError as exc:
-                raise _invalid_row(path, i, exc) from None
+        yield _scenario_records(rows, path, range(start, start + len(rows)))
         start += len(rows)
-        yield records
+
+
+def _scenario_records(rows: Iterable[dict], path: Path, row_numbers: Iterable[int]) -> list[Scenario]:
+    records = []
+    for i, row in zip(row_numbers, rows):
+        try:
+            records.append(row_to_record(row, Scenario))
+        except ValidationError as exc:
+            raise _invalid_row(path, i, exc) from None
+    return records
+
+
+def scenario_records(table: pa.Table, path: Path, row_numbers: Iterable[int] | None = None) -> list[Scenario]:
+    """The rows of a table from `read_scenario_tables` as validated Scenario records (what a model
+    holding every scenario at once reads); `row_numbers` as `light_scenarios` takes them.
+    InputError naming the file, the field and the row for a row that is not a record."""
+    return _scenario_records(table.to_pylist(), path, range(table.num_rows) if row_numbers is None else row_numbers)
 
 # A scenario row as light tuples, for a reader that checks every row (the validator): rows are
 # checked by the thousand, and a tuple is far cheaper to build than a validated pydantic model.
@@ -475,6 +500,49 @@ def read_scenario_rows(path: Path) -> Iterator[tuple[int, dict, ScenarioRow | Va
                 i += 1
 
     return rows()
+
+
+def read_scenario_tables(path: Path, batch_rows: int = SCENARIO_BATCH_ROWS) -> Iterator[pa.Table]:
+    """The scenario file at `path` as Arrow tables of at most `batch_rows` rows holding the
+    contract's columns (in its order; a column beyond them is ignored), for a reader that holds
+    one batch at a time (`apor eval`). Before the first batch is asked for, the file is opened and
+    each contract column checked present and (when the file has rows) of the contract's type
+    (InputError naming the file and the column), so a row can be read as `light_scenarios` reads it."""
+    want = pa.schema([field for field in arrow_schema(Scenario) if field.name in Scenario.model_fields])
+    with _parquet_read(path):
+        parquet = pq.ParquetFile(path)
+    have = parquet.schema_arrow
+    _require_columns(path, have.names, want.names)
+    for field in want if parquet.metadata.num_rows else ():  # an empty file holds no value of another type
+        if have.field(field.name).type != field.type:
+            raise InputError(path, field.name, f"column of type {have.field(field.name).type}, not the contract's {field.type}")
+
+    def batches() -> Iterator[pa.Table]:
+        with _parquet_read(path), parquet:
+            for batch in parquet.iter_batches(batch_size=batch_rows, columns=want.names):
+                yield pa.Table.from_batches([batch])
+
+    return batches()
+
+
+def light_scenarios(table: pa.Table, path: Path, row_numbers: Iterable[int] | None = None) -> list[ScenarioRow]:
+    """The rows of a table from `read_scenario_tables` as ScenarioRows of light tuples, the
+    history's placements too (PlacementRow): what a model that answers a scenario from its fields
+    reads, at a fraction of a validated record's cost. `row_numbers`: each row's number in the
+    file (default 0, 1, ...). InputError naming the file and the row for a null or out-of-range value."""
+    out = []
+    for i, row in zip(range(table.num_rows) if row_numbers is None else row_numbers, table.to_pylist()):
+        try:
+            light = light_scenario(row)
+            history = []
+            for demonstration in light.history:
+                if demonstration is None or any(p is None or None in p.values() for p in demonstration):
+                    raise ValueError("history holds a null")
+                history.append([PlacementRow(**p) for p in demonstration])
+        except ValueError as exc:
+            raise InputError(path, None, f"row {i}: {exc}") from None
+        out.append(light._replace(history=history))
+    return out
 
 
 def read_arrangements(layout: DatasetLayout, variant: str) -> list[Arrangement]:

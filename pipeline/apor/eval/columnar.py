@@ -26,6 +26,7 @@ same messages (`Problem`s, in the order their first row appears, bad rows before
 
 from __future__ import annotations
 
+import sys
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -129,20 +130,35 @@ def record_batches(scenarios: Mapping[str, Sequence[Scenario]]) -> Iterator[tupl
 
 # ---------------------------------------------------------------- SQL, per batch
 
-_EXPLODE = f"""
+# Every prediction table has these columns: which run (one predictions file or one model's
+# answers for one seed), the row number in that run (from 1), and the three ids (an empty one null).
+PREDICTIONS = pa.schema([("run", pa.int64()), ("n", pa.int64()), ("sid", pa.string()), ("iid", pa.string()),
+                         ("surface", pa.string())])
+
+# The batch exploded once, whatever the number of runs scored against it, every row keyed by
+# its scenario's ordinal `o` (an integer: joins on it are far cheaper than on the id): `ag` is
+# each actionable object with its goal surface, `gs` the goal's copies per (scenario, surface,
+# object), `bp` the prediction rows of the batch's scenarios.
+_EXPLODE = """
 CREATE OR REPLACE TEMP TABLE scen AS
-    SELECT scenario_id AS sid, $split AS split, ord, profile_id,
+    SELECT scenario_id AS sid, ord AS o, $split AS split, profile_id,
            complexity_tercile, mode, len(actionable) AS n_act FROM batch;
 CREATE OR REPLACE TEMP TABLE act AS
-    SELECT scenario_id AS sid, generate_subscripts(actionable, 1) AS pos, unnest(actionable, recursive := true) FROM batch;
-CREATE OR REPLACE TEMP TABLE goal AS SELECT scenario_id AS sid, unnest(goal, recursive := true) FROM batch;
-CREATE OR REPLACE TEMP TABLE shown AS SELECT scenario_id AS sid, unnest(partial, recursive := true) FROM batch;
-CREATE OR REPLACE TEMP TABLE surf AS SELECT DISTINCT scenario_id AS sid, unnest(surfaces) AS surface_id FROM batch;
+    SELECT ord AS o, generate_subscripts(actionable, 1) AS pos, unnest(actionable, recursive := true) FROM batch;
+CREATE OR REPLACE TEMP TABLE goal AS SELECT ord AS o, unnest(goal, recursive := true) FROM batch;
+CREATE OR REPLACE TEMP TABLE shown AS SELECT ord AS o, unnest(partial, recursive := true) FROM batch;
+CREATE OR REPLACE TEMP TABLE surf AS SELECT DISTINCT ord AS o, unnest(surfaces) AS surface_id FROM batch;
 CREATE OR REPLACE TEMP TABLE seen AS
-    SELECT DISTINCT sid, unnest(objects) AS object_id
-    FROM (SELECT scenario_id AS sid, [p.object_id FOR p IN flatten(history)] AS objects FROM batch);
+    SELECT DISTINCT o, unnest(objects) AS object_id
+    FROM (SELECT ord AS o, [p.object_id FOR p IN flatten(history)] AS objects FROM batch);
+CREATE OR REPLACE TEMP TABLE ag AS
+    SELECT a.o, a.pos, a.instance_id, a.object_id AS oid, g.surface_id AS target
+    FROM act a LEFT JOIN goal g ON g.o = a.o AND g.instance_id = a.instance_id;
+CREATE OR REPLACE TEMP TABLE gs AS SELECT o, surface_id, object_id, count(*) AS n FROM goal GROUP BY ALL;
 INSERT INTO known SELECT sid FROM scen;
-CREATE OR REPLACE TEMP TABLE bp AS SELECT p.* FROM preds p SEMI JOIN scen s ON p.sid = s.sid;
+CREATE OR REPLACE TEMP TABLE bp AS
+    SELECT p.*, s.o FROM preds p JOIN scen s ON p.sid = s.sid
+    UNION ALL SELECT f.*, s.o FROM fresh f JOIN scen s ON f.sid = s.sid;
 """
 
 # Every row of the batch's scenarios with all three ids, classified as the reference does, in
@@ -151,65 +167,65 @@ CREATE OR REPLACE TEMP TABLE bp AS SELECT p.* FROM preds p SEMI JOIN scen s ON p
 _CHECK = """
 CREATE OR REPLACE TEMP TABLE checked AS
 WITH tested AS (
-    SELECT bp.n, bp.sid, bp.iid, bp.surface,
+    SELECT bp.run, bp.n, bp.o, bp.sid, bp.iid, bp.surface,
            CASE WHEN a.instance_id IS NULL THEN (CASE WHEN g.instance_id IS NULL THEN 'unknown_instance' ELSE 'partial' END)
                 WHEN s.surface_id IS NULL THEN 'surface' ELSE 'ok' END AS kind
     FROM bp
-    LEFT JOIN (SELECT DISTINCT sid, instance_id FROM act) a ON a.sid = bp.sid AND a.instance_id = bp.iid
-    LEFT JOIN (SELECT DISTINCT sid, instance_id FROM goal) g ON g.sid = bp.sid AND g.instance_id = bp.iid
-    LEFT JOIN surf s ON s.sid = bp.sid AND s.surface_id = bp.surface
+    LEFT JOIN (SELECT DISTINCT o, instance_id FROM act) a ON a.o = bp.o AND a.instance_id = bp.iid
+    LEFT JOIN (SELECT DISTINCT o, instance_id FROM goal) g ON g.o = bp.o AND g.instance_id = bp.iid
+    LEFT JOIN surf s ON s.o = bp.o AND s.surface_id = bp.surface
     WHERE bp.iid IS NOT NULL AND bp.surface IS NOT NULL)
-SELECT n, sid, iid, surface, first,
+SELECT run, n, o, sid, iid, surface, first,
        CASE WHEN kind = 'ok' AND n > first THEN 'duplicate' ELSE kind END AS kind
-FROM (SELECT *, min(n) OVER (PARTITION BY sid, iid, kind) AS first FROM tested);
-CREATE OR REPLACE TEMP TABLE scored AS SELECT DISTINCT sid FROM bp;
-CREATE OR REPLACE TEMP TABLE chosen AS SELECT sid, iid, surface FROM checked WHERE kind = 'ok';
+FROM (SELECT *, min(n) OVER (PARTITION BY run, o, iid, kind) AS first FROM tested);
+CREATE OR REPLACE TEMP TABLE scored AS SELECT DISTINCT run, o FROM bp;
+CREATE OR REPLACE TEMP TABLE chosen AS SELECT run, o, iid, surface FROM checked WHERE kind = 'ok';
 CREATE OR REPLACE TEMP TABLE missing AS
-    SELECT a.sid, a.pos, a.instance_id FROM act a SEMI JOIN scored s ON s.sid = a.sid
-    ANTI JOIN (SELECT sid, iid FROM checked WHERE kind IN ('ok', 'duplicate', 'surface')) c
-        ON c.sid = a.sid AND c.iid = a.instance_id;
+    SELECT s.run, sc.sid, a.pos, a.instance_id FROM act a JOIN scored s ON s.o = a.o JOIN scen sc ON sc.o = a.o
+    ANTI JOIN (SELECT run, o, iid FROM checked WHERE kind IN ('ok', 'duplicate', 'surface')) c
+        ON c.run = s.run AND c.o = a.o AND c.iid = a.instance_id;
 """
 
-# A model's own answers (`apor eval`): every scenario is scored, the last answer for an object
-# wins (as a dict keeps it), and an answer without a surface is no answer.
+# Models' own answers (`apor eval`): every run scores every scenario, the last answer for an
+# object wins (as a dict keeps it), and an answer without a surface is no answer.
 _ANSWERS = """
-CREATE OR REPLACE TEMP TABLE scored AS SELECT sid FROM scen;
+CREATE OR REPLACE TEMP TABLE scored AS SELECT r.run, s.o FROM runs r CROSS JOIN scen s;
 CREATE OR REPLACE TEMP TABLE chosen AS
-    SELECT sid, iid, surface FROM (
-        SELECT sid, iid, surface, row_number() OVER (PARTITION BY sid, iid ORDER BY n DESC) AS latest FROM bp)
+    SELECT run, o, iid, surface FROM (
+        SELECT run, o, iid, surface, row_number() OVER (PARTITION BY run, o, iid ORDER BY n DESC) AS latest FROM bp)
     WHERE latest = 1 AND surface IS NOT NULL;
 CREATE OR REPLACE TEMP TABLE missing AS
-    SELECT a.sid, a.pos, a.instance_id FROM act a ANTI JOIN chosen c ON c.sid = a.sid AND c.iid = a.instance_id;
+    SELECT s.run, a.pos FROM act a JOIN scored s ON s.o = a.o
+    ANTI JOIN chosen c ON c.run = s.run AND c.o = a.o AND c.iid = a.instance_id;
 """
 
 _SCENES = """
 CREATE OR REPLACE TEMP TABLE ap AS
-    SELECT a.sid, a.instance_id, a.object_id AS oid, g.surface_id AS target, c.surface AS guess
-    FROM act a SEMI JOIN scored s ON s.sid = a.sid
-    LEFT JOIN goal g ON g.sid = a.sid AND g.instance_id = a.instance_id
-    LEFT JOIN chosen c ON c.sid = a.sid AND c.iid = a.instance_id;
-CREATE OR REPLACE TEMP TABLE gs AS
-    SELECT sid, surface_id, object_id, count(*) AS n FROM goal SEMI JOIN scored USING (sid) GROUP BY ALL;
+    SELECT s.run, a.o, a.instance_id, a.oid, a.target, c.surface AS guess
+    FROM ag a JOIN scored s ON s.o = a.o
+    LEFT JOIN chosen c ON c.run = s.run AND c.o = a.o AND c.iid = a.instance_id;
+CREATE OR REPLACE TEMP TABLE gsr AS
+    SELECT s.run, g.o, g.surface_id, g.object_id, g.n FROM gs g JOIN scored s ON s.o = g.o;
 CREATE OR REPLACE TEMP TABLE ps AS
-    SELECT sid, surface_id, object_id, count(*) AS n FROM (
-        SELECT sid, surface_id, object_id FROM shown SEMI JOIN scored USING (sid)
-        UNION ALL SELECT sid, guess, oid FROM ap WHERE guess IS NOT NULL) GROUP BY ALL;
+    SELECT run, o, surface_id, object_id, count(*) AS n FROM (
+        SELECT s.run, sh.o, sh.surface_id, sh.object_id FROM shown sh JOIN scored s ON s.o = sh.o
+        UNION ALL SELECT run, o, guess, oid FROM ap WHERE guess IS NOT NULL) GROUP BY ALL;
 CREATE OR REPLACE TEMP TABLE ov AS
-    SELECT g.sid, g.surface_id AS gsurf, p.surface_id AS psurf, sum(least(g.n, p.n)) AS w
-    FROM gs g JOIN ps p ON p.sid = g.sid AND p.object_id = g.object_id
+    SELECT g.run, g.o, g.surface_id AS gsurf, p.surface_id AS psurf, sum(least(g.n, p.n)) AS w
+    FROM gsr g JOIN ps p ON p.run = g.run AND p.o = g.o AND p.object_id = g.object_id
     WHERE g.surface_id <> $unplaced AND p.surface_id <> $unplaced GROUP BY ALL;
 """
 
 _PER_SCENARIO = """
 WITH
-tc AS (SELECT sid, oid, target, count(*) AS nt FROM ap GROUP BY ALL),
-gc AS (SELECT sid, oid, guess, count(*) AS ng FROM ap WHERE guess IS NOT NULL GROUP BY ALL),
+tc AS (SELECT run, o, oid, target, count(*) AS nt FROM ap GROUP BY ALL),
+gc AS (SELECT run, o, oid, guess, count(*) AS ng FROM ap WHERE guess IS NOT NULL GROUP BY ALL),
 hits AS (
-    SELECT tc.sid, tc.target, tc.nt, least(tc.nt, coalesce(gc.ng, 0)) AS hit, sn.object_id IS NOT NULL AS is_seen
-    FROM tc LEFT JOIN gc ON gc.sid = tc.sid AND gc.oid = tc.oid AND gc.guess = tc.target
-    LEFT JOIN seen sn ON sn.sid = tc.sid AND sn.object_id = tc.oid),
+    SELECT tc.run, tc.o, tc.target, tc.nt, least(tc.nt, coalesce(gc.ng, 0)) AS hit, sn.object_id IS NOT NULL AS is_seen
+    FROM tc LEFT JOIN gc ON gc.run = tc.run AND gc.o = tc.o AND gc.oid = tc.oid AND gc.guess = tc.target
+    LEFT JOIN seen sn ON sn.o = tc.o AND sn.object_id = tc.oid),
 triplet AS (
-    SELECT sid,
+    SELECT run, o,
            coalesce(sum(nt) FILTER (target <> $unplaced), 0)::BIGINT AS n_place,
            coalesce(sum(nt) FILTER (target = $unplaced), 0)::BIGINT AS n_abs,
            coalesce(sum(hit) FILTER (target <> $unplaced), 0)::BIGINT AS correct_place,
@@ -218,33 +234,38 @@ triplet AS (
            coalesce(sum(hit) FILTER (is_seen), 0)::BIGINT AS correct_seen,
            coalesce(sum(nt) FILTER (NOT is_seen), 0)::BIGINT AS n_unseen,
            coalesce(sum(hit) FILTER (NOT is_seen), 0)::BIGINT AS correct_unseen
-    FROM hits GROUP BY sid),
+    FROM hits GROUP BY run, o),
 per_object AS (
-    SELECT g.sid, sum(g.n) AS goal_n, sum(least(g.n, coalesce(p.n, 0))) AS matched,
+    SELECT g.run, g.o, sum(g.n) AS goal_n, sum(least(g.n, coalesce(p.n, 0))) AS matched,
            sum(g.n) FILTER (g.surface_id <> $unplaced) AS real_n
-    FROM gs g LEFT JOIN ps p USING (sid, surface_id, object_id) GROUP BY g.sid, g.object_id),
+    FROM gsr g LEFT JOIN ps p USING (run, o, surface_id, object_id) GROUP BY g.run, g.o, g.object_id),
 edits AS (
-    SELECT sid, sum(goal_n - matched) AS sed, count(*) FILTER (goal_n > matched) AS ipc,
-           coalesce(sum(real_n), 0) AS real_goal FROM per_object GROUP BY sid),
+    SELECT run, o, sum(goal_n - matched) AS sed, count(*) FILTER (goal_n > matched) AS ipc,
+           coalesce(sum(real_n), 0) AS real_goal FROM per_object GROUP BY run, o),
 overlap AS (
-    SELECT sid, sum(w) AS total, count(*) = count(DISTINCT gsurf) AND count(*) = count(DISTINCT psurf) AS paired
-    FROM ov GROUP BY sid)
-SELECT s.sid, s.split, s.ord, s.profile_id, s.complexity_tercile, s.mode, s.n_act,
+    SELECT run, o, sum(w) AS total, count(*) = count(DISTINCT gsurf) AND count(*) = count(DISTINCT psurf) AS paired
+    FROM ov GROUP BY run, o)
+SELECT sc.run, sc.o AS ord, s.n_act,
        t.n_place, t.n_abs, t.correct_place, t.correct_abs, t.n_seen, t.correct_seen, t.n_unseen,
        t.correct_unseen, e.sed::BIGINT AS sed, e.ipc::BIGINT AS ipc, e.real_goal::BIGINT AS real_goal,
        coalesce(o.total, 0)::BIGINT AS overlap, coalesce(o.paired, true) AS paired
-FROM scen s SEMI JOIN scored USING (sid)
-JOIN triplet t USING (sid) JOIN edits e USING (sid) LEFT JOIN overlap o USING (sid)
-ORDER BY s.ord
+FROM scored sc JOIN scen s ON s.o = sc.o
+JOIN triplet t ON t.run = sc.run AND t.o = sc.o
+JOIN edits e ON e.run = sc.run AND e.o = sc.o
+LEFT JOIN overlap o ON o.run = sc.run AND o.o = sc.o
+ORDER BY sc.run, sc.o
 """
 
-# The overlap matrices of the scenarios whose surfaces do not simply pair off, each surface
-# numbered within its scenario.
+# The overlap matrices of the (run, scenario) pairs whose surfaces do not simply pair off, each
+# surface numbered within its scenario.
 _MATRICES = """
-SELECT s.ord, dense_rank() OVER (PARTITION BY ov.sid ORDER BY gsurf) - 1 AS i,
-       dense_rank() OVER (PARTITION BY ov.sid ORDER BY psurf) - 1 AS j, w
-FROM ov JOIN scen s USING (sid) WHERE ov.sid IN (SELECT unnest($sids))
-ORDER BY s.ord
+WITH unpaired AS (
+    SELECT run, o FROM ov GROUP BY run, o
+    HAVING NOT (count(*) = count(DISTINCT gsurf) AND count(*) = count(DISTINCT psurf)))
+SELECT ov.run, ov.o AS ord, dense_rank() OVER (PARTITION BY ov.run, ov.o ORDER BY gsurf) - 1 AS i,
+       dense_rank() OVER (PARTITION BY ov.run, ov.o ORDER BY psurf) - 1 AS j, w
+FROM ov SEMI JOIN unpaired u ON u.run = ov.run AND u.o = ov.o
+ORDER BY ov.run, ov.o
 """
 
 
@@ -254,47 +275,68 @@ def _run(con: duckdb.DuckDBPyConnection, script: str, params: Mapping[str, objec
         con.execute(statement, {k: v for k, v in (params or {}).items() if f"${k}" in statement})
 
 
-def _best_overlaps(con: duckdb.DuckDBPyConnection, sids: list[str]) -> dict[int, int]:
-    """ord -> the heaviest assignment's total overlap, for each scenario of `sids`."""
-    if not sids:
+def _best_overlaps(con: duckdb.DuckDBPyConnection) -> dict[tuple[int, int], int]:
+    """(run, ord) -> the heaviest assignment's total overlap, for each pair that needs a search."""
+    rows = con.execute(_MATRICES).fetchnumpy()
+    runs, ords, i, j, w = (np.asarray(rows[c]) for c in ("run", "ord", "i", "j", "w"))
+    if not len(ords):
         return {}
-    rows = con.execute(_MATRICES, {"sids": sids}).fetchnumpy()
-    ords, i, j, w = (np.asarray(rows[c]) for c in ("ord", "i", "j", "w"))
-    starts = np.flatnonzero(np.r_[True, ords[1:] != ords[:-1]])
-    out: dict[int, int] = {}
-    for start, stop in zip(starts, [*starts[1:], len(ords)]):
+    starts = np.flatnonzero(np.r_[True, (ords[1:] != ords[:-1]) | (runs[1:] != runs[:-1])])
+    out: dict[tuple[int, int], int] = {}
+    for start, stop in zip(starts.tolist(), [*starts[1:].tolist(), len(ords)]):
         matrix = np.zeros((int(i[start:stop].max()) + 1, int(j[start:stop].max()) + 1), dtype=np.int64)
         matrix[i[start:stop], j[start:stop]] = w[start:stop]
         rows_, cols = linear_sum_assignment(matrix, maximize=True)
-        out[int(ords[start])] = int(matrix[rows_, cols].sum())
+        out[(int(runs[start]), int(ords[start]))] = int(matrix[rows_, cols].sum())
     return out
 
 
 def _refuse_unscorable(con: duckdb.DuckDBPyConnection) -> None:
     """ScoringError for a scored scenario with no actionable object or one outside its goal."""
-    empty = con.execute("SELECT sid FROM scen SEMI JOIN scored USING (sid) WHERE n_act = 0 ORDER BY ord LIMIT 1").fetchone()
+    empty = con.execute("SELECT sid FROM scen SEMI JOIN scored USING (o) WHERE n_act = 0 ORDER BY o LIMIT 1").fetchone()
     if empty:
         raise ScoringError(f"scenario {empty[0]}: no actionable object: pa_mix is undefined (scenarios always have at least one)")
-    outside = con.execute("SELECT sid, list(instance_id) FROM ap WHERE target IS NULL GROUP BY sid ORDER BY sid LIMIT 1").fetchone()
+    outside = con.execute("SELECT s.sid, list(a.instance_id ORDER BY a.pos) FROM ag a JOIN scen s ON s.o = a.o "
+                          "SEMI JOIN scored c ON c.o = a.o WHERE a.target IS NULL GROUP BY s.sid ORDER BY s.sid LIMIT 1").fetchone()
     if outside:
         raise ScoringError(f"scenario {outside[0]}: actionable {outside[1][:5]} not in its goal")
 
 
-def _scores(con: duckdb.DuckDBPyConnection) -> list[ScenarioScore]:
+def _scores(con: duckdb.DuckDBPyConnection, batch: _Batch) -> list[tuple[int, ScenarioScore]]:
+    """(run, score) of every scored (run, scenario) pair of the batch, by run then file order."""
     _run(con, _SCENES, {"unplaced": UNPLACED})
     _refuse_unscorable(con)
     frame = con.execute(_PER_SCENARIO, {"unplaced": UNPLACED}).fetchnumpy()
-    searched = _best_overlaps(con, [str(s) for s, paired in zip(frame["sid"], frame["paired"]) if not paired])
-    columns = [frame[c].tolist() for c in ("sid", "split", "ord", "profile_id", "complexity_tercile", "mode", "n_act",
-                                           "n_place", "n_abs", "correct_place", "correct_abs", "n_seen", "correct_seen",
-                                           "n_unseen", "correct_unseen", "sed", "ipc", "real_goal", "overlap")]
-    return [
-        ScenarioScore(sid, profile, tercile, mode, split, n_place, n_abs, c_place, c_abs,
-                      parsec=ParsecScore(n_act, sed, ipc, real_goal - searched.get(ord_, overlap)),
-                      history=HistoryCounts(n_seen, c_seen, n_unseen, c_unseen))
-        for (sid, split, ord_, profile, tercile, mode, n_act, n_place, n_abs, c_place, c_abs, n_seen, c_seen,
-             n_unseen, c_unseen, sed, ipc, real_goal, overlap) in zip(*columns)
-    ]
+    searched = _best_overlaps(con) if not frame["paired"].all() else {}
+    columns = [frame[c].tolist() for c in ("run", "ord", "n_act", "n_place", "n_abs", "correct_place", "correct_abs",
+                                           "n_seen", "correct_seen", "n_unseen", "correct_unseen", "sed", "ipc",
+                                           "real_goal", "overlap")]
+    out = []
+    for (run, ord_, n_act, n_place, n_abs, c_place, c_abs, n_seen, c_seen, n_unseen, c_unseen, sed, ipc, real_goal,
+         overlap) in zip(*columns):
+        sid, profile, tercile, mode = batch.labels[ord_ - batch.first]
+        out.append((run, ScenarioScore(sid, profile, tercile, mode, batch.split, n_place, n_abs, c_place, c_abs,
+                                       parsec=ParsecScore(n_act, sed, ipc, real_goal - searched.get((run, ord_), overlap)),
+                                       history=HistoryCounts(n_seen, c_seen, n_unseen, c_unseen))))
+    return out
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """What a batch's scores are labelled with: its split, its first scenario's ordinal, and per
+    scenario (id, profile, tercile, mode), each string held once for every run scored."""
+
+    split: str
+    first: int
+    labels: list[tuple[str, str, str, str]]
+
+    @classmethod
+    def of(cls, split: str, first: int, table: pa.Table) -> _Batch:
+        columns = [table.column(c).to_pylist() for c in ("scenario_id", "profile_id", "complexity_tercile", "mode")]
+        shared: dict[str, str] = {}  # profiles, terciles and modes repeat on every row: one string each
+        labels = [(sid, shared.setdefault(p, p), shared.setdefault(t, t), shared.setdefault(m, m))
+                  for sid, p, t, m in zip(*columns)]
+        return cls(sys.intern(split), first, labels)
 
 
 # ---------------------------------------------------------------- problems
@@ -359,6 +401,88 @@ def _file_problems(con: duckdb.DuckDBPyConnection, found: _Found) -> None:
 # ---------------------------------------------------------------- entry point
 
 
+def prediction_table(sid: pa.Array, iid: pa.Array, surface: pa.Array, run: int = 0) -> pa.Table:
+    """One run's prediction rows as the scorer reads them (PREDICTIONS), numbered from 1."""
+    return pa.Table.from_arrays([pa.array(np.full(len(sid), run, dtype=np.int64)), pa.array(np.arange(1, len(sid) + 1)),
+                                 sid, iid, surface], schema=PREDICTIONS)
+
+
+class BatchScorer:
+    """Scores one or more runs against scenario batches, a batch at a time, on one DuckDB
+    connection (a temporary folder for its spill), in a `with` block:
+
+        with BatchScorer(predictions, runs=[0, 1], strict=False) as scorer:
+            for split, batch in batches:
+                scorer.score(split, batch, fresh)   # fresh: this batch's own rows, or None
+            results = scorer.finish()               # run -> ColumnarScores
+
+    `predictions` (PREDICTIONS; may be None) holds rows of any batch (a whole file, or the answers
+    of a model that answered every scenario at once); `fresh`, rows of this batch only (a model
+    answering batch by batch), so a batch is read, exploded and scored once for every run.
+
+    strict (`apor score`, one run): only the scenarios the rows name are scored, every bad row is
+    a Problem (as eval.score.check_predictions finds them), and a missing object is one unless
+    `allow_missing`. Otherwise (`apor eval`'s answers): every run scores every scenario, the last
+    row for an object wins and rows naming nothing are ignored. A scenario id found twice is an
+    InputError naming `where` (raised by `finish`)."""
+
+    def __init__(self, predictions: pa.Table | None, runs: Sequence[int], *, strict: bool,
+                 allow_missing: bool = False, where: str = "<scenarios>"):
+        if strict and len(runs) != 1:
+            raise ValueError("a strict scoring pass scores one predictions file")
+        self.predictions = PREDICTIONS.empty_table() if predictions is None else predictions
+        self.runs, self.strict, self.allow_missing, self.where = list(runs), strict, allow_missing, where
+        self.found = _Found()
+        self.scores: dict[int, list[ScenarioScore]] = {run: [] for run in self.runs}
+        self.n_missing: dict[int, int] = dict.fromkeys(self.runs, 0)
+        self.n_scenarios = 0
+
+    def __enter__(self) -> BatchScorer:
+        self._spill = tempfile.TemporaryDirectory(prefix="apor-score-")
+        self.con = duckdb.connect(config={"memory_limit": DUCKDB_MEMORY, "temp_directory": self._spill.name})
+        self.con.execute("SET enable_progress_bar = false")  # a long query would draw one on the terminal
+        self.con.register("preds", self.predictions)
+        self.con.register("runs", pa.table({"run": pa.array(self.runs, pa.int64())}))
+        self.con.execute("CREATE TEMP TABLE known (sid VARCHAR)")
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.con.close()
+        self._spill.cleanup()
+
+    def score(self, split: str, batch: pa.Table, fresh: pa.Table | None = None) -> None:
+        """Score every run on one batch of scenarios (SCENARIO_COLUMNS of one split's file)."""
+        con, first = self.con, self.n_scenarios
+        con.register("batch", batch.select(list(SCENARIO_COLUMNS)).append_column(
+            "ord", pa.array(np.arange(first, first + batch.num_rows))))
+        con.register("fresh", PREDICTIONS.empty_table() if fresh is None else fresh)
+        _run(con, _EXPLODE, {"split": split})
+        self.n_scenarios += batch.num_rows
+        _run(con, _CHECK if self.strict else _ANSWERS)
+        for run, n in con.execute("SELECT run, count(*) FROM missing GROUP BY run").fetchall():
+            self.n_missing[run] += n
+        if self.strict:
+            _batch_problems(con, self.found, self.allow_missing)
+        if not self.found.counts:  # once a file is refused, the rest is only checked
+            for run, score in _scores(con, _Batch.of(split, first, batch)):
+                self.scores[run].append(score)
+        con.unregister("batch")
+        con.unregister("fresh")
+
+    def finish(self) -> dict[int, ColumnarScores]:
+        """run -> its scores (strict: sorted by id; else in file order) and counts."""
+        twice = self.con.execute("SELECT sid FROM known GROUP BY sid HAVING count(*) > 1 ORDER BY sid LIMIT 1").fetchone()
+        if twice:
+            raise InputError(self.where, "scenario_id", f"scenario {quoted(twice[0])} appears twice")
+        if self.strict:
+            _file_problems(self.con, self.found)
+            for scores in self.scores.values():
+                scores.sort(key=lambda s: s.scenario_id)
+        problems = self.found.problems()
+        return {run: ColumnarScores([] if problems else self.scores[run], self.n_missing[run], self.n_scenarios, problems)
+                for run in self.runs}
+
+
 def score_batches(
     batches: Iterable[tuple[str, pa.Table]],
     predictions: pa.Table,
@@ -367,39 +491,9 @@ def score_batches(
     allow_missing: bool = False,
     where: str = "<scenarios>",
 ) -> ColumnarScores:
-    """Score `predictions` (columns n = row number from 1, sid, iid, surface; an empty id is null)
-    against the scenarios of `batches` ((split, SCENARIO_COLUMNS table) pairs).
-
-    strict (`apor score`): only the scenarios the rows name are scored, every bad row is a
-    Problem (as eval.score.check_predictions finds them), and a missing object is one unless
-    `allow_missing`. Otherwise (`apor eval`'s answers): every scenario is scored, the last row
-    for an object wins and rows naming nothing are ignored. A scenario id found twice is an
-    InputError naming `where`."""
-    found = _Found()
-    scores: list[ScenarioScore] = []
-    n_missing = first = 0
-    with tempfile.TemporaryDirectory(prefix="apor-score-") as spill, duckdb.connect(
-            config={"memory_limit": DUCKDB_MEMORY, "temp_directory": spill}) as con:
-        con.execute("SET enable_progress_bar = false")  # a long query would draw one on the terminal
-        con.register("preds", predictions)
-        con.execute("CREATE TEMP TABLE known (sid VARCHAR)")
+    """Score one run's `predictions` (PREDICTIONS, run 0) against the scenarios of `batches`
+    ((split, SCENARIO_COLUMNS table) pairs), as BatchScorer says."""
+    with BatchScorer(predictions, [0], strict=strict, allow_missing=allow_missing, where=where) as scorer:
         for split, batch in batches:
-            con.register("batch", batch.append_column("ord", pa.array(np.arange(first, first + batch.num_rows))))
-            _run(con, _EXPLODE, {"split": split})
-            first += batch.num_rows
-            _run(con, _CHECK if strict else _ANSWERS)
-            n_missing += con.execute("SELECT count(*) FROM missing").fetchone()[0]
-            if strict:
-                _batch_problems(con, found, allow_missing)
-            if not found.counts:  # once a file is refused, the rest is only checked
-                scores += _scores(con)
-            con.unregister("batch")
-        twice = con.execute("SELECT sid FROM known GROUP BY sid HAVING count(*) > 1 ORDER BY sid LIMIT 1").fetchone()
-        if twice:
-            raise InputError(where, "scenario_id", f"scenario {quoted(twice[0])} appears twice")
-        if strict:
-            _file_problems(con, found)
-    if strict:
-        scores.sort(key=lambda s: s.scenario_id)
-    problems = found.problems()
-    return ColumnarScores([] if problems else scores, n_missing, first, problems)
+            scorer.score(split, batch)
+        return scorer.finish()[0]

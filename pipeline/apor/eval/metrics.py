@@ -89,6 +89,8 @@ class Triplet:
 class _Counts:
     """pa_mix / pa_place / pa_abs from the four counts (shared by ObjectScore and ScenarioScore)."""
 
+    __slots__ = ()  # the scores are slotted: `apor eval` holds one per (run, scenario)
+
     n_place: int  # actionable instances whose target is a real surface
     n_abs: int  # actionable instances whose target is UNPLACED
     correct_place: int
@@ -115,7 +117,7 @@ class _Counts:
         return Triplet(self.pa_mix, self.pa_place, self.pa_abs)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ObjectScore(_Counts):
     """Counts behind one scenario's triplet."""
 
@@ -125,7 +127,7 @@ class ObjectScore(_Counts):
     correct_abs: int
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class HistoryCounts:
     """One scenario's actionable objects split by whether their object occurs in the scenario's
     history (in any demonstration, UNPLACED included: the objects PEM learns an embedding for),
@@ -137,7 +139,7 @@ class HistoryCounts:
     correct_unseen: int
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ScenarioScore(_Counts):
     """One scored scenario, with what the breakdowns group by (split: "clean" or "errors",
     the scenario file it came from). `parsec` and `history` are filled by the scorer

@@ -63,7 +63,7 @@ from apor.models import UNPLACED, Scenario
 PARSEC_METRICS: tuple[str, ...] = ("sed", "ipc", "igo", "placement_accuracy")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ParsecScore:
     """PARSEC's figures for one scenario. `n_removed` >= 1: the scorer refuses a scenario without
     an actionable object before it gets here."""

@@ -3,7 +3,8 @@ scored (ScoredEval: what eval.report renders and writes), then the final EvalRes
 run plus the report's markdown and the files written) and, for the offline tau sweep,
 SweepResult.
 
-Contract: values only. Every class is frozen; nothing here runs a model, scores or writes.
+Contract: values only. Every class is frozen; nothing here runs a model, scores or writes (the
+one read: EvalInputs.scenarios, the records, on first use).
 eval.run builds them and eval.report.files renders a ScoredEval, so neither imports the other.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import pandas as pd
@@ -20,19 +22,27 @@ from apor.eval.config import EvalConfig
 from apor.eval.layout import EvalLayout
 from apor.eval.models import REGISTRY, ModelRun, RuntimeRow
 from apor.eval.score import ScoreReport
+from apor.eval.stream import ScenarioSource
 from apor.models import Scenario
 
 
 @dataclass(frozen=True)
 class EvalInputs:
-    """A checked evaluation: the dataset, its chosen scenarios, the models in table order, and the
-    dataset's scenario rule (its manifest's config.scenario_rule: apor or parsec)."""
+    """A checked evaluation: the dataset, its chosen scenarios (the files and which targets, not
+    records), the models in table order, and the dataset's scenario rule (its manifest's
+    config.scenario_rule: apor or parsec). The records are read only when first asked for
+    (`scenarios`), by a model that needs every scenario at once."""
 
     dataset: DatasetLayout
     variant: str
-    scenarios: dict[str, list[Scenario]]  # split -> scenarios
+    source: ScenarioSource
     models: list[str]
     scenario_rule: str = "apor"
+
+    @cached_property
+    def scenarios(self) -> dict[str, list[Scenario]]:
+        """split -> the chosen scenarios as records (read once, on first use)."""
+        return self.source.records()
 
     @property
     def parsec(self) -> bool:

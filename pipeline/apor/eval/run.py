@@ -12,6 +12,11 @@ arrangements in profile-interleaved order (the first target of every profile, th
 of every profile, ...; targets sorted by id within a profile), each with all its scenarios of
 both files, so Table VI keeps its pairs and every profile is represented early.
 
+Memory (issue 21): the scenarios are never all held as records unless a model needs them all at
+once (PEM, the LLM models: EvalInputs.scenarios). The models that answer a scenario alone
+(majority, random) answer a batch at a time, and every run is scored in one pass over the
+scenario files (eval.stream, through eval.columnar, the one scorer).
+
 Everything is checked before anything is written (model names, the config, the scenarios):
 bad input leaves no file behind. What is written is listed in eval.layout.
 """
@@ -22,8 +27,10 @@ import asyncio
 import json
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from apor.dataset import DatasetLayout, read_table
@@ -33,11 +40,13 @@ from apor.eval.config import EvalConfig, dataset_tau
 from apor.eval.layout import EvalLayout
 from apor.eval.metrics import HISTORY_COUNTS
 from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
+from apor.eval.models.base import ScenarioModel, streams
 from apor.eval.parsec_metrics import PARSEC_METRICS
 from apor.eval.report.files import write_eval, write_sweep
 from apor.eval.report.tables import table_ii_figures
 from apor.eval.results import EvalInputs, EvalResult, ScoredEval, SweepResult
-from apor.eval.score import ScoreReport, answers_by_scenario, load_scenarios, profile_names_of, score_answers
+from apor.eval.score import ScoreReport, answers_by_scenario, answers_report, load_scenarios, profile_names_of
+from apor.eval.stream import RunKey, ScenarioSource, first_targets, score_runs
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.models import Scenario
@@ -63,13 +72,7 @@ def select_targets(scenarios: Mapping[str, Sequence[Scenario]], limit: int | Non
         return {split: list(rows) for split, rows in scenarios.items()}
     if limit < 1:
         raise EvalError(f"limit must be at least 1, got {limit}")
-    targets: dict[str, set[str]] = {}
-    for rows in scenarios.values():
-        for s in rows:
-            targets.setdefault(s.profile_id, set()).add(s.target_arrangement_id)
-    queues = [sorted(targets[p]) for p in sorted(targets)]
-    order = [q[i] for i in range(max(map(len, queues), default=0)) for q in queues if i < len(q)]
-    keep = set(order[:limit])
+    keep = first_targets(((s.profile_id, s.target_arrangement_id) for rows in scenarios.values() for s in rows), limit)
     return {split: [s for s in rows if s.target_arrangement_id in keep] for split, rows in scenarios.items()}
 
 
@@ -106,26 +109,44 @@ def scenario_rule(dataset: DatasetLayout) -> str:
 
 def check_inputs(dataset_dir: Path | str, config: EvalConfig, where: str = "models") -> EvalInputs:
     """The scenarios and models to evaluate; an error naming the file (or `where`, for the models)
-    when a model is unknown or the dataset has no scenario to evaluate."""
+    when a model is unknown or the dataset has no scenario to evaluate. The scenario files are
+    opened, checked and counted, not read as records (EvalInputs.scenarios reads them if asked)."""
     dataset = DatasetLayout.discover(dataset_dir)
     variant = config.variant or dataset.reduced_variant
     models = check_models(config.models, where)
-    scenarios = select_targets(load_scenarios(dataset.root, variant), config.limit)
-    if not any(scenarios.values()):
-        clean = dataset.root / "scenarios" / variant / "clean.parquet"
-        raise InputError(clean, None, f"no scenario to evaluate (variant {variant}, limit {config.limit})")
-    return EvalInputs(dataset, variant, scenarios, models, scenario_rule(dataset))
+    if config.limit is not None and config.limit < 1:
+        raise EvalError(f"limit must be at least 1, got {config.limit}")
+    source = ScenarioSource.open(dataset.root, variant, config.limit)
+    if not any(source.counts.values()):
+        raise InputError(source.files["clean"], None, f"no scenario to evaluate (variant {variant}, limit {config.limit})")
+    return EvalInputs(dataset, variant, source, models, scenario_rule(dataset))
 
 
 # ---------------------------------------------------------------- running the models
 
 
-async def run_models(inputs: EvalInputs, seeds: Sequence[int], context: EvalContext) -> dict[str, dict[int, ModelRun]]:
-    """model -> seed -> its answers, models in table order; a model whose answers ignore the
-    seed answers once for all seeds (EvalContext.answers keeps every answer, so a model built on
-    another uses the same one)."""
-    scenarios = inputs.all_scenarios
-    return {name: {seed: await context.answers(name, scenarios, seed) for seed in seeds} for name in inputs.models}
+def streamed_runs(inputs: EvalInputs, seeds: Sequence[int], context: EvalContext) -> dict[RunKey, tuple[ScenarioModel, int]]:
+    """run -> (model, the seed it answers with) of the models eval.stream runs a batch at a time;
+    a model whose answers ignore the seed answers once, with the first seed."""
+    runs = {}
+    for name in inputs.models:
+        model = context.model(name)
+        if streams(type(model)):
+            runs.update({(name, seed): (model, seed) for seed in seeds} if model.seeded else {(name, None): (model, seeds[0])})
+    return runs
+
+
+async def run_models(inputs: EvalInputs, seeds: Sequence[int], context: EvalContext) -> dict[RunKey, ModelRun]:
+    """run -> its answers, for the models that answer every scenario at once (on the records), in
+    table order; a model whose answers ignore the seed answers once for all seeds (run key
+    (name, None); EvalContext.answers keeps every answer, so a model built on another uses the same one)."""
+    runs: dict[RunKey, ModelRun] = {}
+    for name in inputs.models:
+        model = context.model(name)
+        if not streams(type(model)):
+            for seed in seeds if model.seeded else seeds[:1]:
+                runs[(name, seed if model.seeded else None)] = await context.answers(name, inputs.all_scenarios, seed)
+    return runs
 
 
 async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, pem_workers: int | None):
@@ -145,26 +166,65 @@ async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, 
     return context, runs, llm
 
 
+def score_every_run(inputs: EvalInputs, config: EvalConfig, context: EvalContext,
+                    whole: Mapping[RunKey, ModelRun]) -> tuple[dict[str, dict[int, ModelRun]], dict[str, dict[int, ScoreReport]]]:
+    """(model -> seed -> answers, model -> seed -> report), models in table order: the streamed
+    models answer and every run is scored in one pass (eval.stream); the report of a model whose
+    answers ignore the seed is computed once and labelled per seed."""
+    scored = score_runs(inputs.source, streamed_runs(inputs, config.seeds, context), whole, where=str(inputs.dataset.root))
+    names = profile_names_of(inputs.dataset.root)
+    runs: dict[str, dict[int, ModelRun]] = {}
+    reports: dict[str, dict[int, ScoreReport]] = {}
+    for name in inputs.models:
+        label = REGISTRY[name].label
+        for seed in config.seeds:
+            key = (name, seed) if REGISTRY[name].seeded else (name, None)
+            runs.setdefault(name, {})[seed] = scored.runs[key]
+            first = reports.get(name, {}).get(config.seeds[0]) if key[1] is None else None
+            reports.setdefault(name, {})[seed] = (
+                replace(first, predictions=f"{label} seed {seed}") if first is not None else
+                answers_report(scored.scores[key], label=f"{label} seed {seed}", dataset=str(inputs.dataset.root),
+                               variant=inputs.variant, profile_names=names))
+    return runs, reports
+
+
 # ---------------------------------------------------------------- the result
 
 
 def metrics_frame(runs: Mapping[str, Mapping[int, ModelRun]], reports: Mapping[str, Mapping[int, ScoreReport]]) -> pd.DataFrame:
-    rows = []
+    """One row per (model, seed, scenario) (METRIC_COLUMNS), built column by column: the scores'
+    counts gathered once per report, the figures derived from them as ScenarioScore derives them."""
+    parts = []
     for model, by_seed in reports.items():
         for seed, report in by_seed.items():
-            run = runs[model][seed]
-            for s in report.scenarios:
-                figures = s.to_dict()
-                rows.append({
-                    "model": model, "seed": seed, "scenario_id": s.scenario_id, "split": s.split,
-                    "profile_id": s.profile_id, "mode": s.mode, "tercile": s.complexity_tercile,
-                    **{k: figures[k] for k in SCORE_COLUMNS},
-                    "n_routed": run.n_routed.get(s.scenario_id, 0), "t_s": run.t_s.get(s.scenario_id, math.nan),
-                })
-    frame = pd.DataFrame(rows, columns=list(METRIC_COLUMNS))
-    return frame.astype({"seed": "int64", "pa_mix": float, "pa_place": float, "pa_abs": float,
-                         "n_actionable": "int64", "n_routed": "int64", "t_s": float,
-                         **{k: float for k in PARSEC_METRICS}, **{k: "Int64" for k in HISTORY_COUNTS}})
+            run, scores = runs[model][seed], report.scenarios
+            count = {name: np.fromiter((getattr(s, name) for s in scores), np.int64, len(scores))
+                     for name in ("n_place", "n_abs", "correct_place", "correct_abs")}
+            parsec = {name: np.fromiter((getattr(s.parsec, name) for s in scores), np.int64, len(scores))
+                      for name in ("n_removed", "sed", "ipc", "igo")}
+            n = count["n_place"] + count["n_abs"]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                figures = {
+                    "pa_mix": (count["correct_place"] + count["correct_abs"]) / n,
+                    "pa_place": np.where(count["n_place"] > 0, count["correct_place"] / count["n_place"], np.nan),
+                    "pa_abs": np.where(count["n_abs"] > 0, count["correct_abs"] / count["n_abs"], np.nan),
+                    "sed": parsec["sed"].astype(float), "ipc": parsec["ipc"].astype(float), "igo": parsec["igo"].astype(float),
+                    "placement_accuracy": (parsec["n_removed"] - parsec["sed"]) / parsec["n_removed"],
+                }
+            ids = [s.scenario_id for s in scores]
+            parts.append(pd.DataFrame({
+                "model": model, "seed": np.full(len(scores), seed, np.int64), "scenario_id": ids,
+                "split": [s.split for s in scores], "profile_id": [s.profile_id for s in scores],
+                "mode": [s.mode for s in scores], "tercile": [s.complexity_tercile for s in scores],
+                "pa_mix": figures["pa_mix"], "pa_place": figures["pa_place"], "pa_abs": figures["pa_abs"], "n_actionable": n,
+                "n_routed": np.fromiter((run.n_routed.get(sid, 0) for sid in ids), np.int64, len(ids)),
+                "t_s": np.fromiter((run.t_s.get(sid, math.nan) for sid in ids), float, len(ids)),
+                **{name: figures[name] for name in PARSEC_METRICS},
+                **{name: pd.array([getattr(s.history, name) for s in scores], dtype="Int64") for name in HISTORY_COUNTS},
+            }, columns=list(METRIC_COLUMNS)))
+    if not parts:
+        return pd.DataFrame(columns=list(METRIC_COLUMNS))
+    return pd.concat(parts, ignore_index=True)
 
 
 def run_eval(
@@ -183,14 +243,8 @@ def run_eval(
     config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)  # tau unset: the dataset's
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
     layout.refuse_foreign()
-    context, runs, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
-    names = profile_names_of(inputs.dataset.root)
-    reports = {
-        m: {seed: score_answers(inputs.scenarios, run.predictions, label=f"{REGISTRY[m].label} seed {seed}",
-                                dataset=str(inputs.dataset.root), variant=inputs.variant, profile_names=names)
-            for seed, run in by_seed.items()}
-        for m, by_seed in runs.items()
-    }
+    context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
+    runs, reports = score_every_run(inputs, config, context, whole)
     swept = None
     if "pem" in runs and "cslm" in runs:
         pem_frame = context.model("pem").trained(inputs.scenarios).frame  # every seed's rows, as trained
@@ -222,8 +276,8 @@ def summary(
         "seeds": list(config.seeds),
         "tau": config.tau,
         "config_hash": config.config_hash(),
-        "scenarios": {split: len(rows) for split, rows in inputs.scenarios.items()},
-        "targets": len({s.target_arrangement_id for s in inputs.all_scenarios}),
+        "scenarios": dict(inputs.source.counts),
+        "targets": inputs.source.n_targets,
         "overall": {m: {str(seed): r.overall.to_dict() for seed, r in by_seed.items()} for m, by_seed in reports.items()},
         "parsec": {m: {str(seed): r.parsec_overall for seed, r in by_seed.items()} for m, by_seed in reports.items()},
         "history": {m: {str(seed): r.history for seed, r in by_seed.items()} for m, by_seed in reports.items()},
@@ -279,6 +333,7 @@ __all__ = [
     "metrics_frame",
     "run_eval",
     "run_models",
+    "score_every_run",
     "run_sweep",
     "scenario_rule",
     "select_targets",

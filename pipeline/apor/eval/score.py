@@ -64,6 +64,7 @@ from apor.eval.columnar import (
     UNKNOWN_SCENARIO,
     ColumnarScores,
     Problem,
+    prediction_table,
     record_batches,
     score_batches,
 )
@@ -498,14 +499,13 @@ def _strict_table(frame: pd.DataFrame) -> pa.Table:
     return _prediction_table(frame, cells)
 
 
-def _answer_table(frame: pd.DataFrame) -> pa.Table:
-    """A model's answer frame as it is (None or NaN: no answer), for the columnar scorer."""
-    return _prediction_table(frame, lambda column: pa.array(column.astype(object), pa.string(), from_pandas=True))
+def answer_table(frame: pd.DataFrame, run: int = 0) -> pa.Table:
+    """A model's answer frame as it is (None or NaN: no answer), as the columnar scorer reads run `run`."""
+    return _prediction_table(frame, lambda column: pa.array(column.astype(object), pa.string(), from_pandas=True), run)
 
 
-def _prediction_table(frame: pd.DataFrame, cells) -> pa.Table:
-    return pa.table({"n": pa.array(np.arange(1, len(frame) + 1)),
-                     **{name: cells(frame[column]) for name, column in zip(("sid", "iid", "surface"), PREDICTION_COLUMNS)}})
+def _prediction_table(frame: pd.DataFrame, cells, run: int = 0) -> pa.Table:
+    return prediction_table(*(cells(frame[column]) for column in PREDICTION_COLUMNS), run=run)
 
 
 def _checked(result: ColumnarScores, source: Path | str) -> ColumnarScores:
@@ -595,7 +595,13 @@ def score_answers(
     if reference:
         result = reference_answer_scores(scenarios, answers)
     else:
-        result = score_batches(record_batches(scenarios), _answer_table(answers), strict=False, where=dataset or "<scenarios>")
+        result = score_batches(record_batches(scenarios), answer_table(answers), strict=False, where=dataset or "<scenarios>")
+    return answers_report(result, label=label, dataset=dataset, variant=variant, profile_names=profile_names)
+
+
+def answers_report(result: ColumnarScores, *, label: str, dataset: str = "", variant: str = DEFAULT_REDUCED,
+                   profile_names: Mapping[str, str] | None = None) -> ScoreReport:
+    """The report of a model's answers scored (an object without an answer counts as wrong)."""
     return _report(result, predictions=label, dataset=dataset, variant=variant, allow_missing=True,
                    profile_names=profile_names)
 

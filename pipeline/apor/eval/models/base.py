@@ -8,6 +8,10 @@ row counts as a wrong answer. Models built on others ask the context for them
 (`context.model("pem")`: one instance per run, so shared work such as PEM's training or CSLM's
 summaries is done once) or for their answers (`await context.answers("cslm", scenarios, seed)`:
 one ModelRun per model and seed, or per model for one whose answers ignore the seed).
+
+A model whose answer for a scenario depends on that scenario (and the seed) alone subclasses
+`ScenarioModel` and writes `answer(scenario, seed)`: `apor eval` then streams it (eval.stream),
+a batch of scenarios at a time, never holding every scenario or every answer as Python objects.
 """
 
 from __future__ import annotations
@@ -130,6 +134,30 @@ class Model:
 
     def notes(self, runs: Mapping[int, ModelRun]) -> list[str]:
         return []
+
+
+class ScenarioModel(Model):
+    """A model that answers each scenario from that scenario and the seed alone, so eval.stream
+    runs it a batch at a time on the scenarios as light rows (dataset.light_scenarios: the fields
+    of a Scenario as attributes, lists of tuples for the nested records) and `predict` on records
+    gives the very same answers. Subclasses write `answer`."""
+
+    streams: ClassVar[bool] = True
+
+    def answer(self, scenario: Scenario, seed: int) -> list[tuple[str, str]]:
+        """(instance_id, surface_id) for the actionable objects of `scenario` it answers."""
+        raise NotImplementedError
+
+    async def predict(self, scenarios: Sequence[Scenario], seed: int) -> ModelRun:
+        t_s: dict[str, float] = {}
+        with timed_per_scenario(scenarios, t_s):
+            frame = by_object(lambda s: self.answer(s, seed), scenarios)
+        return ModelRun(frame, t_s)
+
+
+def streams(model: type) -> bool:
+    """Whether eval.stream runs `model` a batch at a time (a ScenarioModel)."""
+    return bool(getattr(model, "streams", False))
 
 
 def per_case(t_s: Mapping[str, float]) -> float | None:

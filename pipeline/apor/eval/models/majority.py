@@ -6,24 +6,20 @@ Ties go to the first surface of S+; an empty history abstains (UNPLACED). No see
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
 from typing import ClassVar
 
-from apor.eval.models.base import Model, ModelRun, by_object, timed_per_scenario
+from apor.eval.models.base import ScenarioModel
 from apor.models import UNPLACED, Scenario
 
 
-class MajorityModel(Model):
+class MajorityModel(ScenarioModel):
     name: ClassVar[str] = "majority"
     label: ClassVar[str] = "Majority"
     seeded: ClassVar[bool] = False
     description: ClassVar[str] = "an object's most frequent surface in the history, else the user's most frequent outcome there"
 
-    async def predict(self, scenarios: Sequence[Scenario], seed: int) -> ModelRun:
-        t_s: dict[str, float] = {}
-        with timed_per_scenario(scenarios, t_s):
-            frame = by_object(majority_answers, scenarios)
-        return ModelRun(frame, t_s)
+    def answer(self, scenario: Scenario, seed: int) -> list[tuple[str, str]]:
+        return majority_answers(scenario)
 
 
 def majority_answers(scenario: Scenario) -> list[tuple[str, str]]:

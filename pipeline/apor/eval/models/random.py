@@ -4,26 +4,18 @@ scenario's answer depends on nothing else."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import ClassVar
 
-from apor.eval.models.base import Model, ModelRun, by_object, timed_per_scenario
+from apor.eval.models.base import ScenarioModel
 from apor.models import Scenario
 from apor.seeding import derive_rng
 
 
-class RandomModel(Model):
+class RandomModel(ScenarioModel):
     name: ClassVar[str] = "random"
     label: ClassVar[str] = "Random"
     description: ClassVar[str] = "uniform over S+ (UNPLACED included), per object; a floor for Table III"
 
-    async def predict(self, scenarios: Sequence[Scenario], seed: int) -> ModelRun:
-        t_s: dict[str, float] = {}
-        with timed_per_scenario(scenarios, t_s):
-            frame = by_object(lambda s: _draw(s, seed), scenarios)
-        return ModelRun(frame, t_s)
-
-
-def _draw(scenario: Scenario, seed: int) -> list[tuple[str, str]]:
-    rng = derive_rng(seed, scenario.scenario_id, "random-baseline")
-    return [(a.instance_id, rng.choice(scenario.surfaces)) for a in scenario.actionable]
+    def answer(self, scenario: Scenario, seed: int) -> list[tuple[str, str]]:
+        rng = derive_rng(seed, scenario.scenario_id, "random-baseline")
+        return [(a.instance_id, rng.choice(scenario.surfaces)) for a in scenario.actionable]

@@ -12,14 +12,13 @@ actionable object raise PEMError. Pure: no randomness, no training.
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-import numpy as np
 import pandas as pd
 
+from apor.dataset import frame_records
 from apor.eval.pem.config import PEMError
 from apor.models import UNPLACED, Scenario
 
@@ -50,24 +49,11 @@ class PEMProblem:
         return self.surfaces.index(UNPLACED)
 
 
-def _python(value: object) -> object:
-    """numpy arrays (as pandas gives nested Parquet lists) -> lists, NaN -> None, recursively."""
-    if isinstance(value, np.ndarray):
-        return [_python(v) for v in value.tolist()] if value.dtype == object else value.tolist()
-    if isinstance(value, list):
-        return [_python(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _python(v) for k, v in value.items()}
-    if isinstance(value, float) and math.isnan(value):
-        return None  # pandas' missing value of a nullable column (k)
-    return value
-
-
 def as_scenarios(rows: Iterable[Scenario] | pd.DataFrame) -> list[Scenario]:
-    """Scenario records from records or a DataFrame of scenario rows (pd.read_parquet of the files)."""
+    """Scenario records from records or a DataFrame of scenario rows (pd.read_parquet of the files),
+    the latter through the dataset's one row -> record conversion (dataset.frame_records)."""
     if isinstance(rows, pd.DataFrame):
-        fields = list(Scenario.model_fields)
-        return [Scenario.model_validate({k: _python(r[k]) for k in fields}) for r in rows.to_dict("records")]
+        return frame_records(rows, Scenario)
     return list(rows)
 
 

@@ -23,7 +23,10 @@ from apor.models import display_model
 
 
 def _parquet(frame: pd.DataFrame, path: Path) -> Path:
-    write_parquet(pa.Table.from_pandas(frame.reset_index(drop=True), preserve_index=False), path)
+    # A streamed model's answers hold their ids as categories (eval.stream): written as the text
+    # columns every other frame has, so each file has one schema whichever way it was made.
+    categorical = {c: "str" for c in frame.columns if isinstance(frame[c].dtype, pd.CategoricalDtype)}
+    write_parquet(pa.Table.from_pandas(frame.astype(categorical).reset_index(drop=True), preserve_index=False), path)
     return path
 
 
@@ -48,7 +51,7 @@ def write_eval(scored: ScoredEval) -> tuple[str, list[Path]]:
     if scored.sweep is not None:
         charts.append(sweep_chart(scored.sweep, config.tau, layout.chart("tau_sweep")))
     charts = [c for c in charts if c is not None]
-    n = {split: len(rows) for split, rows in inputs.scenarios.items()}
+    n = inputs.source.counts
     targets = scored.summary["targets"]
     facts = (f"Dataset `{inputs.dataset.root}`, variant {inputs.variant}: {n.get('clean', 0)} clean and "
              f"{n.get('errors', 0)} corrupted scenarios of {targets} target arrangements"

@@ -1,0 +1,187 @@
+"""`apor eval` in bounded memory (issue 21): the scenarios read a batch at a time, the models that
+answer a scenario from that scenario alone (models.base.ScenarioModel: majority, random) run on
+each batch, and every run of the evaluation (one model, one seed) scored in one pass of
+eval.columnar's BatchScorer.
+
+    source = ScenarioSource.open(dataset_dir, variant, limit)   # files checked, scenarios counted
+    scored = score_runs(source, streamed, whole)                 # runs and their ColumnarScores
+
+A scoring batch (BATCH_SCENARIOS rows) is read as Arrow, turned into light rows
+(dataset.light_scenarios) LIGHT_ROWS at a time for the streamed models, and scored once for every
+run; a run's answers are kept dictionary-encoded (a few bytes an answer), its scores as one small
+ScenarioScore per scenario. So memory follows a batch, not the dataset: no Scenario record, no
+Python object per answer. A model that needs every scenario at once (PEM trains on histories,
+the LLM models batch their prompts) answers through EvalContext.answers on the records
+(`ScenarioSource.records`, read when first asked for), and its answers are scored in the same pass.
+
+A run's answers are those `predict` gives on the records (the answer of a ScenarioModel depends
+on its scenario and the seed alone), and its scores those of eval.score.score_answers:
+tests/unit/eval/test_stream.py holds both to the pure-Python reference to 1e-12.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from apor.dataset import light_scenarios, read_scenario_tables, read_table, scenario_records
+from apor.eval.columnar import BATCH_SCENARIOS, BatchScorer, ColumnarScores, prediction_table
+from apor.eval.models.base import ModelRun, ScenarioModel
+from apor.eval.score import PREDICTION_COLUMNS, answer_table, scenario_files
+from apor.models import Scenario
+
+#: Scenarios turned into light rows at a time: a row's history makes it heavy as Python objects.
+LIGHT_ROWS = 1_024
+#: (run, scenario) pairs a scoring batch holds: the scorer's tables grow with the runs scored at
+#: once, so a pass over six runs reads smaller batches (measured at 10x: 2,048-row batches of six
+#: runs peak at 0.90 GB, 8,192-row ones at 1.31 GB).
+BATCH_PAIRS = 12_288
+
+#: A run of an evaluation: (model, seed), seed None for a model whose answers ignore the seed.
+RunKey = tuple[str, "int | None"]
+
+
+def first_targets(pairs: Iterable[tuple[str, str]], limit: int) -> set[str]:
+    """The first `limit` target arrangements of the (profile_id, target_arrangement_id) `pairs`
+    in profile-interleaved order: the first target of every profile, then the second of every
+    profile, ..., targets sorted by id within a profile."""
+    targets: dict[str, set[str]] = {}
+    for profile, target in pairs:
+        targets.setdefault(profile, set()).add(target)
+    queues = [sorted(targets[p]) for p in sorted(targets)]
+    order = [q[i] for i in range(max(map(len, queues), default=0)) for q in queues if i < len(q)]
+    return set(order[:limit])
+
+
+@dataclass(frozen=True)
+class ScenarioSource:
+    """The scenario files of one variant (split -> file) and which targets an evaluation keeps
+    (None: all), with the kept scenarios counted: what `apor eval` reads, without its records."""
+
+    files: dict[str, Path]
+    keep: frozenset[str] | None
+    counts: dict[str, int]  # split -> kept scenarios
+    n_targets: int
+
+    @classmethod
+    def open(cls, dataset_dir: Path | str, variant: str, limit: int | None) -> ScenarioSource:
+        """Each file opened and its columns checked (InputError naming the file) and the kept
+        scenarios counted from two id columns, before any model runs."""
+        files = scenario_files(dataset_dir, variant)
+        for path in files.values():
+            read_scenario_tables(path)  # checked now; its rows are read batch by batch later
+        ids = {split: read_table(path, ["profile_id", "target_arrangement_id"]) for split, path in files.items()}
+        keep = None
+        if limit is not None:
+            pairs = (pair for t in ids.values() for pair in zip(t["profile_id"].to_pylist(), t["target_arrangement_id"].to_pylist()))
+            keep = frozenset(first_targets(pairs, limit))
+        counts, targets = {}, set()
+        for split, table in ids.items():
+            column = table["target_arrangement_id"]
+            if keep is not None:
+                column = column.filter(pc.is_in(column, value_set=pa.array(sorted(keep), pa.string())))
+            counts[split] = len(column)
+            targets.update(pc.unique(column).to_pylist())
+        return cls(files, keep, counts, len(targets))
+
+    def tables(self, batch_rows: int = BATCH_SCENARIOS) -> Iterator[tuple[str, pa.Table, np.ndarray]]:
+        """(split, batch of at most `batch_rows` kept scenarios, each one's row number in its
+        file), file by file."""
+        kept = None if self.keep is None else pa.array(sorted(self.keep), pa.string())
+        for split, path in self.files.items():
+            start = 0
+            for table in read_scenario_tables(path, batch_rows):
+                rows = np.arange(start, start + table.num_rows)
+                start += table.num_rows
+                if kept is not None:
+                    mask = pc.is_in(table["target_arrangement_id"], value_set=kept)
+                    table, rows = table.filter(mask), rows[mask.to_numpy(zero_copy_only=False)]
+                if table.num_rows:
+                    yield split, table, rows
+
+    def records(self) -> dict[str, list[Scenario]]:
+        """{"clean": [...], "errors": [...]}: the kept scenarios as validated records (the input of
+        a model that needs every scenario at once)."""
+        out: dict[str, list[Scenario]] = {split: [] for split in self.files}
+        for split, table, rows in self.tables():
+            out[split] += scenario_records(table, self.files[split], rows.tolist())
+        return out
+
+
+@dataclass
+class _Answers:
+    """One streamed run's answers so far: per scoring batch, its rows dictionary-encoded."""
+
+    pieces: list[pa.Table] = field(default_factory=list)
+    t_s: dict[str, float] = field(default_factory=dict)
+
+    def run(self) -> ModelRun:
+        """The run's answers as a frame of categorical columns (held once per distinct id)."""
+        if not self.pieces:
+            return ModelRun(pd.DataFrame({c: pd.Series(dtype=object) for c in PREDICTION_COLUMNS}), self.t_s)
+        return ModelRun(pa.concat_tables(self.pieces).unify_dictionaries().to_pandas(), self.t_s)
+
+
+@dataclass(frozen=True)
+class ScoredRuns:
+    """Every run of an evaluation with its scores (run -> ModelRun, run -> ColumnarScores)."""
+
+    runs: dict[RunKey, ModelRun]
+    scores: dict[RunKey, ColumnarScores]
+
+
+def _answer_batch(models: Mapping[RunKey, tuple[ScenarioModel, int]], light: Sequence,
+                  into: Mapping[RunKey, tuple[list, list, list]], answers: Mapping[RunKey, _Answers]) -> None:
+    """Every streamed run's answers to `light` (a slice of a batch), appended to its columns."""
+    for key, (model, seed) in models.items():
+        sids, iids, surfaces = into[key]
+        started = time.perf_counter()
+        for scenario in light:
+            for iid, surface in model.answer(scenario, seed):
+                sids.append(scenario.scenario_id)
+                iids.append(iid)
+                surfaces.append(surface)
+        share = (time.perf_counter() - started) / len(light)
+        answers[key].t_s.update((s.scenario_id, share) for s in light)
+
+
+def score_runs(
+    source: ScenarioSource,
+    streamed: Mapping[RunKey, tuple[ScenarioModel, int]],
+    whole: Mapping[RunKey, ModelRun],
+    *,
+    where: str = "<scenarios>",
+) -> ScoredRuns:
+    """Answer every scenario of `source` with the `streamed` models (run -> the model and the
+    seed it answers with) a batch at a time, and score those runs and the `whole` ones (run ->
+    its answers, made on the records) in the same pass; runs in the order given, streamed first."""
+    keys = [*streamed, *whole]
+    number = {key: i for i, key in enumerate(keys)}
+    given = [answer_table(run.predictions, number[key]) for key, run in whole.items()]
+    answers = {key: _Answers() for key in streamed}
+    with BatchScorer(pa.concat_tables(given) if given else None, list(number.values()), strict=False,
+                     where=where) as scorer:
+        for split, table, rows in source.tables(max(LIGHT_ROWS, min(BATCH_SCENARIOS, BATCH_PAIRS // max(1, len(keys))))):
+            columns = {key: ([], [], []) for key in streamed}
+            for start in range(0, table.num_rows, LIGHT_ROWS) if streamed else ():
+                light = light_scenarios(table.slice(start, LIGHT_ROWS), source.files[split], rows[start:start + LIGHT_ROWS].tolist())
+                _answer_batch(streamed, light, columns, answers)
+            fresh = []
+            for key, (sids, iids, surfaces) in columns.items():
+                arrays = [pa.array(values, pa.string()) for values in (sids, iids, surfaces)]
+                fresh.append(prediction_table(*arrays, run=number[key]))
+                answers[key].pieces.append(pa.table({c: a.dictionary_encode() for c, a in zip(PREDICTION_COLUMNS, arrays)}))
+            scorer.score(split, table, pa.concat_tables(fresh) if fresh else None)
+        results = scorer.finish()
+    runs = {**{key: a.run() for key, a in answers.items()}, **whole}
+    return ScoredRuns({key: runs[key] for key in keys}, {key: results[number[key]] for key in keys})
+
+
+__all__ = ["BATCH_PAIRS", "LIGHT_ROWS", "RunKey", "ScenarioSource", "ScoredRuns", "first_targets", "score_runs"]

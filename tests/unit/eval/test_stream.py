@@ -1,0 +1,130 @@
+"""`apor eval` streamed (eval.stream): the models that answer a scenario alone (majority, random)
+answer batch by batch on light rows, every run is scored in one pass of eval.columnar, and each
+figure equals the pure-Python reference (eval.metrics, eval.parsec_metrics) on the records to
+1e-12; the answers equal `predict` on the records; a model that needs every scenario at once is
+scored in the same pass; a bad row is refused with one line naming the file and the row."""
+
+from __future__ import annotations
+
+import asyncio
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from support.dataset_fixtures import write_dataset
+from unit.eval.test_columnar import assert_same
+from unit.eval.test_score import _dataset
+
+from apor.errors import InputError
+from apor.eval import stream
+from apor.eval.config import EvalConfig
+from apor.eval.models import REGISTRY, EvalContext, Model, ModelRun
+from apor.eval.models.base import by_object, timed_per_scenario
+from apor.eval.run import check_inputs, run_eval, score_every_run, select_targets
+from apor.eval.score import load_scenarios, score_answers
+from apor.models import UNPLACED
+
+SEEDS = [42, 43]
+
+
+class HalfModel(Model):
+    """A model of the other kind (answers every scenario at once, `predict` only): it abstains on
+    the first actionable object of each scenario and leaves the others unanswered."""
+
+    name, label, description = "half", "Half", "test model: abstains on one object a scenario"
+    seeded = False
+
+    async def predict(self, scenarios, seed):
+        t_s: dict[str, float] = {}
+        with timed_per_scenario(scenarios, t_s):
+            frame = by_object(lambda s: [(s.actionable[0].instance_id, UNPLACED)], scenarios)
+        return ModelRun(frame, t_s)
+
+
+def _reference_reports(dataset: Path, config: EvalConfig, names=("majority", "random")):
+    """model -> seed -> (answers made by `predict` on the records, the reference's report of them)."""
+    scenarios = select_targets(load_scenarios(dataset), config.limit)
+    records = [s for rows in scenarios.values() for s in rows]
+    context = EvalContext(config, REGISTRY)
+    out = {}
+    for name in names:
+        for seed in config.seeds:
+            run = asyncio.run(context.model(name).predict(records, seed if REGISTRY[name].seeded else config.seeds[0]))
+            label = f"{REGISTRY[name].label} seed {seed}"
+            out.setdefault(name, {})[seed] = (run.predictions, score_answers(scenarios, run.predictions, label=label,
+                                                                              dataset=str(dataset), reference=True))
+    return out
+
+
+def _same_answers(streamed: pd.DataFrame, records: pd.DataFrame) -> None:
+    assert streamed.astype(str).reset_index(drop=True).equals(records.astype(str).reset_index(drop=True))
+
+
+@pytest.mark.parametrize("limit", [None, 2])
+def test_streamed_runs_score_as_the_reference_on_records(synthetic_dataset, limit, monkeypatch):
+    monkeypatch.setattr(stream, "LIGHT_ROWS", 3)  # several light slices and scoring batches per file
+    monkeypatch.setattr(stream, "BATCH_PAIRS", 14)
+    config = EvalConfig(models=["majority", "random"], seeds=SEEDS, limit=limit)
+    inputs = check_inputs(synthetic_dataset, config)
+    context = EvalContext(config, REGISTRY)
+    runs, reports = score_every_run(inputs, config, context, {})
+    want = _reference_reports(synthetic_dataset, config)
+    assert list(reports) == ["random", "majority"]  # table order
+    for name, by_seed in want.items():
+        for seed, (answers, reference) in by_seed.items():
+            _same_answers(runs[name][seed].predictions, answers)
+            assert_same(reports[name][seed], reference)
+            assert set(runs[name][seed].t_s) == {s.scenario_id for s in reference.scenarios}
+    assert "scenarios" not in inputs.__dict__, "the streamed path reads no record"
+
+
+def test_a_model_of_every_scenario_at_once_is_scored_in_the_same_pass(tmp_path, monkeypatch):
+    """The hand-made dataset (swapped twins, a corrupted pair): majority streamed and a `predict`
+    model whose answers leave objects out, scored together, each as the reference scores it."""
+    monkeypatch.setitem(REGISTRY, HalfModel.name, HalfModel)
+    dataset = _dataset(tmp_path)
+    config = EvalConfig(models=["majority", "half"], seeds=SEEDS)
+    result = run_eval(dataset, config, tmp_path / "out", progress=False)
+    want = _reference_reports(dataset, config, names=("majority", "half"))
+    for name in ("majority", "half"):
+        for seed in SEEDS:
+            assert_same(result.reports[name][seed], want[name][seed][1])
+    assert result.reports["half"][SEEDS[0]].n_missing_predictions > 0
+    written = pd.read_parquet(tmp_path / "out" / "predictions" / "majority.parquet")
+    _same_answers(written, want["majority"][SEEDS[0]][0])
+    metrics = pd.read_parquet(tmp_path / "out" / "metrics.parquet")
+    for name in ("majority", "half"):
+        for seed in SEEDS:
+            mine = metrics[(metrics["model"] == name) & (metrics["seed"] == seed)]
+            expected = pd.DataFrame([s.to_dict() for s in want[name][seed][1].scenarios])
+            for column in ("pa_mix", "pa_place", "pa_abs", "sed", "ipc", "igo", "placement_accuracy", "n_seen", "correct_unseen"):
+                assert mine[column].astype(float).tolist() == pytest.approx(expected[column].astype(float).tolist(), abs=1e-12, nan_ok=True)
+
+
+def test_a_bad_row_is_refused_naming_the_file_and_the_row_and_nothing_is_written(tmp_path):
+    dataset = write_dataset(tmp_path / "world").path
+    path = dataset / "scenarios" / "reduced40" / "errors.parquet"
+    table = pq.read_table(path)
+    rooms = table["room"].to_pylist()
+    rooms[1] = "garage"
+    pq.write_table(table.set_column(table.schema.get_field_index("room"), table.schema.field("room"), pa.array(rooms, pa.string())), path)
+    out = tmp_path / "out"
+    with pytest.raises(InputError) as caught:
+        run_eval(dataset, EvalConfig(models=["majority"], seeds=SEEDS), out, progress=False)
+    assert str(path) in str(caught.value) and "row 1" in str(caught.value) and "garage" in str(caught.value)
+    assert not out.exists()
+
+
+def test_a_scenario_file_of_another_type_is_refused_before_any_model_runs(tmp_path):
+    dataset = write_dataset(tmp_path / "world").path
+    path = dataset / "scenarios" / "reduced40" / "clean.parquet"
+    table = pq.read_table(path)
+    pq.write_table(table.set_column(table.schema.get_field_index("surfaces"), "surfaces",
+                                    pa.array([",".join(v) for v in table["surfaces"].to_pylist()])), path)
+    with pytest.raises(InputError) as caught:
+        check_inputs(dataset, EvalConfig(models=["majority"]))
+    assert caught.value.path == path and caught.value.field == "surfaces"
+    shutil.rmtree(tmp_path / "world")
