@@ -2,9 +2,6 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# llama-cpp-python is built from source; the native build crashed every request on these
-# machines (general-protection fault in libggml-cpu), so build a portable AVX2 binary.
-export CMAKE_ARGS ?= -DGGML_NATIVE=OFF -DGGML_AVX2=ON -DGGML_FMA=ON -DGGML_F16C=ON
 
 .PHONY: install apor apor-mini test test-unit test-fast bench llm-serve eval clean
 
@@ -14,7 +11,12 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev,local,report]'
 	touch $@
 
-install: $(VENV)/.installed
+# The embedded LLM's engine: llama.cpp's llama-server, compiled from pinned sources with portable
+# flags (pipeline/apor/llm/build_server.py says which and why).
+$(BIN)/llama-server: pipeline/apor/llm/build_server.py | $(VENV)/.installed
+	$(BIN)/python -m apor.llm.build_server --dest $(BIN)
+
+install: $(VENV)/.installed $(BIN)/llama-server
 
 apor: install
 	$(BIN)/apor run --config configs/apor.yaml
@@ -36,7 +38,7 @@ bench: install
 	$(BIN)/python bench/bench_generation.py overhead
 	$(BIN)/python bench/bench_generation.py utilisation
 	$(BIN)/python bench/bench_generation.py gpu-sim
-	$(BIN)/python bench/bench_generation.py answer-tokens
+	$(BIN)/python bench/bench_embedded.py mini
 	$(BIN)/python bench/bench_scenarios.py
 	$(BIN)/python bench/bench_fidelity.py
 	$(BIN)/python bench/bench_pem.py

@@ -1,9 +1,8 @@
 """Generation throughput: the pipeline against a bare request loop, on the same server, in one run.
 
     python bench/bench_generation.py overhead      # paper scale (900 arrangements), instant test server
-    python bench/bench_generation.py utilisation   # a few arrangements on the embedded llama-cpp-python server
+    python bench/bench_generation.py utilisation   # a few arrangements on the embedded llama-server
     python bench/bench_generation.py gpu-sim       # paper scale, simulated GPU server: adaptive vs fixed limits
-    python bench/bench_generation.py answer-tokens # embedded server: answer tokens per object, spaced vs compact JSON
 
 overhead: the full stage 3 (prompts, schema, validation, cache writes, concurrency) for the
 paper-scale config against the fault-free instant test server on 127.0.0.1, versus a bare
@@ -11,7 +10,8 @@ httpx2 loop replaying exactly the same request bodies at the same concurrency. P
 times, their ratio, and our client-side time per request. Aim: paper scale under 60 s.
 
 utilisation: completion tokens/s through the pipeline divided by completion tokens/s of a bare
-loop sending the same requests to the same embedded server. Aim: >= 0.95.
+loop sending the same requests to the same embedded server, one environment (its arrangements
+follow each other: one request in flight). Aim: >= 0.95.
 
 gpu-sim: paper-scale stage 3 against a simulated continuous-batching GPU server on 127.0.0.1
 (tests/support/batching_server.py: C completion tokens/s in all, S per request), with the default
@@ -23,10 +23,8 @@ then against the same server listening with a backlog of 5 (its accept queue ove
 slow start opens dozens of connections at once): the defaults over a fixed 256 (aim >= 0.8).
 Every run must produce the same arrangements (answers do not depend on the concurrency).
 
-answer-tokens: the same arrangements (10 objects each) on the embedded server with the JSON
-grammar llama-cpp-python builds from the schema (an optional space after every separator)
-and with the compact one (no space): answer tokens per object and wall time of both, and their
-ratios. With --mini: the whole mini preset's stage 3 (what `make apor-mini` waits for).
+The embedded engine's own figures (the mini preset's stage 3 against the previous engine, where
+a request's time goes) are bench/bench_embedded.py's.
 """
 
 from __future__ import annotations
@@ -80,7 +78,7 @@ async def bare_loop(url: str, bodies: list[dict], concurrency: int) -> tuple[flo
     async def worker(client: httpx2.AsyncClient) -> None:
         nonlocal tokens
         while queue:
-            body = queue.pop(0)  # the pipeline's order: llama.cpp reuses the previous prompt's prefix
+            body = queue.pop(0)  # in the pipeline's order
             response = await client.post(f"{url}/chat/completions", json=body)
             response.raise_for_status()
             tokens += response.json().get("usage", {}).get("completion_tokens", 0)
@@ -113,31 +111,21 @@ def overhead() -> None:
 def embedded_config(server: EmbeddedServer, arrangements: int, seed_offset: int = 0) -> RunConfig:
     """The mini preset on `server`, cut to one kitchen of the `room` profile: `arrangements` in a
     row, no re-prompt or restart."""
-    config = fresh_config("mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object",
+    config = fresh_config("mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_schema",
                           concurrency=1)
     return config.model_copy(update={"seed": config.seed + seed_offset, "profiles": ["room"], "generation":
                              config.generation.model_copy(update={"arrangements_per_env": arrangements,
                                                                   "max_repairs": 0, "max_restarts": 0})})
 
 
-def reset_prompt_cache(server: EmbeddedServer) -> None:
-    """One unrelated request: it warms the server (weights paged in) and clears llama.cpp's
-    prompt cache, so what follows does not start with an earlier prefix cached."""
-    reset = wire_body("json_object", model=server.model, messages=[{"role": "user", "content": "Say ok."}],
-                      schema=None, temperature=0.0, top_p=1.0, max_tokens=8, seed=1)
-    asyncio.run(bare_loop(server.base_urls[0], [reset], 1))
-
-
 def warm_up(server: EmbeddedServer) -> None:
-    """Two full-size arrangements of another seed: the server's first large prompt is slower
-    (buffers grow), and that is start-up, not what a request costs."""
-    reset_prompt_cache(server)
+    """Two full-size arrangements of another seed (weights paged in): the server's first large
+    prompt is slower (buffers grow), and that is start-up, not what a request costs."""
     generate(embedded_config(server, 2, seed_offset=1), progress=False)
-    reset_prompt_cache(server)
 
 
 def utilisation(arrangements: int) -> None:
-    server = EmbeddedServer.from_settings(LLMSettings())
+    server = EmbeddedServer.from_settings(LLMSettings(), instances=1)  # one environment: one request at a time
     asyncio.run(server.start())
     try:
         warm_up(server)
@@ -146,8 +134,7 @@ def utilisation(arrangements: int) -> None:
         generated = generate(config, progress=False).result
         ours = time.perf_counter() - start
         ours_tokens = sum(a.provenance.completion_tokens for a in generated.arrangements)
-        bodies = sent_bodies(config, "json_object")
-        reset_prompt_cache(server)
+        bodies = sent_bodies(config, "json_schema")
         bare, bare_tokens = asyncio.run(bare_loop(server.base_urls[0], bodies, 1))
     finally:
         server.stop()
@@ -155,40 +142,6 @@ def utilisation(arrangements: int) -> None:
     print(f"  pipeline  {ours_tokens:5d} tokens in {ours:6.1f} s = {ours_tokens / ours:6.2f} tok/s")
     print(f"  bare loop {bare_tokens:5d} tokens in {bare:6.1f} s = {bare_tokens / bare:6.2f} tok/s")
     print(f"  utilisation (pipeline tok/s / bare tok/s) = {(ours_tokens / ours) / (bare_tokens / bare):.3f}   (aim >= 0.95)")
-
-
-def mini_config(server: EmbeddedServer) -> RunConfig:
-    """The whole mini preset (every profile, its re-prompts and restarts) on `server`."""
-    return fresh_config("mini.yaml", base_urls=server.base_urls, model=server.model, dialect="json_object",
-                        concurrency=1)
-
-
-def answer_tokens(arrangements: int, whole_mini: bool) -> None:
-    """The same arrangements on the embedded server with the JSON grammar llama-cpp-python builds
-    from a schema (an optional space at every separator) and with the compact one (none); with
-    `whole_mini`, `make apor-mini`'s stage 3 instead of `arrangements` in one kitchen."""
-    figures = {}
-    for compact in (False, True):
-        server = EmbeddedServer.from_settings(LLMSettings(), compact_json=compact)
-        asyncio.run(server.start())
-        try:
-            warm_up(server)
-            config = mini_config(server) if whole_mini else embedded_config(server, arrangements)
-            start = time.perf_counter()
-            result = generate(config, progress=False).result
-            wall = time.perf_counter() - start
-        finally:
-            server.stop()
-        objects = sum(len(a.placements) for a in result.arrangements)
-        tokens = sum(a.provenance.completion_tokens for a in result.arrangements)
-        done = len(result.arrangements)
-        figures[compact] = tokens / max(objects, 1), wall
-        print(f"  {'compact' if compact else 'spaced':<8} {tokens} answer tokens for {objects} objects = "
-              f"{tokens / max(objects, 1):5.2f} per object; {wall:6.1f} s in all, {wall / max(done, 1):5.1f} s per "
-              f"arrangement; {len(result.failures)} failed, {sum(bool(a.provenance.flags) for a in result.arrangements)} "
-              f"with soft misses, {done} arrangements")
-    print(f"  compact / spaced: tokens per object {figures[True][0] / figures[False][0]:.2f}, "
-          f"wall time {figures[True][1] / figures[False][1]:.2f}")
 
 
 def simulated_run(
@@ -287,10 +240,8 @@ def gpu_sim(capacity: float, per_request: float) -> None:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("what", choices=["overhead", "utilisation", "gpu-sim", "answer-tokens"], nargs="?",
-                        default="overhead")
-    parser.add_argument("--arrangements", type=int, default=4, help="utilisation, answer-tokens: arrangements")
-    parser.add_argument("--mini", action="store_true", help="answer-tokens: the whole mini preset's stage 3 instead")
+    parser.add_argument("what", choices=["overhead", "utilisation", "gpu-sim"], nargs="?", default="overhead")
+    parser.add_argument("--arrangements", type=int, default=4, help="utilisation: arrangements")
     parser.add_argument("--capacity", type=float, default=20_000, help="gpu-sim: server tokens/s in all")
     parser.add_argument("--per-request", type=float, default=200, help="gpu-sim: tokens/s of one request at most")
     args = parser.parse_args()
@@ -298,7 +249,5 @@ if __name__ == "__main__":
         overhead()
     elif args.what == "utilisation":
         utilisation(args.arrangements)
-    elif args.what == "answer-tokens":
-        answer_tokens(args.arrangements, args.mini)
     else:
         gpu_sim(args.capacity, args.per_request)

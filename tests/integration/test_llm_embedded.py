@@ -1,9 +1,8 @@
-"""The real embedded server: llama-cpp-python running Gemma 3 270M (a handful of requests)."""
+"""The real embedded server: llama.cpp's llama-server running Gemma 3 270M (a handful of requests)."""
 
 from __future__ import annotations
 
 import asyncio
-import importlib.util
 import os
 import signal
 import subprocess
@@ -26,7 +25,7 @@ from apor.llm import (
     ResponseCache,
     schema_errors,
 )
-from apor.llm.embedded import EmbeddedModel
+from apor.llm.embedded import ENGINE, EmbeddedModel, llama_server_path
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -43,11 +42,13 @@ MESSAGES = [
 
 
 @pytest.fixture(autouse=True)
-def llama_cpp_required(no_llm_env):
-    if importlib.util.find_spec("llama_cpp") is None:
+def llama_server_required(no_llm_env):
+    try:
+        llama_server_path()
+    except EmbeddedServerError as exc:
         if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail("llama_cpp is not importable but CI is set: install the `local` extra")
-        pytest.skip("llama_cpp is not importable: install the `local` extra to run the embedded-server tests")
+            pytest.fail(f"CI is set but {exc}")
+        pytest.skip(str(exc))
 
 
 def request(seed: int) -> ChatRequest:
@@ -96,26 +97,26 @@ def test_gemma_answers_validate_repeat_with_the_seed_and_the_server_stops(tmp_pa
                 report = await client.ready()
                 first = await client.complete(request(7))
                 other = await client.complete(request(8))
-                pid = server.process.pid
+                pids = [p.pid for p in server.processes]
                 # The same request again, to the same server, through a second client and cache.
-                remote = LLMSettings(base_urls=server.base_urls, model=server.model, dialect="json_object")
+                remote = LLMSettings(base_urls=server.base_urls, model=server.model, dialect="json_schema")
                 with ResponseCache(tmp_path / "b.sqlite") as cache_b:
                     async with LLMClient(remote, cache_b, RemoteEndpoint(remote)) as again_client:
                         again = await again_client.complete(request(7))
-                return report, first, other, again, pid
+                return report, first, other, again, pids
 
-    report, first, other, again, pid = asyncio.run(main())
-    assert report.urls[0].dialect == "json_object"
-    assert [o.outcome for o in report.urls[0].outcomes][:2] == ["rejected", "ok"]
+    report, first, other, again, pids = asyncio.run(main())
+    assert report.urls[0].dialect == "json_schema"
+    assert [o.outcome for o in report.urls[0].outcomes][:1] == ["ok"]
     for result in (first, other):
         assert not result.cached and not result.truncated
         assert schema_errors(result.parsed_json(), SCHEMA) == []
-        assert (result.model, result.dialect) == ("gemma-3-270m-q4_k_m", "json_object")
+        assert (result.model, result.dialect) == (f"gemma-3-270m-q4_k_m+{ENGINE}", "json_schema")
         assert result.served_model == result.model  # the server names the model asked for: provenance unchanged
     assert again.request_hash == first.request_hash and not again.cached
     assert again.content == first.content  # same seed, same answer
-    assert wait_gone(pid), "the embedded server outlived its client"
-    assert server.process is None and server.startup_s is not None
+    assert all(wait_gone(pid) for pid in pids), "the embedded server outlived its client"
+    assert server.processes == [] and server.startup_s is not None
 
 
 def test_the_server_dies_with_a_killed_pipeline():
@@ -125,21 +126,21 @@ def test_the_server_dies_with_a_killed_pipeline():
         import asyncio, time
         from apor.config import LLMSettings
         from apor.llm import EmbeddedServer
-        server = EmbeddedServer.from_settings(LLMSettings())
+        server = EmbeddedServer.from_settings(LLMSettings(), instances=2)
         asyncio.run(server.start())
-        print(server.process.pid, flush=True)
+        print(*(p.pid for p in server.processes), flush=True)
         time.sleep(600)
         """
     )
     parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
         line = parent.stdout.readline()
-        assert line.strip().isdigit(), f"the server did not start: {line!r}"
-        server_pid = int(line)
-        assert not gone(server_pid)
+        server_pids = [int(pid) for pid in line.split()]
+        assert len(server_pids) == 2, f"the server did not start: {line!r}"
+        assert not any(gone(pid) for pid in server_pids)
         parent.send_signal(signal.SIGKILL)
         parent.wait(timeout=30)
-        assert wait_gone(server_pid), "orphan embedded server left running"
+        assert all(wait_gone(pid) for pid in server_pids), "orphan embedded server left running"
     finally:
         if parent.poll() is None:
             parent.kill()
@@ -157,7 +158,7 @@ def test_ctrl_c_during_a_run_stops_the_server():
             settings = LLMSettings(dialect="json_object")
             async with LLMClient(settings, None, endpoint_for(settings)) as client:
                 await client.ready()
-                print(client.endpoint.process.pid, flush=True)
+                print(*(p.pid for p in client.endpoint.processes), flush=True)
                 await asyncio.sleep(600)
 
         asyncio.run(main())
@@ -166,12 +167,12 @@ def test_ctrl_c_during_a_run_stops_the_server():
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
-        assert line.strip().isdigit(), f"the server did not start: {line!r}"
-        server_pid = int(line)
+        server_pids = [int(pid) for pid in line.split()]
+        assert server_pids, f"the server did not start: {line!r}"
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
         assert "KeyboardInterrupt" in err
-        assert wait_gone(server_pid), "the embedded server survived Ctrl-C"
+        assert all(wait_gone(pid) for pid in server_pids), "the embedded server survived Ctrl-C"
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -183,15 +184,18 @@ def test_serve_forever_serves_until_ctrl_c():
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
-        assert line.startswith("Serving gemma-3-270m-q4_k_m"), line + proc.stderr.read() if proc.poll() is not None else line
-        url = line.rsplit(" at ", 1)[1].strip()
-        listed = httpx2.get(f"{url}/models", timeout=30).json()
-        assert [m["id"] for m in listed["data"]] == ["gemma-3-270m-q4_k_m"]
-        [server_pid] = children_of(proc.pid)
+        assert line.startswith(f"Serving gemma-3-270m-q4_k_m+{ENGINE}"), (
+            line + proc.stderr.read() if proc.poll() is not None else line
+        )
+        urls = line.rsplit(" at ", 1)[1].strip().split(",")
+        listed = httpx2.get(f"{urls[-1]}/models", timeout=30).json()
+        assert [m["id"] for m in listed["data"]] == [f"gemma-3-270m-q4_k_m+{ENGINE}"]
+        server_pids = children_of(proc.pid)  # each launcher became llama-server (execve): no grandchild
+        assert len(server_pids) == len(urls)
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
         assert proc.returncode == 0 and "Stopping the server." in out
-        assert wait_gone(server_pid)
+        assert all(wait_gone(pid) for pid in server_pids)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -207,4 +211,28 @@ def test_a_server_that_cannot_load_its_model_fails_with_its_output(tmp_path):
     message = str(info.value)
     assert "exited with code" in message and "before it was ready" in message
     assert str(bogus) in message or "gguf" in message.lower()  # the tail of the server's own output
-    assert server.process is None
+    assert server.processes == []
+
+
+def test_answers_do_not_depend_on_the_instance_or_on_what_it_answered_before(tmp_path):
+    """The same requests, one instance one at a time, then two instances in the reverse order:
+    the very same answers, so two runs are byte-identical whatever their timing. (Not so with
+    one server decoding several requests together, or reusing a cached prompt prefix: the
+    logits move in their last bits and a few sampled answers change.)"""
+    seeds = list(range(11, 19))
+
+    async def answers(order: list[int], instances: int) -> dict[int, str]:
+        settings = LLMSettings(dialect="json_schema")
+        server = EmbeddedServer.from_settings(settings, instances=instances)
+        with ResponseCache(tmp_path / f"{instances}.sqlite") as cache:
+            async with LLMClient(settings, cache, server) as client:
+
+                async def one(seed: int) -> tuple[int, str]:
+                    return seed, (await client.complete(request(seed))).content
+
+                return dict(await asyncio.gather(*(one(s) for s in order)))
+
+    alone = asyncio.run(answers(seeds, 1))
+    spread = asyncio.run(answers(seeds[::-1], 2))
+    assert spread == alone
+    assert len(set(alone.values())) > 1  # the seeds do change the answers: the comparison can fail

@@ -1,8 +1,10 @@
-"""A small real run: `apor run` against the embedded llama-cpp-python server with Gemma 3 270M
-(started and stopped by the pipeline itself), then a rerun served from the cache alone."""
+"""A small real run: `apor run` against the embedded llama-server with Gemma 3 270M (started and
+stopped by the pipeline itself), then a rerun served from the cache alone; and a second fresh
+run, whose Parquet files are byte-identical to the first's."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import sys
@@ -13,6 +15,8 @@ import pytest
 
 from apor.checks.dataset import validate_dataset
 from apor.config import load_config
+from apor.llm import EmbeddedServerError
+from apor.llm.embedded import ENGINE, llama_server_path
 from support.project_copy import copy_project
 
 pytestmark = pytest.mark.slow
@@ -33,29 +37,41 @@ llm:
 """
 
 
-def _llama_cpp_available() -> bool:
+ENV = {k: v for k, v in os.environ.items() if not k.startswith("APOR_LLM_")}
+
+
+def _project(where: Path) -> Path:
     try:
-        import llama_cpp  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.fixture
-def tiny_project(tmp_path: Path) -> Path:
-    if not _llama_cpp_available():
+        llama_server_path()
+    except EmbeddedServerError as exc:
         if os.environ.get("CI"):
-            pytest.fail("llama-cpp-python is not installed: `make install` installs the local extra")
-        pytest.skip("llama-cpp-python is not installed (the `local` extra)")
-    project = copy_project(tmp_path)
+            pytest.fail(f"`make install` builds llama-server, yet {exc}")
+        pytest.skip(str(exc))
+    project = copy_project(where)
     (project / "configs/tiny.yaml").write_text(TINY)
     return project
 
 
-def test_real_embedded_run(tiny_project: Path):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("APOR_LLM_")}
-    command = [sys.executable, "-m", "apor", "run", "--config", str(tiny_project / "configs/tiny.yaml"), "--no-progress"]
-    first = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+@pytest.fixture
+def tiny_project(tmp_path: Path) -> Path:
+    return _project(tmp_path / "first")
+
+
+def _run(project: Path, timeout: float = 900) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "apor", "run", "--config", str(project / "configs/tiny.yaml"), "--no-progress"]
+    return subprocess.run(command, env=ENV, capture_output=True, text=True, timeout=timeout)
+
+
+def _parquet_digests(dataset: Path) -> dict[str, str]:
+    return {
+        p.relative_to(dataset).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in dataset.rglob("*.parquet")
+        if "logs" not in p.parts
+    }
+
+
+def test_real_embedded_run(tiny_project: Path, tmp_path: Path):
+    first = _run(tiny_project)
     assert first.returncode == 0, first.stderr[-3000:]
     config = load_config(tiny_project / "configs/tiny.yaml")
     dataset = config.dataset_dir
@@ -66,17 +82,24 @@ def test_real_embedded_run(tiny_project: Path):
     assert len(arrangements) + failures == 4
     assert arrangements, "the embedded model produced no usable arrangement"
     for a in arrangements:
-        assert a["provenance"]["model"] == "gemma-3-270m-q4_k_m"
-        assert a["provenance"]["dialect"] == "json_object"  # llama-cpp-python's dialect, found by the probe
+        assert a["provenance"]["model"] == f"gemma-3-270m-q4_k_m+{ENGINE}"
+        assert a["provenance"]["dialect"] == "json_schema"  # llama-server's dialect, found by the probe
         assert a["provenance"]["completion_tokens"] > 0
         assert len(a["placements"]) == 4
     card = (dataset / "README.md").read_text()
-    assert "gemma-3-270m-q4_k_m" in card
+    assert f"gemma-3-270m-q4_k_m+{ENGINE}" in card
 
     before = {p: p.read_bytes() for p in dataset.rglob("*") if p.is_file() and "logs" not in p.parts}
-    second = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    second = _run(tiny_project, timeout=300)
     assert second.returncode == 0, second.stderr[-3000:]
     after = {p: p.read_bytes() for p in dataset.rglob("*") if p.is_file() and "logs" not in p.parts}
     assert after == before
     log = pq.read_table(dataset / "logs/generation.parquet").to_pylist()
     assert all(row["requests_cached"] == row["requests_total"] for row in log), "the rerun sent requests"
+
+    # A fresh run (another project, another cache): its two environments are decoded together,
+    # in whatever batches their timing makes, and give the same bytes.
+    other = _project(tmp_path / "second")
+    fresh = _run(other)
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    assert _parquet_digests(load_config(other / "configs/tiny.yaml").dataset_dir) == _parquet_digests(dataset)

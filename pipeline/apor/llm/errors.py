@@ -49,7 +49,7 @@ class EndpointSettingError(EndpointDown):
 
 
 class EmbeddedServerError(EndpointDown):
-    """The embedded llama-cpp-python server could not be started (or died)."""
+    """The embedded llama-server could not be started (missing, another build, or it died)."""
 
 
 class CacheUnreadable(LLMError):
