@@ -5,9 +5,11 @@ run with PYTHONPATH=<worktree>/pipeline and this same Python; the new code is th
 Each `apor validate` runs in its own child process, one at a time, and its peak RSS is that
 child's own rusage (os.wait4). The datasets are bench_score.py's (paper scale and 10x, built with
 the rule-following test server into --workdir, or reused from there: pass bench_score's --workdir
-to reuse its datasets; they are never modified). Each is copied into a scratch folder and its
-metadata (stats.json, card, croissant.json, manifest) written again by today's code, so today's
-validator finds it sound whatever code exported it. Measured for each scale:
+to reuse its datasets; they are never modified). Each is copied into a scratch folder twice, with
+the same Parquet files, and the metadata of each copy (stats.json, card, croissant.json, manifest)
+written again by one of the two trees: each validator checks the files its own export would have
+written around the data (the layout of stats.json is not the validator's and may differ between
+the trees, issue 20). Measured for each scale:
 
     one row group      the files as exported before issue 21 (one row group per file)
     8,192-row groups   the files of more than ROW_GROUP_ROWS rows written again by this tree's
@@ -15,9 +17,11 @@ validator finds it sound whatever code exported it. Measured for each scale:
                        bytes: tests/unit/test_io.py); written in one row group they must give the
                        exported bytes, which the bench checks
 
-and both validators must give the same verdict and the same lines. Then a copy of the paper-scale
-dataset is corrupted (one arrangement, four scenario rows: a history placement, the history
-order, a partial scene's surface, a dropped row, each in another environment) and both validators must list the same violations.
+and both validators must give the same verdict and the same lines (the path of the copy aside).
+Then both copies of the paper-scale dataset are corrupted the same way (one arrangement, four scenario rows: a history placement, the history
+order, a partial scene's surface, a dropped row, each in another environment) and both validators
+must list the same violations; where the two trees' stats.json differ, the lines about the files
+the card layer renders (stats.json, README.md, croissant.json) are counted, not compared.
 Targets (issue 21): at 10x at most 0.6 GB peak; at 1x no worse than today. The machine may be
 shared: the load average is printed with the figures.
 
@@ -51,7 +55,7 @@ from bench_score import build_dataset
 print(build_dataset(Path(sys.argv[2]), int(sys.argv[3])))
 """
 PAPER_SCALE = 1
-#: Run by today's code: the metadata of a copied dataset written again (so it is sound for it).
+#: Run by either tree: the metadata of a copied dataset written again by that tree's code.
 METADATA_CHILD = """
 import json, sys
 from apor.card import CardFacts
@@ -136,20 +140,26 @@ def base_tree(commit: str, given: Path | None):
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=True)
 
 
-def good_copy(source: Path, dest: Path, base: Path, scratch: Path) -> Path:
+#: The files whose content the card layer (card.py, figures.py, croissant.py) renders.
+METADATA_FILES = ("stats.json", "README.md", "croissant.json")
+
+
+def copies(source: Path, dest: Path, trees: dict[str, Path], scratch: Path) -> dict[str, Path]:
+    """`source`'s data files in one copy per tree (`dest`-<label>), each with the metadata of its tree."""
+    out = {}
+    for label, tree in trees.items():
+        out[label] = Path(shutil.copytree(source, f"{dest}-{label}", ignore=shutil.ignore_patterns("logs")))
+        prepared(tree, ["-c", METADATA_CHILD, str(out[label])], scratch)
+    return out
+
+
+def regrouped(source: Path, dest: Path, scratch: Path) -> Path | None:
+    """`source` with its files of more than ROW_GROUP_ROWS rows written in row groups by this tree's
+    write_parquet (None when there is none: the copy would be `source` byte for byte)."""
     shutil.copytree(source, dest, ignore=shutil.ignore_patterns("logs"))
-    prepared(base, ["-c", METADATA_CHILD, str(dest)], scratch)
-    return dest
-
-
-def regrouped_copy(good: Path, dest: Path, base: Path, scratch: Path) -> Path | None:
-    """`good` with its files of more than ROW_GROUP_ROWS rows written in row groups by this tree's
-    write_parquet (None when there is none: the copy would be `good` byte for byte)."""
-    shutil.copytree(good, dest)
     if not prepared(ROOT, ["-c", REGROUP_CHILD, str(dest)], scratch):
         shutil.rmtree(dest)
         return None
-    prepared(base, ["-c", METADATA_CHILD, str(dest)], scratch)
     return dest
 
 
@@ -175,22 +185,30 @@ def corrupt(dataset: Path) -> None:
     pq.write_table(pa.Table.from_pylist(arrangements, schema=pq.read_schema(raw)), raw, compression="zstd")
 
 
-def compare(name: str, dataset: Path, base: Path, repeat: int, scratch: Path) -> tuple[Run, Run]:
-    """Both validators on `dataset`, `repeat` times each (best time, highest peak); they must agree."""
+def compare(name: str, datasets: dict[str, Path], trees: dict[str, Path], repeat: int, scratch: Path) -> None:
+    """Each tree's validator on its copy, `repeat` times (best time, highest peak); they must agree."""
     runs = {}
-    for label, tree in (("today", base), ("new", ROOT)):
+    for label, tree in trees.items():
+        dataset = datasets[label]
         measured = [child(tree, ["-m", "apor", "validate", str(dataset)], scratch) for _ in range(repeat)]
-        first = measured[0]
-        runs[label] = Run(min(r.wall for r in measured), max(r.peak for r in measured), first.code, first.lines)
+        lines = tuple(line.replace(str(dataset).replace(str(scratch), "<scratch>"), "<dataset>") for line in measured[0].lines)
+        runs[label] = Run(min(r.wall for r in measured), max(r.peak for r in measured), measured[0].code, lines)
     today, new = runs["today"], runs["new"]
-    if (today.code, today.lines) != (new.code, new.lines):
-        shown = "\n".join(f"  today: {t}\n  new:   {n}" for t, n in zip(today.lines, new.lines) if t != n)
+    same_metadata = (datasets["today"] / "stats.json").read_bytes() == (datasets["new"] / "stats.json").read_bytes()
+
+    def compared(run: Run) -> tuple[str, ...]:
+        return run.lines if same_metadata else tuple(line for line in run.lines if not line.startswith(METADATA_FILES))
+
+    if (today.code, compared(today)) != (new.code, compared(new)):
+        shown = "\n".join(f"  today: {t}\n  new:   {n}" for t, n in zip(compared(today), compared(new)) if t != n)
         raise SystemExit(f"{name}: the validators disagree (exit {today.code} vs {new.code}):\n{shown[:4000]}")
     verdict = "sound" if new.code == 0 else f"exit {new.code}, {len(new.lines) - 1} violation(s)"
+    if not same_metadata and new.code:
+        counts = [sum(line.startswith(METADATA_FILES) for line in run.lines) for run in (today, new)]
+        verdict += f"; stats.json layouts differ: {counts[0]} vs {counts[1]} lines on the card's files not compared"
     print(f"  {name:18s} today {today.wall:5.1f} s {today.peak / 1e9:5.2f} GB | new {new.wall:5.1f} s "
           f"{new.peak / 1e9:5.2f} GB | new/today: time {new.wall / today.wall:.2f}x, peak {new.peak / today.peak:.2f}x "
           f"| same verdict and lines ({verdict})", flush=True)
-    return today, new
 
 
 def main() -> None:
@@ -214,19 +232,20 @@ def main() -> None:
             source = Path(prepared(ROOT, ["-c", BUILD_CHILD, str(ROOT / "bench"), str(workdir), str(scale)],
                                    scratch)[-1])
             print(f"\n{scale}x ({source}):", flush=True)
-            good = good_copy(source, scratch / f"good-{scale}x", base, scratch)
-            compare("one row group", good, base, args.repeat, scratch)
-            regrouped = regrouped_copy(good, scratch / f"regrouped-{scale}x", base, scratch)
-            if regrouped is None:
+            trees = {"today": base, "new": ROOT}
+            good = copies(source, scratch / f"good-{scale}x", trees, scratch)
+            compare("one row group", good, trees, args.repeat, scratch)
+            grouped = regrouped(source, scratch / f"regrouped-{scale}x", scratch)
+            if grouped is None:
                 print("  8,192-row groups   no file has more rows: the same bytes as above")
             else:
-                compare("8,192-row groups", regrouped, base, args.repeat, scratch)
+                compare("8,192-row groups", copies(grouped, grouped, trees, scratch), trees, args.repeat, scratch)
             if scale == PAPER_SCALE:
-                corrupted = scratch / "corrupted-1x"
-                shutil.copytree(good, corrupted)
-                prepared(ROOT, [__file__, "--corrupt", str(corrupted)], scratch)
-                compare("corrupted copy", corrupted, base, 1, scratch)
-            for folder in scratch.glob(f"*-{scale}x"):
+                corrupted = copies(source, scratch / f"corrupted-{scale}x", trees, scratch)
+                for copy in corrupted.values():
+                    prepared(ROOT, [__file__, "--corrupt", str(copy)], scratch)
+                compare("corrupted copy", corrupted, trees, 1, scratch)
+            for folder in scratch.glob(f"*-{scale}x*"):
                 shutil.rmtree(folder)
     print(f"\nload average at start {load:.1f} on {os.cpu_count()} cores, {os.getloadavg()[0]:.1f} at the end")
 
