@@ -530,19 +530,42 @@ def light_scenarios(table: pa.Table, path: Path, row_numbers: Iterable[int] | No
     history's placements too (PlacementRow): what a model that answers a scenario from its fields
     reads, at a fraction of a validated record's cost. `row_numbers`: each row's number in the
     file (default 0, 1, ...). InputError naming the file and the row for a null or out-of-range value."""
+    histories = _light_histories(table["history"])
+    rows = table.to_pylist() if histories is None else table.drop_columns(["history"]).to_pylist()
     out = []
-    for i, row in zip(range(table.num_rows) if row_numbers is None else row_numbers, table.to_pylist()):
+    numbers = range(table.num_rows) if row_numbers is None else row_numbers
+    for n, (i, row) in enumerate(zip(numbers, rows)):
         try:
-            light = light_scenario(row)
-            history = []
-            for demonstration in light.history:
-                if demonstration is None or any(p is None or None in p.values() for p in demonstration):
-                    raise ValueError("history holds a null")
-                history.append([PlacementRow(**p) for p in demonstration])
+            row["history"] = _light_history(row["history"]) if histories is None else histories[n]
+            out.append(light_scenario(row))
         except ValueError as exc:
             raise InputError(path, None, f"row {i}: {exc}") from None
-        out.append(light._replace(history=history))
     return out
+
+
+def _light_histories(column: pa.ChunkedArray) -> list[list[list[PlacementRow]]] | None:
+    """Each row's history as lists of PlacementRows, built from the column's flat arrays (a
+    history holds about a hundred placements: no dict is made for one); None when a null lies
+    anywhere in the column, for the row-by-row path to name the row."""
+    history = column.combine_chunks()
+    demonstrations = history.flatten()
+    placements = demonstrations.flatten()
+    fields = dict(zip((f.name for f in placements.type), placements.flatten()))
+    if any(a.null_count for a in (history, demonstrations, placements, *fields.values())):
+        return None
+    made = list(map(PlacementRow._make, zip(*(fields[name].to_pylist() for name in PlacementRow._fields))))
+    inner = (demonstrations.offsets.to_numpy() - demonstrations.offsets[0].as_py()).tolist()
+    outer = (history.offsets.to_numpy() - history.offsets[0].as_py()).tolist()
+    shown = [made[a:b] for a, b in zip(inner, inner[1:])]
+    return [shown[a:b] for a, b in zip(outer, outer[1:])]
+
+
+def _light_history(history: list | None) -> list[list[PlacementRow]]:
+    if history is None:
+        raise ValueError("history is null")
+    if any(demonstration is None or any(p is None or None in p.values() for p in demonstration) for demonstration in history):
+        raise ValueError("history holds a null")
+    return [[PlacementRow(**p) for p in demonstration] for demonstration in history]
 
 
 def read_arrangements(layout: DatasetLayout, variant: str) -> list[Arrangement]:

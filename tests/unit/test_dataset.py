@@ -13,7 +13,15 @@ import pytest
 
 from apor.checks.arrangement import arrangement_problems
 from apor.checks.dataset import Violation, validate_dataset
-from apor.dataset import DatasetLayout, read_records, read_scenarios, read_table, schema_diff
+from apor.dataset import (
+    DatasetLayout,
+    light_scenarios,
+    read_records,
+    read_scenario_tables,
+    read_scenarios,
+    read_table,
+    schema_diff,
+)
 from apor.errors import InputError
 from apor.io import arrow_schema, canonical_hash
 from apor.models import UNPLACED, Arrangement, Environment, Scenario
@@ -157,3 +165,40 @@ def test_read_batches_names_the_file_and_column_before_any_batch(tmp_path):
     with pytest.raises(InputError, match="not a readable Parquet file") as caught:
         read_batches(bad, ["a"], 2)
     assert caught.value.path == bad
+
+
+def test_light_scenarios_give_every_field_of_the_records_in_tables_and_slices(dataset: Path):
+    """read_scenario_tables + light_scenarios (what `apor eval` streams to majority and random):
+    the records' values, attribute for attribute, the history's placements included, in any slice."""
+    layout = DatasetLayout.discover(dataset)
+    path = layout.scenarios(layout.reduced_variant, "errors")
+    records = [s for batch in read_scenarios(path) for s in batch]
+    tables = list(read_scenario_tables(path, batch_rows=5))
+    assert len(tables) > 1
+    light = [row for i, t in enumerate(tables) for row in light_scenarios(t.slice(1), path, range(5 * i + 1, 5 * i + t.num_rows))]
+    light = {row.scenario_id: row for row in light}
+    assert 0 < len(light) < len(records)
+    for record in records:
+        if record.scenario_id in light:
+            row = light[record.scenario_id]
+            for name in Scenario.model_fields:
+                value = getattr(record, name)
+                if name == "history":
+                    assert [[tuple(p) for p in d] for d in row.history] == [[(p.instance_id, p.object_id, p.surface_id) for p in d] for d in value]
+                    assert row.history[0][0].object_id == value[0][0].object_id
+                elif isinstance(value, list) and value and hasattr(value[0], "model_dump"):
+                    assert [tuple(x) for x in getattr(row, name)] == [tuple(v.model_dump().values()) for v in value]
+                else:
+                    assert getattr(row, name) == value, name
+
+
+def test_light_scenarios_name_the_row_of_a_null_in_the_history(dataset: Path, tmp_path: Path):
+    layout = DatasetLayout.discover(dataset)
+    table = next(read_scenario_tables(layout.scenarios(layout.reduced_variant, "clean")))
+    history = table["history"].to_pylist()
+    history[2][0][0]["object_id"] = None
+    bad = table.set_column(table.schema.get_field_index("history"), table.schema.field("history"),
+                           pa.array(history, table.schema.field("history").type))
+    with pytest.raises(InputError) as caught:
+        light_scenarios(bad, tmp_path / "clean.parquet", range(10, 10 + bad.num_rows))
+    assert caught.value.message == "row 12: history holds a null"

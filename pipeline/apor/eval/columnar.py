@@ -282,12 +282,14 @@ def _best_overlaps(con: duckdb.DuckDBPyConnection) -> dict[tuple[int, int], int]
     if not len(ords):
         return {}
     starts = np.flatnonzero(np.r_[True, (ords[1:] != ords[:-1]) | (runs[1:] != runs[:-1])])
+    shapes = zip((np.maximum.reduceat(i, starts) + 1).tolist(), (np.maximum.reduceat(j, starts) + 1).tolist())
     out: dict[tuple[int, int], int] = {}
-    for start, stop in zip(starts.tolist(), [*starts[1:].tolist(), len(ords)]):
-        matrix = np.zeros((int(i[start:stop].max()) + 1, int(j[start:stop].max()) + 1), dtype=np.int64)
+    for run, ord_, start, stop, shape in zip(runs[starts].tolist(), ords[starts].tolist(), starts.tolist(),
+                                              [*starts[1:].tolist(), len(ords)], shapes):
+        matrix = np.zeros(shape, dtype=np.int64)
         matrix[i[start:stop], j[start:stop]] = w[start:stop]
         rows_, cols = linear_sum_assignment(matrix, maximize=True)
-        out[(int(runs[start]), int(ords[start]))] = int(matrix[rows_, cols].sum())
+        out[(run, ord_)] = int(matrix[rows_, cols].sum())
     return out
 
 
