@@ -585,3 +585,18 @@ def test_a_scenario_file_that_cannot_be_decoded_is_one_violation_and_the_rest_is
     assert f"{RED_CLEAN} [{row['scenario_id']}]: surfaces are not the environment's surfaces followed by UNPLACED" in lines
     assert not any(line.startswith(f"{RAW_ERRORS} [") and "feasible scenario is missing" in line for line in lines)
     assert "Traceback" not in run.stderr
+
+
+def test_a_stats_json_of_an_older_layout_is_one_line_saying_export_again(ds):
+    """A version-2 stats.json (global.arrangements and friends) differs in every moved key: the
+    validator says once what it is and what to do, instead of one diff per key."""
+    stats = json.loads((ds / "stats.json").read_text())
+    stats["stats_version"] = 2
+    stats["global"]["arrangements"] = stats["by_variant"]["raw"]["arrangements"]
+    (ds / "stats.json").write_text(json.dumps(stats, indent=2, sort_keys=True) + "\n")
+    resign(ds, "stats.json")
+    violations = [v for v in validate_dataset(ds) if v.file == "stats.json"]
+    assert len(violations) == 1
+    assert violations[0].row == "stats_version"
+    assert "is 2: a stats.json of an older layout" in violations[0].message
+    assert "export the dataset again (`apor run`)" in violations[0].message

@@ -52,6 +52,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from apor.card import (
+    STATS_VERSION,
     CardFacts,
     card_table_differences,
     card_tables,
@@ -441,7 +442,11 @@ class _Validator:
             self.bad(lay.stats, None, f"cannot recompute the statistics from the files ({exc})")
             return
         written = self.json_file(lay.stats)
-        if written is not _UNREADABLE:
+        if isinstance(written, dict) and written.get("stats_version") != STATS_VERSION:
+            # An older layout differs in every moved key: one line saying what to do, not dozens of diffs.
+            self.bad(lay.stats, "stats_version", f"is {written.get('stats_version')!r}: a stats.json of an older "
+                     f"layout (this apor writes {STATS_VERSION}); export the dataset again (`apor run`)")
+        elif written is not _UNREADABLE:
             for key, have, want in json_differences(written, json.loads(json.dumps(stats))):
                 self.bad(lay.stats, key, f"is {have!r}, the files give {want!r}")
         for rel, column in undocumented_columns(parquet_columns(lay)):
