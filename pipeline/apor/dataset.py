@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple, TypeVar
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from pydantic import BaseModel, ValidationError
 
@@ -541,6 +542,31 @@ def light_scenarios(table: pa.Table, path: Path, row_numbers: Iterable[int] | No
         except ValueError as exc:
             raise InputError(path, None, f"row {i}: {exc}") from None
     return out
+
+
+def check_scenario_table(table: pa.Table, path: Path, row_numbers: Iterable[int] | None = None) -> None:
+    """Refuse a table from `read_scenario_tables` holding a row `light_scenarios` would refuse (a
+    null anywhere but `k`, a room or tercile out of range), with the same InputError naming the
+    file and the row, checked column by column: for a reader of the columns themselves (the
+    streamed models' `answer_table`), which builds no light row."""
+    if (any(_holds_null(table[name].combine_chunks()) for name in ScenarioRow._fields if name != "k")
+            or not _all_in(table["room"], ROOMS) or not _all_in(table["complexity_tercile"], TERCILES)):
+        light_scenarios(table, path, row_numbers)  # raises, naming the first bad row
+
+
+def _all_in(column: pa.ChunkedArray, values: Sequence[str]) -> bool:
+    return bool(pc.all(pc.is_in(column, value_set=pa.array(values, pa.string()))).as_py() in (True, None))
+
+
+def _holds_null(array: pa.Array) -> bool:
+    """Whether `array` or any value nested in it (list items, struct fields) is null."""
+    if array.null_count:
+        return True
+    if pa.types.is_list(array.type):
+        return _holds_null(array.flatten())
+    if pa.types.is_struct(array.type):
+        return any(_holds_null(child) for child in array.flatten())
+    return False
 
 
 def _light_histories(column: pa.ChunkedArray) -> list[list[list[PlacementRow]]] | None:

@@ -6,9 +6,9 @@ eval.columnar's BatchScorer.
     source = ScenarioSource.open(dataset_dir, variant, limit)   # files checked, scenarios counted
     scored = score_runs(source, streamed, whole)                 # runs and their ColumnarScores
 
-A scoring batch (BATCH_SCENARIOS rows) is read as Arrow, turned into light rows
-(dataset.light_scenarios) LIGHT_ROWS at a time for the streamed models, and scored once for every
-run; a run's answers are kept dictionary-encoded (a few bytes an answer), its scores as one small
+A scoring batch (BATCH_SCENARIOS rows) is read as Arrow, checked (dataset.check_scenario_table),
+answered by each streamed model on its columns (ScenarioModel.answer_table), and scored once for
+every run; a run's answers are kept dictionary-encoded (a few bytes an answer), its scores as one small
 ScenarioScore per scenario. So memory follows a batch, not the dataset: no Scenario record, no
 Python object per answer. A model that needs every scenario at once (PEM trains on histories,
 the LLM models batch their prompts) answers through EvalContext.answers on the records
@@ -21,8 +21,9 @@ tests/unit/eval/test_stream.py holds both to the pure-Python reference to 1e-12.
 
 from __future__ import annotations
 
+import itertools
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,14 +32,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from apor.dataset import light_scenarios, read_scenario_tables, read_table, scenario_records
+from apor.dataset import check_scenario_table, read_scenario_tables, read_table, scenario_records
 from apor.eval.columnar import BATCH_SCENARIOS, BatchScorer, ColumnarScores, prediction_table
 from apor.eval.models.base import ModelRun, ScenarioModel
 from apor.eval.score import PREDICTION_COLUMNS, answer_table, scenario_files
 from apor.models import Scenario
 
-#: Scenarios turned into light rows at a time: a row's history makes it heavy as Python objects.
-LIGHT_ROWS = 1_024
+#: The fewest scenarios a scoring batch holds, however many runs it scores.
+MIN_BATCH_ROWS = 1_024
 #: (run, scenario) pairs a scoring batch holds: the scorer's tables grow with the runs scored at
 #: once, so a pass over six runs reads smaller batches (measured at 10x: 2,048-row batches of six
 #: runs peak at 0.90 GB, 8,192-row ones at 1.31 GB).
@@ -137,19 +138,17 @@ class ScoredRuns:
     scores: dict[RunKey, ColumnarScores]
 
 
-def _answer_batch(models: Mapping[RunKey, tuple[ScenarioModel, int]], light: Sequence,
-                  into: Mapping[RunKey, tuple[list, list, list]], answers: Mapping[RunKey, _Answers]) -> None:
-    """Every streamed run's answers to `light` (a slice of a batch), appended to its columns."""
+def _answer_batch(models: Mapping[RunKey, tuple[ScenarioModel, int]], table: pa.Table,
+                  answers: Mapping[RunKey, _Answers]) -> dict[RunKey, list[pa.Array]]:
+    """Every streamed run's answers to one batch (checked), its seconds shared among the batch's scenarios."""
+    ids = table["scenario_id"].to_pylist()
+    out = {}
     for key, (model, seed) in models.items():
-        sids, iids, surfaces = into[key]
         started = time.perf_counter()
-        for scenario in light:
-            for iid, surface in model.answer(scenario, seed):
-                sids.append(scenario.scenario_id)
-                iids.append(iid)
-                surfaces.append(surface)
-        share = (time.perf_counter() - started) / len(light)
-        answers[key].t_s.update((s.scenario_id, share) for s in light)
+        out[key] = list(model.answer_table(table, seed))
+        share = (time.perf_counter() - started) / len(ids)
+        answers[key].t_s.update(zip(ids, itertools.repeat(share)))
+    return out
 
 
 def score_runs(
@@ -168,14 +167,11 @@ def score_runs(
     answers = {key: _Answers() for key in streamed}
     with BatchScorer(pa.concat_tables(given) if given else None, list(number.values()), strict=False,
                      where=where) as scorer:
-        for split, table, rows in source.tables(max(LIGHT_ROWS, min(BATCH_SCENARIOS, BATCH_PAIRS // max(1, len(keys))))):
-            columns = {key: ([], [], []) for key in streamed}
-            for start in range(0, table.num_rows, LIGHT_ROWS) if streamed else ():
-                light = light_scenarios(table.slice(start, LIGHT_ROWS), source.files[split], rows[start:start + LIGHT_ROWS].tolist())
-                _answer_batch(streamed, light, columns, answers)
+        for split, table, rows in source.tables(max(MIN_BATCH_ROWS, min(BATCH_SCENARIOS, BATCH_PAIRS // max(1, len(keys))))):
+            if streamed:
+                check_scenario_table(table, source.files[split], rows.tolist())
             fresh = []
-            for key, (sids, iids, surfaces) in columns.items():
-                arrays = [pa.array(values, pa.string()) for values in (sids, iids, surfaces)]
+            for key, arrays in _answer_batch(streamed, table, answers).items():
                 fresh.append(prediction_table(*arrays, run=number[key]))
                 answers[key].pieces.append(pa.table({c: a.dictionary_encode() for c, a in zip(PREDICTION_COLUMNS, arrays)}))
             scorer.score(split, table, pa.concat_tables(fresh) if fresh else None)
@@ -184,4 +180,4 @@ def score_runs(
     return ScoredRuns({key: runs[key] for key in keys}, {key: results[number[key]] for key in keys})
 
 
-__all__ = ["BATCH_PAIRS", "LIGHT_ROWS", "RunKey", "ScenarioSource", "ScoredRuns", "first_targets", "score_runs"]
+__all__ = ["BATCH_PAIRS", "MIN_BATCH_ROWS", "RunKey", "ScenarioSource", "ScoredRuns", "first_targets", "score_runs"]

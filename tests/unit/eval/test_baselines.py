@@ -5,6 +5,7 @@ outcome in that environment)."""
 from __future__ import annotations
 
 import asyncio
+import random
 from collections import Counter
 from pathlib import Path
 
@@ -13,7 +14,8 @@ from support.scenario_fixtures import make_scenario
 from apor.eval.config import EvalConfig
 from apor.eval.models import REGISTRY, EvalContext
 from apor.eval.models.majority import majority_answers
-from apor.models import UNPLACED
+from apor.io import records_table
+from apor.models import UNPLACED, Scenario
 
 SURFACES = ["counter_a.top", "shelf_b.shelf_1", "drawer_c.drawer_1"]
 
@@ -77,3 +79,33 @@ def test_the_documented_recipe_adds_a_model(monkeypatch):
     run = predict("mine", [scenario], 42)
     assert run.predictions.values.tolist() == [[scenario.scenario_id, "pen", UNPLACED]]
     assert REGISTRY["mine"].seeded is False and REGISTRY["mine"].label == "Mine"
+
+
+def _varied_scenarios(n: int) -> list:
+    """Scenarios whose histories tie often (three surfaces, a few objects, twins), use surfaces
+    outside S+ and leave objects unseen, some with an empty history: every branch of majority."""
+    draw = random.Random(7)
+    surfaces_out = ["zz_bin.top", "aa_box.top", "floor_z.top"]  # outside S+ (tied, they go by id)
+    kinds = ["coffee_mug", "spatula", "fork", "banana", "pen"]
+    out = []
+    for n_ in range(n):
+        history = [{f"{draw.choice(kinds)}#{draw.randint(1, 2)}".replace("#1", ""): draw.choice([*SURFACES[:2], UNPLACED, *surfaces_out])
+                    for _ in range(draw.randint(0, 4))} for _ in range(draw.choice([0, 1, 2, 3]))]
+        goal = {f"{kind}#{i}".replace("#1", ""): draw.choice([*SURFACES, UNPLACED]) for kind in draw.sample(kinds, 3) for i in (1, 2)}
+        out.append(make_scenario(f"s{n_:03d}", goal, draw.sample(list(goal), draw.randint(1, len(goal))),
+                                 surfaces=draw.sample(SURFACES, 3), history=history))
+    return out
+
+
+def test_majority_and_random_on_columns_answer_as_on_records():
+    """answer_table (what `apor eval` streams) gives `answer`'s rows on a table and on a slice of it
+    (offsets not at 0)."""
+    scenarios = _varied_scenarios(80)
+    table = records_table(scenarios, Scenario)
+    context = EvalContext(EvalConfig(models=["majority", "random"]), REGISTRY)
+    for name in ("majority", "random"):
+        model = context.model(name)
+        for start, rows in ((0, scenarios), (17, scenarios[17:60])):
+            columns = model.answer_table(table.slice(start, len(rows)), 42)
+            want = [(s.scenario_id, i, surface) for s in rows for i, surface in model.answer(s, 42)]
+            assert list(zip(*(c.to_pylist() for c in columns))) == want, name

@@ -65,7 +65,7 @@ def _same_answers(streamed: pd.DataFrame, records: pd.DataFrame) -> None:
 
 @pytest.mark.parametrize("limit", [None, 2])
 def test_streamed_runs_score_as_the_reference_on_records(synthetic_dataset, limit, monkeypatch):
-    monkeypatch.setattr(stream, "LIGHT_ROWS", 3)  # several light slices and scoring batches per file
+    monkeypatch.setattr(stream, "MIN_BATCH_ROWS", 3)  # several scoring batches per file
     monkeypatch.setattr(stream, "BATCH_PAIRS", 14)
     config = EvalConfig(models=["majority", "random"], seeds=SEEDS, limit=limit)
     inputs = check_inputs(synthetic_dataset, config)

@@ -24,6 +24,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from apor.eval.config import EvalConfig
 from apor.eval.score import PREDICTION_COLUMNS
@@ -138,14 +139,22 @@ class Model:
 
 class ScenarioModel(Model):
     """A model that answers each scenario from that scenario and the seed alone, so eval.stream
-    runs it a batch at a time on the scenarios as light rows (dataset.light_scenarios: the fields
-    of a Scenario as attributes, lists of tuples for the nested records) and `predict` on records
-    gives the very same answers. Subclasses write `answer`."""
+    runs it a batch at a time on the scenarios' columns (`answer_table`) and `predict` on records
+    gives the very same answers (`answer`). Subclasses write both: `answer` is the rule as it
+    reads, scenario by scenario (the reference tests/unit/eval/test_stream.py holds the streamed
+    answers to), `answer_table` the same answers computed on Arrow columns, with no Python object
+    per placement (issue 21: building them was most of a streamed eval's time)."""
 
     streams: ClassVar[bool] = True
 
     def answer(self, scenario: Scenario, seed: int) -> list[tuple[str, str]]:
         """(instance_id, surface_id) for the actionable objects of `scenario` it answers."""
+        raise NotImplementedError
+
+    def answer_table(self, table: pa.Table, seed: int) -> tuple[pa.Array, pa.Array, pa.Array]:
+        """`answer` for every scenario of `table` (rows of dataset.read_scenario_tables, checked by
+        dataset.check_scenario_table): (scenario_id, instance_id, surface_id) string arrays,
+        scenario by scenario in file order, each scenario's rows in `answer`'s order."""
         raise NotImplementedError
 
     async def predict(self, scenarios: Sequence[Scenario], seed: int) -> ModelRun:

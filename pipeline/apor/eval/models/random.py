@@ -6,6 +6,10 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
 from apor.eval.models.base import ScenarioModel
 from apor.models import Scenario
 from apor.seeding import derive_rng
@@ -19,3 +23,14 @@ class RandomModel(ScenarioModel):
     def answer(self, scenario: Scenario, seed: int) -> list[tuple[str, str]]:
         rng = derive_rng(seed, scenario.scenario_id, "random-baseline")
         return [(a.instance_id, rng.choice(scenario.surfaces)) for a in scenario.actionable]
+
+    def answer_table(self, table: pa.Table, seed: int) -> tuple[pa.Array, pa.Array, pa.Array]:
+        """`answer` for every scenario of `table`, from its ids, S+ and actionable count alone."""
+        actionable = table["actionable"].combine_chunks()
+        counts = np.diff(actionable.offsets.to_numpy())
+        ids = table["scenario_id"].combine_chunks()
+        drawn = [rng.choice(surfaces)
+                 for sid, surfaces, k in zip(ids.to_pylist(), table["surfaces"].to_pylist(), counts.tolist())
+                 for rng in (derive_rng(seed, sid, "random-baseline"),) for _ in range(k)]
+        return (ids.take(pa.array(np.repeat(np.arange(len(ids)), counts))), pc.struct_field(actionable.flatten(), "instance_id"),
+                pa.array(drawn, pa.string()))
