@@ -11,7 +11,7 @@
 
 The exporter, the stage runners, the validator and the loader all go through `DatasetLayout`,
 and every reader of the package reads Parquet through the readers at the end of this module
-(`read_table`, `read_batches`, `read_records`, `read_scenarios`, `read_scenario_tables`), which name
+(`read_table`, `read_batches`, `read_records`, `read_scenario_tables`), which name
 the file and field of bad input.
 """
 
@@ -398,35 +398,8 @@ def read_records(path: Path, model: type[M]) -> list[M]:
     return records
 
 
-#: rows converted at a time when a scenario file is streamed (its history makes rows heavy)
+#: rows read at a time when a scenario file is streamed (its history makes rows heavy)
 SCENARIO_BATCH_ROWS = 1024
-
-
-def scenario_row_batches(path: Path, batch_size: int = SCENARIO_BATCH_ROWS) -> Iterator[list[dict]]:
-    """The rows of a scenario file as dicts, `batch_size` at a time, after checking that its Arrow
-    schema is the contract's (InputError naming the file: unreadable, or the schema diff). The
-    file is opened and checked before the first batch is asked for."""
-    with _parquet_read(path):
-        parquet = pq.ParquetFile(path)
-    diff = schema_diff(parquet.schema_arrow, arrow_schema(Scenario))
-    if diff is not None:
-        raise InputError(path, None, diff)
-
-    def batches() -> Iterator[list[dict]]:
-        with _parquet_read(path):
-            for batch in parquet.iter_batches(batch_size=batch_size):
-                yield batch.to_pylist()
-
-    return batches()
-
-
-def read_scenarios(path: Path, batch_size: int = SCENARIO_BATCH_ROWS) -> Iterator[list[Scenario]]:
-    """The scenario file at `path` as `Scenario` records, one batch (a list) at a time, so a scorer
-    holds one batch in memory; InputError naming the file, the field and the row for a bad row."""
-    start = 0
-    for rows in scenario_row_batches(path, batch_size):
-        yield _scenario_records(rows, path, range(start, start + len(rows)))
-        start += len(rows)
 
 
 def _scenario_records(rows: Iterable[dict], path: Path, row_numbers: Iterable[int]) -> list[Scenario]:
@@ -441,7 +414,7 @@ def _scenario_records(rows: Iterable[dict], path: Path, row_numbers: Iterable[in
 
 def scenario_records(table: pa.Table, path: Path, row_numbers: Iterable[int] | None = None) -> list[Scenario]:
     """The rows of a table from `read_scenario_tables` as validated Scenario records (what a model
-    holding every scenario at once reads); `row_numbers` as `light_scenarios` takes them.
+    holding every scenario at once reads); `row_numbers`: each row's number in the file (default 0, 1, ...).
     InputError naming the file, the field and the row for a row that is not a record."""
     return _scenario_records(table.to_pylist(), path, range(table.num_rows) if row_numbers is None else row_numbers)
 
@@ -464,7 +437,8 @@ _NESTED = {"partial": PlacementRow, "actionable": ActionableRow, "goal": Placeme
 
 def light_scenario(row: dict) -> ScenarioRow:
     """A scenario row as a ScenarioRow of light tuples; ValueError naming the first null or
-    out-of-range value (the Arrow schema, checked by `scenario_row_batches`, gives the types)."""
+    out-of-range value (the Arrow schema, checked by the reader, gives the types; the history's
+    placements are left as Arrow gives them)."""
     for name in ScenarioRow._fields:
         if name != "k" and row.get(name) is None:
             raise ValueError(f"{name} is null")
@@ -485,30 +459,13 @@ def light_scenario(row: dict) -> ScenarioRow:
     return ScenarioRow(**row)
 
 
-def read_scenario_rows(path: Path) -> Iterator[tuple[int, dict, ScenarioRow | ValueError]]:
-    """(row number, row, its ScenarioRow or why it is none) for every row of a scenario file,
-    streamed; InputError (before the first row) for an unreadable file or another schema."""
-    batches = scenario_row_batches(path)
-
-    def rows() -> Iterator[tuple[int, dict, ScenarioRow | ValueError]]:
-        i = 0
-        for batch in batches:
-            for row in batch:
-                try:
-                    yield i, row, light_scenario(row)
-                except ValueError as exc:
-                    yield i, row, exc
-                i += 1
-
-    return rows()
-
-
 def read_scenario_tables(path: Path, batch_rows: int = SCENARIO_BATCH_ROWS) -> Iterator[pa.Table]:
     """The scenario file at `path` as Arrow tables of at most `batch_rows` rows holding the
     contract's columns (in its order; a column beyond them is ignored), for a reader that holds
     one batch at a time (`apor eval`). Before the first batch is asked for, the file is opened and
     each contract column checked present and (when the file has rows) of the contract's type
-    (InputError naming the file and the column), so a row can be read as `light_scenarios` reads it."""
+    (InputError naming the file and the column), so its columns can be read as Arrow arrays of
+    the contract's types (check_scenario_table, a streamed model's answer_table)."""
     want = pa.schema([field for field in arrow_schema(Scenario) if field.name in Scenario.model_fields])
     with _parquet_read(path):
         parquet = pq.ParquetFile(path)
@@ -526,32 +483,23 @@ def read_scenario_tables(path: Path, batch_rows: int = SCENARIO_BATCH_ROWS) -> I
     return batches()
 
 
-def light_scenarios(table: pa.Table, path: Path, row_numbers: Iterable[int] | None = None) -> list[ScenarioRow]:
-    """The rows of a table from `read_scenario_tables` as ScenarioRows of light tuples, the
-    history's placements too (PlacementRow): what a model that answers a scenario from its fields
-    reads, at a fraction of a validated record's cost. `row_numbers`: each row's number in the
-    file (default 0, 1, ...). InputError naming the file and the row for a null or out-of-range value."""
-    histories = _light_histories(table["history"])
-    rows = table.to_pylist() if histories is None else table.drop_columns(["history"]).to_pylist()
-    out = []
+def check_scenario_table(table: pa.Table, path: Path, row_numbers: Iterable[int] | None = None) -> None:
+    """Refuse a table from `read_scenario_tables` holding a row `light_scenario` refuses (a null
+    anywhere but `k`, nested values included; a room or tercile out of range): InputError naming
+    the file and the row (`row_numbers`: each row's number in the file, default 0, 1, ...).
+    Checked column by column; only a table that fails is read row by row, to name its first bad
+    row. For a reader of the columns themselves (the streamed models' `answer_table`)."""
+    if not (any(_holds_null(table[name].combine_chunks()) for name in ScenarioRow._fields if name != "k")
+            or not _all_in(table["room"], ROOMS) or not _all_in(table["complexity_tercile"], TERCILES)):
+        return
     numbers = range(table.num_rows) if row_numbers is None else row_numbers
-    for n, (i, row) in enumerate(zip(numbers, rows)):
+    for i, row in zip(numbers, table.to_pylist()):
         try:
-            row["history"] = _light_history(row["history"]) if histories is None else histories[n]
-            out.append(light_scenario(row))
+            light_scenario(row)
+            if any(d is None or any(p is None or None in p.values() for p in d) for d in row["history"]):
+                raise ValueError("history holds a null")
         except ValueError as exc:
             raise InputError(path, None, f"row {i}: {exc}") from None
-    return out
-
-
-def check_scenario_table(table: pa.Table, path: Path, row_numbers: Iterable[int] | None = None) -> None:
-    """Refuse a table from `read_scenario_tables` holding a row `light_scenarios` would refuse (a
-    null anywhere but `k`, a room or tercile out of range), with the same InputError naming the
-    file and the row, checked column by column: for a reader of the columns themselves (the
-    streamed models' `answer_table`), which builds no light row."""
-    if (any(_holds_null(table[name].combine_chunks()) for name in ScenarioRow._fields if name != "k")
-            or not _all_in(table["room"], ROOMS) or not _all_in(table["complexity_tercile"], TERCILES)):
-        light_scenarios(table, path, row_numbers)  # raises, naming the first bad row
 
 
 def _all_in(column: pa.ChunkedArray, values: Sequence[str]) -> bool:
@@ -567,31 +515,6 @@ def _holds_null(array: pa.Array) -> bool:
     if pa.types.is_struct(array.type):
         return any(_holds_null(child) for child in array.flatten())
     return False
-
-
-def _light_histories(column: pa.ChunkedArray) -> list[list[list[PlacementRow]]] | None:
-    """Each row's history as lists of PlacementRows, built from the column's flat arrays (a
-    history holds about a hundred placements: no dict is made for one); None when a null lies
-    anywhere in the column, for the row-by-row path to name the row."""
-    history = column.combine_chunks()
-    demonstrations = history.flatten()
-    placements = demonstrations.flatten()
-    fields = dict(zip((f.name for f in placements.type), placements.flatten()))
-    if any(a.null_count for a in (history, demonstrations, placements, *fields.values())):
-        return None
-    made = list(map(PlacementRow._make, zip(*(fields[name].to_pylist() for name in PlacementRow._fields))))
-    inner = (demonstrations.offsets.to_numpy() - demonstrations.offsets[0].as_py()).tolist()
-    outer = (history.offsets.to_numpy() - history.offsets[0].as_py()).tolist()
-    shown = [made[a:b] for a, b in zip(inner, inner[1:])]
-    return [shown[a:b] for a, b in zip(outer, outer[1:])]
-
-
-def _light_history(history: list | None) -> list[list[PlacementRow]]:
-    if history is None:
-        raise ValueError("history is null")
-    if any(demonstration is None or any(p is None or None in p.values() for p in demonstration) for demonstration in history):
-        raise ValueError("history holds a null")
-    return [[PlacementRow(**p) for p in demonstration] for demonstration in history]
 
 
 def read_arrangements(layout: DatasetLayout, variant: str) -> list[Arrangement]:

@@ -15,11 +15,11 @@ from apor.checks.arrangement import arrangement_problems
 from apor.checks.dataset import Violation, validate_dataset
 from apor.dataset import (
     DatasetLayout,
-    light_scenarios,
+    check_scenario_table,
     read_records,
     read_scenario_tables,
-    read_scenarios,
     read_table,
+    scenario_records,
     schema_diff,
 )
 from apor.errors import InputError
@@ -35,35 +35,14 @@ def dataset(synthetic_dataset: Path) -> Path:
     return synthetic_dataset
 
 
-def test_read_scenarios_streams_every_row_as_records_in_batches(dataset: Path):
-    layout = DatasetLayout.discover(dataset)
-    path = layout.scenarios(layout.reduced_variant, "clean")
-    batches = list(read_scenarios(path, batch_size=7))
-    assert all(1 <= len(b) <= 7 for b in batches) and len(batches) > 1
-    records = [s for b in batches for s in b]
-    assert all(isinstance(s, Scenario) for s in records)
-    assert [s.scenario_id for s in records] == read_table(path, ["scenario_id"]).column("scenario_id").to_pylist()
-
-
-def test_read_scenarios_refuses_a_file_of_another_schema_naming_the_file_and_the_diff(dataset: Path, tmp_path: Path):
-    layout = DatasetLayout.discover(dataset)
-    table = read_table(layout.scenarios(layout.reduced_variant, "clean")).drop_columns(["history"])
-    path = tmp_path / "clean.parquet"
-    pq.write_table(table, path)
-    with pytest.raises(InputError) as caught:
-        next(read_scenarios(path))
-    assert caught.value.path == path
-    assert caught.value.message == "schema differs from the contract: missing ['history'], extra [], retyped []"
-
-
-def test_read_scenarios_names_the_row_and_field_of_a_bad_row(dataset: Path, tmp_path: Path):
+def test_scenario_records_name_the_row_and_field_of_a_bad_row(dataset: Path, tmp_path: Path):
     layout = DatasetLayout.discover(dataset)
     rows = read_table(layout.scenarios(layout.reduced_variant, "clean")).to_pylist()
     rows[3]["room"] = "garage"
     path = tmp_path / "clean.parquet"
     pq.write_table(pa.Table.from_pylist(rows, schema=arrow_schema(Scenario)), path)
     with pytest.raises(InputError) as caught:
-        [s for batch in read_scenarios(path, batch_size=2) for s in batch]
+        [s for i, t in enumerate(read_scenario_tables(path, batch_rows=2)) for s in scenario_records(t, path, range(2 * i, 2 * i + 2))]
     assert (caught.value.field, caught.value.message.split(":")[0]) == ("room", "row 3")
 
 
@@ -94,10 +73,9 @@ def test_the_stage_builds_exactly_the_feasible_modes_of_every_target(dataset: Pa
     for variant in layout.variants:
         built: dict[str, set[str]] = {}
         for split in SPLITS:
-            for batch in read_scenarios(layout.scenarios(variant, split)):
-                for s in batch:
-                    assert split_of(s.mode) == split
-                    built.setdefault(s.target_arrangement_id, set()).add(s.mode)
+            for s in read_records(layout.scenarios(variant, split), Scenario):
+                assert split_of(s.mode) == split
+                built.setdefault(s.target_arrangement_id, set()).add(s.mode)
         arrangements = read_table(layout.arrangements(variant)).to_pylist()
         per_env: dict[str, int] = {}
         for a in arrangements:
@@ -167,38 +145,31 @@ def test_read_batches_names_the_file_and_column_before_any_batch(tmp_path):
     assert caught.value.path == bad
 
 
-def test_light_scenarios_give_every_field_of_the_records_in_tables_and_slices(dataset: Path):
-    """read_scenario_tables + light_scenarios (what `apor eval` streams to majority and random):
-    the records' values, attribute for attribute, the history's placements included, in any slice."""
-    layout = DatasetLayout.discover(dataset)
-    path = layout.scenarios(layout.reduced_variant, "errors")
-    records = [s for batch in read_scenarios(path) for s in batch]
-    tables = list(read_scenario_tables(path, batch_rows=5))
-    assert len(tables) > 1
-    light = [row for i, t in enumerate(tables) for row in light_scenarios(t.slice(1), path, range(5 * i + 1, 5 * i + t.num_rows))]
-    light = {row.scenario_id: row for row in light}
-    assert 0 < len(light) < len(records)
-    for record in records:
-        if record.scenario_id in light:
-            row = light[record.scenario_id]
-            for name in Scenario.model_fields:
-                value = getattr(record, name)
-                if name == "history":
-                    assert [[tuple(p) for p in d] for d in row.history] == [[(p.instance_id, p.object_id, p.surface_id) for p in d] for d in value]
-                    assert row.history[0][0].object_id == value[0][0].object_id
-                elif isinstance(value, list) and value and hasattr(value[0], "model_dump"):
-                    assert [tuple(x) for x in getattr(row, name)] == [tuple(v.model_dump().values()) for v in value]
-                else:
-                    assert getattr(row, name) == value, name
-
-
-def test_light_scenarios_name_the_row_of_a_null_in_the_history(dataset: Path, tmp_path: Path):
+def test_check_scenario_table_names_the_row_of_a_null_nested_anywhere(dataset: Path, tmp_path: Path):
+    """A null deep in the history, in a struct field of the goal, or a room out of range: the first
+    bad row is named with the file; a good table passes."""
     layout = DatasetLayout.discover(dataset)
     table = next(read_scenario_tables(layout.scenarios(layout.reduced_variant, "clean")))
-    history = table["history"].to_pylist()
-    history[2][0][0]["object_id"] = None
-    bad = table.set_column(table.schema.get_field_index("history"), table.schema.field("history"),
-                           pa.array(history, table.schema.field("history").type))
-    with pytest.raises(InputError) as caught:
-        light_scenarios(bad, tmp_path / "clean.parquet", range(10, 10 + bad.num_rows))
-    assert caught.value.message == "row 12: history holds a null"
+    path = tmp_path / "clean.parquet"
+    check_scenario_table(table, path)
+
+    def changed(name: str, row: int, edit) -> pa.Table:
+        values = table[name].to_pylist()
+        values[row] = edit(values[row])
+        return table.set_column(table.schema.get_field_index(name), table.schema.field(name),
+                                pa.array(values, table.schema.field(name).type))
+
+    def null_object(history):
+        history[0][0]["object_id"] = None
+        return history
+
+    def null_surface(goal):
+        goal[0]["surface_id"] = None
+        return goal
+
+    for bad, message in ((changed("history", 2, null_object), "row 12: history holds a null"),
+                         (changed("goal", 3, null_surface), "row 13: goal holds a null"),
+                         (changed("room", 1, lambda _: "garage"), "row 11: room 'garage' is not one of")):
+        with pytest.raises(InputError) as caught:
+            check_scenario_table(bad, path, range(10, 10 + bad.num_rows))
+        assert caught.value.path == path and caught.value.message.startswith(message)

@@ -49,7 +49,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from apor.dataset import read_batches, read_metadata, read_table
+from apor.dataset import read_batches, read_metadata, read_table, scenario_records
 from apor.errors import DataInvalid, InputError
 from apor.eval.columnar import (
     BATCH_SCENARIOS,
@@ -130,17 +130,11 @@ def load_scenarios(dataset_dir: Path | str, variant: str = DEFAULT_REDUCED) -> d
 
 
 def read_scenario_file(path: Path) -> list[Scenario]:
-    """The rows of one scenario Parquet file as Scenario records (extra columns are ignored)."""
-    table = read_table(path)
+    """The rows of one scenario Parquet file as Scenario records (extra columns are ignored),
+    through the dataset's one conversion: InputError naming the file and the first absent column,
+    or the file, the row and the field of a row that is not a record."""
     fields = list(Scenario.model_fields)
-    absent = [f for f in fields if f not in table.column_names]
-    if absent:
-        raise InputError(path, absent[0], f"column missing (and {len(absent) - 1} more)" if len(absent) > 1 else "column missing")
-    rows = table.select(fields).to_pylist()
-    try:
-        return [Scenario.model_validate(row) for row in rows]
-    except ValueError as exc:
-        raise InputError(path, None, f"not a valid scenario row: {exc}") from None
+    return scenario_records(read_table(path, fields, required=fields), path)
 
 
 class PredictionsTooLarge(DataInvalid):

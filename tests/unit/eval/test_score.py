@@ -236,3 +236,26 @@ def test_markdown_and_json(tmp_path):
         "room-1-kitchen-a0-placed2_correct": 2, "room-1-kitchen-a0-placed2_err1": 2,
     }
     assert frame["n_unseen"].sum() == 16
+
+
+def test_a_scenario_file_read_as_records_names_the_bad_row_and_field_or_the_absent_column(synthetic_dataset, tmp_path):
+    """read_scenario_file goes through the dataset's one conversion (dataset.scenario_records)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from apor.eval.score import read_scenario_file
+
+    table = pq.read_table(synthetic_dataset / "scenarios" / "reduced40" / "clean.parquet")
+    path = tmp_path / "clean.parquet"
+    pq.write_table(table, path)
+    assert [s.scenario_id for s in read_scenario_file(path)] == table["scenario_id"].to_pylist()
+    rooms = table["room"].to_pylist()
+    rooms[2] = "garage"
+    pq.write_table(table.set_column(table.schema.get_field_index("room"), "room", pa.array(rooms, pa.string())), path)
+    with pytest.raises(InputError) as caught:
+        read_scenario_file(path)
+    assert (caught.value.path, caught.value.field) == (path, "room") and caught.value.message.startswith("row 2: ")
+    pq.write_table(table.drop_columns(["goal", "history"]), path)
+    with pytest.raises(InputError) as caught:
+        read_scenario_file(path)
+    assert (caught.value.path, caught.value.field) == (path, "history") and "(and 1 more)" in caught.value.message
