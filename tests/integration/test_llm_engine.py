@@ -10,7 +10,7 @@ import pytest
 
 from apor.config import LLMSettings
 from apor.llm import EmbeddedServer, EmbeddedServerError
-from apor.llm.build_server import BUILD_COMMAND, BUILD_TAG
+from apor.llm.engine import BUILD_COMMAND, BUILD_TAG
 
 
 @pytest.fixture

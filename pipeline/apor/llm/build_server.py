@@ -11,8 +11,9 @@ ninja are used from PATH, else taken from their wheels (pip, into a temporary fo
 
 Why portable flags: a `-march=native` build (GGML_NATIVE=ON) died with SIGILL or general-protection
 faults on the VMs this was measured on (their CPUs announce more than they run). The binary names
-its source in `llama-server --version` (BUILD_TAG): the embedded endpoint runs no other build, so
-the answers cached under its model alias all come from this one engine.
+its source in `llama-server --version` (llm/engine.py's BUILD_TAG): the embedded endpoint runs
+no other build, so the answers cached under its model alias all come from this one engine. (This
+module is run, never imported by the package: llm/engine.py holds what the endpoint needs.)
 """
 
 from __future__ import annotations
@@ -22,17 +23,13 @@ import os
 import shutil
 import subprocess
 import sys
-import sysconfig
 import tarfile
 import tempfile
 import time
 from pathlib import Path
 
-LLAMA_CPP_PYTHON_VERSION = "0.3.36"
-#: What `llama-server --version` prints as its commit: the source it was built from.
-BUILD_TAG = f"apor-llama-cpp-python-{LLAMA_CPP_PYTHON_VERSION}"
-BINARY_NAME = "llama-server"
-BUILD_COMMAND = "python -m apor.llm.build_server"
+from apor.llm.engine import BINARY_NAME, BUILD_COMMAND, BUILD_TAG, LLAMA_CPP_PYTHON_VERSION, default_dest
+
 
 CMAKE_OPTIONS = (
     "-DCMAKE_BUILD_TYPE=Release",
@@ -64,10 +61,6 @@ cmake_language(DEFER DIRECTORY ${CMAKE_SOURCE_DIR} CALL apor_lightly_optimised)
 
 class BuildError(RuntimeError):
     """A step of the build failed; the message names it and ends with its output."""
-
-
-def default_dest() -> Path:
-    return Path(sysconfig.get_path("scripts"))
 
 
 def _run(step: str, cmd: list[str], **kwargs) -> None:
@@ -103,8 +96,9 @@ def _build_tools(into: Path) -> tuple[str, str | None]:
     if wanted:
         _run(f"installing {' and '.join(wanted)} (wheels)",
              [sys.executable, "-m", "pip", "install", "--quiet", "--target", str(into), *wanted])  # fmt: skip
+        # The real executables (not the wheels' Python wrappers, which need the folder importable).
         cmake = cmake or str(into / "cmake" / "data" / "bin" / "cmake")
-        ninja = ninja or str(into / "ninja" / "data" / "bin" / "ninja")
+        ninja = ninja or str(into / "bin" / "ninja")  # ninja's wheel ships it as a script
     return cmake, ninja  # type: ignore[return-value]
 
 

@@ -41,7 +41,7 @@ from pathlib import Path
 import httpx2
 
 from apor.config import LLMSettings
-from apor.llm.build_server import BINARY_NAME, BUILD_COMMAND, BUILD_TAG, LLAMA_CPP_PYTHON_VERSION, default_dest
+from apor.llm.engine import BINARY_NAME, BUILD_COMMAND, BUILD_TAG, LLAMA_CPP_PYTHON_VERSION, default_dest
 from apor.llm.errors import EmbeddedServerError
 
 
