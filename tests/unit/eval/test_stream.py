@@ -1,5 +1,5 @@
 """`apor eval` streamed (eval.stream): the models that answer a scenario alone (majority, random)
-answer batch by batch on light rows, every run is scored in one pass of eval.columnar, and each
+answer batch by batch on the scenarios' columns, every run is scored in one pass of eval.columnar, and each
 figure equals the pure-Python reference (eval.metrics, eval.parsec_metrics) on the records to
 1e-12; the answers equal `predict` on the records; a model that needs every scenario at once is
 scored in the same pass; a bad row is refused with one line naming the file and the row."""
