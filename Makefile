@@ -43,6 +43,9 @@ bench: install
 	$(BIN)/python bench/bench_fidelity.py
 	$(BIN)/python bench/bench_pem.py
 	$(BIN)/python bench/bench_view.py
+	$(BIN)/python bench/bench_score.py
+	$(BIN)/python bench/bench_validate.py
+	$(BIN)/python bench/bench_eval.py
 
 llm-serve: install
 	$(BIN)/apor llm serve

@@ -62,7 +62,7 @@ class LLMSettings(Settings):
         None,
         ge=1,
         description="Requests in flight per remote URL, pinned (e.g. on a shared rate-limited API); None = adaptive "
-        "(llm/limiter.py) up to max_concurrency. The embedded server takes one at a time either way.",
+        "(llm/limiter.py) up to max_concurrency. The embedded server takes one request per instance (APOR_LLM_SERVERS) either way.",
     )
     max_attempts_per_request: int = Field(6, ge=1, description="Transport attempts of one request (errors, 5xx).")
     rate_limit_wait_s: float = Field(

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import doctest
-import importlib.util
 import os
 from pathlib import Path
 
@@ -38,6 +37,8 @@ from apor.eval.cslm import (
     standalone,
 )
 from apor.llm import AnswerError, LLMClient, ResponseCache, endpoint_for
+from apor.llm.embedded import llama_server_path
+from apor.llm.errors import EmbeddedServerError
 from apor.models import UNPLACED
 
 ENV = "cluttercore-1-kitchen"  # six arrangements in the fixture world: six targets share demonstrations
@@ -234,11 +235,13 @@ def _ci() -> bool:
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_cslm_and_apollo_on_the_embedded_model(tmp_path, no_llm_env):
-    """Gemma 3 270M via llama-cpp-python: 2 rules calls, 1 merge, 1 placement, 1 routed placement."""
-    if importlib.util.find_spec("llama_cpp") is None:
+    """Gemma 3 270M on the embedded llama-server: 2 rules calls, 1 merge, 1 placement, 1 routed placement."""
+    try:
+        llama_server_path()
+    except EmbeddedServerError as exc:
         if _ci():
-            pytest.fail("llama_cpp is not importable but CI is set: install the `local` extra")
-        pytest.skip("llama_cpp is not importable: install the `local` extra to run the embedded-model tests")
+            pytest.fail(f"`make install` builds llama-server, yet {exc}")
+        pytest.skip(str(exc))
     surfaces = ["counter_a.top", "shelf_b.shelf_1"]
     history = [
         {"coffee_mug": "shelf_b.shelf_1", "spatula": "counter_a.top", "teddy_bear": UNPLACED},
