@@ -33,6 +33,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from apor.dataset import check_scenario_table, read_scenario_tables, read_table, scenario_records
+from apor.errors import InputError
 from apor.eval.columnar import BATCH_SCENARIOS, BatchScorer, ColumnarScores, prediction_table
 from apor.eval.models.base import ModelRun, ScenarioModel
 from apor.eval.score import PREDICTION_COLUMNS, answer_table, scenario_files
@@ -44,6 +45,9 @@ MIN_BATCH_ROWS = 1_024
 #: once, so a pass over six runs reads smaller batches (measured at 10x: 2,048-row batches of six
 #: runs peak at 0.90 GB, 8,192-row ones at 1.31 GB).
 BATCH_PAIRS = 12_288
+
+#: The columns the kept targets are chosen from (checked free of nulls first).
+ID_COLUMNS = ("profile_id", "target_arrangement_id")
 
 #: A run of an evaluation: (model, seed), seed None for a model whose answers ignore the seed.
 RunKey = tuple[str, "int | None"]
@@ -73,12 +77,18 @@ class ScenarioSource:
 
     @classmethod
     def open(cls, dataset_dir: Path | str, variant: str, limit: int | None) -> ScenarioSource:
-        """Each file opened and its columns checked (InputError naming the file) and the kept
-        scenarios counted from two id columns, before any model runs."""
+        """Each file opened and its columns checked (InputError naming the file), its two id
+        columns checked free of nulls (InputError naming the file, the field and the first null
+        row) and the kept scenarios counted from them, before any model runs."""
         files = scenario_files(dataset_dir, variant)
         for path in files.values():
             read_scenario_tables(path)  # checked now; its rows are read batch by batch later
-        ids = {split: read_table(path, ["profile_id", "target_arrangement_id"]) for split, path in files.items()}
+        ids = {split: read_table(path, list(ID_COLUMNS)) for split, path in files.items()}
+        for split, table in ids.items():  # before the targets are chosen: a null id cannot be sorted
+            for name in ID_COLUMNS:
+                if table[name].null_count:
+                    row = pc.index(pc.is_null(table[name]), True).as_py()
+                    raise InputError(files[split], name, f"row {row}: {name} is null")
         keep = None
         if limit is not None:
             pairs = (pair for t in ids.values() for pair in zip(t["profile_id"].to_pylist(), t["target_arrangement_id"].to_pylist()))
@@ -94,13 +104,16 @@ class ScenarioSource:
 
     def tables(self, batch_rows: int = BATCH_SCENARIOS) -> Iterator[tuple[str, pa.Table, np.ndarray]]:
         """(split, batch of at most `batch_rows` kept scenarios, each one's row number in its
-        file), file by file."""
+        file), file by file. Every row is checked (dataset.check_scenario_table: InputError naming
+        the file and the row), a row of a target the evaluation drops too, as the whole file was
+        before --limit streamed."""
         kept = None if self.keep is None else pa.array(sorted(self.keep), pa.string())
         for split, path in self.files.items():
             start = 0
             for table in read_scenario_tables(path, batch_rows):
                 rows = np.arange(start, start + table.num_rows)
                 start += table.num_rows
+                check_scenario_table(table, path, rows.tolist())
                 if kept is not None:
                     mask = pc.is_in(table["target_arrangement_id"], value_set=kept)
                     table, rows = table.filter(mask), rows[mask.to_numpy(zero_copy_only=False)]
@@ -167,10 +180,8 @@ def score_runs(
     answers = {key: _Answers() for key in streamed}
     with BatchScorer(pa.concat_tables(given) if given else None, list(number.values()), strict=False,
                      where=where) as scorer:
-        for split, table, rows in source.tables(max(MIN_BATCH_ROWS, min(BATCH_SCENARIOS, BATCH_PAIRS // max(1, len(keys))))):
-            if streamed:
-                check_scenario_table(table, source.files[split], rows.tolist())
-            fresh = []
+        for split, table, _rows in source.tables(max(MIN_BATCH_ROWS, min(BATCH_SCENARIOS, BATCH_PAIRS // max(1, len(keys))))):
+            fresh = []  # the batch is checked (ScenarioSource.tables)
             for key, arrays in _answer_batch(streamed, table, answers).items():
                 fresh.append(prediction_table(*arrays, run=number[key]))
                 answers[key].pieces.append(pa.table({c: a.dictionary_encode() for c, a in zip(PREDICTION_COLUMNS, arrays)}))

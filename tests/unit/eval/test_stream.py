@@ -23,7 +23,7 @@ from apor.eval import stream
 from apor.eval.config import EvalConfig
 from apor.eval.models import REGISTRY, EvalContext, Model, ModelRun
 from apor.eval.models.base import by_object, timed_per_scenario
-from apor.eval.run import check_inputs, run_eval, score_every_run, select_targets
+from apor.eval.run import check_inputs, run_eval, score_every_run
 from apor.eval.score import load_scenarios, score_answers
 from apor.models import UNPLACED
 
@@ -44,9 +44,11 @@ class HalfModel(Model):
         return ModelRun(frame, t_s)
 
 
-def _reference_reports(dataset: Path, config: EvalConfig, names=("majority", "random")):
-    """model -> seed -> (answers made by `predict` on the records, the reference's report of them)."""
-    scenarios = select_targets(load_scenarios(dataset), config.limit)
+def _reference_reports(dataset: Path, config: EvalConfig, names=("majority", "random"), targets=None):
+    """model -> seed -> (answers made by `predict` on the records of `targets` (None: all), the
+    reference's report of them)."""
+    scenarios = {split: [s for s in rows if targets is None or s.target_arrangement_id in targets]
+                 for split, rows in load_scenarios(dataset).items()}
     records = [s for rows in scenarios.values() for s in rows]
     context = EvalContext(config, REGISTRY)
     out = {}
@@ -63,15 +65,21 @@ def _same_answers(streamed: pd.DataFrame, records: pd.DataFrame) -> None:
     assert streamed.astype(str).reset_index(drop=True).equals(records.astype(str).reset_index(drop=True))
 
 
-@pytest.mark.parametrize("limit", [None, 2])
-def test_streamed_runs_score_as_the_reference_on_records(synthetic_dataset, limit, monkeypatch):
+#: The synthetic world's first three targets in profile-interleaved order: the first (by id) of
+#: each of its three profiles; they hold scenarios of both files.
+FIRST_THREE = {"cluttercore-1-kitchen-a0", "lowreach-1-kitchen-a0", "room-1-kitchen-a0"}
+
+
+@pytest.mark.parametrize(("limit", "targets"), [(None, None), (3, FIRST_THREE)])
+def test_streamed_runs_score_as_the_reference_on_records(synthetic_dataset, limit, targets, monkeypatch):
     monkeypatch.setattr(stream, "MIN_BATCH_ROWS", 3)  # several scoring batches per file
     monkeypatch.setattr(stream, "BATCH_PAIRS", 14)
     config = EvalConfig(models=["majority", "random"], seeds=SEEDS, limit=limit)
     inputs = check_inputs(synthetic_dataset, config)
     context = EvalContext(config, REGISTRY)
     runs, reports = score_every_run(inputs, config, context, {})
-    want = _reference_reports(synthetic_dataset, config)
+    want = _reference_reports(synthetic_dataset, config, targets=targets)
+    assert all(want["majority"][SEEDS[0]][1].scenarios), "the kept targets hold scenarios"
     assert list(reports) == ["random", "majority"]  # table order
     for name, by_seed in want.items():
         for seed, (answers, reference) in by_seed.items():
@@ -104,17 +112,41 @@ def test_a_model_of_every_scenario_at_once_is_scored_in_the_same_pass(tmp_path, 
                 assert mine[column].astype(float).tolist() == pytest.approx(expected[column].astype(float).tolist(), abs=1e-12, nan_ok=True)
 
 
-def test_a_bad_row_is_refused_naming_the_file_and_the_row_and_nothing_is_written(tmp_path):
+def _set_row(path: Path, column: str, row: int, value) -> None:
+    """Rewrite the Parquet file at `path` with `value` in `column` at `row`."""
+    table = pq.read_table(path)
+    values = table[column].to_pylist()
+    values[row] = value
+    index = table.schema.get_field_index(column)
+    declared = table.schema.field(index).with_nullable(True)  # the exporter declares ids non-nullable
+    pq.write_table(table.set_column(index, declared, pa.array(values, declared.type)), path)
+
+
+# limit 1 keeps cluttercore-1-kitchen-a0 alone, which has no row in errors.parquet: the bad row
+# is of a target the evaluation drops, and is refused all the same.
+@pytest.mark.parametrize("limit", [None, 1])
+def test_a_bad_row_is_refused_naming_the_file_and_the_row_and_nothing_is_written(tmp_path, limit):
     dataset = write_dataset(tmp_path / "world").path
     path = dataset / "scenarios" / "reduced40" / "errors.parquet"
-    table = pq.read_table(path)
-    rooms = table["room"].to_pylist()
-    rooms[1] = "garage"
-    pq.write_table(table.set_column(table.schema.get_field_index("room"), table.schema.field("room"), pa.array(rooms, pa.string())), path)
+    _set_row(path, "room", 1, "garage")
     out = tmp_path / "out"
     with pytest.raises(InputError) as caught:
-        run_eval(dataset, EvalConfig(models=["majority"], seeds=SEEDS), out, progress=False)
-    assert str(path) in str(caught.value) and "row 1" in str(caught.value) and "garage" in str(caught.value)
+        run_eval(dataset, EvalConfig(models=["majority"], seeds=SEEDS, limit=limit), out, progress=False)
+    assert caught.value.path == path and caught.value.message.startswith("row 1: ") and "garage" in caught.value.message
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("field", ["target_arrangement_id", "profile_id"])
+def test_a_null_id_is_refused_with_a_limit_naming_the_file_the_field_and_the_row(tmp_path, field):
+    """The ids choose the kept targets, so they are checked before any is chosen (a null one
+    sorted among the others was a TypeError)."""
+    dataset = write_dataset(tmp_path / "world").path
+    path = dataset / "scenarios" / "reduced40" / "errors.parquet"
+    _set_row(path, field, 3, None)
+    out = tmp_path / "out"
+    with pytest.raises(InputError) as caught:
+        run_eval(dataset, EvalConfig(models=["majority"], seeds=SEEDS, limit=2), out, progress=False)
+    assert (caught.value.path, caught.value.field, caught.value.message) == (path, field, f"row 3: {field} is null")
     assert not out.exists()
 
 
