@@ -10,8 +10,10 @@ summaries is done once) or for their answers (`await context.answers("cslm", sce
 one ModelRun per model and seed, or per model for one whose answers ignore the seed).
 
 A model whose answer for a scenario depends on that scenario (and the seed) alone subclasses
-`ScenarioModel` and writes `answer(scenario, seed)`: `apor eval` then streams it (eval.stream),
-a batch of scenarios at a time, never holding every scenario or every answer as Python objects.
+`ScenarioModel` and writes both `answer(scenario, seed)` (the rule on one record, what `predict`
+calls) and `answer_table(table, seed)` (the same answers on a batch's Arrow columns): `apor eval`
+then streams it (eval.stream, through `answer_table`), a batch of scenarios at a time, never
+holding every scenario or every answer as Python objects.
 """
 
 from __future__ import annotations
