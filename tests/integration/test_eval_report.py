@@ -26,12 +26,16 @@ from apor.eval.config import EvalConfig, load_eval_config
 from apor.eval.layout import EvalLayout
 from apor.eval.models import REGISTRY, UnknownModelError, check_models
 from apor.eval.report.files import write_eval
-from apor.eval.run import METRIC_COLUMNS, EvalError, run_eval, run_sweep, select_targets
+from apor.eval.run import METRIC_COLUMNS, EvalError, run_eval, run_sweep
 from apor.eval.score import load_scenarios, score_predictions
+from apor.eval.stream import ScenarioSource
 from apor.io import sha256_file
 
 SEEDS = [42, 43]
 LIMIT = 4
+#: The fixture world's first LIMIT targets in profile-interleaved order: the first (by id) of each
+#: of its three profiles, then cluttercore's second.
+FIRST_FOUR = {"cluttercore-1-kitchen-a0", "lowreach-1-kitchen-a0", "room-1-kitchen-a0", "cluttercore-1-kitchen-a1"}
 ALL = ["random", "majority", "tidybot-random", "apricot-ni", "cslm", "cslm-json", "pem", "apollo", "apollo-live"]
 FIXED = ("majority", "tidybot-random", "apricot-ni", "cslm", "cslm-json")  # answers that ignore the seed
 ROUTING = ("apollo", "apollo-live")
@@ -86,8 +90,7 @@ def test_run_eval_writes_every_table_and_one_row_per_model_seed_scenario(dataset
     server = answering_server(**FAULTS)
     result = _eval(dataset, server, tmp_path)
     assert server.stats.answered > 0
-    chosen = select_targets(load_scenarios(dataset), LIMIT)
-    ids = sorted(s.scenario_id for rows in chosen.values() for s in rows)
+    ids = sorted(s.scenario_id for rows in load_scenarios(dataset).values() for s in rows if s.target_arrangement_id in FIRST_FOUR)
     layout = EvalLayout(tmp_path / "out")
 
     metrics = pd.read_parquet(layout.metrics)
@@ -307,7 +310,7 @@ def test_the_eval_endpoint_falls_back_to_the_generation_one(tmp_path, monkeypatc
     assert load_eval_config(config, {"tau": 0.1}).config_hash() != cfg.config_hash()
 
 
-def test_parse_options_and_select_targets(dataset):
+def test_parse_options_and_the_kept_targets(dataset):
     assert EvalConfig().tau == apollo.DEFAULT_TAU == 0.05
     assert EvalConfig().explicit_tau is None and EvalConfig().for_dataset("apor", "manifest.json").tau == 0.05
     assert EvalConfig().for_dataset("parsec", "manifest.json").tau == 0.15  # unset: the dataset's
@@ -323,14 +326,15 @@ def test_parse_options_and_select_targets(dataset):
         check_models(["pem", "gpt"], "--models")
 
     scenarios = load_scenarios(dataset)
-    picked = select_targets(scenarios, 3)
-    targets = {s.target_arrangement_id for rows in picked.values() for s in rows}
-    assert len(targets) == 3
-    assert len({s.profile_id for rows in picked.values() for s in rows}) == 3  # one target per profile first
-    for split, rows in picked.items():  # every scenario of a chosen target, from both files
-        assert rows == [s for s in scenarios[split] if s.target_arrangement_id in targets]
-    assert select_targets(scenarios, 3) == picked
-    assert select_targets(scenarios, None) == scenarios
+    source = ScenarioSource.open(dataset, "reduced40", LIMIT)
+    assert source.keep == FIRST_FOUR and source.n_targets == LIMIT  # one target per profile first
+    picked = {split: [] for split in source.files}
+    for split, table, _rows in source.tables():
+        picked[split] += table["scenario_id"].to_pylist()
+    for split, rows in scenarios.items():  # every scenario of a kept target, from both files
+        assert picked[split] == [s.scenario_id for s in rows if s.target_arrangement_id in FIRST_FOUR]
+        assert source.counts[split] == len(picked[split]) > 0
+    assert ScenarioSource.open(dataset, "reduced40", None).keep is None
 
 
 def test_the_bundled_eval_config_is_the_papers_evaluation():

@@ -46,10 +46,9 @@ from apor.eval.report.files import write_eval, write_sweep
 from apor.eval.report.tables import table_ii_figures
 from apor.eval.results import EvalInputs, EvalResult, ScoredEval, SweepResult
 from apor.eval.score import ScoreReport, answers_by_scenario, answers_report, load_scenarios, profile_names_of
-from apor.eval.stream import RunKey, ScenarioSource, first_targets, score_runs
+from apor.eval.stream import RunKey, ScenarioSource, score_runs
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
-from apor.models import Scenario
 
 #: A scenario's own figures in metrics.parquet, as ScenarioScore.to_dict names them.
 SCORE_COLUMNS: tuple[str, ...] = ("pa_mix", "pa_place", "pa_abs", "n_actionable", *PARSEC_METRICS, *HISTORY_COUNTS)
@@ -64,16 +63,6 @@ class EvalError(AporError):
 
 
 # ---------------------------------------------------------------- inputs
-
-
-def select_targets(scenarios: Mapping[str, Sequence[Scenario]], limit: int | None) -> dict[str, list[Scenario]]:
-    """The scenarios of the first `limit` targets in profile-interleaved order (all when None)."""
-    if limit is None:
-        return {split: list(rows) for split, rows in scenarios.items()}
-    if limit < 1:
-        raise EvalError(f"limit must be at least 1, got {limit}")
-    keep = first_targets(((s.profile_id, s.target_arrangement_id) for rows in scenarios.values() for s in rows), limit)
-    return {split: [s for s in rows if s.target_arrangement_id in keep] for split, rows in scenarios.items()}
 
 
 def surface_descriptions(layout: DatasetLayout) -> dict[str, str]:
@@ -336,5 +325,4 @@ __all__ = [
     "score_every_run",
     "run_sweep",
     "scenario_rule",
-    "select_targets",
 ]
