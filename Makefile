@@ -13,7 +13,7 @@ $(VENV)/.installed: pyproject.toml
 
 # The embedded LLM's engine: llama.cpp's llama-server, compiled from pinned sources with portable
 # flags (pipeline/apor/llm/build_server.py says which and why).
-$(BIN)/llama-server: pipeline/apor/llm/build_server.py | $(VENV)/.installed
+$(BIN)/llama-server: pipeline/apor/llm/build_server.py pipeline/apor/llm/engine.py | $(VENV)/.installed
 	$(BIN)/python -m apor.llm.build_server --dest $(BIN)
 
 install: $(VENV)/.installed $(BIN)/llama-server
@@ -38,7 +38,6 @@ bench: install
 	$(BIN)/python bench/bench_generation.py overhead
 	$(BIN)/python bench/bench_generation.py utilisation
 	$(BIN)/python bench/bench_generation.py gpu-sim
-	$(BIN)/python bench/bench_embedded.py mini
 	$(BIN)/python bench/bench_scenarios.py
 	$(BIN)/python bench/bench_fidelity.py
 	$(BIN)/python bench/bench_pem.py

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import importlib.util
 import json
 import os
 import sqlite3
@@ -93,6 +94,10 @@ def run_mini(root: Path, workdir: Path) -> dict:
 
 
 def mini(base: Path) -> None:
+    if importlib.util.find_spec("llama_cpp") is None:
+        sys.exit("bench_embedded.py mini runs the base commit's engine, llama-cpp-python's server, with this "
+                 "Python: install it first (CMAKE_ARGS=\"" + PORTABLE_CMAKE_ARGS + "\" pip install "
+                 "'llama-cpp-python[server]==0.3.36'); make bench leaves this bench out for that reason")
     with tempfile.TemporaryDirectory(prefix="apor-bench-embedded-") as tmp:
         runs = {}
         for label, root in (("old", base), ("new", ROOT), ("new again", ROOT)):

@@ -25,7 +25,7 @@ from apor.llm import (
     ResponseCache,
     schema_errors,
 )
-from apor.llm.embedded import ENGINE, EmbeddedModel, llama_server_path
+from apor.llm.embedded import EMBEDDED_MODELS, ENGINE, EmbeddedModel, llama_server_path
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -212,6 +212,24 @@ def test_a_server_that_cannot_load_its_model_fails_with_its_output(tmp_path):
     assert "exited with code" in message and "before it was ready" in message
     assert str(bogus) in message or "gguf" in message.lower()  # the tail of the server's own output
     assert server.processes == []
+
+
+def test_llama_cpp_settings_of_the_environment_and_config_files_do_not_reach_the_server(tmp_path, monkeypatch):
+    """llama-server reads ~150 LLAMA_ARG_* variables, LLAMA_API_KEY and a user config.ini: any of
+    them would change answers under the same cache key. An API key would refuse every request."""
+    monkeypatch.setenv("LLAMA_API_KEY", "a-key-of-the-user")
+    (tmp_path / "llama.cpp").mkdir()
+    (tmp_path / "llama.cpp" / "config.ini").write_text("[*]\napi-key = a-key-of-the-config\n")
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
+    server = EmbeddedServer(EMBEDDED_MODELS["gemma3-270m"], instances=1)
+    try:
+        asyncio.run(server.start())
+        body = {"model": server.model, "messages": MESSAGES, "max_tokens": 4, "seed": 1}
+        response = httpx2.post(f"{server.base_urls[0]}/chat/completions", json=body, timeout=120, trust_env=False)
+        assert response.status_code == 200, response.text  # the user's LLAMA_API_KEY did not reach it
+        assert "using config file" not in server.log_tail(lines=400)
+    finally:
+        server.stop()
 
 
 def test_answers_do_not_depend_on_the_instance_or_on_what_it_answered_before(tmp_path):

@@ -97,8 +97,8 @@ def test_real_embedded_run(tiny_project: Path, tmp_path: Path):
     log = pq.read_table(dataset / "logs/generation.parquet").to_pylist()
     assert all(row["requests_cached"] == row["requests_total"] for row in log), "the rerun sent requests"
 
-    # A fresh run (another project, another cache): its two environments are decoded together,
-    # in whatever batches their timing makes, and give the same bytes.
+    # A fresh run (another project, another cache): its requests land on other instances, in
+    # whatever order, and give the same bytes.
     other = _project(tmp_path / "second")
     fresh = _run(other)
     assert fresh.returncode == 0, fresh.stderr[-3000:]

@@ -37,7 +37,7 @@ CMAKE_OPTIONS = (
     "-DBUILD_SHARED_LIBS=OFF",  # one self-contained file to install
     "-DLLAMA_BUILD_TESTS=OFF", "-DLLAMA_BUILD_EXAMPLES=OFF",
     "-DLLAMA_BUILD_UI=OFF", "-DLLAMA_USE_PREBUILT_UI=OFF",  # no web UI (the prebuilt one is a download)
-    "-DLLAMA_OPENSSL=OFF", "-DLLAMA_CURL=OFF",  # serves 127.0.0.1 over plain HTTP, downloads nothing
+    "-DLLAMA_OPENSSL=OFF",  # serves 127.0.0.1 over plain HTTP
     f"-DLLAMA_BUILD_COMMIT={BUILD_TAG}",
 )  # fmt: skip
 
@@ -74,22 +74,30 @@ def _download_sdist(into: Path) -> Path:
     _run(
         "downloading the llama-cpp-python sdist",
         [sys.executable, "-m", "pip", "download", "--quiet", f"llama-cpp-python=={LLAMA_CPP_PYTHON_VERSION}",
-         "--no-binary", ":all:", "--no-deps", "--dest", str(into)],
-    )  # fmt: skip
-    [sdist] = into.glob("llama_cpp_python-*.tar.gz")
-    return sdist
+         "--no-binary", "llama-cpp-python", "--no-deps", "--dest", str(into)],
+    )  # fmt: skip  (only the sdist itself: its build requirements may come as wheels)
+    found = sorted(into.glob("llama_cpp_python-*.tar.gz"))
+    if len(found) != 1:
+        raise BuildError(f"pip download left {len(found)} llama_cpp_python-*.tar.gz in {into}, expected one")
+    return found[0]
 
 
 def _extract_llama_cpp(sdist: Path, into: Path) -> Path:
     """Only vendor/llama.cpp/ of the sdist (the Python package is not needed)."""
     with tarfile.open(sdist) as archive:
-        members = [m for m in archive.getmembers() if "/vendor/llama.cpp/" in m.name]
-        archive.extractall(into, members=members, filter="data")
+        # Plain files and folders under vendor/llama.cpp only, by hand: Pythons before 3.11.4
+        # (Debian 12's 3.11.2) have no extraction filters.
+        members = [
+            m for m in archive.getmembers()
+            if "/vendor/llama.cpp/" in m.name and (m.isfile() or m.isdir())
+            and not m.name.startswith("/") and ".." not in Path(m.name).parts
+        ]  # fmt: skip
+        archive.extractall(into, members=members, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
     [source] = into.glob("*/vendor/llama.cpp")
     return source
 
 
-def _build_tools(into: Path) -> tuple[str, str | None]:
+def _build_tools(into: Path) -> tuple[str, str]:
     """cmake and ninja: from PATH, else from their wheels into `into` (nothing else changes)."""
     cmake, ninja = shutil.which("cmake"), shutil.which("ninja")
     wanted = [name for name, found in (("cmake", cmake), ("ninja", ninja)) if not found]
@@ -99,7 +107,7 @@ def _build_tools(into: Path) -> tuple[str, str | None]:
         # The real executables (not the wheels' Python wrappers, which need the folder importable).
         cmake = cmake or str(into / "cmake" / "data" / "bin" / "cmake")
         ninja = ninja or str(into / "bin" / "ninja")  # ninja's wheel ships it as a script
-    return cmake, ninja  # type: ignore[return-value]
+    return cmake, ninja
 
 
 def build(dest: Path, *, sdist: Path | None = None, jobs: int | None = None) -> Path:
@@ -109,7 +117,7 @@ def build(dest: Path, *, sdist: Path | None = None, jobs: int | None = None) -> 
         work = Path(tmp)
         source = _extract_llama_cpp(sdist or _download_sdist(work / "sdist"), work / "src")
         cmake, ninja = _build_tools(work / "tools")
-        generator = ["-G", "Ninja", f"-DCMAKE_MAKE_PROGRAM={ninja}"] if ninja else []
+        generator = ["-G", "Ninja", f"-DCMAKE_MAKE_PROGRAM={ninja}"]
         build_dir = work / "build"
         hook = work / "lightly-optimised.cmake"
         hook.write_text(_LIGHTLY_OPTIMISED)

@@ -156,12 +156,23 @@ _BUILD_HINT = (
 )
 
 
+def engine_environment() -> dict[str, str]:
+    """The environment llama-server runs in: this one without llama.cpp's LLAMA_* variables (about
+    150 LLAMA_ARG_* settings, LLAMA_API_KEY) and with no user-level config file
+    (XDG_CONFIG_HOME=/dev/null: `/dev/null/llama.cpp/config.ini` cannot exist). Anything they set
+    (samplers, batch sizes, an API key) would change the answers under the same cache key."""
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("LLAMA_")}
+    environment["XDG_CONFIG_HOME"] = os.devnull
+    return environment
+
+
 def check_engine(binary: Path) -> None:
     """EmbeddedServerError unless `binary --version` names BUILD_TAG: any other build may sample
     other answers, and they would be cached under the same alias."""
     try:
         done = subprocess.run(
-            [str(binary), "--version"], stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60
+            [str(binary), "--version"], env=engine_environment(), stdin=subprocess.DEVNULL, capture_output=True,
+            text=True, timeout=60,
         )
     except (OSError, subprocess.TimeoutExpired) as exc:
         raise EmbeddedServerError(f"{binary} --version failed ({exc}). {_BUILD_HINT}") from None
@@ -183,19 +194,29 @@ def _stop_live_servers() -> None:
         server.stop()
 
 
-def _free_port(host: str) -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+def _free_ports(host: str, n: int) -> list[int]:
+    """`n` distinct free ports: every probe socket stays bound until all are chosen, so no port is
+    handed out twice."""
+    probes = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(n)]
+    try:
+        for probe in probes:
+            probe.bind((host, 0))
+        return [probe.getsockname()[1] for probe in probes]
+    finally:
+        for probe in probes:
+            probe.close()
 
 
 def _whole_number_from(variable: str, default: int) -> int:
     """The value of the environment variable `variable` (at least 1), else `default`."""
     if value := os.environ.get(variable):
         try:
-            return max(1, int(value))
+            number = int(value)
         except ValueError:
-            raise EmbeddedServerError(f"{variable} must be a whole number, got {value!r}") from None
+            number = 0
+        if number < 1:
+            raise EmbeddedServerError(f"{variable} must be a whole number of at least 1, got {value!r}")
+        return number
     return default
 
 
@@ -310,15 +331,18 @@ class EmbeddedServer:
             if self._requested_port:
                 ports = [self._requested_port + i for i in range(self.instances)]
             else:
-                ports = [_free_port(self.host) for _ in range(self.instances)]
-            self._spawn(ports)
+                ports = _free_ports(self.host, self.instances)
             try:
+                self._spawn(ports)
                 await self._wait_ready()
                 return
+            except OSError as exc:  # no process could be started (EMFILE, ENOMEM, ...)
+                self.stop()
+                raise EmbeddedServerError(f"{self.describe()} could not be started: {exc}") from None
             except EmbeddedServerError as exc:
                 tail = self.log_tail()
                 self.stop()
-                if "address already in use" in tail.lower() and attempt + 1 < attempts:
+                if "couldn't bind" in tail.lower() and attempt + 1 < attempts:
                     continue
                 raise exc from None
             except BaseException:  # cancelled or interrupted while waiting: leave nothing behind
@@ -355,10 +379,12 @@ class EmbeddedServer:
             self._log_is_temp = True
         self._spawned_at = time.perf_counter()
         _LIVE_SERVERS.add(self)
+        environment = engine_environment()
         for port in ports:
             self.processes.append(
                 subprocess.Popen(
                     self._command(port),
+                    env=environment,
                     stdin=subprocess.DEVNULL,
                     stdout=self._log_file,  # the instances share one log (lines are short writes)
                     stderr=subprocess.STDOUT,
@@ -380,7 +406,9 @@ class EmbeddedServer:
                             f"{self.log_tail()}"
                         )
                     try:
-                        if (await http.get(f"{url}/models")).status_code == 200:
+                        response = await http.get(f"{url}/models")
+                        # Another server on a shared port (cpp-httplib binds with SO_REUSEPORT) is not ours.
+                        if response.status_code == 200 and self._serves_our_model(response):
                             del waiting[url]
                     except httpx2.HTTPError:
                         pass
@@ -391,7 +419,19 @@ class EmbeddedServer:
                     )
                 if waiting:
                     await asyncio.sleep(0.2)
+        if "using config file:" in self.log_tail(lines=400):
+            raise EmbeddedServerError(
+                f"{self.describe()} read a llama.cpp config file (/etc/llama.cpp/config.ini), which may change "
+                f"its sampling under the same cache key; remove it or use APOR_LLM_URL. Its output ends with:\n"
+                f"{self.log_tail()}"
+            )
         self.startup_s = time.perf_counter() - self._spawned_at
+
+    def _serves_our_model(self, response: httpx2.Response) -> bool:
+        try:
+            return any(entry.get("id") == self.spec.alias for entry in response.json().get("data", []))
+        except (ValueError, AttributeError):
+            return False
 
     def log_tail(self, lines: int = 25) -> str:
         if self._log_file is None:
