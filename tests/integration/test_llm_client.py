@@ -571,7 +571,7 @@ def test_a_fully_cached_run_never_starts_the_embedded_server(tmp_path):
 
     server = EmbeddedServer(spec)
     [hit] = Run(settings, cache_path, endpoint=server)(complete_all([request]))
-    assert hit.cached and hit.model == "test-model-q4" and calls == [] and server.process is None
+    assert hit.cached and hit.model == "test-model-q4" and calls == [] and server.processes == []
 
     with pytest.raises(EndpointDown, match="no model file in this test"):
         Run(settings, cache_path, endpoint=EmbeddedServer(spec))(complete_all([req(2)]))
