@@ -65,6 +65,11 @@ def first_targets(pairs: Iterable[tuple[str, str]], limit: int) -> set[str]:
     return set(order[:limit])
 
 
+def _id_array(ids: frozenset[str] | None) -> pa.Array | None:
+    """The kept target ids as an Arrow value set for pc.is_in (None: every target is kept)."""
+    return None if ids is None else pa.array(sorted(ids), pa.string())
+
+
 @dataclass(frozen=True)
 class ScenarioSource:
     """The scenario files of one variant (split -> file) and which targets an evaluation keeps
@@ -94,10 +99,11 @@ class ScenarioSource:
             pairs = (pair for t in ids.values() for pair in zip(t["profile_id"].to_pylist(), t["target_arrangement_id"].to_pylist()))
             keep = frozenset(first_targets(pairs, limit))
         counts, targets = {}, set()
+        kept = _id_array(keep)
         for split, table in ids.items():
             column = table["target_arrangement_id"]
-            if keep is not None:
-                column = column.filter(pc.is_in(column, value_set=pa.array(sorted(keep), pa.string())))
+            if kept is not None:
+                column = column.filter(pc.is_in(column, value_set=kept))
             counts[split] = len(column)
             targets.update(pc.unique(column).to_pylist())
         return cls(files, keep, counts, len(targets))
@@ -107,7 +113,7 @@ class ScenarioSource:
         file), file by file. Every row is checked (dataset.check_scenario_table: InputError naming
         the file and the row), a row of a target the evaluation drops too, as the whole file was
         before --limit streamed."""
-        kept = None if self.keep is None else pa.array(sorted(self.keep), pa.string())
+        kept = _id_array(self.keep)
         for split, path in self.files.items():
             start = 0
             for table in read_scenario_tables(path, batch_rows):
