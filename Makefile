@@ -11,12 +11,7 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev,local,report]'
 	touch $@
 
-# The embedded LLM's engine: llama.cpp's llama-server, compiled from pinned sources with portable
-# flags (pipeline/apor/llm/build_server.py says which and why).
-$(BIN)/llama-server: pipeline/apor/llm/build_server.py pipeline/apor/llm/engine.py | $(VENV)/.installed
-	$(BIN)/python -m apor.llm.build_server --dest $(BIN)
-
-install: $(VENV)/.installed $(BIN)/llama-server
+install: $(VENV)/.installed
 
 apor: install
 	$(BIN)/apor run --config configs/apor.yaml

@@ -1,25 +1,26 @@
 """The embedded default LLM's first run: today's engine against the new one, measured in one run.
 
     python bench/bench_embedded.py mini [--base DIR]     # stage 3 of the mini preset, old vs new
-    python bench/bench_embedded.py breakdown             # where a request's time goes on llama-server
+    python bench/bench_embedded.py breakdown             # where a request's time goes on the engine
     python bench/bench_embedded.py install [--base DIR]  # fresh venv, empty pip cache: old vs new install
 
 mini: `make apor-mini`'s stage 3 (configs/mini.yaml: 10 environments, 30 arrangements), each in a
 child process with a fresh project copy and cache: first the code of the base commit (--base, a
 git worktree of it: llama-cpp-python's server, one request at a time), then this tree's
-(llama-server: one single-threaded instance per CPU, llm/embedded.py). Prints both wall times,
+(llama.cpp's server from the xllamacpp wheel: one single-threaded instance per CPU,
+llm/embedded.py). Prints both wall times,
 completion tokens/s, failed and degenerate arrangements, and the ratios new / old. Then the new
 engine again into another fresh cache: the two arrangement lists must be equal (byte-identical
 answers whichever instance answered which request, in whatever order).
 
-breakdown: the mini preset's requests, replayed one at a time to one fresh llama-server
+breakdown: the mini preset's requests, replayed one at a time to one fresh engine
 instance: its own timings (prompt evaluation, decoding) against the client's wall time per
 request, so prompt vs decode vs HTTP is seen.
 
-install: `pip install -e '.[dev,local,report]'` into a fresh venv with PIP_NO_CACHE_DIR=1, for the
-base tree (llama-cpp-python built from source with the portable flags, as its Makefile did) and
-for this tree (then `python -m apor.llm.build_server`, as `make install` does). Prints both and
-the ratio. It takes about a quarter of an hour on 2 cores.
+install: `make install`'s steps (a fresh venv, pip upgraded, `pip install -e '.[dev,local,report]'`)
+with PIP_NO_CACHE_DIR=1, for the base tree (llama-cpp-python built from source with the portable
+flags, as its Makefile did) and for this tree (the engine is a prebuilt wheel). Prints both and
+the ratio.
 
 Other jobs on the machine change every figure: each line says the load average (uptime).
 """
@@ -126,10 +127,10 @@ def mini_bodies() -> tuple[list[dict], str]:
     return [wire_body("json_schema", **identity) for identity in identities], run["model"]
 
 
-async def replay(url: str, bodies: list[dict]) -> dict:
+async def replay(url: str, headers: dict[str, str], bodies: list[dict]) -> dict:
     """Send every body, one at a time; sum the server's timings and the client's wall time."""
     books = {"prompt_n": 0, "prompt_ms": 0.0, "predicted_n": 0, "predicted_ms": 0.0, "client_s": 0.0}
-    async with httpx2.AsyncClient(timeout=900, trust_env=False) as http:
+    async with httpx2.AsyncClient(timeout=900, trust_env=False, headers=headers) as http:
         for body in bodies:
             start = time.perf_counter()
             response = await http.post(f"{url}/chat/completions", json=body)
@@ -151,7 +152,7 @@ def breakdown() -> None:
     server = EmbeddedServer.from_settings(LLMSettings(), instances=1)
     asyncio.run(server.start())
     try:
-        books = asyncio.run(replay(server.base_urls[0], bodies))
+        books = asyncio.run(replay(server.base_urls[0], server.auth_headers(), bodies))
     finally:
         server.stop()
     n = len(bodies)
@@ -173,8 +174,6 @@ def timed_install(root: Path, work: Path, old: bool) -> float:
     steps = [[sys.executable, "-m", "venv", str(venv)],
              [str(python), "-m", "pip", "install", "--quiet", "--upgrade", "pip"],
              [str(python), "-m", "pip", "install", "--quiet", "-e", ".[dev,local,report]"]]  # fmt: skip
-    if not old:
-        steps.append([str(python), "-m", "apor.llm.build_server", "--dest", str(venv / "bin")])
     for step in steps:
         subprocess.run(step, cwd=root, env=env, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start

@@ -1,7 +1,7 @@
 """Generation throughput: the pipeline against a bare request loop, on the same server, in one run.
 
     python bench/bench_generation.py overhead      # paper scale (900 arrangements), instant test server
-    python bench/bench_generation.py utilisation   # a few arrangements on the embedded llama-server
+    python bench/bench_generation.py utilisation   # a few arrangements on the embedded llama.cpp server
     python bench/bench_generation.py gpu-sim       # paper scale, simulated GPU server: adaptive vs fixed limits
 
 overhead: the full stage 3 (prompts, schema, validation, cache writes, concurrency) for the
@@ -33,6 +33,7 @@ import argparse
 import asyncio
 import json
 import logging
+import os
 import sqlite3
 import sys
 import tempfile
@@ -70,7 +71,7 @@ def sent_bodies(config: RunConfig, dialect: str) -> list[dict]:
     return [wire_body(dialect, **identity) for identity in identities]
 
 
-async def bare_loop(url: str, bodies: list[dict], concurrency: int) -> tuple[float, int]:
+async def bare_loop(url: str, bodies: list[dict], concurrency: int, headers: dict | None = None) -> tuple[float, int]:
     """Send every body with plain httpx2 at `concurrency`; (wall seconds, completion tokens)."""
     queue = list(bodies)
     tokens = 0
@@ -84,7 +85,7 @@ async def bare_loop(url: str, bodies: list[dict], concurrency: int) -> tuple[flo
             tokens += response.json().get("usage", {}).get("completion_tokens", 0)
 
     start = time.perf_counter()
-    async with httpx2.AsyncClient(timeout=600) as client:
+    async with httpx2.AsyncClient(timeout=600, headers=headers) as client:
         await asyncio.gather(*(worker(client) for _ in range(concurrency)))
     return time.perf_counter() - start, tokens
 
@@ -127,6 +128,7 @@ def warm_up(server: EmbeddedServer) -> None:
 def utilisation(arrangements: int) -> None:
     server = EmbeddedServer.from_settings(LLMSettings(), instances=1)  # one environment: one request at a time
     asyncio.run(server.start())
+    os.environ["APOR_LLM_API_KEY"] = server.api_key  # the pipeline reaches it as a remote endpoint
     try:
         warm_up(server)
         config = embedded_config(server, arrangements)
@@ -135,7 +137,7 @@ def utilisation(arrangements: int) -> None:
         ours = time.perf_counter() - start
         ours_tokens = sum(a.provenance.completion_tokens for a in generated.arrangements)
         bodies = sent_bodies(config, "json_schema")
-        bare, bare_tokens = asyncio.run(bare_loop(server.base_urls[0], bodies, 1))
+        bare, bare_tokens = asyncio.run(bare_loop(server.base_urls[0], bodies, 1, server.auth_headers()))
     finally:
         server.stop()
     print(f"embedded server ({server.model}): {len(bodies)} requests, same bodies both ways")

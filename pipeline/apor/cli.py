@@ -336,7 +336,7 @@ def llm_serve(
     config: Path | None = ConfigOption,
     port: int | None = typer.Option(None, help="Port on 127.0.0.1 (default: a free one)."),
 ) -> None:
-    """Run the embedded llama-server in the foreground until Ctrl-C."""
+    """Run the embedded llama.cpp server in the foreground until Ctrl-C."""
     from apor.llm.embedded import serve_forever
 
     serve_forever(_config(config).llm, port=port)

@@ -116,7 +116,7 @@ def llm_info(result: GenerationResult, settings: LLMSettings) -> dict[str, str]:
     info = {
         "model": display_model(asked),
         "dialect": ", ".join(dialects) or settings.dialect,
-        "endpoint": "remote OpenAI-compatible server" if settings.base_urls else "embedded llama-server",
+        "endpoint": "remote OpenAI-compatible server" if settings.base_urls else "embedded llama.cpp server",
     }
     if served and served != [info["model"]]:
         info["served_model"] = ", ".join(served)

@@ -53,7 +53,7 @@ def test_version():
         (TransportError("one request failed"), 2),
         (EndpointSettingError("APOR_LLM_URL entry 'gpu-box' is not an http(s) URL"), 2),
         (EndpointDown("the server is down"), 3),
-        (EmbeddedServerError("llama-server is not installed"), 3),
+        (EmbeddedServerError("the embedded LLM's engine, xllamacpp, is not installed"), 3),
     ],
 )
 def test_exit_code_of_each_error_type(error, code):

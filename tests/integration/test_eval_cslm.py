@@ -37,7 +37,7 @@ from apor.eval.cslm import (
     standalone,
 )
 from apor.llm import AnswerError, LLMClient, ResponseCache, endpoint_for
-from apor.llm.embedded import llama_server_path
+from apor.llm.embedded import check_engine
 from apor.llm.errors import EmbeddedServerError
 from apor.models import UNPLACED
 
@@ -235,12 +235,12 @@ def _ci() -> bool:
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_cslm_and_apollo_on_the_embedded_model(tmp_path, no_llm_env):
-    """Gemma 3 270M on the embedded llama-server: 2 rules calls, 1 merge, 1 placement, 1 routed placement."""
+    """Gemma 3 270M on the embedded llama.cpp server: 2 rules calls, 1 merge, 1 placement, 1 routed placement."""
     try:
-        llama_server_path()
+        check_engine()
     except EmbeddedServerError as exc:
         if _ci():
-            pytest.fail(f"`make install` builds llama-server, yet {exc}")
+            pytest.fail(f"`make install` installs the engine, yet {exc}")
         pytest.skip(str(exc))
     surfaces = ["counter_a.top", "shelf_b.shelf_1"]
     history = [

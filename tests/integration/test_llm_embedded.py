@@ -1,4 +1,4 @@
-"""The real embedded server: llama.cpp's llama-server running Gemma 3 270M (a handful of requests)."""
+"""The real embedded server: llama.cpp's server (xllamacpp) running Gemma 3 270M (a handful of requests)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from apor.llm import (
     ResponseCache,
     schema_errors,
 )
-from apor.llm.embedded import EMBEDDED_MODELS, ENGINE, EmbeddedModel, llama_server_path
+from apor.llm.embedded import EMBEDDED_MODELS, ENGINE, EmbeddedModel, check_engine
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -42,9 +42,9 @@ MESSAGES = [
 
 
 @pytest.fixture(autouse=True)
-def llama_server_required(no_llm_env):
+def engine_required(no_llm_env):
     try:
-        llama_server_path()
+        check_engine()
     except EmbeddedServerError as exc:
         if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
             pytest.fail(f"CI is set but {exc}")
@@ -87,7 +87,7 @@ def children_of(pid: int) -> list[int]:
     return out
 
 
-def test_gemma_answers_validate_repeat_with_the_seed_and_the_server_stops(tmp_path):
+def test_gemma_answers_validate_repeat_with_the_seed_and_the_server_stops(tmp_path, monkeypatch):
     settings = LLMSettings()
     server = EmbeddedServer.from_settings(settings)
 
@@ -98,7 +98,9 @@ def test_gemma_answers_validate_repeat_with_the_seed_and_the_server_stops(tmp_pa
                 first = await client.complete(request(7))
                 other = await client.complete(request(8))
                 pids = [p.pid for p in server.processes]
-                # The same request again, to the same server, through a second client and cache.
+                # The same request again, to the same server, through a second client and cache
+                # (a remote endpoint to it, as `apor llm serve` tells its users: with its key).
+                monkeypatch.setenv("APOR_LLM_API_KEY", server.api_key)
                 remote = LLMSettings(base_urls=server.base_urls, model=server.model, dialect="json_schema")
                 with ResponseCache(tmp_path / "b.sqlite") as cache_b:
                     async with LLMClient(remote, cache_b, RemoteEndpoint(remote)) as again_client:
@@ -188,9 +190,13 @@ def test_serve_forever_serves_until_ctrl_c():
             line + proc.stderr.read() if proc.poll() is not None else line
         )
         urls = line.rsplit(" at ", 1)[1].strip().split(",")
-        listed = httpx2.get(f"{urls[-1]}/models", timeout=30).json()
+        proc.stdout.readline()  # Started in ...
+        usage = proc.stdout.readline().split()
+        key = next(word.split("=", 1)[1] for word in usage if word.startswith("APOR_LLM_API_KEY="))
+        assert httpx2.get(f"{urls[-1]}/models", timeout=30).status_code == 401  # the key is needed
+        listed = httpx2.get(f"{urls[-1]}/models", headers={"Authorization": f"Bearer {key}"}, timeout=30).json()
         assert [m["id"] for m in listed["data"]] == [f"gemma-3-270m-q4_k_m+{ENGINE}"]
-        server_pids = children_of(proc.pid)  # each launcher became llama-server (execve): no grandchild
+        server_pids = children_of(proc.pid)  # each instance is a child of the pipeline, none of a launcher
         assert len(server_pids) == len(urls)
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
@@ -214,22 +220,31 @@ def test_a_server_that_cannot_load_its_model_fails_with_its_output(tmp_path):
     assert server.processes == []
 
 
-def test_llama_cpp_settings_of_the_environment_and_config_files_do_not_reach_the_server(tmp_path, monkeypatch):
-    """llama-server reads ~150 LLAMA_ARG_* variables, LLAMA_API_KEY and a user config.ini: any of
-    them would change answers under the same cache key. An API key would refuse every request."""
-    monkeypatch.setenv("LLAMA_API_KEY", "a-key-of-the-user")
-    (tmp_path / "llama.cpp").mkdir()
-    (tmp_path / "llama.cpp" / "config.ini").write_text("[*]\napi-key = a-key-of-the-config\n")
-    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path))
+def test_the_instances_answer_only_their_client_not_a_page_in_the_browser(tmp_path, monkeypatch):
+    """Any web page can send requests to 127.0.0.1. Without the key made at start (which is in
+    no process's command line) an instance answers 401 to everything, its model list included;
+    and ggml's GGML_* settings of the user's environment, which change the arithmetic, do not
+    reach it."""
+    monkeypatch.setenv("GGML_CPU_TILED_MM_FORCE", "1")
     server = EmbeddedServer(EMBEDDED_MODELS["gemma3-270m"], instances=1)
     try:
         asyncio.run(server.start())
+        url, key = server.base_urls[0], server.api_key
         body = {"model": server.model, "messages": MESSAGES, "max_tokens": 4, "seed": 1}
-        response = httpx2.post(f"{server.base_urls[0]}/chat/completions", json=body, timeout=120, trust_env=False)
-        assert response.status_code == 200, response.text  # the user's LLAMA_API_KEY did not reach it
-        assert "using config file" not in server.log_tail(lines=400)
+        page = {"Origin": "http://attacker.example", "Content-Type": "text/plain"}
+        for headers in (page, {**page, "Authorization": "Bearer guessed"}):
+            for method, path, payload in (("POST", "/chat/completions", body), ("GET", "/models", None)):
+                response = httpx2.request(method, url + path, json=payload, headers=headers, timeout=60, trust_env=False)
+                assert response.status_code == 401, (headers, path, response.text)
+        answered = httpx2.post(f"{url}/chat/completions", json=body, headers=server.auth_headers(), timeout=120,
+                               trust_env=False)  # fmt: skip
+        assert answered.status_code == 200, answered.text
+        pid = server.processes[0].pid
+        assert len(key) >= 40 and key not in Path(f"/proc/{pid}/cmdline").read_text()
+        assert "GGML_CPU_TILED_MM_FORCE" not in Path(f"/proc/{pid}/environ").read_bytes().decode()
     finally:
         server.stop()
+    assert server.api_key == ""  # a restart makes another
 
 
 def test_answers_do_not_depend_on_the_instance_or_on_what_it_answered_before(tmp_path):

@@ -1,38 +1,52 @@
-"""Which llama-server the embedded endpoint runs: only the pinned build, else one clear error
-naming the command that builds it (no model is loaded: these need no real server)."""
+"""Which engine the embedded endpoint runs: only the pinned xllamacpp, else one clear error
+naming the command that installs it; and the engine program's own refusals (no model is
+loaded: these need no real server)."""
 
 from __future__ import annotations
 
 import asyncio
-import re
+import os
+import subprocess
+import sys
 
 import pytest
 
 from apor.config import LLMSettings
 from apor.llm import EmbeddedServer, EmbeddedServerError
-from apor.llm.engine import BUILD_COMMAND, BUILD_TAG
+from apor.llm import engine
+from apor.llm.engine import ENGINE, INSTALL_HINT, PACKAGE
 
 
 @pytest.fixture
-def impostor(tmp_path, monkeypatch, no_llm_env):
-    """APOR_LLAMA_SERVER pointing at a script that answers --version like another build."""
-    path = tmp_path / "llama-server"
-    path.write_text("#!/bin/sh\necho 'version: 6500 (abc1234)'\n")
-    path.chmod(0o755)
-    monkeypatch.setenv("APOR_LLAMA_SERVER", str(path))
-    return path
+def other_version(tmp_path, monkeypatch, no_llm_env):
+    """An xllamacpp 2025.1.1 found first on sys.path: its metadata is what pip would leave."""
+    info = tmp_path / f"{PACKAGE}-2025.1.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {PACKAGE}\nVersion: 2025.1.1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return "2025.1.1"
 
 
-def test_another_llama_server_build_is_refused_with_the_command_that_builds_ours(impostor):
+def test_another_engine_version_is_refused_with_the_command_that_installs_ours(other_version):
     server = EmbeddedServer.from_settings(LLMSettings())
     with pytest.raises(EmbeddedServerError) as info:
         asyncio.run(server.start())
     message = str(info.value)
-    assert "'version: 6500 (abc1234)'" in message and BUILD_TAG in message and BUILD_COMMAND in message
+    assert f"{PACKAGE} {other_version} is installed" in message and ENGINE in message and INSTALL_HINT in message
     assert server.processes == []
 
 
-def test_a_server_path_that_is_not_executable_is_named(impostor):
-    impostor.chmod(0o644)
-    with pytest.raises(EmbeddedServerError, match=re.escape(f"APOR_LLAMA_SERVER={impostor}: not an executable file")):
-        asyncio.run(EmbeddedServer.from_settings(LLMSettings()).start())
+def _engine(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-I", engine.__file__, "--model", "m.gguf", "--alias", "a", "--chat-template", "gemma",
+               "--port", "1", "--ctx-size", "512", *args]  # fmt: skip
+    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=60)
+
+
+def test_the_engine_never_serves_without_a_key():
+    done = _engine("--parent", str(os.getpid()), env={"PATH": "/usr/bin:/bin"})
+    assert done.returncode != 0 and "APOR_ENGINE_API_KEY is not set" in done.stderr
+
+
+def test_the_engine_exits_when_its_parent_is_already_gone():
+    done = _engine("--parent", "1", env={"APOR_ENGINE_API_KEY": "k"})  # pid 1 is never our parent
+    assert done.returncode == 1 and done.stdout == ""

@@ -1,4 +1,4 @@
-"""A small real run: `apor run` against the embedded llama-server with Gemma 3 270M (started and
+"""A small real run: `apor run` against the embedded llama.cpp server with Gemma 3 270M (started and
 stopped by the pipeline itself), then a rerun served from the cache alone; and a second fresh
 run, whose Parquet files are byte-identical to the first's."""
 
@@ -16,7 +16,7 @@ import pytest
 from apor.checks.dataset import validate_dataset
 from apor.config import load_config
 from apor.llm import EmbeddedServerError
-from apor.llm.embedded import ENGINE, llama_server_path
+from apor.llm.embedded import ENGINE, check_engine
 from support.project_copy import copy_project
 
 pytestmark = pytest.mark.slow
@@ -42,10 +42,10 @@ ENV = {k: v for k, v in os.environ.items() if not k.startswith("APOR_LLM_")}
 
 def _project(where: Path) -> Path:
     try:
-        llama_server_path()
+        check_engine()
     except EmbeddedServerError as exc:
         if os.environ.get("CI"):
-            pytest.fail(f"`make install` builds llama-server, yet {exc}")
+            pytest.fail(f"`make install` installs the engine, yet {exc}")
         pytest.skip(str(exc))
     project = copy_project(where)
     (project / "configs/tiny.yaml").write_text(TINY)
@@ -83,7 +83,7 @@ def test_real_embedded_run(tiny_project: Path, tmp_path: Path):
     assert arrangements, "the embedded model produced no usable arrangement"
     for a in arrangements:
         assert a["provenance"]["model"] == f"gemma-3-270m-q4_k_m+{ENGINE}"
-        assert a["provenance"]["dialect"] == "json_schema"  # llama-server's dialect, found by the probe
+        assert a["provenance"]["dialect"] == "json_schema"  # llama.cpp's server's dialect, found by the probe
         assert a["provenance"]["completion_tokens"] > 0
         assert len(a["placements"]) == 4
     card = (dataset / "README.md").read_text()

@@ -1,5 +1,5 @@
 """The LLM layer: one async client (cache first, then any OpenAI-compatible server), the
-SQLite response cache, the endpoints (remote servers, the embedded llama.cpp llama-server),
+SQLite response cache, the endpoints (remote servers, the embedded llama.cpp server),
 and prompt templates."""
 
 from apor.llm.cache import CacheCounts, FailedAttempt, ResponseCache, StoredAnswer

@@ -1,7 +1,7 @@
 """Structured-output dialects of OpenAI-compatible servers, and probing which one a server speaks.
 
     json_schema  response_format {"type": "json_schema", "json_schema": {"name", "schema", "strict"}}
-                 (vLLM, llama.cpp's llama-server, Ollama, SGLang)
+                 (vLLM, llama.cpp's server, Ollama, SGLang)
     json_object  response_format {"type": "json_object", "schema": S}  (llama-cpp-python's server,
                  which answers HTTP 500 "Input should be 'text' or 'json_object'" to json_schema)
     prompt       no response_format; the schema is appended to the last user turn as text

@@ -1,6 +1,6 @@
-"""The embedded default endpoint: llama.cpp's `llama-server` (built from the sources pinned in
-llm/build_server.py), run as subprocesses on 127.0.0.1 and free ports, with a GGUF model shipped
-as a PyPI package (nothing is downloaded at run time). One instance per CPU, one thread and one
+"""The embedded default endpoint: llama.cpp's server (the xllamacpp wheel pinned in
+llm/engine.py), run as subprocesses on 127.0.0.1 and free ports, with a GGUF model shipped as a
+PyPI package (nothing is downloaded at run time). One instance per CPU, one thread and one
 request at a time each (`max_in_flight = 1` per URL; the client spreads requests over the URLs).
 
 Why not one server decoding several requests in one batch: its answers then depend on which
@@ -9,16 +9,18 @@ differently, and a 270M model's sampling notices the last bits), so two runs wou
 instance here evaluates every prompt whole and alone: an answer depends on its request only.
 `EmbeddedServer` implements llm/endpoint.py's `Endpoint` protocol.
 
-The servers never outlive the pipeline:
-- `close()` (called by `LLMClient.__aexit__`) sends SIGTERM to its process group, then SIGKILL;
-- an `atexit` hook stops any server still running when the interpreter exits (Ctrl-C included:
-  the server runs in its own session, so the terminal's SIGINT reaches only the pipeline, which
-  shuts it down in order);
-- on Linux the server is started with PR_SET_PDEATHSIG=SIGKILL (set by a small Python launcher
-  that then execs llama-server: the setting survives execve), so it dies with the pipeline
-  even when the pipeline is killed by SIGTERM or SIGKILL and no Python code runs. (The signal
-  follows the *thread* that started the server: start it from the thread running the event
-  loop, as `LLMClient` does.)
+The instances answer only requests that carry a key made afresh at every start (a bearer token,
+`auth_headers()`): a web page in the user's browser can reach 127.0.0.1 too.
+
+The instances never outlive the pipeline:
+- `close()` (called by `LLMClient.__aexit__`) sends SIGTERM to their process groups, then SIGKILL;
+- an `atexit` hook stops any instance still running when the interpreter exits (Ctrl-C included:
+  each runs in its own session, so the terminal's SIGINT reaches only the pipeline, which
+  shuts them down in order);
+- on Linux each is started with PR_SET_PDEATHSIG=SIGKILL (llm/engine.py sets it first thing),
+  so it dies with the pipeline even when the pipeline is killed by SIGTERM or SIGKILL and no
+  Python code runs. (The signal follows the *thread* that started the instance: start them
+  from the thread running the event loop, as `LLMClient` does.)
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import asyncio
 import atexit
 import importlib.util
 import os
-import shutil
+import secrets
 import signal
 import socket
 import subprocess
@@ -41,7 +43,8 @@ from pathlib import Path
 import httpx2
 
 from apor.config import LLMSettings
-from apor.llm.engine import BINARY_NAME, BUILD_COMMAND, BUILD_TAG, LLAMA_CPP_PYTHON_VERSION, default_dest
+import apor.llm.engine as engine
+from apor.llm.engine import ENGINE, INSTALL_HINT, XLLAMACPP_VERSION
 from apor.llm.errors import EmbeddedServerError
 
 
@@ -93,9 +96,6 @@ class EmbeddedModel:
         return self.locate()  # type: ignore[operator]
 
 
-#: The engine part of every embedded alias; a new engine or engine version is a new one (see ENGINE_FLAGS).
-ENGINE = f"llama-server-{LLAMA_CPP_PYTHON_VERSION}"
-
 EMBEDDED_MODELS: dict[str, EmbeddedModel] = {
     # Gemma 3 270M is a base model without a chat template in its GGUF: llama.cpp's `gemma` template.
     "gemma3-270m": EmbeddedModel(
@@ -107,81 +107,22 @@ EMBEDDED_MODELS: dict[str, EmbeddedModel] = {
     ),
 }
 
-#: Server flags that shape answers, fixed for every alias above (changing one is a new ENGINE):
-#: llama-cpp-python's server penalised repeats (1.1 over the last 64 tokens) by default and
-#: llama-server does not; kept (the issue's first llama-server run, without it, had 19 of the
-#: mini preset's 30 arrangements degenerate, against 12 on llama-cpp-python).
-ENGINE_FLAGS = ("--repeat-penalty", "1.1", "--repeat-last-n", "64")
-
 _LOCAL_EXTRA_HINT = (
     "The embedded LLM needs the `local` extra (pip install -e '.[local]', or `make install`); "
     "or set APOR_LLM_URL to an OpenAI-compatible server."
 )
 
-# Run in the child: die with the parent (Linux; PR_SET_PDEATHSIG survives the execve), give up
-# if the parent is already gone, then become llama-server.
-_LAUNCHER = """\
-import ctypes, os, signal, sys
-parent = int(sys.argv[1])
-try:
-    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-except Exception:
-    pass
-if os.getppid() != parent:
-    sys.exit(1)
-os.execv(sys.argv[2], sys.argv[2:])
-"""
 
-
-def llama_server_path() -> Path:
-    """The llama-server binary: APOR_LLAMA_SERVER, else the one `python -m apor.llm.build_server`
-    installed next to this Python's scripts, else the first on PATH. EmbeddedServerError naming
-    the command that builds it when there is none."""
-    if value := os.environ.get("APOR_LLAMA_SERVER"):
-        path = Path(value).expanduser()
-        if not (path.is_file() and os.access(path, os.X_OK)):
-            raise EmbeddedServerError(f"APOR_LLAMA_SERVER={value}: not an executable file. {_BUILD_HINT}")
-        return path
-    installed = default_dest() / BINARY_NAME
-    if installed.is_file() and os.access(installed, os.X_OK):
-        return installed
-    if found := shutil.which(BINARY_NAME):
-        return Path(found)
-    raise EmbeddedServerError(f"llama.cpp's {BINARY_NAME} is not installed. {_BUILD_HINT}")
-
-
-_BUILD_HINT = (
-    f"Build it with `{BUILD_COMMAND}` (a few minutes, needs a C++ compiler; `make install` runs it), "
-    "or set APOR_LLM_URL to an OpenAI-compatible server."
-)
-
-
-def engine_environment() -> dict[str, str]:
-    """The environment llama-server runs in: this one without llama.cpp's LLAMA_* variables (about
-    150 LLAMA_ARG_* settings, LLAMA_API_KEY) and with no user-level config file
-    (XDG_CONFIG_HOME=/dev/null: `/dev/null/llama.cpp/config.ini` cannot exist). Anything they set
-    (samplers, batch sizes, an API key) would change the answers under the same cache key."""
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("LLAMA_")}
-    environment["XDG_CONFIG_HOME"] = os.devnull
-    return environment
-
-
-def check_engine(binary: Path) -> None:
-    """EmbeddedServerError unless `binary --version` names BUILD_TAG: any other build may sample
+def check_engine() -> None:
+    """EmbeddedServerError unless the pinned xllamacpp is installed: another version may sample
     other answers, and they would be cached under the same alias."""
-    try:
-        done = subprocess.run(
-            [str(binary), "--version"], env=engine_environment(), stdin=subprocess.DEVNULL, capture_output=True,
-            text=True, timeout=60,
-        )
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        raise EmbeddedServerError(f"{binary} --version failed ({exc}). {_BUILD_HINT}") from None
-    said = (done.stdout + done.stderr).strip()
-    if BUILD_TAG not in said:
-        first = said.splitlines()[0] if said else f"nothing (exit {done.returncode})"
+    found = engine.installed_version()
+    if found is None:
+        raise EmbeddedServerError(f"the embedded LLM's engine, {engine.PACKAGE}, is not installed. {_LOCAL_EXTRA_HINT}")
+    if found != XLLAMACPP_VERSION:
         raise EmbeddedServerError(
-            f"{binary} is not the build the embedded model runs on: its --version says {first!r}, not "
-            f"{BUILD_TAG}. {_BUILD_HINT} (Another llama-server can serve as a remote endpoint: APOR_LLM_URL.)"
+            f"{engine.PACKAGE} {found} is installed, but the embedded model runs on {ENGINE} only: {INSTALL_HINT}. "
+            "(Another llama.cpp server can serve as a remote endpoint: APOR_LLM_URL.)"
         )
 
 
@@ -228,25 +169,25 @@ def usable_cpus() -> int:
 
 
 def default_threads() -> int:
-    """Threads of each llama-server instance: APOR_LLM_THREADS, else 1.
+    """Threads of each instance: APOR_LLM_THREADS, else 1.
 
     llama.cpp's threads wait for each other at every operation of every decoding step, so a
     thread that loses its core to another job stalls them all: on a 2-core machine with other
-    jobs running (load 6-7), one llama-server decoded 0.7-2.6 tokens/s with 2 threads and 4.3
+    jobs running (load 6-7), one llama.cpp server decoded 0.7-2.6 tokens/s with 2 threads and 4.3
     with 1. One thread per process and one process per CPU keep every core busy with no waiting.
     """
     return _whole_number_from("APOR_LLM_THREADS", 1)
 
 
 def default_instances() -> int:
-    """llama-server processes of the embedded server: APOR_LLM_SERVERS, else one per usable CPU
+    """Instances (processes) of the embedded server: APOR_LLM_SERVERS, else one per usable CPU
     (each decodes with `default_threads()`, one thread by default). Answers do not depend on it:
     every prompt is evaluated whole, by one process (tests/integration/test_llm_embedded.py)."""
     return _whole_number_from("APOR_LLM_SERVERS", usable_cpus())
 
 
 class EmbeddedServer:
-    """llama.cpp's llama-server, `instances` subprocesses of it (see the module docstring)."""
+    """llama.cpp's server, `instances` subprocesses of llm/engine.py (see the module docstring)."""
 
     kind = "embedded"
 
@@ -274,7 +215,7 @@ class EmbeddedServer:
         self.processes: list[subprocess.Popen] = []
         self.startup_s: float | None = None  # time from spawning to every instance answering GET /v1/models
         self.model_path: Path | None = None
-        self.binary: Path | None = None
+        self._api_key = ""  # made afresh at every start
 
     @classmethod
     def from_settings(cls, settings: LLMSettings, **kwargs) -> EmbeddedServer:
@@ -303,11 +244,16 @@ class EmbeddedServer:
         return False  # the instances are known: nothing to discover
 
     def auth_headers(self) -> dict[str, str]:
-        return {}
+        return {"Authorization": f"Bearer {self._api_key}"} if self._api_key else {}
+
+    @property
+    def api_key(self) -> str:
+        """The instances' key while they run (for `apor llm serve`'s users), else empty."""
+        return self._api_key
 
     def describe(self) -> str:
         where = f" at {', '.join(self.base_urls)}" if self.base_urls else ""
-        return f"the embedded llama-server ({self.spec.alias}){where}"
+        return f"the embedded llama.cpp server ({self.spec.alias}){where}"
 
     def hint(self) -> str:
         return (
@@ -323,8 +269,7 @@ class EmbeddedServer:
         if self.running:
             return
         self.stop()  # an instance that died: start them all again
-        self.binary = llama_server_path()
-        await asyncio.to_thread(check_engine, self.binary)
+        check_engine()
         self.model_path = await asyncio.to_thread(self.spec.path)
         attempts = 1 if self._requested_port else 3  # a free port can be taken between probe and bind
         for attempt in range(attempts):
@@ -351,21 +296,15 @@ class EmbeddedServer:
 
     def _command(self, port: int) -> list[str]:
         return [
-            sys.executable, "-c", _LAUNCHER, str(os.getpid()), str(self.binary),
+            sys.executable, "-I", engine.__file__,
+            "--parent", str(os.getpid()),
             "--model", str(self.model_path),
             "--alias", self.spec.alias,
-            "--no-jinja", "--chat-template", self.spec.chat_template,
+            "--chat-template", self.spec.chat_template,
             "--host", self.host,
             "--port", str(port),
-            "--parallel", "1",
             "--ctx-size", str(self.spec.n_ctx),
-            # Every prompt evaluated whole: reusing a cached prefix changes the last bits of the
-            # logits (the rest is evaluated in other batches), so answers would depend on order.
-            "--no-cache-prompt", "--cache-ram", "0",
             "--threads", str(self.threads),
-            "--threads-batch", str(self.threads),
-            "--no-webui",
-            *ENGINE_FLAGS,
         ]  # fmt: skip
 
     def _spawn(self, ports: list[int]) -> None:
@@ -379,7 +318,8 @@ class EmbeddedServer:
             self._log_is_temp = True
         self._spawned_at = time.perf_counter()
         _LIVE_SERVERS.add(self)
-        environment = engine_environment()
+        self._api_key = secrets.token_urlsafe(32)
+        environment = {**engine.engine_environment(dict(os.environ)), engine.API_KEY_VARIABLE: self._api_key}
         for port in ports:
             self.processes.append(
                 subprocess.Popen(
@@ -396,7 +336,7 @@ class EmbeddedServer:
     async def _wait_ready(self) -> None:
         deadline = self._spawned_at + self.startup_timeout_s
         waiting = dict(zip(self.base_urls, self.processes, strict=True))
-        async with httpx2.AsyncClient(timeout=httpx2.Timeout(5.0), trust_env=False) as http:
+        async with httpx2.AsyncClient(timeout=httpx2.Timeout(5.0), trust_env=False, headers=self.auth_headers()) as http:
             while waiting:
                 for url, process in list(waiting.items()):
                     code = process.poll()
@@ -407,7 +347,7 @@ class EmbeddedServer:
                         )
                     try:
                         response = await http.get(f"{url}/models")
-                        # Another server on a shared port (cpp-httplib binds with SO_REUSEPORT) is not ours.
+                        # Another server on that port (taken between probe and bind) is not ours.
                         if response.status_code == 200 and self._serves_our_model(response):
                             del waiting[url]
                     except httpx2.HTTPError:
@@ -419,12 +359,6 @@ class EmbeddedServer:
                     )
                 if waiting:
                     await asyncio.sleep(0.2)
-        if "using config file:" in self.log_tail(lines=400):
-            raise EmbeddedServerError(
-                f"{self.describe()} read a llama.cpp config file (/etc/llama.cpp/config.ini), which may change "
-                f"its sampling under the same cache key; remove it or use APOR_LLM_URL. Its output ends with:\n"
-                f"{self.log_tail()}"
-            )
         self.startup_s = time.perf_counter() - self._spawned_at
 
     def _serves_our_model(self, response: httpx2.Response) -> bool:
@@ -446,6 +380,7 @@ class EmbeddedServer:
     def stop(self, grace_s: float = 10.0) -> None:
         """Terminate every instance's process group, then kill it; idempotent, synchronous."""
         processes, self.processes = self.processes, []
+        self._api_key = ""
         _LIVE_SERVERS.discard(self)
         # Signal a group only while its leader is unreaped, so the group id cannot be reused.
         running = [p for p in processes if p.poll() is None]
@@ -486,7 +421,8 @@ def serve_forever(settings: LLMSettings, *, host: str = "127.0.0.1", port: int |
         urls = ",".join(server.base_urls)
         print(f"Serving {server.spec.alias} ({server.model_path}) at {urls}", flush=True)
         print(f"Started in {server.startup_s:.1f} s; one request at a time per URL. Use it with:", flush=True)
-        print(f"  APOR_LLM_URL={urls} APOR_LLM_MODEL={server.spec.alias} apor ...", flush=True)
+        print(f"  APOR_LLM_URL={urls} APOR_LLM_MODEL={server.spec.alias} APOR_LLM_API_KEY={server.api_key} apor ...",
+              flush=True)  # fmt: skip
         print("Press Ctrl-C to stop.", flush=True)
         while server.processes:
             for process in server.processes:

@@ -5,7 +5,7 @@
   headers that authenticate, and one phrase to describe it and one hint for when it fails.
   `start()` and `close()` are idempotent.
 - `RemoteEndpoint` is one or more servers named by APOR_LLM_URL; `start()` lists their models.
-- The embedded llama-server is llm/embedded.py; `endpoint_for` picks one of the two.
+- The embedded llama.cpp server is llm/embedded.py; `endpoint_for` picks one of the two.
 - `probe_endpoint` chooses each URL's structured-output dialect (llm/dialects.py): the one
   configured, or the first whose probe answer validates; EndpointDown when none works.
 - `display_url` is a URL fit for messages and logs (no user:password); `normalize_base_url`

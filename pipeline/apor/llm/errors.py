@@ -49,7 +49,7 @@ class EndpointSettingError(EndpointDown):
 
 
 class EmbeddedServerError(EndpointDown):
-    """The embedded llama-server could not be started (missing, another build, or it died)."""
+    """The embedded llama.cpp server could not be started (missing, another version, or it died)."""
 
 
 class CacheUnreadable(LLMError):

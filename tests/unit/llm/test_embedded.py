@@ -1,17 +1,15 @@
-"""The embedded server's pure parts: its settings from the environment, the environment llama-server
-runs in, free ports, and the build's extraction of the sdist."""
+"""The embedded server's pure parts: its settings from the environment, the environment its
+instances run in, free ports, and the engine's one pin."""
 
 from __future__ import annotations
 
-import io
-import os
-import tarfile
+import tomllib
 from pathlib import Path
 
 import pytest
 
-from apor.llm.build_server import _extract_llama_cpp
-from apor.llm.embedded import _free_ports, default_instances, default_threads, engine_environment
+from apor.llm.embedded import _free_ports, default_instances, default_threads
+from apor.llm.engine import PACKAGE, XLLAMACPP_VERSION, engine_environment
 from apor.llm.errors import EmbeddedServerError
 
 
@@ -30,36 +28,18 @@ def test_counts_from_the_environment(monkeypatch):
     assert (default_instances(), default_threads()) == (3, 1)
 
 
-def test_llama_server_gets_no_llama_settings_and_no_user_config(monkeypatch):
-    monkeypatch.setenv("LLAMA_API_KEY", "k")
-    monkeypatch.setenv("LLAMA_ARG_TOP_K", "1")
-    monkeypatch.setenv("XDG_CONFIG_HOME", "/home/someone/.config")
-    environment = engine_environment()
-    assert not [k for k in environment if k.startswith("LLAMA_")]
-    assert environment["XDG_CONFIG_HOME"] == os.devnull
-    assert not (Path(environment["XDG_CONFIG_HOME"]) / "llama.cpp" / "config.ini").exists()
-    assert environment["PATH"] == os.environ["PATH"]
+def test_the_instances_get_no_ggml_settings():
+    environment = engine_environment({"GGML_CPU_TILED_MM": "1", "GGML_CPU_DISABLE_FUSION": "1", "PATH": "/bin"})
+    assert environment == {"PATH": "/bin"}
+
+
+def test_the_local_extra_pins_the_engine_the_aliases_name():
+    """pyproject.toml installs the engine, llm/engine.py names it in every alias: one version."""
+    pyproject = tomllib.loads((Path(__file__).parents[3] / "pyproject.toml").read_text())
+    pins = [d for d in pyproject["project"]["optional-dependencies"]["local"] if d.startswith(PACKAGE)]
+    assert pins == [f"{PACKAGE}=={XLLAMACPP_VERSION}"]
 
 
 def test_free_ports_are_distinct():
     ports = _free_ports("127.0.0.1", 8)
     assert len(set(ports)) == 8 and all(p > 0 for p in ports)
-
-
-def _member(archive: tarfile.TarFile, name: str, data: bytes = b"x", kind: bytes = tarfile.REGTYPE, link: str = "") -> None:
-    info = tarfile.TarInfo(name)
-    info.type, info.linkname, info.size = kind, link, len(data) if kind == tarfile.REGTYPE else 0
-    archive.addfile(info, io.BytesIO(data) if kind == tarfile.REGTYPE else None)
-
-
-def test_the_sdist_gives_only_plain_files_under_vendor_llama_cpp(tmp_path):
-    sdist = tmp_path / "llama_cpp_python-0.3.36.tar.gz"
-    with tarfile.open(sdist, "w:gz") as archive:
-        _member(archive, "llama_cpp_python-0.3.36/vendor/llama.cpp/CMakeLists.txt", b"project(llama)")
-        _member(archive, "llama_cpp_python-0.3.36/llama_cpp/__init__.py")
-        _member(archive, "llama_cpp_python-0.3.36/vendor/llama.cpp/../../../escaped.txt")
-        _member(archive, "llama_cpp_python-0.3.36/vendor/llama.cpp/passwd", kind=tarfile.SYMTYPE, link="/etc/passwd")
-    source = _extract_llama_cpp(sdist, tmp_path / "src")
-    assert (source / "CMakeLists.txt").read_bytes() == b"project(llama)"
-    assert sorted(p.name for p in (tmp_path / "src").rglob("*") if p.is_file() or p.is_symlink()) == ["CMakeLists.txt"]
-    assert not (tmp_path / "escaped.txt").exists()

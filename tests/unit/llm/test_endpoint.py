@@ -38,9 +38,9 @@ def test_embedded_when_no_url_is_given_remote_otherwise():
     embedded = endpoint_for(LLMSettings())
     assert isinstance(embedded, EmbeddedServer)
     assert (embedded.model, embedded.max_in_flight, embedded.base_urls) == (
-        "gemma-3-270m-q4_k_m+llama-server-0.3.36", 1, []
+        "gemma-3-270m-q4_k_m+xllamacpp-2026.10.11549", 1, []
     )
-    assert endpoint_for(LLMSettings(embedded_model="smollm2-135m")).model == "smollm2-135m-instruct-q4_1+llama-server-0.3.36"
+    assert endpoint_for(LLMSettings(embedded_model="smollm2-135m")).model == "smollm2-135m-instruct-q4_1+xllamacpp-2026.10.11549"
     remote = endpoint_for(LLMSettings(base_urls=["http://a:1", "http://b:2/v1"], concurrency=3, model="x"))
     assert isinstance(remote, RemoteEndpoint)
     assert (remote.base_urls, remote.max_in_flight, remote.model) == (["http://a:1/v1", "http://b:2/v1"], 3, "x")
@@ -57,11 +57,12 @@ def test_remote_limits_adapt_unless_pinned_and_each_embedded_instance_takes_one(
 
 def test_the_embedded_model_names_are_stable():
     """They are part of every cache key: renaming one invalidates every cached answer. They name
-    the engine, so the answers of llama-cpp-python's server (cached under the bare model names
-    until 0.3.36's llama-server replaced it) are never taken for this engine's."""
+    the engine, so the answers of earlier engines (llama-cpp-python's server, under the bare model
+    names; then a llama-server built from llama-cpp-python 0.3.36's sources, under
+    `+llama-server-0.3.36`) are never taken for this engine's."""
     assert {k: (m.alias, m.chat_template) for k, m in EMBEDDED_MODELS.items()} == {
-        "gemma3-270m": ("gemma-3-270m-q4_k_m+llama-server-0.3.36", "gemma"),
-        "smollm2-135m": ("smollm2-135m-instruct-q4_1+llama-server-0.3.36", "chatml"),
+        "gemma3-270m": ("gemma-3-270m-q4_k_m+xllamacpp-2026.10.11549", "gemma"),
+        "smollm2-135m": ("smollm2-135m-instruct-q4_1+xllamacpp-2026.10.11549", "chatml"),
     }
 
 
