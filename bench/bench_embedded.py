@@ -1,4 +1,5 @@
-"""The embedded default LLM's first run: today's engine against the new one, measured in one run.
+"""The embedded default LLM's first run: the engine issue 21 started from (llama-cpp-python's server,
+the base commit's) against this tree's, measured in one run.
 
     python bench/bench_embedded.py mini [--base DIR]     # stage 3 of the mini preset, old vs new
     python bench/bench_embedded.py breakdown             # where a request's time goes on the engine

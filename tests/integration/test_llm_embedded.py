@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -206,6 +207,31 @@ def test_serve_forever_serves_until_ctrl_c():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_port_taken_between_probe_and_bind_is_probed_again(monkeypatch):
+    """Another process binds the probed port first: the instance exits, the server sees the port
+    taken and starts again on fresh ports."""
+    import apor.llm.embedded as embedded
+
+    thief = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    thief.bind(("127.0.0.1", 0))
+    thief.listen()
+    probed, real_free_ports = [], embedded._free_ports
+
+    def free_ports(host: str, n: int) -> list[int]:
+        ports = real_free_ports(host, n) if probed else [thief.getsockname()[1]]
+        probed.append(ports)
+        return ports
+
+    monkeypatch.setattr(embedded, "_free_ports", free_ports)
+    server = EmbeddedServer(EMBEDDED_MODELS["gemma3-270m"], instances=1)
+    try:
+        asyncio.run(server.start())
+        assert len(probed) == 2 and server.ports == probed[1] != probed[0] and server.running
+    finally:
+        server.stop()
+        thief.close()
 
 
 def test_a_server_that_cannot_load_its_model_fails_with_its_output(tmp_path):

@@ -49,4 +49,4 @@ def test_the_engine_never_serves_without_a_key():
 
 def test_the_engine_exits_when_its_parent_is_already_gone():
     done = _engine("--parent", "1", env={"APOR_ENGINE_API_KEY": "k"})  # pid 1 is never our parent
-    assert done.returncode == 1 and done.stdout == ""
+    assert (done.returncode, done.stdout, done.stderr) == (1, "", "")  # before the key or the engine is looked at

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import re
+import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[2] / "pipeline" / "apor"
@@ -30,6 +31,12 @@ def test_checks_never_import_stages():
 
 def test_the_vocabulary_imports_nothing_of_apor():
     assert not any(m.startswith("apor") for m in imported_modules(PACKAGE / "schema.py"))
+
+
+def test_the_engine_program_imports_only_the_standard_library_and_its_engine():
+    """llm/engine.py runs as `python -I engine.py` (llm/embedded.py), where apor is not importable."""
+    top_levels = {m.split(".")[0] for m in imported_modules(PACKAGE / "llm" / "engine.py")}
+    assert top_levels - sys.stdlib_module_names - {"__future__", "xllamacpp"} == set()
 
 
 def test_no_variant_name_is_a_literal_in_code():

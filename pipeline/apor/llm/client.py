@@ -270,8 +270,7 @@ class LLMClient:
     def capacity(self) -> int:
         """Requests the endpoint may serve at once (all URLs; an adaptive limit's maximum): size
         the caller's task pool with it."""
-        urls = self.endpoint.base_urls or [""]
-        return self.endpoint.max_in_flight * len(urls)
+        return self.endpoint.max_in_flight * self.endpoint.url_count
 
     def dialect_for(self, url: str) -> str | None:
         return self._dialects.get(url)

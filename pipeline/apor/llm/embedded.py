@@ -240,6 +240,10 @@ class EmbeddedServer:
         return self.spec.alias
 
     @property
+    def url_count(self) -> int:
+        return self.instances  # one URL each, though the ports are chosen only at start
+
+    @property
     def max_in_flight(self) -> int:
         return 1  # per URL: each instance has one slot; a second request would wait in its queue
 
@@ -289,9 +293,9 @@ class EmbeddedServer:
                 self.stop()
                 raise EmbeddedServerError(f"{self.describe()} could not be started: {exc}") from None
             except EmbeddedServerError as exc:
-                tail = self.log_tail()
+                lost_a_port = self._exited_on_a_taken_port()
                 self.stop()
-                if "couldn't bind" in tail.lower() and attempt + 1 < attempts:
+                if lost_a_port and attempt + 1 < attempts:
                     continue
                 raise exc from None
             except BaseException:  # cancelled or interrupted while waiting: leave nothing behind
@@ -364,6 +368,18 @@ class EmbeddedServer:
                 if waiting:
                     await asyncio.sleep(0.2)
         self.startup_s = time.perf_counter() - self._spawned_at
+
+    def _exited_on_a_taken_port(self) -> bool:
+        """Whether an instance that exited had its port taken by another process (between the
+        probe and its bind): asked of the port itself, as the instances share one log."""
+        for port, process in zip(self.ports, self.processes, strict=True):
+            if process.poll() is not None:
+                with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+                    try:
+                        probe.bind((self.host, port))
+                    except OSError:
+                        return True
+        return False
 
     def _serves_our_model(self, response: httpx2.Response) -> bool:
         try:

@@ -80,6 +80,11 @@ class Endpoint(Protocol):
         """The model name sent to the server (None until `start()` discovered it)."""
 
     @property
+    def url_count(self) -> int:
+        """How many base URLs it serves from, known before `start()` (the embedded server's
+        URLs are not): what `LLMClient.capacity` counts."""
+
+    @property
     def max_in_flight(self) -> int:
         """Requests in flight at once per base URL, at most."""
 
@@ -180,6 +185,10 @@ class RemoteEndpoint:
     @property
     def model(self) -> str | None:
         return self._model
+
+    @property
+    def url_count(self) -> int:
+        return len(self._urls)
 
     @property
     def max_in_flight(self) -> int:

@@ -91,6 +91,8 @@ def main(argv: list[str] | None = None) -> None:
         import xllamacpp
     except ImportError:
         sys.exit(f"the embedded LLM's engine, {PACKAGE}, is not installed: {INSTALL_HINT}")
+    if (found := installed_version()) != XLLAMACPP_VERSION:  # this interpreter's (-I) may differ from the caller's
+        sys.exit(f"{PACKAGE} {found} is installed, not {XLLAMACPP_VERSION}: {INSTALL_HINT}")
     params = xllamacpp.CommonParams()
     params.model.path = args.model
     params.model_alias = {args.alias}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from apor.config import LLMSettings
-from apor.llm import EMBEDDED_MODELS, EmbeddedServer, EndpointDown, RemoteEndpoint, endpoint_for
+from apor.llm import EMBEDDED_MODELS, EmbeddedServer, EndpointDown, LLMClient, RemoteEndpoint, endpoint_for
 from apor.llm.endpoint import display_url, normalize_base_url
 
 pytestmark = pytest.mark.usefixtures("no_llm_env")
@@ -53,6 +53,15 @@ def test_remote_limits_adapt_unless_pinned_and_each_embedded_instance_takes_one(
     assert (pinned.adaptive, pinned.max_in_flight) == (False, 4)
     embedded = endpoint_for(LLMSettings(concurrency=8))
     assert (embedded.adaptive, embedded.max_in_flight) == (False, 1)  # llm.concurrency is for remote URLs
+
+
+def test_the_embedded_servers_capacity_is_known_before_it_starts():
+    """The generation stage sizes its pool of environments with it before any request (the
+    instances, so their URLs, start with the first): one per instance, not one in all."""
+    server = EmbeddedServer(EMBEDDED_MODELS["gemma3-270m"], instances=3)
+    assert server.base_urls == [] and LLMClient(LLMSettings(), None, server).capacity == 3
+    remote = LLMSettings(base_urls=["http://a:1", "http://b:2"], concurrency=2)
+    assert LLMClient(remote, None).capacity == 4
 
 
 def test_the_embedded_model_names_are_stable():
