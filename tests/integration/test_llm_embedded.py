@@ -210,8 +210,9 @@ def test_serve_forever_serves_until_ctrl_c():
 
 
 def test_a_port_taken_between_probe_and_bind_is_probed_again(monkeypatch):
-    """Another process binds the probed port first: the instance exits, the server sees the port
-    taken and starts again on fresh ports."""
+    """Another process binds the first instance's probed port first: that instance exits, the
+    server sees the port taken (not in the log, which the other instance shares and fills) and
+    starts both again on fresh ports."""
     import apor.llm.embedded as embedded
 
     thief = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -220,12 +221,15 @@ def test_a_port_taken_between_probe_and_bind_is_probed_again(monkeypatch):
     probed, real_free_ports = [], embedded._free_ports
 
     def free_ports(host: str, n: int) -> list[int]:
-        ports = real_free_ports(host, n) if probed else [thief.getsockname()[1]]
+        ports = real_free_ports(host, n)
+        if not probed:
+            ports[0] = thief.getsockname()[1]
         probed.append(ports)
         return ports
 
     monkeypatch.setattr(embedded, "_free_ports", free_ports)
-    server = EmbeddedServer(EMBEDDED_MODELS["gemma3-270m"], instances=1)
+    monkeypatch.setattr(EmbeddedServer, "log_tail", lambda self, lines=25: "nothing about ports")
+    server = EmbeddedServer(EMBEDDED_MODELS["gemma3-270m"], instances=2)
     try:
         asyncio.run(server.start())
         assert len(probed) == 2 and server.ports == probed[1] != probed[0] and server.running

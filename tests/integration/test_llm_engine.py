@@ -36,9 +36,9 @@ def test_another_engine_version_is_refused_with_the_command_that_installs_ours(o
     assert server.processes == []
 
 
-def _engine(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-I", engine.__file__, "--model", "m.gguf", "--alias", "a", "--chat-template", "gemma",
-               "--port", "1", "--ctx-size", "512", *args]  # fmt: skip
+def _engine(*args: str, env: dict[str, str], isolated: bool = True) -> subprocess.CompletedProcess:
+    command = [sys.executable, *(["-I"] if isolated else []), engine.__file__, "--model", "m.gguf", "--alias", "a",
+               "--chat-template", "gemma", "--port", "1", "--ctx-size", "512", *args]  # fmt: skip
     return subprocess.run(command, env=env, capture_output=True, text=True, timeout=60)
 
 
@@ -50,3 +50,17 @@ def test_the_engine_never_serves_without_a_key():
 def test_the_engine_exits_when_its_parent_is_already_gone():
     done = _engine("--parent", "1", env={"APOR_ENGINE_API_KEY": "k"})  # pid 1 is never our parent
     assert (done.returncode, done.stdout, done.stderr) == (1, "", "")  # before the key or the engine is looked at
+
+
+def test_an_instance_refuses_another_xllamacpp_of_its_own_interpreter(tmp_path):
+    """The instance runs under `python -I`, which may import another xllamacpp than the pipeline
+    checked: it checks the one it imported. (Run here without -I, so that PYTHONPATH can put a
+    stand-in of version 2025.1.1 first.)"""
+    (tmp_path / PACKAGE).mkdir()
+    (tmp_path / PACKAGE / "__init__.py").write_text("")
+    info = tmp_path / f"{PACKAGE}-2025.1.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {PACKAGE}\nVersion: 2025.1.1\n")
+    done = _engine("--parent", str(os.getpid()), env={"PYTHONPATH": str(tmp_path), "APOR_ENGINE_API_KEY": "k"},
+                   isolated=False)  # fmt: skip
+    assert done.returncode == 1 and f"{PACKAGE} 2025.1.1 is installed, not {engine.XLLAMACPP_VERSION}" in done.stderr

@@ -375,6 +375,8 @@ class EmbeddedServer:
         for port, process in zip(self.ports, self.processes, strict=True):
             if process.poll() is not None:
                 with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+                    # A port left in TIME_WAIT by the instance's own connections is free, not taken.
+                    probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                     try:
                         probe.bind((self.host, port))
                     except OSError:

@@ -141,8 +141,7 @@ class Transport:
         if self._http is None:
             total = self.settings.request_timeout_s
             timeout = httpx2.Timeout(total, connect=min(10.0, total), pool=None)
-            urls = max(1, len(self.endpoint.base_urls) or len(self.settings.base_urls))
-            connections = self.endpoint.max_in_flight * urls + 2  # + the probe's
+            connections = self.endpoint.max_in_flight * self.endpoint.url_count + 2  # + the probe's
             limits = httpx2.Limits(max_connections=connections, max_keepalive_connections=None)
             # Proxy variables must not capture requests to the embedded server on 127.0.0.1.
             trust_env = self.endpoint.kind != "embedded"

@@ -249,8 +249,8 @@ async def generate_arrangements(
     on_done: Callable[[Arrangement | GenerationFailure], None] = lambda _: None,
 ) -> GenerationResult:
     """All environments, as many at once as the endpoint may serve requests in flight (the
-    embedded server one; a remote URL `llm.concurrency`, or `llm.max_concurrency` when its limit
-    adapts); outputs sorted by id, so order never matters."""
+    embedded server one per instance; a remote URL `llm.concurrency`, or `llm.max_concurrency`
+    when its limit adapts); outputs sorted by id, so order never matters."""
     gate = asyncio.Semaphore(generator.client.capacity)
 
     async def one(task: EnvironmentTask):
