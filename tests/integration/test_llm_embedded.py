@@ -252,7 +252,8 @@ def test_a_server_that_cannot_load_its_model_fails_with_its_output(tmp_path):
 
 def test_the_instances_answer_only_their_client_not_a_page_in_the_browser(tmp_path, monkeypatch):
     """Any web page can send requests to 127.0.0.1. Without the key made at start (which is in
-    no process's command line) an instance answers 401 to everything, its model list included;
+    no process's command line) an instance answers 401 to everything, its model list included,
+    before it reads a body, however large;
     and ggml's GGML_* settings of the user's environment, which change the arithmetic, do not
     reach it."""
     monkeypatch.setenv("GGML_CPU_TILED_MM_FORCE", "1")
@@ -266,6 +267,20 @@ def test_the_instances_answer_only_their_client_not_a_page_in_the_browser(tmp_pa
             for method, path, payload in (("POST", "/chat/completions", body), ("GET", "/models", None)):
                 response = httpx2.request(method, url + path, json=payload, headers=headers, timeout=60, trust_env=False)
                 assert response.status_code == 401, (headers, path, response.text)
+        # A 400 MB body from a page, under a foreign Host: refused before it is read.
+        with socket.create_connection((server.host, server.ports[0]), timeout=10) as page_socket:
+            page_socket.sendall(
+                b"POST /v1/chat/completions HTTP/1.1\r\nHost: attacker.example\r\nOrigin: http://attacker.example\r\n"
+                b"Content-Type: text/plain\r\nContent-Length: 419430400\r\n\r\n"
+            )
+            sent = 0
+            try:
+                while sent < 419430400:
+                    page_socket.sendall(b"x" * 2**20)
+                    sent += 2**20
+            except OSError:  # the server closed the connection
+                pass
+            assert sent < 64 * 2**20 and page_socket.recv(64).startswith(b"HTTP/1.1 401")
         answered = httpx2.post(f"{url}/chat/completions", json=body, headers=server.auth_headers(), timeout=120,
                                trust_env=False)  # fmt: skip
         assert answered.status_code == 200, answered.text

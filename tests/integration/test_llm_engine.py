@@ -54,13 +54,11 @@ def test_the_engine_exits_when_its_parent_is_already_gone():
 
 def test_an_instance_refuses_another_xllamacpp_of_its_own_interpreter(tmp_path):
     """The instance runs under `python -I`, which may import another xllamacpp than the pipeline
-    checked: it checks the one it imported. (Run here without -I, so that PYTHONPATH can put a
-    stand-in of version 2025.1.1 first.)"""
-    (tmp_path / PACKAGE).mkdir()
-    (tmp_path / PACKAGE / "__init__.py").write_text("")
+    checked: it checks the one it finds. (Run here without -I, so that PYTHONPATH can put the
+    metadata of a version 2025.1.1 first.)"""
     info = tmp_path / f"{PACKAGE}-2025.1.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {PACKAGE}\nVersion: 2025.1.1\n")
     done = _engine("--parent", str(os.getpid()), env={"PYTHONPATH": str(tmp_path), "APOR_ENGINE_API_KEY": "k"},
                    isolated=False)  # fmt: skip
-    assert done.returncode == 1 and f"{PACKAGE} 2025.1.1 is installed, not {engine.XLLAMACPP_VERSION}" in done.stderr
+    assert done.returncode == 1 and f"{PACKAGE} 2025.1.1 is installed, but the embedded model runs on {ENGINE} only" in done.stderr

@@ -44,7 +44,7 @@ import httpx2
 
 from apor.config import LLMSettings
 import apor.llm.engine as engine
-from apor.llm.engine import ENGINE, INSTALL_HINT, XLLAMACPP_VERSION
+from apor.llm.engine import ENGINE, INSTALL_HINT
 from apor.llm.errors import EmbeddedServerError
 
 
@@ -120,13 +120,9 @@ _LOCAL_EXTRA_HINT = (
 def check_engine() -> None:
     """EmbeddedServerError unless the pinned xllamacpp is installed: another version may sample
     other answers, and they would be cached under the same alias."""
-    found = engine.installed_version()
-    if found is None:
-        raise EmbeddedServerError(f"the embedded LLM's engine, {engine.PACKAGE}, is not installed. {_LOCAL_EXTRA_HINT}")
-    if found != XLLAMACPP_VERSION:
+    if problem := engine.version_problem():
         raise EmbeddedServerError(
-            f"{engine.PACKAGE} {found} is installed, but the embedded model runs on {ENGINE} only: {INSTALL_HINT}. "
-            "(Another llama.cpp server can serve as a remote endpoint: APOR_LLM_URL.)"
+            f"{problem}: {INSTALL_HINT}. (Another llama.cpp server can serve as a remote endpoint: APOR_LLM_URL.)"
         )
 
 

@@ -44,12 +44,15 @@ REPEAT_PENALTY = 1.1
 REPEAT_LAST_N = 64
 
 
-def installed_version() -> str | None:
-    """The version of the installed xllamacpp, None when it is not installed."""
+def version_problem() -> str | None:
+    """What is wrong with the xllamacpp this interpreter finds, None when it is the pinned one."""
     try:
-        return metadata.version(PACKAGE)
+        found = metadata.version(PACKAGE)
     except metadata.PackageNotFoundError:
-        return None
+        return f"the embedded LLM's engine, {PACKAGE}, is not installed"
+    if found != XLLAMACPP_VERSION:
+        return f"{PACKAGE} {found} is installed, but the embedded model runs on {ENGINE} only"
+    return None
 
 
 def engine_environment(environment: dict[str, str]) -> dict[str, str]:
@@ -87,12 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     key = os.environ.pop(API_KEY_VARIABLE, "")
     if not key:
         sys.exit(f"{API_KEY_VARIABLE} is not set: an instance never serves without a key")
-    try:
-        import xllamacpp
-    except ImportError:
-        sys.exit(f"the embedded LLM's engine, {PACKAGE}, is not installed: {INSTALL_HINT}")
-    if (found := installed_version()) != XLLAMACPP_VERSION:  # this interpreter's (-I) may differ from the caller's
-        sys.exit(f"{PACKAGE} {found} is installed, not {XLLAMACPP_VERSION}: {INSTALL_HINT}")
+    if problem := version_problem():  # this interpreter's (-I) may find another than the caller's
+        sys.exit(f"{problem}: {INSTALL_HINT}")
+    import xllamacpp
     params = xllamacpp.CommonParams()
     params.model.path = args.model
     params.model_alias = {args.alias}
