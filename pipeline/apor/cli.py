@@ -123,8 +123,14 @@ def schemas(
     check: bool = typer.Option(False, "--check", help="Exit non-zero if a committed schema is stale."),
 ) -> None:
     """Write (or --check) the JSON Schemas of the YAML inputs, generated from the records."""
+    from apor.outputs import refuse_unsafe_output
+
+    schemas = input_schemas()
+    if not check:
+        for rel in schemas:
+            refuse_unsafe_output(root / rel, "--root")
     stale = []
-    for rel, text in input_schemas().items():
+    for rel, text in schemas.items():
         path = root / rel
         if check:
             if not path.exists() or path.read_text(encoding="utf-8") != text:
@@ -140,6 +146,9 @@ def schemas(
 def init(folder: Path = typer.Argument(..., help="Working folder to create or fill (its input folders must not exist yet).")) -> None:
     """Copy the editable inputs (catalogs/, profiles/, prompts/, configs/) into FOLDER, which then works like a clone."""
     from apor.bundled import init_project
+    from apor.outputs import refuse_unsafe_output
+
+    refuse_unsafe_output(folder, "FOLDER")
 
     for made in init_project(folder):
         echo(f"wrote {made}/")
@@ -241,8 +250,11 @@ def fidelity(
     from apor.dataset import DatasetLayout
     from apor.fidelity import fidelity_report, render_markdown
     from apor.io import write_json
+    from apor.outputs import refuse_unsafe_output
     from apor.reviews import dataset_reviews, render_reviews_markdown, summarize_reviews
 
+    if json_path is not None:
+        refuse_unsafe_output(json_path, "--json")
     report = fidelity_report(dataset)
     stored = dataset_reviews(DatasetLayout.discover(dataset))
     reviews = summarize_reviews(stored.reviews)

@@ -29,7 +29,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from pydantic import BaseModel, ValidationError
 
-from apor.errors import InputError, OutputError, format_validation_error
+from apor.errors import InputError, format_validation_error
 from apor.io import arrow_schema
 from apor.models import (
     ROOMS,
@@ -230,7 +230,7 @@ class DatasetLayout:
             raise ValueError(f"unknown variant {variant!r}; this dataset has {RAW} and {self.reduced_variant}")
 
 
-# ------------------------------------------------------------------ outputs beside a dataset
+# ------------------------------------------------------------------ which folder is a dataset (apor.outputs refuses writes there)
 
 
 def is_dataset_folder(folder: Path) -> bool:
@@ -254,18 +254,6 @@ def enclosing_dataset(path: Path) -> Path | None:
     link into a dataset counts), or None."""
     resolved = Path(path).resolve()
     return next((folder for folder in (resolved, *resolved.parents) if is_dataset_folder(folder)), None)
-
-
-def refuse_output_in_dataset(path: Path, option: str) -> None:
-    """Raise OutputError when an output path (`option` names the flag, e.g. `--out`) is a dataset
-    folder or inside one: a dataset's files are its manifest's, and its reviews/ are human work,
-    so no command writes anything else there."""
-    dataset = enclosing_dataset(path)
-    if dataset is not None:
-        raise OutputError(
-            f"{option} {path} is inside the dataset {dataset}; a command never writes into a dataset folder "
-            "(its files are checksummed and its reviews are human work), so choose a path outside it"
-        )
 
 
 # ------------------------------------------------------------------ records <-> Parquet

@@ -40,10 +40,11 @@ from pathlib import Path
 
 from pydantic import ValidationError, field_validator
 
-from apor.dataset import RAW, DatasetLayout, read_table, refuse_output_in_dataset
+from apor.dataset import RAW, DatasetLayout, read_table
 from apor.errors import InputError, ReviewsUnreadable, format_validation_error
 from apor.io import records_table, write_parquet
 from apor.models import VERDICTS, Review
+from apor.outputs import refuse_unsafe_output
 
 log = logging.getLogger(__name__)
 
@@ -267,9 +268,9 @@ def export_reviews(dataset: Path | str, out: Path | str) -> CurrentReviews:
     """`apor reviews export`: the current reviews as Parquet (columns arrangement_id, profile_id,
     request_hash, reviewer, verdict, note, created_at), stale ones and rows that are not valid
     reviews left out; returns all three. Raises OutputError, before anything is read or written,
-    when `out` lies in a dataset folder (the store itself, or a data file, would be replaced), and
-    InputError when the dataset has no reviews yet."""
-    refuse_output_in_dataset(Path(out), "--out")
+    when `out` may not be written (`refuse_unsafe_output`: in a dataset folder, the store itself,
+    the response cache), and InputError when the dataset has no reviews yet."""
+    refuse_unsafe_output(out, "--out")
     if not Path(dataset).is_dir():
         raise InputError(dataset, None, "dataset folder not found")
     layout = DatasetLayout.discover(dataset)

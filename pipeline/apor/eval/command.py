@@ -89,7 +89,7 @@ def eval_command(
     cfg = load_eval_config(config, overrides)
     if sweep:
         layout = EvalLayout(out) if out is not None else EvalLayout.beside(dataset)
-        result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.explicit_tau)
+        result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.explicit_tau, cache=cfg.run_config().path("cache"))
         echo(result.markdown)
         echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return
@@ -119,11 +119,15 @@ def run_score_command(
 ) -> str:
     """What `apor score` does: score, write the JSON report if asked, return the Markdown to print.
 
-    Raises AporError subclasses (InputError, InvalidPredictionsError) for the CLI to show."""
+    Raises AporError subclasses (OutputError, InputError, InvalidPredictionsError) for the CLI to show."""
     from apor.dataset import DatasetLayout
     from apor.eval.report.documents import score_markdown
     from apor.eval.score import score_predictions
     from apor.io import write_text
+    from apor.outputs import refuse_unsafe_output
+
+    if json_path is not None:
+        refuse_unsafe_output(json_path, "--json", reads={"PREDICTIONS": predictions})
 
     variant = variant or DatasetLayout.discover(dataset).reduced_variant
     report = score_predictions(dataset, predictions, variant=variant, allow_missing=allow_missing)

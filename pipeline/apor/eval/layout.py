@@ -10,8 +10,8 @@ is for a dataset.
       charts/*.png
 
 The folder is written only where nothing else is lost: a new path, an empty folder or an eval
-folder of ours (its manifest says "kind": "apor-eval"), never inside a dataset folder
-(`refuse_foreign`). A rerun into it removes the files the earlier manifest lists that the new
+folder of ours (its manifest says "kind": "apor-eval"), never inside a dataset folder nor on
+the response cache (`refuse_foreign`, through apor.outputs). A rerun into it removes the files the earlier manifest lists that the new
 run does not write (`listed_files`), and nothing else: a file apor did not list stays.
 """
 
@@ -21,8 +21,8 @@ import json
 import os
 from pathlib import Path
 
-from apor.dataset import refuse_output_in_dataset
 from apor.errors import OutputError
+from apor.outputs import refuse_unsafe_output
 
 #: The eval manifest's marker: what tells an eval folder of ours from any other folder.
 EVAL_KIND = "apor-eval"
@@ -89,13 +89,13 @@ class EvalLayout:
             if rel not in kept and path.is_file() and not path.is_symlink():
                 path.unlink()
 
-    def refuse_foreign(self) -> None:
+    def refuse_foreign(self, cache: Path | None = None) -> None:
         """Raise OutputError, naming the folder, unless it may take an eval's files: a new path, an
-        empty folder, or an eval folder of ours, and never one inside a dataset folder (whose
-        files are its manifest's and whose reviews are human work). Checked before anything is
-        written, so a refusal leaves everything as it was."""
+        empty folder, or an eval folder of ours, and never one that `refuse_unsafe_output` refuses
+        (inside a dataset folder, on `cache`: the run preset's response cache, None: the default
+        preset's). Checked before anything is written, so a refusal leaves everything as it was."""
         option = "the default --out (beside the dataset)" if self.default else "--out"
-        refuse_output_in_dataset(self.root, option)
+        refuse_unsafe_output(self.root, option, cache=cache)
         if not os.path.lexists(self.root):
             return
         try:

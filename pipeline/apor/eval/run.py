@@ -231,7 +231,7 @@ def run_eval(
     inputs = check_inputs(dataset_dir, config, where)
     config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)  # tau unset: the dataset's
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
-    layout.refuse_foreign()
+    layout.refuse_foreign(config.run_config().path("cache"))
     context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
     runs, reports = score_every_run(inputs, config, context, whole)
     swept = None
@@ -292,14 +292,16 @@ def run_sweep(
     variant: str | None = None,
     tau: float | None = None,
     taus: Sequence[float] | None = None,
+    cache: Path | None = None,
 ) -> SweepResult:
     """The offline tau sweep from a previous run_eval's PEM and CSLM answers in `layout`: no LLM
     client, no request. Writes sweep.parquet, sweep.md and the sweep chart (when matplotlib imports).
-    `tau` (the one marked) None: the dataset's default (DATASET_TAU)."""
+    `tau` (the one marked) None: the dataset's default (DATASET_TAU). `cache`: the run preset's
+    response cache, which the sweep never writes onto (None: the default preset's)."""
     dataset = DatasetLayout.discover(dataset_dir)
     variant = variant or dataset.reduced_variant
     tau = dataset_tau(scenario_rule(dataset), dataset.manifest) if tau is None else tau
-    layout.refuse_foreign()
+    layout.refuse_foreign(cache)
     pem_files, cslm_file = layout.seeded_predictions("pem"), layout.predictions("cslm", None)
     if not pem_files or not cslm_file.is_file():
         raise EvalError(f"{layout.root}: no PEM and CSLM predictions to sweep "

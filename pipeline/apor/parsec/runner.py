@@ -26,6 +26,7 @@ from apor.errors import AporError, InputError
 from apor.io import records_table, write_parquet
 from apor.locking import dataset_lock
 from apor.models import ROOMS, Arrangement, Environment, GenerationFailure, Profile, Scenario, User
+from apor.outputs import refuse_unsafe_output
 from apor.parsec.build import AUTHOR, COMPLEXITY_DOC, PROFILE_ID, World, build_world
 from apor.parsec.labels import read_labels
 from apor.parsec.reader import passing_users, read_users
@@ -68,6 +69,8 @@ def import_parsec(
 ) -> ImportResult:
     """Import PARSEC's per-user files into `datasets_dir/<name>` (see the module docstring)."""
     config = _config(name, seed, datasets_dir)
+    refuse_unsafe_output(config.dataset_dir, "--name", replaces_folder=True,
+                         reads={"USERS_DIR": users_dir, "--labels": labels_dir, "--user-log": user_log})
     labels = read_labels(labels_dir)
     users = read_users(users_dir, labels)
     left_out = 0
