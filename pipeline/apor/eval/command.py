@@ -89,7 +89,7 @@ def eval_command(
     cfg = load_eval_config(config, overrides)
     if sweep:
         layout = EvalLayout(out) if out is not None else EvalLayout.beside(dataset)
-        result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.explicit_tau, cache=cfg.run_config().path("cache"))
+        result = run_sweep(dataset, layout, variant=cfg.variant, tau=cfg.explicit_tau, cache=cfg.response_cache())
         echo(result.markdown)
         echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return

@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from apor.bundled import EVAL_CONFIG_NAME, bundled_dir, bundled_preset, preset_names
 from apor.config import LLMSettings, RunConfig, config_root, load_config, split_urls
-from apor.errors import InputError, format_validation_error
+from apor.errors import AporError, InputError, format_validation_error
 from apor.io import canonical_hash, canonical_json
 from apor.yamlfile import read_yaml
 
@@ -176,6 +176,15 @@ class EvalConfig(_Settings):
         if preset is None:
             raise InputError(path, None, f"run preset file not found (bundled presets: {', '.join(preset_names())})")
         return load_config(preset).model_copy(update={"output_root": Path.cwd()})
+
+    def response_cache(self) -> Path | None:
+        """The response cache the run preset names, which no output may replace; None when the
+        preset cannot be read: an eval of models without an LLM never needs it (one with an LLM
+        stops on it before writing), and apor.outputs then keeps clear of the default preset's."""
+        try:
+            return self.run_config().path("cache")
+        except AporError:
+            return None
 
     def llm_settings(self, generation: LLMSettings) -> LLMSettings:
         """The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else `llm`, else `generation`."""

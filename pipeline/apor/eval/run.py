@@ -231,7 +231,7 @@ def run_eval(
     inputs = check_inputs(dataset_dir, config, where)
     config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)  # tau unset: the dataset's
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
-    layout.refuse_foreign(config.run_config().path("cache"))
+    layout.refuse_foreign(config.response_cache())
     context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
     runs, reports = score_every_run(inputs, config, context, whole)
     swept = None
