@@ -334,7 +334,9 @@ def llm_probe(config: Path | None = ConfigOption) -> None:
 @llm_app.command("serve")
 def llm_serve(
     config: Path | None = ConfigOption,
-    port: int | None = typer.Option(None, help="Port on 127.0.0.1 (default: a free one)."),
+    port: int | None = typer.Option(
+        None, help="Port on 127.0.0.1 of the first instance; the others take the next ones (default or 0: free ones)."
+    ),
 ) -> None:
     """Run the embedded llama.cpp server in the foreground until Ctrl-C."""
     from apor.llm.embedded import serve_forever

@@ -1,6 +1,6 @@
 """Which engine the embedded endpoint runs: only the pinned xllamacpp, else one clear error
-naming the command that installs it; and the engine program's own refusals (no model is
-loaded: these need no real server)."""
+naming the command that installs it; the engine program's own refusals; and what `apor` refuses
+before any instance starts (a port out of range). No model is loaded: these need no real server."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import asyncio
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -62,3 +63,29 @@ def test_an_instance_refuses_another_xllamacpp_of_its_own_interpreter(tmp_path):
     done = _engine("--parent", str(os.getpid()), env={"PYTHONPATH": str(tmp_path), "APOR_ENGINE_API_KEY": "k"},
                    isolated=False)  # fmt: skip
     assert done.returncode == 1 and f"{PACKAGE} 2025.1.1 is installed, but the embedded model runs on {ENGINE} only" in done.stderr
+
+
+def apor(*args: str, home: Path | None = None, servers: int = 1, timeout: float = 60) -> subprocess.CompletedProcess:
+    """`apor ARGS` with the embedded endpoint (no LLM variable set), `servers` instances and,
+    when given, `home` as HOME."""
+    env = dict(os.environ, APOR_LLM_SERVERS=str(servers), **({"HOME": str(home)} if home else {}))
+    return subprocess.run([sys.executable, "-m", "apor", *args], env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def assert_one_line(run: subprocess.CompletedProcess, code: int, *quoted: str) -> None:
+    assert run.returncode == code and "Traceback" not in run.stderr, run.stderr[-3000:]
+    assert len(run.stderr.strip().splitlines()) == 1 and run.stderr.startswith("error: "), run.stderr
+    assert all(text in run.stderr for text in quoted), run.stderr
+
+
+@pytest.mark.parametrize(
+    ("port", "servers", "message"),
+    [("70000", 1, "--port 70000: must be 0 to 65535"), ("-1", 1, "--port -1: must be 0 to 65535"),
+     ("65535", 2, "--port 65535: 2 servers take ports 65535 to 65536, past 65535; give at most 65534")],
+    ids=["above", "negative", "the second instance's above"],
+)  # fmt: skip
+def test_a_port_out_of_range_for_any_instance_is_one_line_and_exit_2(no_llm_env, port, servers, message):
+    run = apor("llm", "serve", "--port", port, servers=servers)
+    assert_one_line(run, 2, f"error: {message}")
+    assert run.stdout == ""
+

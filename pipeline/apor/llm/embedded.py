@@ -46,6 +46,7 @@ from apor.config import LLMSettings
 import apor.llm.engine as engine
 from apor.llm.engine import ENGINE, INSTALL_HINT
 from apor.llm.errors import EmbeddedServerError
+from apor.ports import check_ports
 
 
 def _gemma3_270m_path() -> Path:
@@ -204,6 +205,8 @@ class EmbeddedServer:
     ):
         self.spec = spec
         self.instances = instances or default_instances()
+        if port is not None:
+            check_ports(port, self.instances)  # one per instance, before any is started
         self.host = host
         self._requested_port = port  # the first instance's; the others take the next ones
         self.ports: list[int] = []

@@ -37,6 +37,7 @@ from starlette.templating import Jinja2Templates
 
 from apor.dataset import RAW
 from apor.errors import AporError, ReviewsUnreadable
+from apor.ports import check_ports
 from apor.llm.untrusted import escape_controls
 from apor.reviews import ReviewStore
 from apor.view import api, pages
@@ -164,8 +165,7 @@ def bind(host: str, port: int) -> socket.socket:
     be bound."""
     if not host.strip():
         raise AporError(f"--host {host!r}: empty; give an address (127.0.0.1 is the default, 0.0.0.0 every interface)")
-    if not 0 <= port <= 65535:
-        raise AporError(f"--port {port}: must be 0 to 65535 (0: any free port)")
+    check_ports(port)
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     # proto IPPROTO_TCP, not 0: asyncio sets TCP_NODELAY only on sockets that say they are TCP, and
     # without it every page waits ~40 ms for a delayed ACK between the headers and the body.
