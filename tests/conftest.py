@@ -3,6 +3,7 @@ generated against it once per session."""
 
 from __future__ import annotations
 
+import os
 import socket
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -62,6 +63,19 @@ def no_llm_env(monkeypatch: pytest.MonkeyPatch) -> None:
     """The LLM environment variables of the machine running the tests must not leak in."""
     for name in ("APOR_LLM_API_KEY", "APOR_LLM_URL", "APOR_LLM_MODEL", "OPENAI_BASE_URL", "OPENAI_API_KEY"):
         monkeypatch.delenv(name, raising=False)
+
+
+@pytest.fixture
+def embedded_engine(no_llm_env: None) -> None:
+    """Skips the test unless the pinned engine of the embedded server is installed (fails under CI)."""
+    from apor.llm.embedded import EmbeddedServerError, check_engine
+
+    try:
+        check_engine()
+    except EmbeddedServerError as exc:
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(f"CI is set but {exc}")
+        pytest.skip(str(exc))
 
 
 @pytest.fixture(scope="session")

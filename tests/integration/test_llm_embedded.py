@@ -26,9 +26,9 @@ from apor.llm import (
     ResponseCache,
     schema_errors,
 )
-from apor.llm.embedded import EMBEDDED_MODELS, ENGINE, EmbeddedModel, check_engine
+from apor.llm.embedded import EMBEDDED_MODELS, ENGINE, EmbeddedModel
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600), pytest.mark.usefixtures("embedded_engine")]
 
 SURFACES = ["counter_a.top", "shelf_b.shelf_1", "UNPLACED"]
 SCHEMA = keyed_enum_schema(["coffee_mug", "cutting_board", "spatula"], SURFACES)
@@ -40,16 +40,6 @@ MESSAGES = [
         "Objects: coffee_mug, cutting_board, spatula.\nGive each object one surface as JSON.",
     },
 ]
-
-
-@pytest.fixture(autouse=True)
-def engine_required(no_llm_env):
-    try:
-        check_engine()
-    except EmbeddedServerError as exc:
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail(f"CI is set but {exc}")
-        pytest.skip(str(exc))
 
 
 def request(seed: int) -> ChatRequest:
@@ -314,3 +304,24 @@ def test_answers_do_not_depend_on_the_instance_or_on_what_it_answered_before(tmp
     spread = asyncio.run(answers(seeds[::-1], 2))
     assert spread == alone
     assert len(set(alone.values())) > 1  # the seeds do change the answers: the comparison can fail
+
+
+def test_sigterm_while_an_instance_loads_exits_143_and_leaves_no_instance():
+    """`apor llm serve` is sent SIGTERM as soon as its instance exists, while it loads the model
+    (the pipeline waiting for it to answer): 143, the shell's code for SIGTERM, and no instance left."""
+    env = dict(os.environ, APOR_LLM_SERVERS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "apor", "llm", "serve"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (instances := children_of(proc.pid)) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert instances, f"no instance was started: {proc.poll()}"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 143 and "Traceback" not in err, err[-3000:]
+        assert all(wait_gone(pid) for pid in instances), "an instance outlived `apor llm serve`"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
