@@ -309,13 +309,15 @@ def read_table(path: Path, columns: Sequence[str] | None = None, required: Colle
 
 
 def read_batches(path: Path, columns: Sequence[str], batch_rows: int, *,
+                 read_dictionary: Sequence[str] | None = None,
                  advice: str | None = REWRITE_ADVICE) -> Iterator[pa.Table]:
     """The `columns` of the Parquet file at `path` as tables of at most `batch_rows` rows, so a
     reader holds one batch in memory. The file is opened and its columns checked when this is
     called, before the first batch is asked for (InputError naming the file, or the first absent
-    column); a file that fails mid-read is an InputError naming it too."""
+    column); a file that fails mid-read is an InputError naming it too. `read_dictionary` and
+    `advice` as in read_table."""
     with _parquet_read(path, advice):
-        parquet = pq.ParquetFile(path)
+        parquet = pq.ParquetFile(path, read_dictionary=read_dictionary)
     _require_columns(path, parquet.schema_arrow.names, columns)
 
     def batches() -> Iterator[pa.Table]:

@@ -15,9 +15,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from support.dataset_fixtures import goal_predictions, write_dataset
+from support.parquet_footer import claim_rows
 
 from apor.errors import InputError
 from apor.eval.config import EvalConfig, load_eval_config
+from apor.eval.score import PredictionBounds, scenario_files
+from apor.schema import DEFAULT_REDUCED
 
 CHEAP = ("--models", "majority", "--seeds", "42", "--no-progress")  # no LLM, about a second
 
@@ -171,6 +174,21 @@ def test_the_viewer_refuses_a_small_parquet_of_millions_of_rows(dataset, perfect
     pq.write_table(repeated(perfect, 1_000_000), path)
     run = apor("view", str(dataset), "--predictions", str(path), "--port", "0")
     assert "many.parquet" in one_line(run, 1)
+
+
+@pytest.mark.parametrize("command", ["score", "view"])
+def test_a_parquet_footer_that_understates_its_rows_is_refused_at_the_bound(dataset, perfect, tmp_path, command):
+    """A million rows under a footer that says one: `apor score` and `apor view --predictions`
+    count the rows as they decode them and stop at the bound, naming the file and the bound."""
+    path = tmp_path / "lying.parquet"
+    pq.write_table(repeated(perfect, 1_000_000), path)
+    claim_rows(path, 1)
+    assert pq.read_metadata(path).num_rows == 1
+    args = (["score", str(path), "--dataset", str(dataset)] if command == "score"
+            else ["view", str(dataset), "--predictions", str(path), "--port", "0"])
+    line = one_line(apor(*args))
+    bound = PredictionBounds.of_files(scenario_files(dataset), DEFAULT_REDUCED).max_rows
+    assert "lying.parquet" in line and "footer says 1 row" in line and f"more than {bound:,}" in line
 
 
 def test_a_nested_id_column_is_refused_unread(dataset, tmp_path):

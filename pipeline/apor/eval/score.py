@@ -16,8 +16,10 @@ each value capped and its control characters escaped (eval.echo).
 Bounded: before any row is read, the file's size (CSV) or its metadata (Parquet: the row count,
 the id columns' declared bytes, flat columns only) is checked against the dataset variant's
 actionable objects (PredictionBounds), so a small file of millions of rows is refused at once
-(`PredictionsTooLarge`) instead of filling memory. pandas' own metadata in a Parquet file (how
-to rebuild a DataFrame index) is ignored: the three columns are all that is read.
+(`PredictionsTooLarge`) instead of filling memory. A Parquet footer can lie about its rows (the
+file's count and its row groups' alike), so its rows are also counted as they are decoded, a
+batch at a time, and reading stops as soon as they pass the bound. pandas' own metadata in a
+Parquet file (how to rebuild a DataFrame index) is ignored: the three columns are all that is read.
 
 Each scenario gets the paper's triplet (eval.metrics), PARSEC's SED, IPC, IGO and placement
 accuracy (eval.parsec_metrics) and its actionable objects split by whether the history has seen
@@ -96,6 +98,8 @@ ROW_SLACK = 1_000
 #: other columns (margin, probs).
 PARQUET_ROW_BYTES = 1_024
 CSV_ROW_BYTES = 4_096
+#: Rows decoded at a time from a Parquet predictions file; the rows are counted after each batch.
+PARQUET_BATCH_ROWS = 65_536
 
 
 class InvalidPredictionsError(DataInvalid):
@@ -176,6 +180,15 @@ class PredictionBounds:
             raise PredictionsTooLarge(path, f"{count}, but variant {self.variant}'s scenarios have {self.pairs:,} "
                                             f"actionable objects (at most {self.max_rows:,} rows are read)")
 
+    def check_decoded(self, path: Path, rows: int, claimed: int) -> None:
+        """`rows` decoded so far from a Parquet file whose footer claimed `claimed` rows (within
+        the bound, or it would not be read): past the bound, the footer lied and reading stops."""
+        if rows > self.max_rows:
+            said = f"{claimed:,} row" + ("" if claimed == 1 else "s")
+            raise InputError(path, None, f"its footer says {said}, but it holds more than {self.max_rows:,}, "
+                                         f"the most variant {self.variant}'s scenarios allow ({self.pairs:,} actionable "
+                                         f"objects); reading stopped there (a damaged or crafted Parquet file)")
+
     def check_bytes(self, path: Path, nbytes: int, per_row: int, what: str) -> None:
         limit = self.max_rows * per_row
         if nbytes > limit:
@@ -187,7 +200,8 @@ def read_predictions(path: Path | str, bounds: PredictionBounds | None = None) -
     """scenario_id, instance_id, surface_id from a .parquet/.pq or .csv file (no other column is read).
 
     With `bounds` (the dataset's), a file larger than they allow is refused (PredictionsTooLarge)
-    before its rows are read, so a small file of millions of rows never takes gigabytes. Any
+    before its rows are read, so a small file of millions of rows never takes gigabytes; a Parquet
+    file whose footer understates its rows is an InputError once the rows decoded pass them. Any
     other unreadable file is an InputError naming it."""
     path = Path(path)
     if not path.is_file():
@@ -250,12 +264,21 @@ def _read_parquet(path: Path, bounds: PredictionBounds | None) -> pd.DataFrame:
             if chunk.path_in_schema in PREDICTION_COLUMNS
         )
         bounds.check_bytes(path, declared, PARQUET_ROW_BYTES, "its columns scenario_id, instance_id and surface_id take")
-    # Text columns stay dictionary-encoded (pandas categories): a value repeated on every row is
-    # held once, so memory follows the sizes the metadata declares.
-    table = read_table(path, PREDICTION_COLUMNS, read_dictionary=PREDICTION_COLUMNS, advice=None)
+    # The footer's row counts (the file's and each row group's) are the writer's word: the rows are
+    # counted as they are decoded, and reading stops as soon as they pass the bound. Text columns
+    # stay dictionary-encoded (pandas categories): a value repeated on every row is held once.
+    tables, rows = [], 0
+    for table in read_batches(path, PREDICTION_COLUMNS, PARQUET_BATCH_ROWS, read_dictionary=PREDICTION_COLUMNS,
+                              advice=None):
+        rows += table.num_rows
+        if bounds is not None:
+            bounds.check_decoded(path, rows, meta.num_rows)
+        tables.append(table)
+    if not tables:
+        return pd.DataFrame(columns=list(PREDICTION_COLUMNS))
     # pandas' own metadata says how to rebuild a DataFrame index: no part of the predictions, and a
     # malformed one (bad JSON, a missing index column) would stop the conversion.
-    return table.replace_schema_metadata(None).to_pandas()
+    return pa.concat_tables(tables).replace_schema_metadata(None).to_pandas()
 
 
 # ---------------------------------------------------------------- checking

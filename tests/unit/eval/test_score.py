@@ -12,6 +12,7 @@ from apor.eval.command import run_score_command
 from apor.eval.report.documents import score_markdown
 from apor.eval.score import InvalidPredictionsError, ScoreReport, score_predictions
 from apor.models import UNPLACED
+from support.parquet_footer import claim_rows
 from support.scenario_fixtures import make_scenario, write_dataset
 
 U = UNPLACED
@@ -259,3 +260,14 @@ def test_a_scenario_file_read_as_records_names_the_bad_row_and_field_or_the_abse
     with pytest.raises(InputError) as caught:
         read_scenario_file(path)
     assert (caught.value.path, caught.value.field) == (path, "history") and "(and 1 more)" in caught.value.message
+
+
+@pytest.mark.parametrize("group_rows", [None, 2**40], ids=["row groups honest", "row groups claim too many"])
+def test_a_parquet_footer_that_understates_its_rows_is_refused_once_the_rows_pass_the_bound(tmp_path, group_rows):
+    """The footer says 16 rows (the count of a valid file) over 200,000 real ones: the rows are
+    counted as they are decoded, whatever the file's or its row groups' counts say."""
+    ds = _dataset(tmp_path)
+    path = _write(tmp_path, PERFECT * 12_500, "lying.parquet")
+    claim_rows(path, len(PERFECT), group_rows)
+    with pytest.raises(InputError, match=r"lying\.parquet: its footer says 16 rows, but it holds more than 1,016"):
+        score_predictions(ds, path)
