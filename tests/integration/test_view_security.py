@@ -129,6 +129,19 @@ def test_a_chart_replaced_by_a_link_while_served_is_not_served(dataset, tmp_path
         assert answer.status_code == 404 and b"root:" not in answer.content
 
 
+def test_a_host_header_whose_port_is_not_ascii_digits_is_a_400_not_a_500(mini_dataset):
+    """`²` and `¹` (bytes 0xb2, 0xb9: latin-1, as a Host header is read) are digits to
+    str.isdigit but not to int(); so are thousands of ASCII digits; 65536 is past the last port."""
+    with Viewer(mini_dataset) as v:
+        port = str(urlsplit(v.url).port).encode()
+        for host in (b"127.0.0.1:\xb2", b"[::1]:\xb9", b"127.0.0.1:" + port + b"\xb2", b"127.0.0.1:" + b"9" * 5000,
+                     b"127.0.0.1:65536", b"127.0.0.1:+" + port):
+            answer = raw_request(v.url, b"GET / HTTP/1.1\r\nHost: " + host + b"\r\nConnection: close\r\n\r\n")
+            assert answer.startswith(b"HTTP/1.1 400 "), (host[:40], answer[:300])
+        assert httpx2.get(v.url).status_code == 200
+    assert "Traceback" not in v.stderr and "Exception" not in v.stderr, v.stderr[-3000:]
+
+
 # ------------------------------------------------------------------ item 5: many open connections
 
 

@@ -48,15 +48,24 @@ def _ip(name: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
         return None
 
 
+def _port(text: str) -> int:
+    """A TCP port written in ASCII digits, 0-65535; -1 for anything else (`str.isdigit` also takes
+    `²` and other digits `int` refuses, and thousands of digits `int` refuses too)."""
+    if not (0 < len(text) <= 5 and text.isascii() and text.isdigit()):
+        return -1
+    port = int(text)
+    return port if port <= 65535 else -1
+
+
 def _split_host(host: str) -> tuple[str, int]:
     """("name", port) of a `Host` value: `name:port`, `[v6]:port`, or a name alone (port 80); port -1
-    when it is not a number."""
+    when it is not one."""
     if host.startswith("["):
         name, _, rest = host[1:].partition("]")
         port = rest[1:] if rest.startswith(":") else ""
     else:
         name, _, port = host.partition(":") if host.count(":") <= 1 else (host, "", "")
-    return name, int(port) if port.isdigit() else (80 if not port else -1)
+    return name, _port(port) if port else 80
 
 
 @dataclass(frozen=True)
