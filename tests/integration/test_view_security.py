@@ -1,8 +1,9 @@
 """`apor view` against hostile clients and a dataset that changes under it, over real sockets to a
-real `apor view` process: cross-origin writes and foreign Host headers (CSRF, DNS rebinding), a
-chart that is a symbolic link out of the dataset, hundreds of half-open connections with few file
-descriptors, oversized and deeply nested or duplicate-key bodies, a malformed fidelity section,
-bad --port / --host, a dataset replaced or deleted while served, ids with `/` and bidi controls."""
+real `apor view` process: cross-origin writes and foreign Host headers (CSRF, DNS rebinding), Host
+ports that are not ASCII digits, a chart that is a symbolic or hard link
+out of the dataset, hundreds of half-open connections with few file descriptors, oversized and
+deeply nested or duplicate-key bodies, a malformed fidelity section, bad --port / --host, a
+dataset replaced or deleted while served, ids with `/` and bidi controls."""
 
 from __future__ import annotations
 
@@ -110,23 +111,38 @@ def test_a_foreign_host_header_is_refused(mini_dataset):
             assert httpx2.get(v.url, headers={"host": host}).status_code == 200, host
 
 
-def test_a_chart_that_links_outside_the_dataset_is_not_served(dataset, tmp_path):
+def link_chart(dataset: Path, target: Path, kind: str) -> None:
+    """Put a symbolic or a hard link to `target` in place of the dataset's fidelity.png."""
+    chart = dataset / "fidelity.png"
+    chart.unlink()
+    (chart.symlink_to if kind == "symbolic" else chart.hardlink_to)(target)
+
+
+def secret_file(tmp_path: Path) -> Path:
+    """A PNG-looking file outside the dataset (on its filesystem: a hard link to it can be made)."""
     secret = tmp_path / "secret.png"
     secret.write_bytes(b"\x89PNG not yours")
-    (dataset / "fidelity.png").unlink()
-    (dataset / "fidelity.png").symlink_to(secret)
+    return secret
+
+
+@pytest.mark.parametrize("kind", ["symbolic", "hard"])
+def test_a_chart_that_links_outside_the_dataset_is_not_served(dataset, tmp_path, kind):
+    link_chart(dataset, secret_file(tmp_path), kind)
     with Viewer(dataset) as v:
         assert httpx2.get(f"{v.url}fidelity/fidelity.png").status_code == 404
         assert 'src="/fidelity/fidelity.png"' not in httpx2.get(v.url).text
 
 
-def test_a_chart_replaced_by_a_link_while_served_is_not_served(dataset, tmp_path):
+@pytest.mark.parametrize("kind", ["symbolic", "hard"])
+def test_a_chart_replaced_by_a_link_while_served_is_not_served(dataset, tmp_path, kind):
+    """Served only with the bytes the manifest lists (sha256), checked on each request."""
+    listed = (dataset / "fidelity.png").read_bytes()
     with Viewer(dataset) as v:
-        assert httpx2.get(f"{v.url}fidelity/fidelity.png").status_code == 200
-        (dataset / "fidelity.png").unlink()
-        (dataset / "fidelity.png").symlink_to("/etc/passwd")
+        served = httpx2.get(f"{v.url}fidelity/fidelity.png")
+        assert served.status_code == 200 and served.content == listed
+        link_chart(dataset, secret_file(tmp_path), kind)
         answer = httpx2.get(f"{v.url}fidelity/fidelity.png")
-        assert answer.status_code == 404 and b"root:" not in answer.content
+        assert answer.status_code == 404 and b"not yours" not in answer.content
 
 
 def test_a_host_header_whose_port_is_not_ascii_digits_is_a_400_not_a_500(mini_dataset):

@@ -53,9 +53,9 @@ _ISOLATES = "\u2066\u2067\u2068\u2069"
 
 def fidelity_charts(data: DatasetView) -> dict[str, Path]:
     """The fidelity report's chart by file name, when the dataset has one (it needs matplotlib)
-    and it is a regular file inside the dataset folder."""
+    and its bytes are the ones its manifest lists."""
     chart = data.layout.fidelity_chart
-    return {chart.name: chart} if data.regular_file(chart) else {}
+    return {chart.name: chart} if data.listed_content(chart) is not None else {}
 
 
 def isolate_bidi(value: object) -> object:

@@ -8,7 +8,10 @@ rows become `Scenario` records one page at a time, not all at once). Everything 
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import stat
 from collections import Counter, defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -198,15 +201,26 @@ class DatasetView:
         return (f"the dataset {root} changed on disk since this viewer read it (a new run or export replaced it): "
                 "these pages show the old data and reviews are refused; restart apor view to see the new one")
 
-    def regular_file(self, path: Path) -> Path | None:
-        """`path` resolved, when it is a regular file inside the dataset folder (a symbolic link
-        out of it, to /etc/passwd say, is not served), else None."""
-        try:
-            resolved = path.resolve(strict=True)
-            root = self.layout.root.resolve(strict=True)
-        except (OSError, RuntimeError):  # missing, or a loop of links
+    def listed_content(self, path: Path) -> bytes | None:
+        """The bytes of the dataset file at `path` when they are the ones the manifest lists for it
+        (its size and sha256), else None: a file the manifest does not list, a symbolic link, or
+        other bytes, such as a hard link to a file outside the folder, are never served. The bytes
+        checked are the bytes returned, read once through one descriptor."""
+        entry = self.manifest.get("files", {})
+        entry = entry.get(self.layout.relative(path)) if isinstance(entry, dict) else None
+        size, digest = (entry.get("bytes"), entry.get("sha256")) if isinstance(entry, dict) else (None, None)
+        if not isinstance(size, int) or not isinstance(digest, str):
             return None
-        return resolved if resolved.is_relative_to(root) and resolved.is_file() else None
+        try:  # O_NONBLOCK: a FIFO put in its place opens at once (and is no regular file)
+            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            return None
+        with os.fdopen(fd, "rb") as file:
+            info = os.fstat(file.fileno())
+            if not stat.S_ISREG(info.st_mode) or info.st_size != size:
+                return None
+            content = file.read(size + 1)
+        return content if len(content) == size and hashlib.sha256(content).hexdigest() == digest else None
 
     # -------------------------------------------------------------- lookups
 

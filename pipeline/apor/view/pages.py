@@ -8,6 +8,7 @@
     /scenarios?variant=&profile=&room=&mode=&user=&target=
     /search?q=                      any id; a single exact hit redirects to its page
     /review?reviewer=&profile=&after=   review mode, one arrangement after another
+    /fidelity/fidelity.png          the fidelity chart, with the bytes the manifest lists (sha256)
 
 An unknown id raises NotFound, which app.py renders as a 404 page with a search box; a dataset
 folder deleted since the viewer read it raises DatasetGone (a 410 page), one replaced since shows a
@@ -24,7 +25,7 @@ from jinja2.exceptions import UndefinedError
 from markupsafe import Markup, escape
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
-from starlette.responses import FileResponse, RedirectResponse, Response
+from starlette.responses import RedirectResponse, Response
 from starlette.templating import Jinja2Templates
 
 from apor.dataset import RAW
@@ -271,10 +272,10 @@ async def review(request: Request) -> Response:
 
 
 async def fidelity_chart(request: Request) -> Response:
-    """The chart, when it is (still) a regular file inside the dataset folder."""
+    """The chart, when its bytes are (still) the ones the dataset's manifest lists."""
     name = request.path_params["name"]
     charts: dict[str, Path] = request.app.state.fidelity_charts
-    path = _data(request).regular_file(charts[name]) if name in charts else None
-    if path is None:
+    content = _data(request).listed_content(charts[name]) if name in charts else None
+    if content is None:
         raise NotFound(f"chart {name!r}")
-    return FileResponse(path, media_type="image/png")
+    return Response(content, media_type="image/png")
