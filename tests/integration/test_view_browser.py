@@ -1,12 +1,16 @@
 """`apor view` in a real browser: Debian's Chromium, headless, driven by Playwright (pointed at the
 system binary; no browser download). Opens the index, follows links to an environment, an
 arrangement and a scenario, reviews an arrangement through the page, and checks the stored row
-and `apor reviews export`."""
+and `apor reviews export`; a foreign page that frames the review page gets no review page."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -99,3 +103,52 @@ def test_browse_then_review_through_the_page(browser, mini_dataset, tmp_path):
         "note": "the mug sits on a high shelf",
     }
     assert rows[0]["created_at"] == stored[0].created_at
+
+
+@contextmanager
+def foreign_site(html: str) -> Iterator[str]:
+    """Another site on 127.0.0.1 (its own port, so another origin) serving `html` at every path; its URL."""
+
+    class Page(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            body = html.encode()
+            self.send_response(200)
+            self.send_header("content-type", "text/html; charset=utf-8")
+            self.send_header("content-length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args: object) -> None:
+            pass  # the test's output is the assertions
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}/"
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join()
+
+
+def test_a_foreign_page_cannot_frame_the_review_page(browser, mini_dataset):
+    """Clickjacking: a page of another origin frames /review?reviewer=... under a decoy; the
+    browser refuses to show the viewer in it, so there is no form to click "save" on."""
+    with Viewer(mini_dataset) as viewer:
+        framed = f"{viewer.url}review?reviewer=mallory"
+        page = browser.new_page()
+        responses: list[int] = []
+        page.on("response", lambda r: responses.append(r.status) if r.url == framed else None)
+        with foreign_site(f'<h1>win a prize</h1><iframe name="victim" src="{framed}" width="900" height="700"></iframe>') as site:
+            page.goto(site)  # returns once the page and its frame have loaded (or been refused)
+            victim = page.frame(name="victim")
+            assert victim is not None
+            assert responses == [200]  # the viewer answered; the browser did not show it
+            assert victim.url.startswith("chrome-error://")  # Chromium's page for a refused frame
+            assert victim.locator("#review-form").count() == 0
+            assert victim.locator('meta[name="apor-token"]').count() == 0
+        # the same page opened on its own is the review page
+        page.goto(framed)
+        assert page.locator("#review-form").count() == 1
+        page.close()

@@ -1,6 +1,6 @@
 """`apor view` against hostile clients and a dataset that changes under it, over real sockets to a
 real `apor view` process: cross-origin writes and foreign Host headers (CSRF, DNS rebinding), Host
-ports that are not ASCII digits, a chart that is a symbolic or hard link
+ports that are not ASCII digits, framing (clickjacking), a chart that is a symbolic or hard link
 out of the dataset, hundreds of half-open connections with few file descriptors, oversized and
 deeply nested or duplicate-key bodies, a malformed fidelity section, bad --port / --host, a
 dataset replaced or deleted while served, ids with `/` and bidi controls."""
@@ -156,6 +156,22 @@ def test_a_host_header_whose_port_is_not_ascii_digits_is_a_400_not_a_500(mini_da
             assert answer.startswith(b"HTTP/1.1 400 "), (host[:40], answer[:300])
         assert httpx2.get(v.url).status_code == 200
     assert "Traceback" not in v.stderr and "Exception" not in v.stderr, v.stderr[-3000:]
+
+
+def test_every_response_refuses_to_be_framed(dataset):
+    """Clickjacking: pages, the chart, static files, redirects and every error say no page may frame them."""
+    with Viewer(dataset) as v:
+        answers = {path: httpx2.get(v.url + path) for path in (
+            "", "review", "review?reviewer=ann", "arrangement/room-1-kitchen-a0", "fidelity/fidelity.png",
+            "static/app.css", "static/review.js", "api/reviews", "search?q=room-1-kitchen-a0",
+            "no-such-page", "static/no-such.css", "arrangement/no-such-arrangement")}
+        answers["a foreign Host"] = httpx2.get(v.url, headers={"host": "evil.example"})
+        answers["a review without a token"] = httpx2.post(f"{v.url}api/reviews", json=BODY)
+        answers["PUT on /api/reviews"] = httpx2.request("PUT", f"{v.url}api/reviews")
+    assert {a.status_code for a in answers.values()} >= {200, 303, 400, 403, 404, 405}
+    for what, answer in answers.items():
+        assert answer.headers.get_list("x-frame-options") == ["DENY"], what
+        assert answer.headers.get_list("content-security-policy") == ["frame-ancestors 'none'"], what
 
 
 # ------------------------------------------------------------------ item 5: many open connections

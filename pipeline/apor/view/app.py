@@ -5,7 +5,8 @@ folder or a predictions file `apor score` would refuse stops `apor view` with th
 `serve` binds the socket itself (127.0.0.1 unless told otherwise; port 0 = any free port; an empty
 host or a port outside 0-65535 is an AporError), warns when the address is not loopback (the
 review API has no login), prints the URL and runs uvicorn on it until Ctrl-C, with the bounds
-of connections.py. Only requests naming the bound address in `Host` are served (guard.py).
+of connections.py. Only requests naming the bound address in `Host` are served, and every
+response, a 500 included, refuses to be framed (guard.py).
 
 Every string a template prints passes `isolate_bidi`: one carrying bidirectional controls (an
 override U+202E in a profile name, say) is wrapped in a first-strong isolate, U+2068 ... U+2069,
@@ -42,7 +43,7 @@ from apor.reviews import ReviewStore
 from apor.view import api, pages
 from apor.view.connections import BACKLOG, lifespan, uvicorn_config
 from apor.view.data import DatasetView
-from apor.view.guard import HostGuard, ServedHosts
+from apor.view.guard import FrameRefusal, HostGuard, ServedHosts
 from apor.view.predictions import Predictions
 
 HERE = Path(__file__).parent
@@ -191,11 +192,12 @@ def is_loopback(sock: socket.socket) -> bool:
 
 def server_for(app: Starlette, sock: socket.socket, asked_host: str | None = None) -> uvicorn.Server:
     """uvicorn serving `app` on the bound `sock` (run it with `sockets=[sock]`): only `Host`
-    headers naming that address (or `asked_host`, the name it was bound by) are answered, and
+    headers naming that address (or `asked_host`, the name it was bound by) are answered, every
+    response refuses to be framed (outside Starlette's own error handler, so its 500 does too), and
     connections are bounded as connections.py says."""
     bound, port = sock.getsockname()[:2]
     app.state.served_hosts = ServedHosts.of(asked_host or bound, bound, port)
-    return uvicorn.Server(uvicorn_config(app))
+    return uvicorn.Server(uvicorn_config(FrameRefusal(app)))
 
 
 def serve(

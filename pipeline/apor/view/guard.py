@@ -12,6 +12,10 @@ needs `application/json`, no foreign `Origin` or `Sec-Fetch-Site`, and the per-p
 viewer embeds in its pages (`<meta name="apor-token">`, sent back by review.js as `X-APOR-Token`);
 a custom header is itself one a foreign page cannot send without a preflight the viewer never
 answers.
+
+Framing (clickjacking): a foreign page could show the review page in an invisible frame and have
+the user click "save" there, the page's own token included. Every response says no page may frame
+it, in both forms browsers read: `X-Frame-Options: DENY` and CSP `frame-ancestors 'none'`.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from dataclasses import dataclass
 
 from starlette.requests import Request
 from starlette.responses import PlainTextResponse
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 TOKEN_HEADER = "x-apor-token"
 #: A review is under 3 kB (note at most 2,000 characters); anything far past it is not one.
@@ -111,6 +115,46 @@ class HostGuard:
                 await PlainTextResponse("this viewer does not serve that host name", status_code=400)(scope, receive, send)
                 return
         await self.app(scope, receive, send)
+
+
+FRAME_ANCESTORS = "frame-ancestors 'none'"
+
+
+def _with_frame_ancestors(policy: bytes) -> bytes:
+    """A Content-Security-Policy value whose frame-ancestors directive, if any, is replaced by 'none'."""
+    directives = [d.strip() for d in policy.decode("latin-1").split(";") if d.strip()]
+    kept = [d for d in directives if d.split()[0].lower() != "frame-ancestors"]
+    return "; ".join([*kept, FRAME_ANCESTORS]).encode("latin-1")
+
+
+def _refuse_framing(headers: list[tuple[bytes, bytes]]) -> list[tuple[bytes, bytes]]:
+    """A response's headers with X-Frame-Options DENY and every Content-Security-Policy saying
+    `frame-ancestors 'none'` (one added when there is none): a browser enforces every policy it
+    is sent, so none may allow a frame."""
+    out = [(k, v) for k, v in headers if k.lower() != b"x-frame-options"]
+    out = [(k, _with_frame_ancestors(v) if k.lower() == b"content-security-policy" else v) for k, v in out]
+    if not any(k.lower() == b"content-security-policy" for k, _ in out):
+        out.append((b"content-security-policy", FRAME_ANCESTORS.encode()))
+    return [*out, (b"x-frame-options", b"DENY")]
+
+
+class FrameRefusal:
+    """ASGI middleware: every HTTP response (errors and static files included) refuses to be framed."""
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_refusing_frames(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": _refuse_framing(list(message.get("headers", [])))}
+            await send(message)
+
+        await self.app(scope, receive, send_refusing_frames)
 
 
 def refuse_foreign_write(request: Request, token: str) -> str | None:
