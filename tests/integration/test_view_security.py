@@ -1,8 +1,9 @@
 """`apor view` against hostile clients and a dataset that changes under it, over real sockets to a
-real `apor view` process: cross-origin writes and foreign Host headers (CSRF, DNS rebinding), a
-chart that is a symbolic link out of the dataset, hundreds of half-open connections with few file
-descriptors, oversized and deeply nested or duplicate-key bodies, a malformed fidelity section,
-bad --port / --host, a dataset replaced or deleted while served, ids with `/` and bidi controls."""
+real `apor view` process: cross-origin writes and foreign Host headers (CSRF, DNS rebinding), Host
+ports that are not ASCII digits, framing (clickjacking), a chart that is a symbolic or hard link
+out of the dataset, hundreds of half-open connections with few file descriptors, oversized and
+deeply nested or duplicate-key bodies, a malformed fidelity section, bad --port / --host, a
+dataset replaced or deleted while served, ids with `/` and bidi controls."""
 
 from __future__ import annotations
 
@@ -110,23 +111,67 @@ def test_a_foreign_host_header_is_refused(mini_dataset):
             assert httpx2.get(v.url, headers={"host": host}).status_code == 200, host
 
 
-def test_a_chart_that_links_outside_the_dataset_is_not_served(dataset, tmp_path):
+def link_chart(dataset: Path, target: Path, kind: str) -> None:
+    """Put a symbolic or a hard link to `target` in place of the dataset's fidelity.png."""
+    chart = dataset / "fidelity.png"
+    chart.unlink()
+    (chart.symlink_to if kind == "symbolic" else chart.hardlink_to)(target)
+
+
+def secret_file(tmp_path: Path) -> Path:
+    """A PNG-looking file outside the dataset (on its filesystem: a hard link to it can be made)."""
     secret = tmp_path / "secret.png"
     secret.write_bytes(b"\x89PNG not yours")
-    (dataset / "fidelity.png").unlink()
-    (dataset / "fidelity.png").symlink_to(secret)
+    return secret
+
+
+@pytest.mark.parametrize("kind", ["symbolic", "hard"])
+def test_a_chart_that_links_outside_the_dataset_is_not_served(dataset, tmp_path, kind):
+    link_chart(dataset, secret_file(tmp_path), kind)
     with Viewer(dataset) as v:
         assert httpx2.get(f"{v.url}fidelity/fidelity.png").status_code == 404
         assert 'src="/fidelity/fidelity.png"' not in httpx2.get(v.url).text
 
 
-def test_a_chart_replaced_by_a_link_while_served_is_not_served(dataset, tmp_path):
+@pytest.mark.parametrize("kind", ["symbolic", "hard"])
+def test_a_chart_replaced_by_a_link_while_served_is_not_served(dataset, tmp_path, kind):
+    """Served only with the bytes the manifest lists (sha256), checked on each request."""
+    listed = (dataset / "fidelity.png").read_bytes()
     with Viewer(dataset) as v:
-        assert httpx2.get(f"{v.url}fidelity/fidelity.png").status_code == 200
-        (dataset / "fidelity.png").unlink()
-        (dataset / "fidelity.png").symlink_to("/etc/passwd")
+        served = httpx2.get(f"{v.url}fidelity/fidelity.png")
+        assert served.status_code == 200 and served.content == listed
+        link_chart(dataset, secret_file(tmp_path), kind)
         answer = httpx2.get(f"{v.url}fidelity/fidelity.png")
-        assert answer.status_code == 404 and b"root:" not in answer.content
+        assert answer.status_code == 404 and b"not yours" not in answer.content
+
+
+def test_a_host_header_whose_port_is_not_ascii_digits_is_a_400_not_a_500(mini_dataset):
+    """`²` and `¹` (bytes 0xb2, 0xb9: latin-1, as a Host header is read) are digits to
+    str.isdigit but not to int(); so are thousands of ASCII digits; 65536 is past the last port."""
+    with Viewer(mini_dataset) as v:
+        port = str(urlsplit(v.url).port).encode()
+        for host in (b"127.0.0.1:\xb2", b"[::1]:\xb9", b"127.0.0.1:" + port + b"\xb2", b"127.0.0.1:" + b"9" * 5000,
+                     b"127.0.0.1:65536", b"127.0.0.1:+" + port):
+            answer = raw_request(v.url, b"GET / HTTP/1.1\r\nHost: " + host + b"\r\nConnection: close\r\n\r\n")
+            assert answer.startswith(b"HTTP/1.1 400 "), (host[:40], answer[:300])
+        assert httpx2.get(v.url).status_code == 200
+    assert "Traceback" not in v.stderr and "Exception" not in v.stderr, v.stderr[-3000:]
+
+
+def test_every_response_refuses_to_be_framed(dataset):
+    """Clickjacking: pages, the chart, static files, redirects and every error say no page may frame them."""
+    with Viewer(dataset) as v:
+        answers = {path: httpx2.get(v.url + path) for path in (
+            "", "review", "review?reviewer=ann", "arrangement/room-1-kitchen-a0", "fidelity/fidelity.png",
+            "static/app.css", "static/review.js", "api/reviews", "search?q=room-1-kitchen-a0",
+            "no-such-page", "static/no-such.css", "arrangement/no-such-arrangement")}
+        answers["a foreign Host"] = httpx2.get(v.url, headers={"host": "evil.example"})
+        answers["a review without a token"] = httpx2.post(f"{v.url}api/reviews", json=BODY)
+        answers["PUT on /api/reviews"] = httpx2.request("PUT", f"{v.url}api/reviews")
+    assert {a.status_code for a in answers.values()} >= {200, 303, 400, 403, 404, 405}
+    for what, answer in answers.items():
+        assert answer.headers.get_list("x-frame-options") == ["DENY"], what
+        assert answer.headers.get_list("content-security-policy") == ["frame-ancestors 'none'"], what
 
 
 # ------------------------------------------------------------------ item 5: many open connections
