@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections import Counter
 from pathlib import Path
 
 import httpx2
@@ -28,6 +29,7 @@ from apor.llm import (
     schema_errors,
 )
 from apor.llm.limiter import LimitPolicy
+from apor.llm.retry import UNACCEPTED_RECONNECTS
 from apor.llm.messages import normalize_messages, request_identity, request_key
 from apor.llm.embedded import EmbeddedModel
 
@@ -262,6 +264,7 @@ def test_each_transport_fault_is_retried_and_recorded(fault_server, tmp_path, fa
     assert not result.cached and schema_errors(result.parsed_json(), SCHEMA) == []
     assert server.stats.completions == 2
     assert (run.stats.retries, run.stats.transport_failures, run.stats.requests_sent) == (1, 1, 2)
+    assert run.stats.reconnects == 0  # the server had read the request: no reconnect at once
     with ResponseCache(cache) as c:
         [failure] = c.failures(result.request_hash)
         assert recorded in failure.error and "attempt 1/4" in failure.error
@@ -515,10 +518,12 @@ def test_overload_answers_back_the_limit_off_and_every_request_is_answered(tmp_p
     assert limit.limit < limit.policy.initial  # it came down (a probe goes at most 1.25 x above the ceiling)
 
 
-def test_connections_refused_by_a_full_accept_queue_ease_the_limit_off_and_it_recovers(tmp_path, caplog):
+def test_connections_turned_away_by_a_full_accept_queue_go_again_at_once_and_keep_the_limit(tmp_path, caplog):
     # The server's listen backlog holds BACKLOG connections: slow start's bursts of new ones (16,
-    # then 48 more) overflow it, and the kernel drops or resets some before the server takes
-    # their request. That says "not so fast": the limit eases off and comes back, no ceiling.
+    # then 48 more) overflow it, and the kernel resets some before the server reads their request.
+    # Each goes again at once: it had no room, it is not overloaded. Only a request turned away
+    # more than UNACCEPTED_RECONNECTS times in a row is a failed attempt, which eases the limit
+    # off; it comes back, no ceiling.
     caplog.set_level(logging.DEBUG, logger="apor.llm")
     with batching_server(capacity_tps=1e6, per_request_tps=40, backlog=BACKLOG) as server:  # ~0.5 s an answer, no knee
         settings = settings_for(server.url, dialect="json_schema", max_concurrency=64, backoff_base_s=0.2,
@@ -527,11 +532,62 @@ def test_connections_refused_by_a_full_accept_queue_ease_the_limit_off_and_it_re
         results = run(complete_all([req(i) for i in range(300)]))
     path = [(r.args[1], r.args[2]) for r in caplog.records if r.msg.startswith("LLM in-flight limit")]
     assert len({r.request_hash for r in results}) == 300 and run.stats.failed_requests == 0
+    assert run.stats.reconnects >= 1, f"the accept queue never overflowed: {path}"
+    assert run.stats.reconnects >= UNACCEPTED_RECONNECTS * run.stats.transport_failures, run.stats
     signals = [i for i, (action, _) in enumerate(path) if action in ("back off", "ease off")]
-    assert run.stats.transport_failures >= 1 and signals, f"the accept queue never overflowed: {path}"
-    level = path[signals[0] - 1][1] if signals[0] else LimitPolicy.adaptive(64).initial  # before the burst
-    assert max(limit for _, limit in path[signals[0]:]) >= level, path  # back to the level that was working
     assert all(path[i][0] == "ease off" for i in signals), path  # no refusal was taken for an overload
+    if signals:
+        level = path[signals[0] - 1][1] if signals[0] else LimitPolicy.adaptive(64).initial  # before the burst
+        assert max(limit for _, limit in path[signals[0]:]) >= level, path  # back to the level that was working
+
+
+def complete_after_resets(server, resets: int):
+    """A session body: the client made ready (its start lists the models), then, the server's
+    counters cleared, one request while the server resets its next `resets` connections."""
+
+    async def body(client: LLMClient):
+        await client.ready()
+        server.reset_stats()
+        server.reset_next_connections(resets)
+        return await client.complete(req(1))
+
+    return body
+
+
+def test_connections_reset_before_the_request_was_read_go_again_at_once_and_the_limit_stays(fault_server, tmp_path):
+    # The server resets its first connections as it accepts them, their request unread: it had no
+    # room to take them, it is not overloaded. The request goes again at once, each time on a new
+    # connection: no failed attempt, no wait, no failure recorded, the limit where it was.
+    server = fault_server()
+    cache = tmp_path / "c.sqlite"
+    run = Run(settings_for(server.url, dialect="json_schema"), cache, record_sleeps=True)
+    result = run(complete_after_resets(server, UNACCEPTED_RECONNECTS))
+    stats, limit = server.stats, run.client._slots.limits[server.url]
+    assert not result.cached and schema_errors(result.parsed_json(), SCHEMA) == []
+    assert (stats.connections, stats.completions) == (UNACCEPTED_RECONNECTS + 1, 1)  # the last one served it
+    assert (run.stats.transport_failures, run.stats.retries, run.sleeps) == (0, 0, [])
+    assert limit.limit == limit.policy.initial and sum(limit.decisions.values()) == 0
+    with ResponseCache(cache) as c:
+        assert c.failures(result.request_hash) == []
+    assert run.stats.reconnects == UNACCEPTED_RECONNECTS
+
+
+def test_connections_reset_past_the_reconnect_budget_are_a_failed_attempt_that_eases_the_limit_off(
+    fault_server, tmp_path
+):
+    server = fault_server()
+    cache = tmp_path / "c.sqlite"
+    run = Run(settings_for(server.url, dialect="json_schema"), cache, record_sleeps=True)
+    result = run(complete_after_resets(server, UNACCEPTED_RECONNECTS + 1))
+    stats, limit = server.stats, run.client._slots.limits[server.url]
+    assert not result.cached and (stats.connections, stats.completions) == (UNACCEPTED_RECONNECTS + 2, 1)
+    # The first attempt's connections were all reset: it failed, as any refused connection does
+    # (recorded, a back-off wait, the limit eased off without a ceiling); the second was answered.
+    assert (run.stats.reconnects, run.stats.transport_failures, run.stats.retries) == (UNACCEPTED_RECONNECTS, 1, 1)
+    assert len(run.sleeps) == 1 and limit.decisions == Counter({"ease off": 1})
+    with ResponseCache(cache) as c:
+        [failure] = c.failures(result.request_hash)
+        assert "attempt 1/4" in failure.error and "Connection reset by peer" in failure.error, failure.error
 
 
 def test_a_pinned_concurrency_is_never_exceeded_nor_adapted(tmp_path):

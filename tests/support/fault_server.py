@@ -22,7 +22,10 @@ Two kinds of faults:
   are decided from the hash of the request body, so a rerun or a resumed run sees the same
   answers;
 - transport faults (http_500, http_429, hang, drop) are decided per attempt (a seeded random
-  draw, or `transport_script` for exact sequences): they never change an answer's content.
+  draw, or `transport_script` for exact sequences): they never change an answer's content;
+- `server.reset_next_connections(N)` resets the next N connections as they are accepted, before
+  reading a byte (what a kernel does to connections its server has no room to take);
+  `stats.connections` counts every connection accepted.
 
 Dialect modes:
 - "json_schema": honours response_format type json_schema (like vLLM); type json_object is
@@ -43,6 +46,7 @@ import hashlib
 import json
 import random
 import socket
+import struct
 import threading
 from collections import Counter
 from collections.abc import Callable
@@ -109,6 +113,7 @@ class FaultConfig:
 class ServerStats:
     """What the server saw; read it from the test thread (`FaultServer.stats` is a snapshot)."""
 
+    connections: int = 0  # every connection accepted (reset ones included)
     requests: int = 0  # every HTTP request
     models_requests: int = 0
     completions: int = 0  # POST /v1/chat/completions, faults included
@@ -513,6 +518,19 @@ class _Server(ThreadingHTTPServer):
         self.stopping = threading.Event()
         self.rng = random.Random(config.transport_seed)
         self.connections: set[socket.socket] = set()
+        self.resets_left = 0  # connections still to reset as they are accepted
+
+    def verify_request(self, request: socket.socket, client_address: object) -> bool:  # type: ignore[override]
+        """Count the connection; reset it (SO_LINGER 0, then close) before reading anything while
+        `resets_left`."""
+        with self.lock:
+            self.stats.connections += 1
+            reset = self.resets_left > 0
+            self.resets_left -= reset
+        if reset:
+            request.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+            request.close()
+        return not reset
 
     def close_connections(self) -> None:
         """Close every open (keep-alive) connection, as a dying server would."""
@@ -596,6 +614,7 @@ class FaultServer:
         with self._server.lock:
             s = self._server.stats
             return ServerStats(
+                connections=s.connections,
                 requests=s.requests,
                 models_requests=s.models_requests,
                 completions=s.completions,
@@ -608,6 +627,12 @@ class FaultServer:
                 models_asked=Counter(s.models_asked),
                 max_concurrent=s.max_concurrent,
             )
+
+    def reset_next_connections(self, n: int) -> None:
+        """Reset the next `n` connections as they are accepted, their request unread."""
+        assert self._server is not None, "server not started"
+        with self._server.lock:
+            self._server.resets_left = n
 
     def reset_stats(self) -> None:
         assert self._server is not None, "server not started"

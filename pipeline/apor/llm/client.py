@@ -17,10 +17,13 @@
    server), retrying connection errors, timeouts, 408/409/425/429 (Retry-After honoured) and
    5xx with capped exponential backoff and jitter, within `settings.max_attempts_per_request`
    attempts; every failed attempt is recorded in the cache, and 429, 503 and timeouts make the
-   URL's limit back off; a connection refused or reset before the server took the request (a
-   full accept queue) eases it off, recording no ceiling. A 429 with Retry-After is not a
-   failed attempt but "later": the request waits as told (plus jitter) and asks again, within
-   its own budget of `settings.rate_limit_wait_s` seconds;
+   URL's limit back off. A connection the server did not accept (refused, or reset before any
+   answer: its accept queue was full) is not a failed attempt: the request goes again at once
+   on another connection, holding its slot, the limit untouched, up to
+   `retry.UNACCEPTED_RECONNECTS` times; past them the attempt fails and eases the limit off,
+   recording no ceiling. A 429 with Retry-After is not a failed attempt but "later": the
+   request waits as told (plus jitter) and asks again, within its own budget of
+   `settings.rate_limit_wait_s` seconds;
 4. stores every HTTP 200 answer (truncated or garbage included) and returns it.
 
 Identical requests in flight at once are sent once (the others wait for that answer).
@@ -160,6 +163,7 @@ class ClientStats:
     answers: int = 0  # HTTP 200 answers received and stored
     truncated: int = 0  # results (sent or cached) with finish_reason "length"
     retries: int = 0  # attempts after the first one of a request
+    reconnects: int = 0  # exchanges sent again at once: the server had not accepted their connection
     transport_failures: int = 0  # failed attempts (connection errors, timeouts, 429, 5xx, ...)
     rate_limited: int = 0  # 429 answers with Retry-After waited out: "later", not failed attempts
     failed_requests: int = 0  # calls that ended in TransportError
@@ -485,20 +489,34 @@ class LLMClient:
         )
         self.stats.requests_sent += 1
         self._busy.enter()
-        start = time.perf_counter()
         try:
-            outcome = await self._transport.post(url, body)
+            outcome, latency = await self._exchange(url, body)
         except BaseException:
             self._slots.ended(url, ticket)
             raise
         finally:
-            latency = time.perf_counter() - start
             self._busy.leave()
         if isinstance(outcome, Answer):
             self._slots.answered(url, ticket, latency, outcome.completion_tokens)
         else:
             self._slots.failed(url, ticket, outcome.signal)
         return url, outcome, latency
+
+    async def _exchange(self, url: str, body: dict) -> tuple[Answer | Failure, float]:
+        """An attempt's exchange, made again at once while the server does not accept its
+        connection (retry.py `reconnect`; the pool drops the connection turned away, so the next
+        is a new one, or an idle one the server accepted before); what came back, and the latency
+        of the last exchange: the time lost on connections turned away is not the server's."""
+        reconnects = 0
+        while True:
+            start = time.perf_counter()
+            outcome = await self._transport.post(url, body)
+            latency = time.perf_counter() - start
+            if isinstance(outcome, Answer) or not self._retry.reconnect(outcome, reconnects):
+                return outcome, latency
+            reconnects += 1
+            self.stats.reconnects += 1
+            log.debug("LLM connection not accepted by %s (%s): again at once", display_url(url), outcome.detail)
 
     def _store(self, key: str, identity: dict, url: str, answer: Answer, latency: float) -> ChatResult:
         """Store an answer, counted, and return it (or the one another process stored first)."""

@@ -47,8 +47,9 @@ start: requests reach the server in another order than they were started (each o
 connection), so the one refused may have started with far fewer out than the server held.
 
 A connection refused or reset before the server took the request (`refused`: what a server
-whose accept queue, its listen backlog, is full does to a burst of new connections) says "not
-so fast", not "this is the knee": "ease off" as a back-off does (same factor, same episodes),
+whose accept queue, its listen backlog, is full does to a burst of new connections; the client
+first sends such a request again at once, holding its slot, and reports it only when it was
+turned away `retry.UNACCEPTED_RECONNECTS` times more) says "not so fast", not "this is the knee": "ease off" as a back-off does (same factor, same episodes),
 but record no ceiling and stay in slow start; quiet windows "recover" to the limit it eased off
 from (one window when the limit was full at the signal). Neither the growth the refusal
 interrupted nor a recovery is judged by throughput: their windows carry the refused requests'

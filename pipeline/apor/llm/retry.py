@@ -6,6 +6,10 @@
 - `later(failure, spent_s)`: an HTTP 429 with Retry-After means "later" (the server is busy, not
   broken), not a failed attempt: wait as told plus up to `backoff_base_s` of jitter, as long as
   the request's time on such answers stays within `rate_limit_wait_s`; None otherwise.
+- `reconnect(failure, reconnects)`: an attempt whose connection the server did not accept
+  (transport `Failure.unaccepted`: its accept queue was full) goes again at once, up to
+  `UNACCEPTED_RECONNECTS` times in a row; that is not a failed attempt and says nothing of the
+  server's load: the queue has room again as soon as the server accepts its next connection.
 """
 
 from __future__ import annotations
@@ -14,6 +18,10 @@ import random
 
 from apor.config import LLMSettings
 from apor.llm.transport import Failure
+
+#: How many times in a row one attempt goes again at once when the server did not accept its
+#: connection, before it counts as failed (and eases the URL's limit off).
+UNACCEPTED_RECONNECTS = 3
 
 
 class RetryPolicy:
@@ -38,3 +46,8 @@ class RetryPolicy:
             return None
         wait = failure.retry_after + self._jitter.uniform(0, self.settings.backoff_base_s)
         return wait if spent_s + wait <= self.settings.rate_limit_wait_s else None
+
+    def reconnect(self, failure: Failure, reconnects: int) -> bool:
+        """Whether an attempt that met `failure` after `reconnects` connections turned away goes
+        again at once."""
+        return failure.unaccepted and reconnects < UNACCEPTED_RECONNECTS

@@ -13,7 +13,11 @@ error, and every non-200 status come back as a `Failure` whose `kind` tells the 
 - "reject": any other status: this request cannot succeed.
 A failure's `signal` is what it says about the URL's load (limiter.LoadSignal): "overloaded" for
 429, 503 and timeouts, "refused" for a connection refused or reset before the server took the
-request, None otherwise.
+request, None otherwise. It is `unaccepted` when the server never took the request at all: the
+connection opened for it was refused, or reset before any answer (the kernel's answer when the
+server's accept queue is full), so the request may go again at once on a new connection. A
+connection the server closed without a reset (it had read the request), a timeout, and any failure
+of a reused connection are not that.
 An `Answer` has the API key removed from every text in it (a server may echo it; the cache must
 never hold it), and its server-chosen names escaped and bounded. The key goes to the server only
 in the endpoint's headers, never into a detail.
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import email.utils
 import json
+import os
 from dataclasses import dataclass
 from datetime import datetime, timezone
 
@@ -89,6 +94,7 @@ class Failure:
     status: int | None = None
     retry_after: float | None = None
     signal: LoadSignal | None = None
+    unaccepted: bool = False  # the server never took the request (see the module docstring)
 
 
 class _Progress:
@@ -116,6 +122,13 @@ class _Progress:
         if self.connecting and not (self.connected if timed_out else self.answered):
             return "refused"
         return "overloaded"
+
+    def unaccepted(self, socket_error: ConnectionError | None) -> bool:
+        """Whether the server never took the request: the connection opened for this attempt was
+        refused or reset (`socket_error`) before any answer. Linux, its accept queue full, leaves
+        the request unread and resets the connection about a second later; other kernels refuse
+        the connection. A server that read the request answers, or closes without a reset."""
+        return socket_error is not None and self.connecting and not self.answered
 
 
 class Transport:
@@ -170,9 +183,14 @@ class Transport:
         except ResponseTooLarge as exc:
             return Failure(f"{self._untrusted(str(exc))} (llm.max_response_bytes)", "retry")
         except httpx2.TransportError as exc:
+            socket_error = _connection_error(exc)
             text = str(exc)
+            if socket_error is not None:  # httpx2's text does not say which ("" for a reset)
+                reason = os.strerror(socket_error.errno) if socket_error.errno else str(socket_error)
+                text = f"{text} ({reason})" if text else reason
             detail = self._untrusted(f"{type(exc).__name__}: {text}" if text else type(exc).__name__)
-            return Failure(detail, "retry", signal=progress.signal(timed_out=False))
+            unaccepted = progress.unaccepted(socket_error)
+            return Failure(detail, "retry", signal=progress.signal(timed_out=False), unaccepted=unaccepted)
         status = response.status_code
         if status == 200:
             return self._read_answer(response)
@@ -230,6 +248,19 @@ def refuses_dialect(failure: Failure, dialect: str, url: str) -> Failure | None:
             "down",
             500,
         )
+    return None
+
+
+def _connection_error(error: BaseException) -> ConnectionError | None:
+    """The socket error under an httpx2 error (in its chain of causes) when it is a connection
+    refused, reset, aborted or broken; None for a timeout, an unreachable host, a protocol error."""
+    seen: set[int] = set()
+    cause: BaseException | None = error
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, ConnectionError):
+            return cause
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
     return None
 
 
