@@ -163,20 +163,25 @@ def simulated_run(
     return {
         "tokens_per_s": books["tokens"] / wall, "wall_s": wall, "requests": books["answered"],
         "peak": books["peak_in_flight"], "refused": books["rejected"], "failed": failed, "limits": limits.summary(),
+        "reconnects": limits.reconnects,
         "arrangements": [a.model_dump_json() for a in result.arrangements],
     }
 
 
 class LimitLog(logging.Handler):
-    """The client's in-flight limit decisions (its log lines), and nothing else of its log."""
+    """The client's in-flight limit decisions and its reconnects at once (connections the server
+    did not accept), from its log lines, and nothing else of its log."""
 
     def __init__(self) -> None:
         super().__init__(logging.DEBUG)
         self.limits: list[int] = []
+        self.reconnects = 0
 
     def emit(self, record: logging.LogRecord) -> None:
         if "in-flight limit" in record.msg:
             self.limits.append(int(record.args[-1]))
+        elif "not accepted" in record.msg:
+            self.reconnects += 1
 
     @contextmanager
     def recording(self) -> Iterator[None]:
@@ -202,8 +207,8 @@ class LimitLog(logging.Handler):
 def gpu_sim(capacity: float, per_request: float) -> None:
     def line(label: str, run: dict) -> str:
         return (f"  {label:<20} {run['tokens_per_s']:6.0f} tok/s {run['wall_s']:6.1f} s, {run['requests']} answers, "
-                f"peak {run['peak']} in flight, {run['refused']} refused (429), {run['failed']} failed requests; "
-                f"{run['limits']}")
+                f"peak {run['peak']} in flight, {run['refused']} refused (429), {run['failed']} failed requests, "
+                f"{run['reconnects']} reconnects; {run['limits']}")
 
     print(f"gpu-sim: paper scale against a simulated continuous-batching server, C = {capacity:g} tok/s, "
           f"S = {per_request:g} tok/s per request (its knee: {capacity / per_request:g} in flight)")

@@ -15,7 +15,7 @@ A failure's `signal` is what it says about the URL's load (limiter.LoadSignal): 
 429, 503 and timeouts, "refused" for a connection refused or reset before the server took the
 request, None otherwise. It is `unaccepted` when the server never took the request at all: the
 connection opened for it was refused, or reset before any answer (the kernel's answer when the
-server's accept queue is full), so the request may go again at once on a new connection. A
+server's accept queue is full), so the request may go again at once on another connection. A
 connection the server closed without a reset (it had read the request), a timeout, and any failure
 of a reused connection are not that.
 An `Answer` has the API key removed from every text in it (a server may echo it; the cache must
