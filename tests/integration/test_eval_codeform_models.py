@@ -10,15 +10,17 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from support.codeform_users import CodeformUser, codeform_server
+from support.codeform_users import MERGE_START, REPAIR_START, CodeformUser, codeform_server
 from support.eval_fixtures import demonstration_contents, fast_settings, fixture_dataset, scenarios_of, sent_request
 from integration.test_eval_report import run_preset
 
 from apor.dataset import DatasetLayout
 from apor.eval.config import EvalConfig
 from apor.eval.models import REGISTRY, EvalContext
+from apor.eval.models.apricot_ni import PLAN, PREFERENCE
 from apor.eval.models.contextsortlm import MERGE, PLACE, REPAIR, RULES
-from apor.eval.models.tidybot_random import drawn_demonstration
+from apor.eval.models.tidybot_random import SUMMARY, drawn_demonstration
+from apor.eval.models.tidybot_random import PLACE as TIDYBOT_PLACE
 from apor.eval.run import run_eval, surface_descriptions
 from apor.eval.score import answers_by_scenario, score_in_full
 from apor.llm import LLMClient, ResponseCache, endpoint_for
@@ -39,13 +41,13 @@ def scenarios(dataset):
     return [s for env in ("cluttercore-1-kitchen", "taxonomic-2-bedroom") for s in scenarios_of(dataset, env, targets=2)]
 
 
-def _predict(dataset, server, cache: Path, scenarios, names=CODEFORM):
+def _predict(dataset, server, cache: Path, scenarios, names=CODEFORM, config: EvalConfig | None = None):
     """The models' answers (seed 42) on `scenarios` and the run's model instances."""
     settings = fast_settings(server)
 
     async def go():
         async with LLMClient(settings, ResponseCache(cache), endpoint_for(settings)) as client:
-            context = EvalContext(EvalConfig(), REGISTRY, client=client, prompts=PromptLibrary(PROMPTS),
+            context = EvalContext(config or EvalConfig(), REGISTRY, client=client, prompts=PromptLibrary(PROMPTS),
                                   surface_info=surface_descriptions(DatasetLayout.discover(dataset)))
             runs = {n: await context.answers(n, scenarios, 42) for n in names}
             return runs, {n: context.model(n) for n in names}
@@ -84,8 +86,8 @@ def test_each_model_places_as_the_rule_following_user_says(dataset, scenarios, t
         cslm = models["cslm"].steps
         made = Counter(r.step for r in cslm.records.values())
         assert made[RULES] == len(demonstration_contents(scenarios))  # a shared demonstration is summarised once
-        assert made[MERGE] == len(targets) and made[REPAIR] == 0 and made[PLACE] <= len(scenarios)
-        assert Counter(r.step for r in models["apricot-ni"].steps.records.values())["parsec_apricot_preference"] == len(targets)
+        assert made[MERGE] == len(scenarios) and made[REPAIR] == 0 and made[PLACE] <= len(scenarios)  # one sample each
+        assert Counter(r.step for r in models["apricot-ni"].steps.records.values())[PREFERENCE] == len(scenarios)
         for name in CODEFORM:  # full time per case >= the amortised share
             run = runs[name]
             assert all(run.t_full[sid] >= run.t_s[sid] - 1e-12 for sid in run.t_s)
@@ -192,3 +194,85 @@ def test_apor_eval_runs_them_as_registered_models(dataset, tmp_path, no_llm_env)
     manifest = json.loads(result.layout.manifest.read_text())
     assert manifest["config"]["tidybot"]["summary"] == {"temperature": 0.0, "top_p": 1.0, "max_tokens": 1024}
     assert result.reports["cslm"][42].overall.pa_mix > 0
+
+
+def _keys(models) -> dict[str, set[str]]:
+    """step -> the request keys (response cache keys) its requests had."""
+    keys: dict[str, set[str]] = {}
+    for model in models.values():
+        for record in model.steps.records.values():
+            keys.setdefault(record.step, set()).update(record.request_hashes)
+    return keys
+
+
+def test_every_scenario_of_a_target_gets_its_own_sample_unless_samples_are_shared(dataset, tmp_path, no_llm_env):
+    every = scenarios_of(dataset, "cluttercore-1-kitchen")
+    target = every[0].target_arrangement_id
+    scenarios = [s for s in every if s.target_arrangement_id == target]
+    placing = [s for s in scenarios if s.actionable]
+    assert len(scenarios) >= 2 and len({tuple(s.history_ids) for s in scenarios}) == 1  # one history
+    with codeform_server(CodeformUser(merge_as_prose=True)) as server:  # every merge needs its repair
+        _, own = _predict(dataset, server, tmp_path / "own.sqlite", scenarios)
+    keys = _keys(own)
+    # temperature 1: one request, with its own key and its own seed, per scenario
+    for step in (MERGE, REPAIR, PREFERENCE):
+        assert len(keys[step]) == len(scenarios), step
+    for step in (PLACE, PLAN):
+        assert len(keys[step]) == len(placing), step
+    seeds = {sent_request(tmp_path / "own.sqlite", k)["seed"] for k in keys[MERGE]}
+    assert len(seeds) == len(scenarios)
+    with codeform_server(CodeformUser(merge_as_prose=True)) as server:
+        _, shared = _predict(dataset, server, tmp_path / "shared.sqlite", scenarios, config=EvalConfig(samples="shared"))
+    shared_keys = _keys(shared)
+    # temperature 0: shared by content (one demonstration drawn for the target, rules per demonstration)
+    assert len(keys[SUMMARY]) == 1 and keys[SUMMARY] == shared_keys[SUMMARY]
+    assert len(keys[RULES]) == len(demonstration_contents(scenarios)) and keys[RULES] == shared_keys[RULES]
+    assert keys[TIDYBOT_PLACE] == shared_keys[TIDYBOT_PLACE]
+    # samples: shared -> one merge, one repair and one preference serve the whole target
+    assert len(shared_keys[MERGE]) == len(shared_keys[REPAIR]) == len(shared_keys[PREFERENCE]) == 1
+    assert shared_keys[MERGE].isdisjoint(keys[MERGE])
+
+
+def _kind(turns: list[tuple[str, str]]) -> str:
+    """Which code-form step a conversation the server received is."""
+    text = turns[-1][1]
+    if turns[0][1].startswith(REPAIR_START):
+        return REPAIR
+    if text.startswith(MERGE_START):
+        return MERGE
+    if any(t.startswith("Final state of the environment: ") for _, t in turns):
+        return PREFERENCE
+    if "\nPreference: " in text:
+        return PLAN
+    if text.rstrip().endswith("# Summary:"):
+        return "summary"  # CSLM's rules and TidyBot's summary: the one template
+    return PLACE if len(turns) > 1 else TIDYBOT_PLACE
+
+
+def test_system_turns_reach_the_server_where_parsec_sends_them(dataset, tmp_path, no_llm_env):
+    with codeform_server(CodeformUser(merge_as_prose=True)) as server:
+        config = EvalConfig(models=CODEFORM, seeds=[42], limit=2, generation_config=run_preset(tmp_path, server))
+        result = run_eval(dataset, config, tmp_path / "out", progress=False, pem_workers=1)
+        received = server.received
+    scenarios = result.inputs.all_scenarios
+    roles: dict[str, set[tuple[str, ...]]] = {}
+    counts: Counter = Counter()
+    for turns in received:
+        kind = _kind(turns)
+        roles.setdefault(kind, set()).add(tuple(r for r, _ in turns))
+        counts[kind] += 1
+    demonstrations = {len(s.history) for s in scenarios}
+    assert roles == {
+        MERGE: {("system", "user", "assistant", "user")},
+        REPAIR: {("system", "user")},
+        PREFERENCE: {("system", *["user"] * n) for n in demonstrations},  # one user turn per demonstration
+        PLAN: {("system", "user")},
+        "summary": {("user",)},
+        PLACE: {("user", "assistant", "user")},
+        TIDYBOT_PLACE: {("user",)},
+    }
+    with_history = [s for s in scenarios if s.history]
+    assert counts[MERGE] == counts[REPAIR] == counts[PREFERENCE] == len(with_history)  # one per scenario
+    assert counts[PLACE] == counts[PLAN] == sum(1 for s in with_history if s.actionable)
+    assert all(result.summary["per_model"][name]["42"]["unanswered_objects"] == 0 for name in CODEFORM)  # read in full
+    assert "system turns sent as system turns (llm.system_role: keep)" in result.layout.report.read_text()

@@ -22,7 +22,9 @@ from typer.testing import CliRunner
 
 from apor.eval import apollo, command
 from apor.eval.command import eval_command, parse_seeds
-from apor.eval.config import EvalConfig, load_eval_config
+from apor.config import LLMSettings
+from apor.errors import InputError
+from apor.eval.config import EvalConfig, load_eval_config, system_turns
 from apor.eval.layout import EvalLayout
 from apor.eval.models import REGISTRY, UnknownModelError, check_models
 from apor.eval.report.files import write_eval
@@ -188,7 +190,7 @@ def test_write_eval_returns_what_it_wrote_and_leaves_the_run_as_it_was(dataset, 
 
 
 def test_the_sweep_from_files_makes_no_request(dataset, fault_server, tmp_path, no_llm_env):
-    server = fault_server()
+    server = fault_server(gemma_roles=False)  # a model with a system role: the eval keeps system turns
     result = _eval(dataset, server, tmp_path, models=["pem", "cslm"])
     before = server.stats.completions
     swept = run_sweep(dataset, EvalLayout(tmp_path / "out"), taus=[0.0, 0.05, 0.5, 2.0])
@@ -294,7 +296,9 @@ def test_the_eval_endpoint_falls_back_to_the_generation_one(tmp_path, monkeypatc
     cfg = load_eval_config(config)
     assert cfg.root == tmp_path and cfg.path(cfg.generation_config) == preset
     generation = cfg.run_config().llm
-    assert cfg.llm_settings(generation) == generation  # nothing set: the generation endpoint
+    # nothing set: the generation endpoint, system turns kept (not the generation default merge)
+    assert generation.system_role == "merge"
+    assert cfg.llm_settings(generation) == generation.model_copy(update={"system_role": "keep"})
 
     monkeypatch.setenv("APOR_EVAL_LLM_URL", "http://eval:2/")
     settings = cfg.llm_settings(generation)
@@ -308,6 +312,22 @@ def test_the_eval_endpoint_falls_back_to_the_generation_one(tmp_path, monkeypatc
     assert load_eval_config(config).llm_settings(generation).model == "file-model"
     assert load_eval_config(config).config_hash() == cfg.config_hash(), "the endpoint is not what is evaluated"
     assert load_eval_config(config, {"tau": 0.1}).config_hash() != cfg.config_hash()
+
+
+def test_the_eval_keeps_system_turns_unless_its_model_has_no_system_role(tmp_path, no_llm_env):
+    remote = LLMSettings(base_urls=["http://eval:2"])
+    assert EvalConfig().llm_settings(remote).system_role == "keep"
+    assert system_turns(EvalConfig().llm_settings(remote)) == "system turns sent as system turns (llm.system_role: keep)"
+    gemma_api = EvalConfig(llm={"system_role": "merge"}).llm_settings(remote)  # a remote Gemma, said so
+    assert system_turns(gemma_api) == "system turns merged into the user turn (llm.system_role: merge)"
+    embedded = EvalConfig().llm_settings(LLMSettings())  # the embedded server, Gemma by default
+    assert embedded.system_role == "merge"
+    assert system_turns(embedded) == "system turns merged into the user turn (the embedded gemma3-270m has no system role)"
+    assert EvalConfig().llm_settings(LLMSettings(embedded_model="smollm2-135m")).system_role == "keep"  # chatml has one
+    bad = tmp_path / "eval.yaml"
+    bad.write_text("llm:\n  system_role: drop\n")
+    with pytest.raises(InputError, match="llm.system_role"):
+        load_eval_config(bad)
 
 
 def test_parse_options_and_the_kept_targets(dataset):

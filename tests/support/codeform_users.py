@@ -4,8 +4,11 @@ behind tests/support/fault_server.py, on 127.0.0.1:
     with codeform_server() as server: ...          # CodeformUser() answers every code-form prompt
     with codeform_server(CodeformUser(leave_out={"spatula"})) as server: ...
 
-The user reads the last user turn as the client sends it (system turns merged into the user's)
-and remembers where each object went, by its name without a twin's number ("mug 2" is a mug):
+The server takes system turns (a model with a system role, as the eval's `keep` sends them) and
+records every conversation it is asked (`received`: the roles and texts, in arrival order). The
+user reads the conversation as the client sends it, system turns kept or merged into the
+user's, and remembers where each object went, by its name without a twin's number ("mug 2" is a
+mug):
 
 - a summary prompt (ends `# Summary:`): the scene's `pick_and_place` lines as one rule line,
   `Put <object> in <receptacle> | ...` (their order);
@@ -18,8 +21,8 @@ and remembers where each object went, by its name without a twin's number ("mug 
   object without a line, the open one first, goes to the first receptacle the summary names for
   it (a `{object: [receptacles]}` literal, or rule lines), else UNPLACED; the answer continues
   the open call, then one line per object;
-- APRICOT's preference (`Final state of the environment:` turns): per object, the most frequent
-  location over the states (ties: the states' order), as `{"reasoning", "preference"}` whose
+- APRICOT's preference (`Final state of the environment:` turns, one per demonstration or
+  merged into one): per object, the most frequent location over the states (ties: the states' order), as `{"reasoning", "preference"}` whose
   preference is a rule line;
 - APRICOT's plan (`Objects:` / `Locations:` / `Preference:`): `# Reasoning:` then one call per object,
   as the preference says, else UNPLACED.
@@ -100,8 +103,8 @@ class CodeformUser:
         if _OPEN.search(text):
             return self._complete(text)
         if "Final state of the environment: " in text:
-            return self._preference(text)
-        if "\nPreference: " in text and "\nObjects: " in text:
+            return self._preference("\n".join(str(m.get("content", "")) for m in messages))
+        if "\nPreference: " in text and "\nObjects: " in f"\n{text}":  # Objects opens the turn under keep
             return self._plan(text)
         return None
 
@@ -156,6 +159,8 @@ class _CodeformHandler(_Handler):
     server: _CodeformServer
 
     def _answer(self, body: dict, messages: list, fmt: dict, digest: str) -> tuple[str, str, str | None]:
+        with self.server.lock:
+            self.server.received.append([(str(m.get("role")), str(m.get("content"))) for m in messages])
         content = self.server.user(messages)
         if content is None:
             return super()._answer(body, messages, fmt, digest)
@@ -166,6 +171,7 @@ class _CodeformServer(_Server):
     def __init__(self, config: FaultConfig, user: CodeformUser):
         super().__init__(config, None, handler=_CodeformHandler)
         self.user = user
+        self.received: list[list[tuple[str, str]]] = []
 
 
 class CodeformServer(FaultServer):
@@ -173,9 +179,17 @@ class CodeformServer(FaultServer):
         super().__init__(config)
         self.user = user
 
+    @property
+    def received(self) -> list[list[tuple[str, str]]]:
+        """Every conversation asked so far, as (role, text) turns."""
+        assert self._server is not None, "server not started"
+        with self._server.lock:
+            return list(self._server.received)  # type: ignore[attr-defined]
+
     def _make_server(self) -> _Server:
         return _CodeformServer(self.config, self.user)
 
 
 def codeform_server(user: CodeformUser | None = None, **config: object) -> FaultServer:
+    config = {"gemma_roles": False, **config}
     return CodeformServer(user or CodeformUser(), FaultConfig(models=("codeform-user",), **config))  # type: ignore[arg-type]

@@ -12,7 +12,11 @@
                                             sizes and re-prompts
     tidybot, apricot                        TidyBot-Random's and APRICOT-NI's sampling per step
                                             (the paper is silent: PARSEC's code's values)
-    llm                                     the eval endpoint when it is not the generation one
+    samples                                 `per-scenario` (PARSEC's: every scenario its own sample
+                                            of each sampled step) or `shared` (one sample per
+                                            distinct prompt, for cost: eval/codeform/steps.py)
+    llm                                     the eval endpoint when it is not the generation one,
+                                            and how system turns are sent (`system_role`: keep)
     generation_config                       the run preset: its response cache, prompts folder and,
                                             unless overridden, its LLM endpoint
 
@@ -40,6 +44,7 @@ from apor.bundled import EVAL_CONFIG_NAME, bundled_dir, bundled_preset, preset_n
 from apor.config import LLMSettings, RunConfig, config_root, load_config, split_urls
 from apor.errors import AporError, InputError, format_validation_error
 from apor.io import canonical_hash, canonical_json
+from apor.llm.embedded import EMBEDDED_MODELS
 from apor.yamlfile import read_yaml
 
 DEFAULT_EVAL_CONFIG = Path("configs/eval.yaml")
@@ -113,11 +118,16 @@ class PEMSettings(_Settings):
 
 
 class EvalLLM(_Settings):
-    """The eval endpoint where it differs from the generation one (None: the generation value)."""
+    """The eval endpoint where it differs from the generation one (None: the generation value),
+    and how system turns are sent. `system_role` is not inherited: the generation default
+    `merge` is meant for Gemma, and the baselines send system turns where PARSEC does. The
+    embedded server's Gemma has no system role, so on it they are merged whatever this says."""
 
     base_urls: list[str] | None = None
     model: str | None = None
     dialect: Literal["auto", "json_schema", "json_object", "prompt"] | None = None
+    system_role: Literal["merge", "keep"] = Field(
+        "keep", description="keep: system turns are sent as such; merge: they become user text (a remote Gemma).")
 
 
 class EvalConfig(_Settings):
@@ -132,6 +142,9 @@ class EvalConfig(_Settings):
     cslm: CSLMSettings = CSLMSettings()
     tidybot: TidyBotSettings = TidyBotSettings()
     apricot: APRICOTSettings = APRICOTSettings()
+    samples: Literal["per-scenario", "shared"] = Field(
+        "per-scenario", description="per-scenario: every scenario its own sample of each sampled LLM step "
+        "(PARSEC's); shared: one sample serves every scenario with the same prompt (fewer requests, correlated answers).")
     llm: EvalLLM = EvalLLM()
     generation_config: Path = Field(Path("configs/apor.yaml"), description="The run preset (cache, prompts, endpoint): a file or a bundled preset's name.")
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_eval_config.")
@@ -195,7 +208,10 @@ class EvalConfig(_Settings):
             updates["model"] = model
         if "base_urls" in updates and "model" not in updates:
             updates["model"] = None  # another server: learn its model, never send the generation one's
-        return generation.model_copy(update=updates)
+        settings = generation.model_copy(update=updates)
+        if not settings.base_urls:  # the embedded server: its model's template decides
+            settings = settings.model_copy(update={"system_role": EMBEDDED_MODELS[settings.embedded_model].system_role})
+        return settings
 
     def canonical_json(self) -> str:
         """What determines the evaluation: not where files live, nor how the endpoint is reached."""
@@ -207,6 +223,15 @@ class EvalConfig(_Settings):
 
     def _canonical_data(self) -> dict:
         return self.model_dump(mode="json", exclude={"root", "generation_config", "llm"})
+
+
+def system_turns(settings: LLMSettings) -> str:
+    """How the eval's system turns were sent, and why, for the report."""
+    if settings.system_role == "keep":
+        return "system turns sent as system turns (llm.system_role: keep)"
+    if not settings.base_urls:
+        return f"system turns merged into the user turn (the embedded {settings.embedded_model} has no system role)"
+    return "system turns merged into the user turn (llm.system_role: merge)"
 
 
 def dataset_tau(scenario_rule: str, where: Path | str) -> float:
@@ -263,4 +288,5 @@ __all__ = [
     "dataset_tau",
     "eval_config_file",
     "load_eval_config",
+    "system_turns",
 ]

@@ -36,7 +36,7 @@ import pandas as pd
 from apor.dataset import DatasetLayout, read_table
 from apor.errors import AporError, InputError
 from apor.eval.apollo import best_tau, sweep
-from apor.eval.config import EvalConfig, dataset_tau
+from apor.eval.config import EvalConfig, dataset_tau, system_turns
 from apor.eval.layout import EvalLayout
 from apor.eval.metrics import HISTORY_COUNTS
 from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
@@ -151,7 +151,7 @@ async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, 
         context.client = client
         runs = await run_models(inputs, config.seeds, context)
         llm = {"model": client.endpoint.model or client.settings.model, "endpoint": client.endpoint.describe(),
-               "client": client.stats.as_dict()}
+               "system_turns": system_turns(client.settings), "client": client.stats.as_dict()}
     return context, runs, llm
 
 

@@ -122,6 +122,12 @@ class EmbeddedModel:
     package: str
     locate: object  # () -> Path of the GGUF file
 
+    @property
+    def system_role(self) -> str:
+        """How a system turn reaches it (LLMSettings.system_role): `merge` for a template without
+        a system role (Gemma's), else `keep`. A fact of the template, not probed."""
+        return "merge" if self.chat_template in TEMPLATES_WITHOUT_SYSTEM_ROLE else "keep"
+
     def path(self) -> Path:
         """The GGUF file, a regular file (EmbeddedServerError naming it otherwise), so no instance
         is handed a directory or a FIFO."""
@@ -135,6 +141,9 @@ class EmbeddedModel:
             raise EmbeddedServerError(f"{path}, the model file of {self.name}, is {kind}: reinstall {self.package}")
         return path
 
+
+#: llama.cpp templates with no system role: a system turn must reach them as user text.
+TEMPLATES_WITHOUT_SYSTEM_ROLE = frozenset({"gemma"})
 
 EMBEDDED_MODELS: dict[str, EmbeddedModel] = {
     # Gemma 3 270M is a base model without a chat template in its GGUF: llama.cpp's `gemma` template.

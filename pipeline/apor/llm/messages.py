@@ -32,9 +32,11 @@ def normalize_messages(messages: Iterable[Mapping[str, object]], system_role: st
     """Gemma-safe turns: no system role, strict user/assistant alternation, the user first.
 
     With `system_role="merge"` a system turn becomes user text (so a leading system prompt is
-    merged into the first user turn); with "keep" (models whose template has a system role)
-    system turns stay system turns. Consecutive turns of one role are merged, their texts joined
-    by a blank line. The text of every turn is kept, in order. Only `role` and `content` are kept.
+    merged into the first user turn) and consecutive turns of one role are merged, their texts
+    joined by a blank line. With "keep" (models whose template has a system role) every turn is
+    sent as given: system turns stay system turns, and consecutive user turns stay apart (as
+    APRICOT-NI's one turn per demonstration). The text of every turn is kept, in order. Only
+    `role` and `content` are kept.
     Raises ValueError for an empty conversation, an unknown role, a non-string content, or a
     conversation whose first non-system turn is the assistant's.
     """
@@ -49,7 +51,7 @@ def normalize_messages(messages: Iterable[Mapping[str, object]], system_role: st
             raise ValueError(f"message {i}: content must be a string, got {type(content).__name__}")
         if role == "system" and system_role == "merge":
             role = "user"
-        if merged and merged[-1]["role"] == role:
+        if system_role == "merge" and merged and merged[-1]["role"] == role:
             merged[-1]["content"] += TURN_SEPARATOR + content
         else:
             merged.append({"role": role, "content": content})

@@ -35,6 +35,11 @@ def test_normalisation_keeps_every_text_in_order(messages):
     assert TURN_SEPARATOR.join(m["content"] for m in out) == TURN_SEPARATOR.join(m["content"] for m in messages)
 
 
+@given(conversations.filter(lambda ms: any(m["role"] != "system" for m in ms)))
+def test_keep_changes_no_turn(messages):
+    assert normalize_messages(messages, "keep") == [{"role": m["role"], "content": m["content"]} for m in messages]
+
+
 @given(conversations)
 def test_normalisation_is_idempotent_and_does_not_mutate_its_input(messages):
     before = [dict(m) for m in messages]
@@ -124,16 +129,18 @@ def test_the_default_system_role_keeps_the_keys_of_earlier_caches():
     assert key() == key(system_role="merge") == before
 
 
-def test_keep_leaves_system_turns_as_they_are():
+def test_keep_sends_every_turn_as_given_and_merge_joins_them_as_before():
     messages = [
         {"role": "system", "content": "Be terse."},
         {"role": "user", "content": "a"},
         {"role": "user", "content": "b"},
         {"role": "assistant", "content": "c"},
     ]
-    assert normalize_messages(messages, "keep") == [
-        {"role": "system", "content": "Be terse."},
-        {"role": "user", "content": f"a{TURN_SEPARATOR}b"},
+    # keep: the system turn stays, and consecutive user turns (APRICOT-NI's one per
+    # demonstration) stay apart
+    assert normalize_messages(messages, "keep") == messages
+    assert normalize_messages(messages, "merge") == [
+        {"role": "user", "content": f"Be terse.{TURN_SEPARATOR}a{TURN_SEPARATOR}b"},
         {"role": "assistant", "content": "c"},
     ]
     with pytest.raises(ValueError, match="must be the user's"):

@@ -2,9 +2,15 @@
 schema, no re-prompt; one answer per request, read whatever it holds), memoised by content, timed
 per step, and the per-scenario run around them.
 
-A request is determined by its content: its seed is derived from (master seed, step) only, so a
-demonstration summarised for several targets, or the same scene shown twice, is one request,
-and the response cache dedupes it across runs. A request the endpoint cannot answer
+A step at temperature 0 (CSLM's rules, TidyBot's two calls) is determined by its content: its
+seed is derived from (master seed, step) only, so a demonstration summarised for several
+targets, or the same scene shown twice, is one request, and the response cache dedupes it
+across runs. A sampled step (temperature above 0: CSLM's merge, its repair and its placement,
+APRICOT-NI's preference and plan) is PARSEC's one sample per scenario: the scenario id joins its
+memo key and its seed, so every scenario sends its own request, with its own cache key. With
+`share_samples` (the eval config's `samples: shared`) a sampled step is keyed by content like
+a temperature-0 one: one sample then serves every scenario whose prompt is the same (fewer
+requests, but those scenarios' answers are one draw, not independent ones). A request the endpoint cannot answer
 (TransportError after the client's retries, RequestRejected) gives no answer: the step fails and
 the model says what that means; EndpointDown stops the run.
 
@@ -53,8 +59,9 @@ class TextSteps:
     `on_step(record)` is called after every request sent or found in the cache."""
 
     def __init__(self, client: LLMClient, settings: LLMSettings, seed: int,
-                 on_step: Callable[[StepRecord], None] | None = None):
+                 on_step: Callable[[StepRecord], None] | None = None, share_samples: bool = False):
         self.client, self.settings, self.seed, self.on_step = client, settings, seed, on_step
+        self.share_samples = share_samples
         self.records: dict[str, StepRecord] = {}
         self.counts: dict[str, Counter] = {}  # step -> steps, requests, cached, failed
         self._tasks: dict[str, asyncio.Future] = {}
@@ -65,15 +72,24 @@ class TextSteps:
             task = self._tasks[key] = asyncio.ensure_future(start())
         return await task
 
-    async def ask(self, step: str, messages: list[dict[str, str]], sampling: Sampling, schema: dict | None = None) -> Answer:
-        """One request of `step` (memoised by its content)."""
-        key = content_key(step, messages, sampling.model_dump(), schema)
-        return await self.shared(key, lambda: self._send(step, key, messages, sampling, schema))
+    def sample_of(self, sampling: Sampling, scenario_id: str) -> tuple[str, ...]:
+        """What besides its content tells a step's answers apart: the scenario for a sampled step
+        (its own sample), nothing for a step at temperature 0 or when samples are shared."""
+        return () if self.share_samples or sampling.temperature == 0 else (scenario_id,)
 
-    async def _send(self, step: str, key: str, messages: list[dict[str, str]], sampling: Sampling,
+    async def ask(self, step: str, messages: list[dict[str, str]], sampling: Sampling, scenario_id: str,
+                  schema: dict | None = None) -> Answer:
+        """One request of `step` for `scenario_id` (memoised by its content, and by the scenario
+        when it is sampled: sample_of)."""
+        sample = self.sample_of(sampling, scenario_id)
+        key = content_key(step, messages, sampling.model_dump(), schema, *sample)
+        seed = derive_seed(self.seed, step, *sample) % (2**31)
+        return await self.shared(key, lambda: self._send(step, key, seed, messages, sampling, schema))
+
+    async def _send(self, step: str, key: str, seed: int, messages: list[dict[str, str]], sampling: Sampling,
                     schema: dict | None) -> Answer:
         request = ChatRequest.from_settings(
-            self.settings, messages, schema, derive_seed(self.seed, step) % (2**31), purpose=step,
+            self.settings, messages, schema, seed, purpose=step,
             temperature=sampling.temperature, top_p=sampling.top_p, max_tokens=sampling.max_tokens,
         )
         counts = self.counts.setdefault(step, Counter())

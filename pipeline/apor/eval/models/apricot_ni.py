@@ -1,7 +1,8 @@
 """`apricot-ni`: APRICOT without queries as PARSEC runs it (run_apricot_noquery.py), on APOR with
 UNPLACED offered as a location.
 
-Per history, one preference call: the system prompt with the locations, one user turn per
+Per scenario (its own sample, as PARSEC draws it; shared per history with the eval config's
+`samples: shared`), one preference call: the system prompt with the locations, one user turn per
 demonstration with its final state; the answer is read as PARSEC reads it (a literal
 `{"reasoning", "preference"}`). Per scenario, one planning call (the in-context examples in the
 system turn, then the objects to place, the locations, the partial scene and the preference;
@@ -52,7 +53,8 @@ class APRICOTNIModel(CodeFormModel):
 
     async def scenario(self, scenario: Scenario) -> ScenarioAnswer:
         a, info = self.context.config.apricot, self.context.surface_info
-        answer = await self.steps.ask(PREFERENCE, preference_messages(self.prompts, scenario, info), a.preference)
+        answer = await self.steps.ask(PREFERENCE, preference_messages(self.prompts, scenario, info), a.preference,
+                                      scenario.scenario_id)
         keys = (answer.record.key,)
         n = len(scenario.actionable)
         try:

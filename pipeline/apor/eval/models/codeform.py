@@ -29,7 +29,8 @@ class CodeFormModel(Model):
     def __init__(self, context) -> None:
         super().__init__(context)
         client = context.client
-        self.steps = TextSteps(client, client.settings, self.steps_seed())
+        self.steps = TextSteps(client, client.settings, self.steps_seed(),
+                               share_samples=context.config.samples == "shared")
         self.prompts = context.prompts or PromptLibrary(PROMPTS_DIR)
         self.run: CodeFormRun | None = None
 
@@ -48,7 +49,7 @@ class CodeFormModel(Model):
                      keys: tuple[str, ...], pairs: Callable[[str], list[tuple[str, str]]]) -> ScenarioAnswer:
         """Ask the placement `completion`; each object gets the surface its pair names (none when the
         request got no answer or no pair names a surface for it)."""
-        answer = await self.steps.ask(step, completion.messages, sampling)
+        answer = await self.steps.ask(step, completion.messages, sampling, scenario.scenario_id)
         found = pairs(answer.text) if answer.text is not None else []
         return ScenarioAnswer(scenario.scenario_id, assign(found, completion.targets, completion.labels),
                               (*keys, answer.record.key), len(completion.targets))

@@ -5,7 +5,10 @@ one merge of the rules into a `{category: [receptacles]}` summary (temperature 1
 Python literal, else JSON; an unreadable answer gets PARSEC's one repair call "return this
 string in a JSON format"; if that fails too, the summary is the rules themselves), then one
 placement code completion over the partial scene (temperature 1), parsed line by line.
-Demonstrations and merges are shared by every scenario that needs them (memoised by content).
+A demonstration's rule (temperature 0) is shared by every scenario that needs it (memoised by
+content); the merge, its repair and the placement are sampled once per scenario, as PARSEC
+samples them (the eval config's `samples: shared` shares one merge among the scenarios with
+the same rules and receptacles instead).
 
 An actionable object the completion leaves out, names wrongly, or sends to a receptacle that is
 no surface of the room has no prediction: the scorer counts it wrong (PARSEC would leave it on
@@ -59,24 +62,26 @@ class ContextSortLMModel(CodeFormModel):
     def run_info(self) -> dict[str, object]:
         return {"summary_fallbacks": len(self.summary_fallbacks)}
 
-    async def _rule(self, demo: Demonstration) -> tuple[str, str]:
-        answer = await self.steps.ask(RULES, rules_messages(self.prompts, demo), self.context.config.cslm.rules)
+    async def _rule(self, demo: Demonstration, scenario_id: str) -> tuple[str, str]:
+        answer = await self.steps.ask(RULES, rules_messages(self.prompts, demo), self.context.config.cslm.rules,
+                                      scenario_id)
         return first_line(answer.text or ""), answer.record.key
 
-    async def _merge(self, key: str, rules: list[str], receptacles: list[str]) -> tuple[str, tuple[str, ...]]:
+    async def _merge(self, key: str, rules: list[str], receptacles: list[str],
+                     scenario_id: str) -> tuple[str, tuple[str, ...]]:
         """The summary of `rules` and the keys of the requests it took."""
         if not rules:  # no demonstration gave a rule: nothing to merge, no request
             self.summary_fallbacks.add(key)
             return "", ()
         sampling = self.context.config.cslm.summary
-        answer = await self.steps.ask(MERGE, merge_messages(self.prompts, rules, receptacles), sampling)
+        answer = await self.steps.ask(MERGE, merge_messages(self.prompts, rules, receptacles), sampling, scenario_id)
         keys: tuple[str, ...] = (answer.record.key,)
         if answer.text is not None:
             try:
                 return merged_summary(answer.text), keys
             except ValueError:
                 repair = await self.steps.ask(REPAIR, merge_repair_messages(self.prompts, answer.text), sampling,
-                                              REPAIR_SCHEMA)
+                                              scenario_id, REPAIR_SCHEMA)
                 keys += (repair.record.key,)
                 try:
                     return merged_summary(repair.text or ""), keys
@@ -88,11 +93,12 @@ class ContextSortLMModel(CodeFormModel):
     async def scenario(self, scenario: Scenario) -> ScenarioAnswer:
         c, info = self.context.config.cslm, self.context.surface_info
         demos = [Demonstration.of(h, scenario.surfaces, info, c.seed) for h in scenario.history]
-        ruled = await asyncio.gather(*(self._rule(d) for d in demos))
+        sid = scenario.scenario_id
+        ruled = await asyncio.gather(*(self._rule(d, sid) for d in demos))
         rules = [r for r, _ in ruled if r]
         receptacles = scene_labels(scenario, info).receptacles
-        key = content_key(MERGE, rules, receptacles)
-        summary, merge_keys = await self.steps.shared(key, lambda: self._merge(key, rules, receptacles))
+        key = content_key(MERGE, rules, receptacles, *self.steps.sample_of(c.summary, sid))  # a merge and its repair
+        summary, merge_keys = await self.steps.shared(key, lambda: self._merge(key, rules, receptacles, sid))
         keys = (*(k for _, k in ruled), *merge_keys)
         if not scenario.actionable:
             return ScenarioAnswer(scenario.scenario_id, {}, keys, 0)

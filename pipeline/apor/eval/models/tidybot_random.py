@@ -68,7 +68,7 @@ class TidyBotRandomModel(CodeFormModel):
         if index is not None:
             self.drawn[scenario.target_arrangement_id] = scenario.history_ids[index]
             demo = Demonstration.of(scenario.history[index], scenario.surfaces, info, t.seed)
-            answer = await self.steps.ask(SUMMARY, rules_messages(self.prompts, demo), t.summary)
+            answer = await self.steps.ask(SUMMARY, rules_messages(self.prompts, demo), t.summary, scenario.scenario_id)
             summary, keys = first_line(answer.text or ""), (answer.record.key,)
         if not scenario.actionable:
             return ScenarioAnswer(scenario.scenario_id, {}, keys, 0)

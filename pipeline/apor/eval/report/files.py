@@ -65,7 +65,7 @@ def write_eval(scored: ScoredEval) -> tuple[str, list[Path]]:
         runtime=scored.runtime,
         notes=scored.notes,
         tau=config.tau,
-        llm=f"model `{llm['model']}` via {llm['endpoint']}" if llm else None,  # type: ignore[index]
+        llm=f"model `{llm['model']}` via {llm['endpoint']}; {llm['system_turns']}" if llm else None,  # type: ignore[index]
         sweep=scored.sweep,
         charts=[layout.relative(c) for c in charts],
         parsec=inputs.parsec,
