@@ -26,7 +26,11 @@ tidybot:                  # TidyBot-Random as PARSEC's code runs it (the paper i
 apricot:                  # APRICOT-NI as PARSEC's code runs it (the paper is silent)
   preference: {temperature: 1.0, top_p: 1.0, max_tokens: 2048}
   planning:   {temperature: 1.0, top_p: 1.0, max_tokens: 2048}
+samples: per-scenario     # PARSEC's: every scenario its own sample of each temperature-1 step; `shared`: one
+                          # sample per distinct prompt (fewer requests; a target's scenarios then share one draw)
 llm:                      # the eval endpoint; unset = the generation endpoint (APOR_EVAL_LLM_URL / _MODEL win)
   base_urls: null
   model: null
+  system_role: keep       # system turns sent as such (PARSEC's); `merge` for a remote Gemma. Not inherited from
+                          # the run preset; the embedded Gemma has no system role, so on it they are merged
 generation_config: configs/apor.yaml   # the run preset: response cache, prompts, and the endpoint to fall back to

@@ -32,7 +32,7 @@ def _listed(layout: EvalLayout) -> dict[str, str]:
 
 def test_a_rerun_removes_the_earlier_runs_files_and_the_sweep_sees_only_its_seeds(dataset, fault_server, tmp_path,
                                                                                   no_llm_env):
-    server = fault_server()
+    server = fault_server(gemma_roles=False)  # a model with a system role: the eval keeps system turns
     layout = EvalLayout(tmp_path / "out")
     _eval(dataset, server, tmp_path, [42, 43])
     assert [p.name for p in layout.seeded_predictions("pem")] == ["pem-seed42.parquet", "pem-seed43.parquet"]
