@@ -231,6 +231,9 @@ def test_every_scenario_of_a_target_gets_its_own_sample_unless_samples_are_share
     # samples: shared -> one merge, one repair and one preference serve the whole target
     assert len(shared_keys[MERGE]) == len(shared_keys[REPAIR]) == len(shared_keys[PREFERENCE]) == 1
     assert shared_keys[MERGE].isdisjoint(keys[MERGE])
+    assert own["cslm"].notes({})[1].endswith("one sample per scenario of each temperature-1 step.")
+    assert shared["cslm"].notes({})[1].endswith("temperature-1 samples shared by the scenarios with the same prompt "
+                                                "(samples: shared).")
 
 
 def _kind(turns: list[tuple[str, str]]) -> str:

@@ -93,7 +93,9 @@ class CodeFormModel(Model):
             f"{self.label}: {steps}; {requests / n:.2f} LLM requests per scenario (shared steps once), "
             f"{self.run.wall_s / n:.3g} s wall time per scenario in this run; actionable objects without an "
             f"answer (left out or sent to no known receptacle; counted wrong): {self.run.unanswered}.",
-            f"{self.label} sampling: {sampling}.",
+            f"{self.label} sampling: {sampling}; " + ("temperature-1 samples shared by the scenarios with the same "
+                                                      "prompt (samples: shared)." if self.steps.share_samples else
+                                                      "one sample per scenario of each temperature-1 step."),
         ]
 
 
