@@ -32,11 +32,10 @@ from apor.eval.cslm import (
     parse_placement,
     parse_rules,
     parse_summary,
-    read_json,
     run_cslm,
     standalone,
 )
-from apor.llm import AnswerError, LLMClient, ResponseCache, endpoint_for
+from apor.llm import AnswerError, LLMClient, ResponseCache, endpoint_for, read_json
 from apor.llm.embedded import check_engine
 from apor.llm.errors import EmbeddedServerError
 from apor.models import UNPLACED
@@ -213,11 +212,12 @@ def test_parsers_refuse_wrong_structures_and_clip_sizes():
     with pytest.raises(ValueError, match="not a surface"):
         parse_placement({"mug": "b.shelf"}, ["mug"], surfaces)
     # Gemma under llama.cpp's grammar wrote a bare newline inside a rule string: accepted.
-    assert read_json('{ "rules": ["Mugs go up.\n", "Pens\tin drawers"] }') == {"rules": ["Mugs go up.\n", "Pens\tin drawers"]}
-    assert read_json('```json\n{"rules": []}\n```') == {"rules": []}
+    assert read_json('{ "rules": ["Mugs go up.\n", "Pens\tin drawers"] }', 64, raw_controls=True) == {
+        "rules": ["Mugs go up.\n", "Pens\tin drawers"]}
+    assert read_json('```json\n{"rules": ["Mugs go up.\n"]}\n```', 64, raw_controls=True) == {"rules": ["Mugs go up.\n"]}
     for bad in ("Sure! {'rules': []}", '{"rules": ["cut'):
         with pytest.raises(AnswerError):
-            read_json(bad)
+            read_json(bad, 64, raw_controls=True)
 
 
 def test_the_worked_examples_in_the_docstrings_hold():

@@ -15,7 +15,6 @@ from apor.llm.dialects import (
     PROBE_VALUE,
     ProbeAnswer,
     judge_probe_answer,
-    parse_json_answer,
     probe_dialect,
     wire_body,
 )
@@ -50,20 +49,6 @@ def test_wire_formats():
 def test_the_seed_is_sent_within_31_bits():
     assert body("json_schema", seed=5)["seed"] == 5
     assert 0 <= body("json_schema", seed=2**62 + 5)["seed"] < 2**31
-
-
-@pytest.mark.parametrize(
-    "content, value",
-    [('{"a": 1}', {"a": 1}), ('  {"a": 1}\n', {"a": 1}), ('```json\n{"a": 1}\n```', {"a": 1}), ("```\n[1]\n```", [1])],
-)
-def test_parse_json_answer_tolerates_whitespace_and_one_fence(content, value):
-    assert parse_json_answer(content) == value
-
-
-@pytest.mark.parametrize("content", ["Sure! {'a': 1}", '{"a": 1', "", '```json\n{"a": 1}'])
-def test_parse_json_answer_refuses_the_rest(content):
-    with pytest.raises(json.JSONDecodeError):
-        parse_json_answer(content)
 
 
 @pytest.mark.parametrize(

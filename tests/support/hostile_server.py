@@ -27,7 +27,14 @@ Behaviours of POST /v1/chat/completions (`Hostility.kind`):
   controls (so the answer names an unknown object);
 - "other_model": honest answers whose `model` field says `served_model`;
 - "busy": HTTP 429 with `Retry-After: retry_after` whenever another completion is in flight
-  (a healthy server at its limit); `stats.refused_busy` counts them.
+  (a healthy server at its limit); `stats.refused_busy` counts them;
+- "surrogates": the first attempt of every request is an HTTP 500 whose message holds a lone
+  surrogate (JSON-escaped); later attempts are honest answers whose `model` ends in one;
+- "bad_answer": every completion, the probe's included, is a well-formed 200 whose content is
+  BAD_ANSWERS[`answer`]: "nested" (100 kB of `[`, past every recursion limit), "digits" (an
+  integer of 10**6 digits, past Python's 4,300), "surrogate" (a lone surrogate, JSON-escaped as
+  `\\ud800` in the body: no UTF-8 can hold it), "literal" (a valid Python literal of 3.9 MB, under
+  the client's 4 MB body limit, that `ast.literal_eval` needs about 1.9 GB to read).
 And of GET /v1/models (`Hostility.models`): "honest", or "echo_key": HTTP 500 quoting the
 Authorization header in every form.
 """
@@ -43,6 +50,7 @@ from urllib.parse import quote
 
 from support.fault_server import FaultConfig, FaultServer, _Handler, _Server, completion_body
 
+LONE_SURROGATE = "\ud800"
 ESCAPES = "\x1b[31mred\x1b[0m \x1b]0;owned-title\x07 \x1b]8;;http://evil.example/\x07link\x1b]8;;\x07 \u202eevil\x9b2J"
 
 _CHOICE = {"index": 0, "message": {"role": "assistant", "content": "{}"}, "finish_reason": "stop"}
@@ -62,12 +70,19 @@ WRONG_SHAPES: dict[str, object] = {
     "body_a_string": "hello",
     "body_null": None,
 }
+BAD_ANSWERS: dict[str, str] = {
+    "nested": "[" * 100_000,
+    "digits": "1" * 10**6,
+    "surrogate": f'{{"mug": "{LONE_SURROGATE}"}}',
+    "literal": "{'summary': {'mug': [" + "1," * 1_950_000 + "]}}",
+}
 
 
 @dataclass(frozen=True)
 class Hostility:
     kind: Literal[
-        "honest", "trickle", "gzip_bomb", "huge", "echo_key", "wrong_shape", "escapes", "other_model", "busy"
+        "honest", "trickle", "gzip_bomb", "huge", "echo_key", "wrong_shape", "escapes", "other_model", "busy",
+        "surrogates", "bad_answer",
     ] = "honest"
     models: Literal["honest", "echo_key"] = "honest"
     trickle_s: float = 0.05
@@ -77,6 +92,7 @@ class Hostility:
     shape: str = "choices_of_strings"
     served_model: str = "other-model-v2"
     retry_after: str = "0"
+    answer: str = "nested"  # a key of BAD_ANSWERS
 
 
 @dataclass
@@ -132,10 +148,14 @@ class _HostileHandler(_Handler):
             self._send_bytes(200, json.dumps(payload).encode(), chunked=hostility.chunked)
         elif kind == "wrong_shape":
             self._send_json(200, WRONG_SHAPES[hostility.shape])
+        elif kind == "bad_answer":
+            self._send_json(200, completion_body(BAD_ANSWERS[hostility.answer], body.get("model"), digest))
         elif kind == "echo_key" and self._attempt(digest) == 1:
             self._send_json(500, {"error": {"message": f"upstream failed for {echoed(str(self.headers.get('Authorization')))}"}})
         elif kind == "escapes" and self._attempt(digest) == 1:
             self._send_json(500, {"error": {"message": f"upstream failed: {ESCAPES}"}})
+        elif kind == "surrogates" and self._attempt(digest) == 1:
+            self._send_json(500, {"error": {"message": f"upstream failed: {LONE_SURROGATE}"}})
         elif kind == "busy" and self._busy():
             self._send_json(429, {"error": {"message": "busy: one request at a time"}}, {"Retry-After": hostility.retry_after})
         else:
@@ -151,7 +171,8 @@ class _HostileHandler(_Handler):
     def _send_json(self, status: int, payload: object, headers: dict[str, str] | None = None) -> None:
         """Honest 200 completions pass through here: the hostile kinds that alter them do it here."""
         kind = self.server.hostility.kind
-        if status == 200 and kind in ("echo_key", "escapes", "other_model") and isinstance(payload, dict) and "choices" in payload:
+        if status == 200 and kind in ("echo_key", "escapes", "other_model", "surrogates") and isinstance(payload, dict) \
+                and "choices" in payload:
             message = payload["choices"][0]["message"]
             if kind == "echo_key":
                 auth = str(self.headers.get("Authorization"))
@@ -167,6 +188,8 @@ class _HostileHandler(_Handler):
                     message["content"] = json.dumps(answer)
             elif kind == "other_model":
                 payload["model"] = self.server.hostility.served_model
+            elif kind == "surrogates":
+                payload["model"] = f"{payload['model']}{LONE_SURROGATE}"
         super()._send_json(status, payload, headers)
 
     # -- plumbing
@@ -217,4 +240,7 @@ class HostileServer(FaultServer):
             return HostileStats(s.trickled, s.trickle_total, s.refused_busy, list(s.bodies))
 
 
-__all__ = ["ESCAPES", "WRONG_SHAPES", "HostileServer", "HostileStats", "Hostility", "echoed", "gzip_bomb"]
+__all__ = [
+    "BAD_ANSWERS", "ESCAPES", "LONE_SURROGATE", "WRONG_SHAPES", "HostileServer", "HostileStats", "Hostility", "echoed",
+    "gzip_bomb",
+]

@@ -12,7 +12,6 @@ then measured in the fidelity report, not enforced.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -20,7 +19,8 @@ import jsonschema
 
 from apor.fidelity import ACROSS_ARRANGEMENTS, arrangement_figures, bound_text, judge
 from apor.figures import ObjectLike
-from apor.llm.dialects import parse_json_answer
+from apor.llm.answers import read_json
+from apor.llm.errors import AnswerError
 from apor.models import UNPLACED, Arrangement, Environment, ObjectInstance, ProfileSignatures, Surface
 
 #: instance_id -> surface_id of a structurally valid answer -> what it misses (empty: nothing)
@@ -63,13 +63,16 @@ def check_answer(
     surfaces: Mapping[str, Surface],
     schema: dict,
     soft_check: SoftCheck | None = None,
+    *,
+    max_tokens: int,
 ) -> Verdict:
+    """The verdict on one answer to a request of `max_tokens` tokens (which bound reading it)."""
     if truncated:
         return Verdict(hard=["the answer was cut off (token limit); answer with the JSON object only"])
     try:
-        data = parse_json_answer(content)  # the same leniency as the dialect probe (one code fence)
-    except json.JSONDecodeError as exc:
-        return Verdict(hard=[f"the answer is not valid JSON ({exc.msg} at position {exc.pos})"])
+        data = read_json(content, max_tokens)  # the same reader as the dialect probe (one code fence)
+    except AnswerError as exc:
+        return Verdict(hard=[str(exc)])
     if not isinstance(data, dict):
         return Verdict(hard=["the answer must be a JSON object mapping each object to a surface"])
 

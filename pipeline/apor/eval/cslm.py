@@ -19,7 +19,7 @@ seeds do not name a scenario or a target), so a demonstration that appears in th
 several targets is one request whatever the order, and the cache dedupes it across runs; within
 a run each rules/merge task is also memoised (concurrent users wait for the same task).
 
-A failed answer (truncated, not JSON, not the schema, an object missing or unknown, a surface
+A failed answer (truncated, unreadable as JSON (llm/answers.py), not the schema, an object missing or unknown, a surface
 outside S+) is re-prompted with what was wrong (the bad answer as the assistant turn) up to
 `CSLMSettings.max_reprompts` times. Rules and summaries are read leniently where the schema
 only bounds sizes (servers may ignore maxItems/maxLength): extra rules are dropped, long ones
@@ -57,7 +57,7 @@ from apor.errors import AporError
 from apor.eval.config import CSLMSettings, Sampling
 from apor.llm.client import ChatRequest, ChatResult, LLMClient
 from apor.llm.conversation import Verdict, converse, user_turn
-from apor.llm.dialects import parse_json_answer
+from apor.llm.answers import read_json
 from apor.llm.errors import AnswerError
 from apor.llm.prompts import PromptLibrary
 from apor.models import UNPLACED, ObjectInstance, Placement, Scenario
@@ -198,23 +198,6 @@ def summary_schema(max_items: int, rule_chars: int) -> dict:
         "required": ["summary"],
         "additionalProperties": False,
     }
-
-
-def read_json(content: str) -> object:
-    """The answer as JSON. Raw control characters inside strings are accepted (llama.cpp's JSON
-    grammar lets a model write a bare newline in a string, which strict JSON refuses); anything
-    else that is not JSON raises AnswerError.
-
-    >>> read_json('{"rules": ["Mugs go up.\\n"]}')
-    {'rules': ['Mugs go up.\\n']}
-    """
-    try:
-        return parse_json_answer(content)
-    except json.JSONDecodeError as exc:
-        try:
-            return json.loads(content.strip(), strict=False)
-        except json.JSONDecodeError:
-            raise AnswerError(f"the answer is not valid JSON ({exc.msg} at char {exc.pos}): {content[:120]!r}") from exc
 
 
 def _string_list(value: object, what: str, max_items: int, max_chars: int) -> list[str]:
@@ -555,7 +538,8 @@ class _Step:
         try:
             if result.truncated:
                 raise ValueError("the answer was cut off (token limit); answer with a shorter JSON object")
-            return Verdict.accept(self.read(read_json(result.content)))
+            # raw_controls: llama.cpp's JSON grammar lets a model write a bare newline in a string.
+            return Verdict.accept(self.read(read_json(result.content, result.max_tokens, raw_controls=True)))
         except (AnswerError, ValueError) as exc:
             return Verdict.reject(str(exc))
 
@@ -615,7 +599,6 @@ __all__ = [
     "parse_placement",
     "parse_rules",
     "parse_summary",
-    "read_json",
     "rules_schema",
     "run_cslm",
     "standalone",

@@ -1,10 +1,11 @@
 """The LLM layer: one async client (cache first, then any OpenAI-compatible server), the
 SQLite response cache, the endpoints (remote servers, the embedded llama.cpp server),
-and prompt templates."""
+prompt templates, and the one bounded reader of answers (JSON or a Python literal)."""
 
+from apor.llm.answers import answer_limit, read_json, read_literal
 from apor.llm.cache import CacheCounts, FailedAttempt, ResponseCache, StoredAnswer
 from apor.llm.client import ChatRequest, ChatResult, ClientStats, LLMClient, probe
-from apor.llm.dialects import DIALECTS, ProbeReport, parse_json_answer, schema_errors
+from apor.llm.dialects import DIALECTS, ProbeReport, schema_errors
 from apor.llm.embedded import EMBEDDED_MODELS, EmbeddedServer, serve_forever
 from apor.llm.endpoint import Endpoint, RemoteEndpoint, endpoint_for
 from apor.llm.errors import (
@@ -44,10 +45,12 @@ __all__ = [
     "ResponseCache",
     "StoredAnswer",
     "TransportError",
+    "answer_limit",
     "endpoint_for",
     "normalize_messages",
-    "parse_json_answer",
     "probe",
+    "read_json",
+    "read_literal",
     "request_key",
     "schema_errors",
     "serve_forever",

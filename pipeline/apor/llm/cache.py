@@ -16,7 +16,10 @@ Tables (schema version 1):
 
 Every HTTP 200 answer is stored, even a truncated or unreadable one, so a rerun replays exactly
 the sequence of answers the first run saw; validation happens after the cache, so changing it
-never forces regeneration. The first answer stored under a key wins.
+never forces regeneration (and a stored answer no reader takes is a bad answer, never a crash).
+The first answer stored under a key wins. Text SQLite cannot hold as UTF-8 (a lone surrogate,
+which a server may send JSON-escaped as `\\ud800`) is refused with UnstorableAnswer, nothing
+written.
 
 WAL mode, one commit per write: a process killed at any moment (SIGKILL included) leaves every
 committed answer readable. `synchronous=NORMAL` means a power cut may lose the last few writes,
@@ -35,7 +38,7 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-from apor.llm.errors import CacheUnreadable
+from apor.llm.errors import CacheUnreadable, UnstorableAnswer
 
 SCHEMA_VERSION = "1"
 
@@ -99,6 +102,15 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
 
 
+@contextlib.contextmanager
+def _encodable() -> Iterator[None]:
+    try:
+        yield
+    except UnicodeEncodeError as exc:
+        surrogate = exc.object[exc.start]
+        raise UnstorableAnswer(f"it holds a lone surrogate ({surrogate!r}), which UTF-8 cannot encode") from None
+
+
 class ResponseCache:
     """Every method raises CacheUnreadable (one line: the file, what to do) when the file is damaged."""
 
@@ -160,8 +172,9 @@ class ResponseCache:
         return None if row is None else StoredAnswer(*row)
 
     def put(self, key: str, answer: StoredAnswer) -> None:
-        """Store an answer (committed on return). An existing answer under `key` is kept."""
-        with self._lock, self._readable():
+        """Store an answer (committed on return). An existing answer under `key` is kept.
+        UnstorableAnswer (nothing stored) when a text of it has no UTF-8 form."""
+        with self._lock, self._readable(), _encodable():
             self._db.execute(
                 "INSERT OR IGNORE INTO answers (key, model, dialect, content, finish_reason, prompt_tokens,"
                 " completion_tokens, latency_s, request, created_at, served_model) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",

@@ -3,7 +3,7 @@
     async with LLMClient.open(settings, cache_path) as client:
         result = await client.complete(ChatRequest.from_settings(settings, messages, schema, seed))
         if result.truncated: ...            # a failed answer: re-prompt
-        value = result.parsed_json()        # AnswerError when not JSON; validate it yourself
+        value = result.parsed_json()        # AnswerError when unreadable (llm/answers.py); validate it yourself
 
 `complete`:
 1. normalises the messages (Gemma-safe, see messages.py) and computes the cache key from the
@@ -21,7 +21,8 @@
    full accept queue) eases it off, recording no ceiling. A 429 with Retry-After is not a
    failed attempt but "later": the request waits as told (plus jitter) and asks again, within
    its own budget of `settings.rate_limit_wait_s` seconds;
-4. stores every HTTP 200 answer (truncated or garbage included) and returns it.
+4. stores every HTTP 200 answer (truncated or garbage included) and returns it. An answer the
+   cache cannot store (a lone surrogate: no UTF-8 for it) is not stored: it is a failed attempt.
 
 Identical requests in flight at once are sent once (the others wait for that answer).
 After `settings.early_stop_failures` requests in a row failed, or at once on HTTP 401/403 or a
@@ -39,7 +40,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -47,9 +47,10 @@ from pathlib import Path
 
 from apor.config import LLMSettings
 from apor.llm.cache import ResponseCache, StoredAnswer
-from apor.llm.dialects import DIALECTS, ProbeAnswer, ProbeReport, parse_json_answer, wire_body
+from apor.llm.answers import read_json
+from apor.llm.dialects import DIALECTS, ProbeAnswer, ProbeReport, wire_body
 from apor.llm.endpoint import Endpoint, display_url, endpoint_for, probe_endpoint
-from apor.llm.errors import AnswerError, EndpointDown, RequestRejected, TransportError
+from apor.llm.errors import EndpointDown, RequestRejected, TransportError, UnstorableAnswer
 from apor.llm.limiter import ConcurrencyLimit, LimitPolicy, Slots
 from apor.llm.messages import canonical_json, normalize_messages, request_identity, request_key
 from apor.llm.retry import RetryPolicy
@@ -105,6 +106,7 @@ class ChatResult:
     dialect: str
     cached: bool  # True when no request was sent for this call (cache hit or a twin request in flight)
     latency_s: float  # of the HTTP request that produced the answer (the original one when cached)
+    max_tokens: int  # the request's: what bounds reading the answer (llm/answers.py)
     served_model: str | None = None  # the model the server says answered (None: it did not say)
 
     @property
@@ -118,8 +120,9 @@ class ChatResult:
         return self.finish_reason == "length"
 
     @classmethod
-    def from_stored(cls, key: str, stored: StoredAnswer, *, cached: bool) -> ChatResult:
-        """The result of a stored answer (just received, or found in the cache)."""
+    def from_stored(cls, key: str, stored: StoredAnswer, *, cached: bool, max_tokens: int) -> ChatResult:
+        """The result of a stored answer (just received, or found in the cache) to a request of
+        `max_tokens` tokens."""
         return cls(
             content=stored.content,
             finish_reason=stored.finish_reason,
@@ -130,16 +133,14 @@ class ChatResult:
             dialect=stored.dialect,
             cached=cached,
             latency_s=stored.latency_s,
+            max_tokens=max_tokens,
             served_model=stored.served_model,
         )
 
     def parsed_json(self) -> object:
-        """The answer as JSON (whitespace and one Markdown code fence tolerated); AnswerError if not JSON."""
-        try:
-            return parse_json_answer(self.content)
-        except json.JSONDecodeError as exc:
-            snippet = self.content[:120]
-            raise AnswerError(f"the answer is not valid JSON ({exc.msg} at char {exc.pos}): {snippet!r}") from exc
+        """The answer as JSON (whitespace and one Markdown code fence tolerated); AnswerError when
+        it cannot be read (llm/answers.py)."""
+        return read_json(self.content, self.max_tokens)
 
 
 @dataclass
@@ -299,7 +300,8 @@ class LLMClient:
         while True:
             stored = self.cache.get(key)
             if stored is not None:
-                return self._hit(ChatResult.from_stored(key, stored, cached=True), per_purpose)
+                hit = ChatResult.from_stored(key, stored, cached=True, max_tokens=request.max_tokens)
+                return self._hit(hit, per_purpose)
             twin = self._flights.get(key)
             if twin is None:
                 break
@@ -449,7 +451,10 @@ class LLMClient:
                 self.stats.retries += 1
             url, outcome, latency = await self._attempt(identity, request)
             if isinstance(outcome, Answer):
-                return self._store(key, identity, url, outcome, latency)
+                try:
+                    return self._store(key, identity, request, url, outcome, latency)
+                except UnstorableAnswer as exc:
+                    outcome = Failure(f"HTTP 200 with an answer the response cache cannot store: {exc}", "retry", 200)
             failure = refuses_dialect(outcome, self._dialects[url], url) or outcome
             later = self._retry.later(failure, later_s + latency)
             if later is not None:
@@ -500,8 +505,11 @@ class LLMClient:
             self._slots.failed(url, ticket, outcome.signal)
         return url, outcome, latency
 
-    def _store(self, key: str, identity: dict, url: str, answer: Answer, latency: float) -> ChatResult:
-        """Store an answer, counted, and return it (or the one another process stored first)."""
+    def _store(
+        self, key: str, identity: dict, request: ChatRequest, url: str, answer: Answer, latency: float
+    ) -> ChatResult:
+        """Store an answer, counted, and return it (or the one another process stored first);
+        UnstorableAnswer when the cache cannot hold it."""
         assert self.cache is not None
         stored = StoredAnswer(
             content=answer.content,
@@ -523,7 +531,7 @@ class LLMClient:
         self.stats.prompt_tokens += answer.prompt_tokens
         self.stats.completion_tokens += answer.completion_tokens
         self.stats.latency_s += latency
-        return ChatResult.from_stored(key, stored, cached=False)
+        return ChatResult.from_stored(key, stored, cached=False, max_tokens=request.max_tokens)
 
     def _attempt_failed(self, key: str, url: str, failure: Failure, attempt: int) -> None:
         """Record and log failed attempt number `attempt`; raise when it ends the request

@@ -25,6 +25,9 @@ from dataclasses import dataclass, field
 
 import jsonschema
 
+from apor.llm.answers import read_json
+from apor.llm.errors import AnswerError
+
 DIALECTS: tuple[str, ...] = ("json_schema", "json_object", "prompt")
 
 PROMPT_SCHEMA_INTRO = (
@@ -98,20 +101,6 @@ def wire_body(
     return body
 
 
-def parse_json_answer(content: str) -> object:
-    """Parse an answer as JSON; surrounding whitespace and one Markdown code fence are tolerated.
-
-    Raises json.JSONDecodeError.
-    """
-    text = content.strip()
-    if text.startswith("```"):
-        first_newline = text.find("\n")
-        inner = text[first_newline + 1 :] if first_newline >= 0 else ""
-        if inner.rstrip().endswith("```"):
-            text = inner.rstrip()[:-3].strip()
-    return json.loads(text)
-
-
 def schema_errors(instance: object, schema: dict, limit: int = 5) -> list[str]:
     """Human-readable schema violations of `instance` (empty when it validates)."""
     validator = jsonschema.Draft202012Validator(schema)
@@ -162,9 +151,9 @@ def judge_probe_answer(dialect: str, answer: ProbeAnswer) -> DialectOutcome:
     if answer.status != 200:
         return DialectOutcome(dialect, "rejected", f"HTTP {answer.status}: {answer.detail}", answer.latency_s)
     try:
-        value = parse_json_answer(answer.content)
-    except json.JSONDecodeError:
-        return DialectOutcome(dialect, "ignored", f"answer is not JSON: {answer.content[:80]!r}", answer.latency_s)
+        value = read_json(answer.content, PROBE_MAX_TOKENS)
+    except AnswerError as exc:
+        return DialectOutcome(dialect, "ignored", f"{exc}: {answer.content[:80]!r}", answer.latency_s)
     problems = schema_errors(value, PROBE_SCHEMA)
     if problems:
         return DialectOutcome(dialect, "ignored", f"answer does not follow the schema: {problems[0]}", answer.latency_s)

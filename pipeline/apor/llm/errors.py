@@ -8,8 +8,10 @@ Two of them matter to a caller:
   or too many requests in a row failed). The caller aborts the run; every answer obtained so far
   stays in the response cache, so a rerun resumes from there.
 
-`AnswerError` is raised when an answer that did arrive cannot be read (not JSON);
-`CacheUnreadable` when the response cache file is damaged (the message says to move it away).
+`AnswerError` is raised when an answer that did arrive cannot be read (llm/answers.py: not JSON,
+nested too deeply, too long...), or cannot be stored (`UnstorableAnswer`: the client makes that a
+failed attempt); `CacheUnreadable` when the response cache file is damaged (the message says to
+move it away).
 No message of any of them ever contains the API key.
 """
 
@@ -57,4 +59,13 @@ class CacheUnreadable(LLMError):
 
 
 class AnswerError(LLMError):
-    """An answer arrived but cannot be read (for example it is not JSON)."""
+    """An answer arrived but cannot be read (for example it is not JSON): a bad answer."""
+
+
+class NotALiteral(AnswerError):
+    """The answer is not written as a Python literal at all (a SyntaxError): PARSEC repairs such
+    an answer's text and reads it again."""
+
+
+class UnstorableAnswer(AnswerError):
+    """The answer holds text the response cache cannot store (a lone surrogate)."""

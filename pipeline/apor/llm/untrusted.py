@@ -6,8 +6,9 @@
   limit, raw or decompressed. Only gzip is accepted as a content encoding, and it is inflated
   here with a bounded output, so a decompression bomb never grows past the limit in memory.
 - `escape_controls` writes control and invisible formatting characters (ANSI and OSC escape
-  sequences, bidi overrides) as visible escapes, so a server's text cannot drive a terminal or
-  hide inside failures.parquet. It serves text read from files as well (`for_terminal`, which the
+  sequences, bidi overrides) and lone surrogates (a JSON `\\ud800`: no file or terminal takes
+  one) as visible escapes, so a server's text cannot drive a terminal, hide inside
+  failures.parquet, or make a log or the response cache fail to write it. It serves text read from files as well (`for_terminal`, which the
   command line applies to everything it prints and logs).
 - `redact` removes a secret in every form a message may carry it: as is, inside the repr of a
   str or of bytes, JSON-escaped, or percent-encoded; `redact_credentials` removes the ones any
@@ -28,8 +29,9 @@ import httpx2
 
 ACCEPTED_ENCODING = "gzip"
 
-# C0 and C1 controls, DEL, zero-width and bidi formatting marks, line/paragraph separators, BOM.
-_CONTROLS = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u2028-\u202e\u2060-\u2069\ufeff]")
+# C0 and C1 controls, DEL, zero-width and bidi formatting marks, line/paragraph separators, BOM,
+# and surrogates (alone they are no character).
+_CONTROLS = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u2028-\u202e\u2060-\u2069\ufeff\ud800-\udfff]")
 # The user-info of a URL: after `//` (or a JSON-escaped `\/`), up to the last `@` before the host.
 _USERINFO = re.compile(r"(?<=[/\\]/)[^\s/?#\"'<>]*@")
 # A Basic authorization's value, the base64 of `user:password` (a URL's user-info goes to the
@@ -58,8 +60,12 @@ class Reply:
         return self.content.decode("utf-8", errors="replace")
 
     def json(self) -> object:
-        """The body as JSON; ValueError (json.JSONDecodeError, UnicodeDecodeError) if it is not."""
-        return json.loads(self.content)
+        """The body as JSON; ValueError (json.JSONDecodeError, UnicodeDecodeError, or nested past
+        the recursion limit) if it is not."""
+        try:
+            return json.loads(self.content)
+        except RecursionError:
+            raise ValueError("the body nests too deeply to read") from None
 
 
 async def fetch(

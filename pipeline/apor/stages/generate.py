@@ -218,7 +218,8 @@ class _ArrangementTask:
 
     def check(self, result: ChatResult) -> Verdict[tuple[dict[str, str], list[str]]]:
         verdict = check_answer(
-            result.content, result.truncated, self.pool, self.room_surfaces, self.schema, self.soft_check
+            result.content, result.truncated, self.pool, self.room_surfaces, self.schema, self.soft_check,
+            max_tokens=result.max_tokens,
         )
         if verdict.ok:
             return Verdict.accept((verdict.placements, []))

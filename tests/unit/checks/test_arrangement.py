@@ -20,6 +20,7 @@ SURFACES = {
 POOL = [ObjectInstance(instance_id="mug", object_id="mug"), ObjectInstance(instance_id="mug#2", object_id="mug"),
         ObjectInstance(instance_id="pen", object_id="pen")]
 SCHEMA = answer_schema(POOL, list(SURFACES))
+MAX_TOKENS = 1024
 OBJECTS = {"mug": ObjectFacts("kitchenware", frozenset({"kitchen"})), "pen": ObjectFacts("stationery", frozenset({"office"}))}
 
 
@@ -30,7 +31,7 @@ def signatures_check(**signatures):
 
 def check(answer, soft_check=None, truncated=False, schema=SCHEMA):
     content = answer if isinstance(answer, str) else json.dumps(answer)
-    return check_answer(content, truncated, POOL, SURFACES, schema, soft_check)
+    return check_answer(content, truncated, POOL, SURFACES, schema, soft_check, max_tokens=MAX_TOKENS)
 
 
 def test_schema_is_keyed_enum():
@@ -110,5 +111,5 @@ def test_a_code_fenced_answer_is_read_like_the_probe_reads_it():
 def test_a_surface_outside_the_room_is_unknown():
     room = {k: v for k, v in SURFACES.items() if k != "cabinet_a.drawer_1"}
     v = check_answer(json.dumps({"mug": "cabinet_a.drawer_1", "mug#2": "UNPLACED", "pen": "UNPLACED"}), False,
-                     POOL, room, answer_schema(POOL, list(room)))
+                     POOL, room, answer_schema(POOL, list(room)), max_tokens=MAX_TOKENS)
     assert v.hard == ["unknown surfaces: mug -> 'cabinet_a.drawer_1'"]

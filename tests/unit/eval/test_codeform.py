@@ -24,6 +24,7 @@ from apor.eval.codeform.prompts import (
     tidybot_placement_messages,
 )
 from apor.eval.codeform.scene import Labels, object_label, shuffled, surface_label
+from apor.llm.errors import AnswerError
 from apor.llm.messages import normalize_messages
 from apor.llm.prompts import PromptLibrary
 from apor.models import UNPLACED
@@ -180,13 +181,13 @@ def test_an_object_left_out_or_sent_nowhere_has_no_answer_and_unplaced_is_explic
 
 
 def test_the_summary_and_the_preference_are_read_as_parsec_reads_them():
-    assert merged_summary('{"summary":\n{\n"mugs":["shelf"],\n}\n}') == "{'mugs': ['shelf']}"  # Python literal
-    assert merged_summary('```json\n{"summary": {"mugs": ["shelf"]}, "ok": true}\n```') == "{'mugs': ['shelf']}"  # JSON
+    assert merged_summary('{"summary":\n{\n"mugs":["shelf"],\n}\n}', 2048) == "{'mugs': ['shelf']}"  # Python literal
+    assert merged_summary('```json\n{"summary": {"mugs": ["shelf"]}, "ok": true}\n```', 2048) == "{'mugs': ['shelf']}"  # JSON
     for bad in ("Here you go: {'summary': {}}", '{"rules": []}', "[1, 2]", '{"summary": ""}'):
-        with pytest.raises(ValueError):
-            merged_summary(bad)
-    assert preference_of("{'reasoning': 'r', 'preference': ' Mugs up. '}") == "Mugs up."
-    assert preference_of("{\n'reasoning': 'r',\n'preference': 'Mugs up.'\n}") == "Mugs up."
+        with pytest.raises(AnswerError):
+            merged_summary(bad, 2048)
+    assert preference_of("{'reasoning': 'r', 'preference': ' Mugs up. '}", 2048) == "Mugs up."
+    assert preference_of("{\n'reasoning': 'r',\n'preference': 'Mugs up.'\n}", 2048) == "Mugs up."
     for bad in ("{'reasoning': 'the user's mugs', 'preference': 'x'}", "{'reasoning': 'r'}", "prose", "{'preference': 3}"):
-        with pytest.raises(ValueError):
-            preference_of(bad)
+        with pytest.raises(AnswerError):
+            preference_of(bad, 2048)

@@ -17,13 +17,12 @@ it wrong. It is never read as UNPLACED, which on APOR is an explicit choice of t
 
 from __future__ import annotations
 
-import ast
-import json
 import re
 from collections.abc import Sequence
 
 from apor.eval.codeform.scene import Labels, base_name
-from apor.llm.dialects import parse_json_answer
+from apor.llm.answers import read_json, read_literal
+from apor.llm.errors import AnswerError, NotALiteral
 
 CALL = "pick_and_place"
 _TWIN_NUMBER = re.compile(r"\s*\d+$")
@@ -128,57 +127,52 @@ def assign(pairs: Sequence[tuple[str, str]], instance_ids: Sequence[str], labels
     return out
 
 
-def merged_summary(answer: str) -> str:
+def merged_summary(answer: str, max_tokens: int) -> str:
     """The summary of CSLM's merge answer `{"summary": {category: [receptacles]}}`, as PARSEC
-    passes it on: the Python text of the inner value. The answer is read as a Python literal
-    (PARSEC's `ast.literal_eval`), else as JSON (one Markdown fence tolerated); ValueError otherwise.
+    passes it on: the Python text of the inner value. The answer, to a request of `max_tokens`
+    tokens, is read as a Python literal (PARSEC's `ast.literal_eval`), else as JSON (one Markdown
+    fence tolerated), by llm/answers.py; AnswerError otherwise.
 
-    >>> merged_summary('{"summary": {"mugs": ["top shelf"],}}')
+    >>> merged_summary('{"summary": {"mugs": ["top shelf"],}}', 2048)
     "{'mugs': ['top shelf']}"
     """
     try:
-        value = ast.literal_eval(answer.strip())
-    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
+        value = read_literal(answer.strip(), max_tokens)
+    except AnswerError:
         try:
-            value = parse_json_answer(answer)
-        except json.JSONDecodeError:
-            raise ValueError(f"the merge answer is neither a Python nor a JSON literal: {answer[:80]!r}") from None
+            value = read_json(answer, max_tokens)
+        except AnswerError as exc:
+            raise AnswerError(f"the merge answer is neither a Python literal nor JSON: {exc}") from None
     if not isinstance(value, dict) or "summary" not in value:
-        raise ValueError('the merge answer has no "summary" key')
+        raise AnswerError('the merge answer has no "summary" key')
     summary = str(value["summary"]).strip()
     if not summary:
-        raise ValueError('the merge answer\'s "summary" is empty')
+        raise AnswerError('the merge answer\'s "summary" is empty')
     return summary
 
 
-def _literal(text: str) -> object:
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, TypeError, MemoryError, RecursionError) as exc:
-        raise ValueError(f"not a literal: {exc}") from None
-
-
-def preference_of(answer: str) -> str:
+def preference_of(answer: str, max_tokens: int) -> str:
     """APRICOT's preference, read as PARSEC reads it: a Python literal; after a SyntaxError, the
     answer without line breaks, cut to its braces when fenced, single quotes made double, read
-    again; then its "preference". ValueError when any of it fails (PARSEC skips such scenarios).
+    again; then its "preference". AnswerError when any of it fails (PARSEC skips such scenarios);
+    `max_tokens`, the request's, bounds the reading (llm/answers.py).
 
-    >>> preference_of('```json\\n{"reasoning": "r",\\n "preference": "Mugs up."}\\n```')
+    >>> preference_of('```json\\n{"reasoning": "r",\\n "preference": "Mugs up."}\\n```', 2048)
     'Mugs up.'
     """
     try:
-        value = _literal(answer)
-    except SyntaxError:
+        value = read_literal(answer, max_tokens)
+    except NotALiteral:
         text = answer.replace("\n", "")
         if text.startswith("```json") or text.endswith("```"):
             text = text[text.find("{") : text.rfind("}") + 1]
         try:
-            value = _literal(text.replace("'", '"'))
-        except SyntaxError:
-            raise ValueError(f"the preference answer is not a literal: {answer[:80]!r}") from None
+            value = read_literal(text.replace("'", '"'), max_tokens)
+        except NotALiteral:
+            raise AnswerError(f"the preference answer is not a literal: {answer[:80]!r}") from None
     preference = value.get("preference") if isinstance(value, dict) else None
     if not isinstance(preference, str) or not preference.strip():
-        raise ValueError('the preference answer has no "preference" text')
+        raise AnswerError('the preference answer has no "preference" text')
     return preference.strip()
 
 

@@ -6,7 +6,8 @@ A request is determined by its content: its seed is derived from (master seed, s
 demonstration summarised for several targets, or the same scene shown twice, is one request,
 and the response cache dedupes it across runs. A request the endpoint cannot answer
 (TransportError after the client's retries, RequestRejected) gives no answer: the step fails and
-the model says what that means; EndpointDown stops the run.
+the model says what that means; EndpointDown stops the run. An answer longer than its request's
+max_tokens can make (llm/answers.py) is unreadable: the step fails the same way.
 
 Time: every step keeps the latency of its request (the original one when the answer comes from
 the cache, so a cached rerun reports the same runtime). A scenario's full time is the sum over
@@ -27,8 +28,9 @@ from typing import TypeVar
 from apor.config import LLMSettings
 from apor.eval.config import Sampling
 from apor.eval.cslm import StepRecord, attribute, standalone
+from apor.llm.answers import within_limit
 from apor.llm.client import ChatRequest, LLMClient
-from apor.llm.errors import TransportError
+from apor.llm.errors import AnswerError, TransportError
 from apor.models import Scenario
 from apor.seeding import derive_seed
 
@@ -37,7 +39,8 @@ T = TypeVar("T")
 
 @dataclass(frozen=True)
 class Answer:
-    """One step's answer: its text (None when the request got no answer) and its record."""
+    """One step's answer: its text (None when the request got no answer, or one too long to read:
+    llm/answers.py) and its record."""
 
     text: str | None
     record: StepRecord
@@ -84,8 +87,12 @@ class TextSteps:
             record = StepRecord(step, key, 0, 0, 0.0, False, (), (f"request failed: {exc}",))
             text = None
         else:
-            record = StepRecord(step, key, 1, int(result.cached), result.latency_s, True, (result.request_hash,))
-            text = result.content
+            try:
+                text, problems = within_limit(result.content, sampling.max_tokens), ()
+            except AnswerError as exc:  # unreadable: no step reads it, none passes it on
+                text, problems = None, (str(exc),)
+            record = StepRecord(step, key, 1, int(result.cached), result.latency_s, text is not None,
+                                (result.request_hash,), problems)
             counts["requests"] += 1
             counts["cached"] += int(result.cached)
         counts["failed"] += int(not record.ok)

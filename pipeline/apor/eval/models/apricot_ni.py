@@ -24,6 +24,7 @@ from apor.eval.codeform.prompts import planning_messages, preference_messages
 from apor.eval.codeform.steps import ScenarioAnswer
 from apor.eval.config import Sampling
 from apor.eval.models.codeform import CodeFormModel
+from apor.llm.errors import AnswerError
 from apor.models import Scenario
 
 PREFERENCE, PLAN = "parsec_apricot_preference", "parsec_apricot_plan"
@@ -56,8 +57,8 @@ class APRICOTNIModel(CodeFormModel):
         keys = (answer.record.key,)
         n = len(scenario.actionable)
         try:
-            preference = preference_of(answer.text or "")
-        except ValueError:
+            preference = preference_of(answer.text or "", a.preference.max_tokens)
+        except AnswerError:
             self.unreadable.add(answer.record.key)
             return ScenarioAnswer(scenario.scenario_id, {}, keys, n)
         if not n:

@@ -31,6 +31,7 @@ from apor.eval.codeform.prompts import (
 from apor.eval.codeform.steps import ScenarioAnswer, content_key
 from apor.eval.config import Sampling
 from apor.eval.models.codeform import CodeFormModel
+from apor.llm.errors import AnswerError
 from apor.models import Scenario
 
 RULES, MERGE, REPAIR, PLACE = "parsec_cslm_rules", "parsec_cslm_merge", "parsec_cslm_repair", "parsec_cslm_place"
@@ -73,14 +74,14 @@ class ContextSortLMModel(CodeFormModel):
         keys: tuple[str, ...] = (answer.record.key,)
         if answer.text is not None:
             try:
-                return merged_summary(answer.text), keys
-            except ValueError:
+                return merged_summary(answer.text, sampling.max_tokens), keys
+            except AnswerError:
                 repair = await self.steps.ask(REPAIR, merge_repair_messages(self.prompts, answer.text), sampling,
                                               REPAIR_SCHEMA)
                 keys += (repair.record.key,)
                 try:
-                    return merged_summary(repair.text or ""), keys
-                except ValueError:
+                    return merged_summary(repair.text or "", sampling.max_tokens), keys
+                except AnswerError:
                     pass
         self.summary_fallbacks.add(key)
         return " ".join(rules), keys
