@@ -6,6 +6,8 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from apor.visible import escape_controls
+
 
 class AporError(Exception):
     """Any expected failure: bad input, an unreachable server, an invalid dataset."""
@@ -17,12 +19,14 @@ class DataInvalid(AporError):
 
 
 class InputError(AporError):
-    """A bad input file: names the file and the field."""
+    """A bad input file: names the file and the field, on one line. The file name, the field and
+    the message may quote the file (a key, a value), so their control characters are escaped
+    (a newline in a file name would otherwise fake a line of output); the attributes keep them."""
 
     def __init__(self, path: Path | str, field: str | None, message: str):
         self.path, self.field, self.message = Path(path), field, message
         where = f"{self.path}" + (f": field '{field}'" if field else "")
-        super().__init__(f"{where}: {message}")
+        super().__init__(escape_controls(f"{where}: {message}"))
 
     @classmethod
     def not_utf8(cls, path: Path | str, exc: UnicodeDecodeError) -> InputError:

@@ -5,8 +5,8 @@
   byte a second would otherwise hold a request forever), and the body may not exceed a byte
   limit, raw or decompressed. Only gzip is accepted as a content encoding, and it is inflated
   here with a bounded output, so a decompression bomb never grows past the limit in memory.
-- `escape_controls` writes control and invisible formatting characters (ANSI and OSC escape
-  sequences, bidi overrides) as visible escapes, so a server's text cannot drive a terminal or
+- `escape_controls` (from apor.visible) writes control and invisible formatting characters (ANSI
+  and OSC escape sequences, bidi overrides) as visible escapes, so a server's text cannot drive a terminal or
   hide inside failures.parquet. It serves text read from files as well (`for_terminal`, which the
   command line applies to everything it prints and logs).
 - `redact` removes a secret in every form a message may carry it: as is, inside the repr of a
@@ -26,10 +26,10 @@ from urllib.parse import quote
 
 import httpx2
 
+from apor.visible import escape_controls
+
 ACCEPTED_ENCODING = "gzip"
 
-# C0 and C1 controls, DEL, zero-width and bidi formatting marks, line/paragraph separators, BOM.
-_CONTROLS = re.compile("[\x00-\x1f\x7f-\x9f\u200b-\u200f\u2028-\u202e\u2060-\u2069\ufeff]")
 # The user-info of a URL: after `//` (or a JSON-escaped `\/`), up to the last `@` before the host.
 _USERINFO = re.compile(r"(?<=[/\\]/)[^\s/?#\"'<>]*@")
 # A Basic authorization's value, the base64 of `user:password` (a URL's user-info goes to the
@@ -112,20 +112,6 @@ async def _read_body(response: httpx2.Response, max_bytes: int) -> bytes:
     return b"".join(parts)
 
 
-def escape_controls(text: str, keep: str = "") -> str:
-    """`text` with every control or invisible formatting character (except those in `keep`)
-    written as a visible escape: ESC becomes `\\x1b`, U+202E becomes `\\u202e`."""
-
-    def visible(match: re.Match[str]) -> str:
-        char = match.group()
-        if char in keep:
-            return char
-        code = ord(char)
-        return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
-
-    return _CONTROLS.sub(visible, text)
-
-
 def redact_credentials(text: str) -> str:
     """`text` without the credentials it may carry unknown to us: the user-info of every URL
     (`http://alice:pw@host/v1` becomes `http://***@host/v1`) and every Basic authorization
@@ -144,7 +130,9 @@ def redact_credentials(text: str) -> str:
 
 def for_terminal(text: str) -> str:
     """Text from a file, a server or a message made fit to print or log: credentials redacted
-    (`redact_credentials`) and control characters escaped, newlines and tabs kept."""
+    (`redact_credentials`) and control characters escaped, newlines and tabs kept (a report or a
+    list of violations has several lines). A one-line message escapes the newlines of what it
+    quotes itself, where it quotes it (InputError), so a file name cannot fake a line."""
     return escape_controls(redact_credentials(text), keep="\n\t")
 
 
