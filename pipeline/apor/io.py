@@ -1,5 +1,5 @@
 """I/O at the edges: Arrow schemas derived from the records, atomic Parquet/JSON/text writes,
-the canonical JSON of a value and its hash.
+bounded reads of regular files, the canonical JSON of a value and its hash.
 
 Every file is written under a temporary name in the same folder and renamed into place, so a
 reader never sees half a file and a failed run leaves the previous file intact.
@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 import tempfile
 import types
 import typing
@@ -22,7 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel
 
-from apor.errors import OutputError
+from apor.errors import InputError, OutputError
 
 _SCALARS: dict[type, pa.DataType] = {
     str: pa.string(), int: pa.int64(), float: pa.float64(), bool: pa.bool_(), datetime: pa.timestamp("us", tz="UTC"),
@@ -131,12 +132,14 @@ def check_writable(folder: Path) -> None:
 ROW_GROUP_ROWS = 8_192
 
 
+_PARQUET_OPTIONS: dict[str, object] = {"compression": "zstd", "write_statistics": True, "store_schema": True}
+
+
 def write_parquet(table: pa.Table, path: Path) -> None:
     """Deterministic Parquet: same table => same bytes (no timestamps, fixed compression), in row
     groups of ROW_GROUP_ROWS rows (the last one shorter), whatever the table's chunks."""
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd", write_statistics=True, store_schema=True,
-                       row_group_size=ROW_GROUP_ROWS)
+        pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, **_PARQUET_OPTIONS)
 
 
 def write_text(text: str, path: Path) -> None:
@@ -146,6 +149,48 @@ def write_text(text: str, path: Path) -> None:
 
 def write_json(data: object, path: Path) -> None:
     write_text(json.dumps(data, indent=2, sort_keys=True, ensure_ascii=False) + "\n", path)
+
+
+#: What a file that is not a regular one is, by its st_mode (a symlink is followed first).
+_NOT_REGULAR = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a device"),
+                (stat.S_ISBLK, "a device"), (stat.S_ISSOCK, "a socket"))
+
+
+def read_regular_file(path: Path, max_bytes: int, bound: str) -> bytes:
+    """The bytes of `path`, a regular file of at most `max_bytes` bytes (`bound` says why, for the
+    message); InputError naming it when it is missing, unreadable, larger, or not a regular file.
+    Opened without blocking and checked before a byte is read, so a named pipe never blocks and a
+    symlink to /dev/zero never fills memory; at most max_bytes + 1 bytes are read."""
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise InputError(path, None, "file not found") from None
+    except OSError as exc:
+        raise InputError(path, None, f"cannot be read ({exc.strerror})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            kind = next((name for test, name in _NOT_REGULAR if test(mode)), "a special file")
+            raise InputError(path, None, f"is {kind}, not a regular file")
+        with open(fd, "rb", closefd=False) as file:
+            data = file.read(max_bytes + 1)
+    except OSError as exc:
+        raise InputError(path, None, f"cannot be read ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:
+        raise InputError(path, None, f"is larger than {max_bytes:,} bytes ({bound})")
+    return data
+
+
+def read_text_file(path: Path, max_bytes: int, bound: str) -> str:
+    """`read_regular_file` decoded as UTF-8 (InputError naming the file and the offset otherwise)."""
+    data = read_regular_file(path, max_bytes, bound)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError.not_utf8(path, exc) from None
 
 
 def canonical_json(value: object) -> str:

@@ -123,7 +123,12 @@ def _instance_bins(users: list[RawUser]) -> dict[str, tuple[Instance, tuple[str,
 def _surface_ids(labels: Labels, instance: Instance, bins: tuple[str, ...]) -> dict[str, str]:
     ids: dict[str, str] = {}
     for bin_name in bins:
-        surface_id = f"{instance.furniture_id}.{slugify(labels.surfaces[bin_name].text)}"
+        text = labels.surfaces[bin_name].text
+        slug = slugify(text)
+        if not slug:
+            raise InputError(labels.surfaces_path, f"{bin_name}.text",
+                             f"{text!r} holds no ASCII letter or digit, so it makes no surface id")
+        surface_id = f"{instance.furniture_id}.{slug}"
         if surface_id in ids.values():
             raise InputError(labels.surfaces_path, f"{bin_name}.text",
                              f"makes the surface id {surface_id}, as another bin of {instance.name} does")

@@ -1,5 +1,6 @@
 """PARSEC's label files (its `labels/` folder), read and checked: every problem is an InputError
-naming the file and the field.
+naming the file and the field. Read within files.py's bounds; every name, id and text is at most
+MAX_TEXT_CHARS long.
 
 - `surface_labels_2024_02_29.json`: bin name -> {environment, surface_type, position, text}.
   `position` is [row from the bottom, column], or null / the string "None" (PARSEC's own file has
@@ -11,12 +12,12 @@ naming the file and the field.
 
 from __future__ import annotations
 
-import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from apor.errors import InputError
+from apor.io import json_type
+from apor.parsec.files import bounded_text, read_csv, read_json
 
 SURFACE_LABELS = "surface_labels_2024_02_29.json"
 OBJECT_LABELS = "object_labels_2024_06_26.csv"
@@ -63,31 +64,19 @@ def read_labels(folder: Path) -> Labels:
     return Labels(read_surface_labels(surfaces_path), read_object_labels(objects_path), surfaces_path, objects_path)
 
 
-def _read_text(path: Path) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, None, "file not found (PARSEC's labels/ folder holds it)") from None
-    except UnicodeDecodeError as exc:
-        raise InputError.not_utf8(path, exc) from None
-    except OSError as exc:
-        raise InputError(path, None, f"cannot be read ({exc.strerror})") from None
-
-
 def read_surface_labels(path: Path) -> dict[str, SurfaceLabel]:
-    try:
-        data = json.loads(_read_text(path))
-    except ValueError as exc:
-        raise InputError(path, None, f"not valid JSON ({exc})") from None
+    data = read_json(path)
     if not isinstance(data, dict):
         raise InputError(path, None, "is not a JSON object (bin name -> label)")
     labels = {}
     for bin_name, entry in data.items():
+        bounded_text(path, "(a bin name)", bin_name)
         if not isinstance(entry, dict):
             raise InputError(path, bin_name, "is not an object with environment, surface_type, position and text")
         for key in ("environment", "surface_type", "text"):
             if not isinstance(entry.get(key), str) or not entry[key].strip():
                 raise InputError(path, f"{bin_name}.{key}", "missing or not a non-empty string")
+            bounded_text(path, f"{bin_name}.{key}", entry[key])
         if "position" not in entry:
             raise InputError(path, f"{bin_name}.position", "missing")
         label = SurfaceLabel(bin_name, entry["environment"], entry["surface_type"],
@@ -105,23 +94,26 @@ def _position(path: Path, bin_name: str, value: object) -> tuple[int, int] | Non
     if (isinstance(value, list) and len(value) == 2
             and all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
         return value[0], value[1]
-    raise InputError(path, f"{bin_name}.position", f"{value!r} is not [row, column], null or \"None\"")
+    raise InputError(path, f"{bin_name}.position", f"is a JSON {json_type(value)}, not [row, column] (two integers), "
+                     "null or \"None\"")
 
 
 def read_object_labels(path: Path) -> dict[str, ObjectLabel]:
-    rows = csv.DictReader(_read_text(path).splitlines())
-    missing = [c for c in OBJECT_COLUMNS if c not in (rows.fieldnames or [])]
+    table = read_csv(path)
+    missing = [c for c in OBJECT_COLUMNS if c not in table.columns]
     if missing:
         raise InputError(path, missing[0], f"column missing (the header needs {', '.join(OBJECT_COLUMNS)})")
     labels: dict[str, ObjectLabel] = {}
-    for line, row in enumerate(rows, start=2):
-        full_id, text = (row["fullId"] or "").strip(), (row["text"] or "").strip()
+    for line, row in table.rows:
+        for column in OBJECT_COLUMNS:
+            bounded_text(path, column, row[column], line)
+        full_id, text = row["fullId"], row["text"]
         if not full_id:
             raise InputError(path, "fullId", f"line {line}: empty")
         if not text:
             raise InputError(path, "text", f"line {line} ({full_id}): empty")
         if full_id in labels:
             raise InputError(path, "fullId", f"line {line}: {full_id} is listed twice")
-        receptacles = tuple(r.strip() for r in (row["relevant_receptacle"] or "").split(";") if r.strip())
-        labels[full_id] = ObjectLabel(full_id, (row["dataset"] or "").strip(), (row["name"] or "").strip(), text, receptacles)
+        receptacles = tuple(r.strip() for r in row["relevant_receptacle"].split(";") if r.strip())
+        labels[full_id] = ObjectLabel(full_id, row["dataset"], row["name"], text, receptacles)
     return labels

@@ -9,24 +9,34 @@ file and the field (`dataArray[2].finalBins[1].binName`): not JSON, a missing ke
 container, instance, bin or object, a bin of another container, bins that differ between the
 user's arrangements, objects left in PARSEC's unplaced bin (PARSEC's goals place everything).
 
-An object id's `:N` copy suffix, if present, is stripped (PARSEC's own loader looks ids up
-verbatim); a duplicate object is its id repeated.
+An object id is looked up verbatim in the object labels, as PARSEC's loader does (`tea:1` is the
+fullId `tea:1`); a duplicate object is its id repeated. Sizes past files.py's bounds are refused:
+more arrangements or objects per arrangement than PARSEC's study had, with headroom, and any
+string (a turkId, a bin or an object id) longer than MAX_TEXT_CHARS.
 """
 
 from __future__ import annotations
 
-import csv
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from apor.errors import InputError
+from apor.io import json_type
+from apor.parsec.files import (
+    MAX_ARRANGEMENTS_PER_USER,
+    MAX_OBJECTS_PER_ARRANGEMENT,
+    MAX_PROBLEM_SET_DIGITS,
+    bounded_text,
+    read_csv,
+    read_json,
+    read_lines,
+)
 from apor.parsec.instances import CONTAINERS, INSTANCES, ContainerType, Instance
 from apor.parsec.labels import Labels
 
-_COPY_SUFFIX = re.compile(r"^(?P<id>.+):\d+$")
-_TURK_ID = re.compile(r"^[A-Za-z0-9]+$")  # no `_`: PARSEC's scenario ids split the user off at the first `_`
+_TURK_ID = re.compile(r"[A-Za-z0-9]+")  # no `_`: PARSEC's scenario ids split the user off at the first `_`
+_PROBLEM_SET = re.compile(f"[0-9]{{1,{MAX_PROBLEM_SET_DIGITS}}}")
 ELIGIBLE_USERS = "eligible_users.txt"
 
 
@@ -53,12 +63,6 @@ class RawUser:
         return tuple(name for name, _ in self.arrangements[0].bins)
 
 
-def object_id_of(raw_id: str) -> str:
-    """`lemonade:2` -> `lemonade` (a copy suffix stripped); other ids as they are."""
-    match = _COPY_SUFFIX.match(raw_id)
-    return match["id"] if match else raw_id
-
-
 def read_users(folder: Path, labels: Labels) -> list[RawUser]:
     """Every `*.json` file of `folder`, in file-name order; InputError for the first bad one, or
     for a folder without any, or for a user whose turkId another file already has."""
@@ -80,15 +84,7 @@ def read_users(folder: Path, labels: Labels) -> list[RawUser]:
 
 def read_user(path: Path, labels: Labels) -> RawUser:
     """One user file (see the module docstring)."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InputError.not_utf8(path, exc) from None
-    except ValueError as exc:
-        raise InputError(path, None, f"not valid JSON ({exc})") from None
-    except OSError as exc:
-        raise InputError(path, None, f"cannot be read ({exc.strerror})") from None
-    return _UserFile(path, labels).parse(data)
+    return _UserFile(path, labels).parse(read_json(path))
 
 
 class _UserFile:
@@ -108,17 +104,19 @@ class _UserFile:
         if not isinstance(value, kind) or isinstance(value, bool):
             names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
             raise self.fail(field, f"is {type(value).__name__}, expected {names}")
-        return value
+        return bounded_text(self.path, field, value) if isinstance(value, str) else value
 
     def parse(self, data: object) -> RawUser:
         if not isinstance(data, dict):
             raise self.fail(None, "is not a JSON object")
         turk_id = self.need(data, "turkId", "", str)
-        if not _TURK_ID.match(turk_id):
+        if not _TURK_ID.fullmatch(turk_id):
             raise self.fail("turkId", f"{turk_id!r} is not letters and digits (PARSEC's ids never hold '_')")
         problem_set = self.need(data, "problemSetIndex", "", (int, str))
-        if isinstance(problem_set, str) and not problem_set.isdigit():
-            raise self.fail("problemSetIndex", f"{problem_set!r} is not a number")
+        if not _PROBLEM_SET.fullmatch(str(problem_set)):
+            raise self.fail("problemSetIndex", f"is not a number of 1 to {MAX_PROBLEM_SET_DIGITS} digits "
+                                               f"({json_type(problem_set)} of {len(str(problem_set)):,} characters; "
+                                               "PARSEC's have at most 2 digits)")
         instance = self.instance(data)
         final = self.need(data, "Final_comments_data", "", dict)
         if "totalTimeElapsed" not in final:
@@ -126,6 +124,9 @@ class _UserFile:
         arrangements = self.need(data, "dataArray", "", list)
         if not arrangements:
             raise self.fail("dataArray", "is empty")
+        if len(arrangements) > MAX_ARRANGEMENTS_PER_USER:
+            raise self.fail("dataArray", f"holds {len(arrangements):,} arrangements, more than the "
+                                         f"{MAX_ARRANGEMENTS_PER_USER} a user may have (PARSEC's users made 6)")
         parsed = tuple(self.arrangement(i, a, instance) for i, a in enumerate(arrangements))
         first = [name for name, _ in parsed[0].bins]
         for a in parsed[1:]:
@@ -148,9 +149,12 @@ class _UserFile:
             known = ", ".join(i for i, v in INSTANCES.items() if v.container == container)
             raise self.fail(f"environmentVariants.{key}", f"{name!r} is not a {container_name} instance ({known})")
         # PARSEC's determine_variant maps the whole tuple to one household and refuses any other mix
-        for other_key, other in variants.items():
-            other_instance = INSTANCES.get(other) if isinstance(other, str) else None
-            if other_key.endswith("Variant") and (other_instance is None or other_instance.household != instance.household):
+        for other_key in variants:
+            if not bounded_text(self.path, "environmentVariants", other_key).endswith("Variant"):
+                continue
+            other = self.need(variants, other_key, "environmentVariants", str)
+            other_instance = INSTANCES.get(other)
+            if other_instance is None or other_instance.household != instance.household:
                 raise self.fail(f"environmentVariants.{other_key}",
                                 f"{other!r} is not the household-{instance.household} instance that {name} implies")
         return instance
@@ -162,12 +166,17 @@ class _UserFile:
         if "timeElapsed" not in value:
             raise self.fail(f"{where}.timeElapsed", "missing")
         bins = []
+        count = 0
         for j, item in enumerate(self.need(value, "finalBins", where, list)):
             at = f"{where}.finalBins[{j}]"
             if not isinstance(item, dict):
                 raise self.fail(at, "is not an object with binName and objectIdsInBin")
             bin_name = self.need(item, "binName", at, str)
             ids = self.need(item, "objectIdsInBin", at, list)
+            count += len(ids)
+            if count > MAX_OBJECTS_PER_ARRANGEMENT:
+                raise self.fail(f"{at}.objectIdsInBin", f"takes the arrangement to {count:,} objects, more than the "
+                                f"{MAX_OBJECTS_PER_ARRANGEMENT} one may hold (PARSEC's scenes hold 20)")
             label = self.labels.surfaces.get(bin_name)
             if label is None:
                 raise self.fail(f"{at}.binName", f"unknown bin {bin_name!r} (not in {self.labels.surfaces_path.name})")
@@ -189,10 +198,9 @@ class _UserFile:
     def object(self, field: str, raw: object) -> str:
         if not isinstance(raw, str):
             raise self.fail(field, f"is {type(raw).__name__}, expected an object id")
-        object_id = object_id_of(raw)
-        if object_id not in self.labels.objects:
+        if bounded_text(self.path, field, raw) not in self.labels.objects:
             raise self.fail(field, f"unknown object {raw!r} (not in {self.labels.objects_path.name})")
-        return object_id
+        return raw
 
 
 # ------------------------------------------------------------------ the user log
@@ -202,24 +210,12 @@ def passing_users(log: Path) -> set[str]:
     """User ids that passed PARSEC's attention check (the log's `ACQ` starts with PASS), intersected
     with `eligible_users.txt` beside the log when there is one (PARSEC's `split_data.py`)."""
     log = Path(log)
-    try:
-        text = log.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(log, None, "file not found") from None
-    except UnicodeDecodeError as exc:
-        raise InputError.not_utf8(log, exc) from None
-    rows = csv.DictReader(text.splitlines(), skipinitialspace=True)
-    fields = [f.strip() for f in rows.fieldnames or []]
+    table = read_csv(log)
     for column in ("User ID", "ACQ"):
-        if column not in fields:
+        if column not in table.columns:
             raise InputError(log, column, "column missing (PARSEC's user log has User ID and ACQ)")
-    passed = set()
-    for row in rows:
-        row = {(k or "").strip(): (v or "").strip() for k, v in row.items() if isinstance(v, str) or v is None}
-        if row.get("ACQ", "").startswith("PASS") and row.get("User ID"):
-            passed.add(row["User ID"])
+    passed = {row["User ID"] for _, row in table.rows if row["ACQ"].startswith("PASS") and row["User ID"]}
     eligible = log.parent / ELIGIBLE_USERS
-    if eligible.is_file():
-        listed = {line.strip() for line in eligible.read_text(encoding="utf-8").splitlines()}
-        passed &= {line for line in listed if line and not line.startswith("#")}
+    if eligible.exists():
+        passed &= {line for line in read_lines(eligible) if line and not line.startswith("#")}
     return passed
