@@ -132,6 +132,9 @@ def check_writable(folder: Path) -> None:
 ROW_GROUP_ROWS = 8_192
 
 
+#: A row group that `write_parquet_parts` gathers ends at ROW_GROUP_ROWS rows or at this many
+#: bytes of Arrow data, whichever comes first (a PARSEC scenario row may hold megabytes).
+ROW_GROUP_BYTES = 16 * 2**20
 _PARQUET_OPTIONS: dict[str, object] = {"compression": "zstd", "write_statistics": True, "store_schema": True}
 
 
@@ -140,6 +143,32 @@ def write_parquet(table: pa.Table, path: Path) -> None:
     groups of ROW_GROUP_ROWS rows (the last one shorter), whatever the table's chunks."""
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, **_PARQUET_OPTIONS)
+
+
+def write_parquet_parts(parts: Iterable[pa.Table], schema: pa.Schema, path: Path) -> int:
+    """`write_parquet` of a table that arrives in parts (tables of `schema`) and is never held
+    whole: memory holds one row group. The parts are gathered into row groups of ROW_GROUP_ROWS
+    rows, or fewer where they reach ROW_GROUP_BYTES first, so below that the bytes are those
+    `write_parquet` writes for the same rows; the same parts always give the same bytes.
+    Returns the number of rows written."""
+    written = 0
+    with atomic_path(path) as tmp, pq.ParquetWriter(tmp, schema, **_PARQUET_OPTIONS) as writer:
+        pending: list[pa.Table] = []
+        rows = nbytes = 0
+        for part in parts:
+            pending.append(part)
+            rows, nbytes = rows + part.num_rows, nbytes + part.nbytes
+            while rows >= ROW_GROUP_ROWS or (rows and nbytes >= ROW_GROUP_BYTES):
+                gathered = pa.concat_tables(pending)
+                group, rest = gathered.slice(0, ROW_GROUP_ROWS), gathered.slice(ROW_GROUP_ROWS)
+                writer.write_table(group.combine_chunks(), row_group_size=ROW_GROUP_ROWS)
+                written += group.num_rows
+                pending, rows, nbytes = [rest], rest.num_rows, rest.nbytes
+        if rows or not written:
+            last = pa.concat_tables([schema.empty_table(), *pending])
+            writer.write_table(last.combine_chunks(), row_group_size=ROW_GROUP_ROWS)
+            written += last.num_rows
+    return written
 
 
 def write_text(text: str, path: Path) -> None:

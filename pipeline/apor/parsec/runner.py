@@ -1,8 +1,11 @@
 """`apor import parsec`: read -> build -> write `datasets/<name>/`, all or nothing.
 
 Everything is read, checked and built in memory before the first byte is written (a bad file is
-one InputError naming the file and the field, and no folder, lock file or dataset appears); then
-the folder is written through the exporter's own stages (stages/export.py): a staging folder
+one InputError naming the file and the field, and no folder, lock file or dataset appears), but
+the scenarios: a goal of n objects has n of them, each holding the goal and the user's other
+arrangements, so they are derived while they are written, one goal's series at a time
+(`write_parsec_scenarios`, also the scenario stage of `apor scenarios` and `apor reduce` on a
+PARSEC dataset). The folder is written through the exporter's own stages (stages/export.py): a staging folder
 beside the dataset, the Parquet files, stats.json, the card, croissant.json and the manifest
 (`write_metadata`), the validator (`refuse_violations`) and the atomic swap (`publish`), under
 the dataset's lock. `export_dataset` itself derives APOR's scenario modes from the arrangements,
@@ -14,6 +17,7 @@ arrangements and scenarios as raw (no goal holds UNPLACED, so there is nothing t
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,17 +27,16 @@ from apor.card import CardFacts, llm_record
 from apor.config import RunConfig
 from apor.dataset import CATALOG_NAMES, DatasetLayout
 from apor.errors import AporError, InputError
-from apor.io import records_table, write_parquet
+from apor.io import arrow_schema, records_table, write_parquet, write_parquet_parts
 from apor.locking import dataset_lock
 from apor.models import ROOMS, Arrangement, Environment, GenerationFailure, Profile, Scenario, User
 from apor.parsec.build import AUTHOR, COMPLEXITY_DOC, PROFILE_ID, World, build_world
 from apor.parsec.labels import read_labels
 from apor.parsec.reader import passing_users, read_users
-from apor.parsec.scenarios import build_parsec_scenarios
+from apor.parsec.scenarios import removal_series
 from apor.schema import RAW
 from apor.stages.scenarios import canonical_order
 from apor.stages.export import (
-    chunked_table,
     ensure_replaceable,
     publish,
     refuse_violations,
@@ -81,11 +84,9 @@ def import_parsec(
     world = build_world(labels, users)
     rooms = sorted({e.room for e in world.environments}, key=ROOMS.index)
     config = config.model_copy(update={"users_per_profile": len(world.users), "rooms": rooms})
-    scenarios = {variant: build_parsec_scenarios(world.arrangements, world.environments, variant, seed)
-                 for variant in DatasetLayout(config.dataset_dir, config.reduced_variant).variants}
-    write_dataset(config, world, scenarios)
+    scenarios = write_dataset(config, world)
     return ImportResult(config.dataset_dir, len(world.users), left_out, len(world.arrangements), len(world.dropped),
-                        len(scenarios[config.reduced_variant]))
+                        scenarios)
 
 
 def _config(name: str, seed: int, datasets_dir: Path) -> RunConfig:
@@ -99,9 +100,9 @@ def _config(name: str, seed: int, datasets_dir: Path) -> RunConfig:
     return config.model_copy(update={"paths": config.paths.model_copy(update={"datasets": Path(datasets_dir)})})
 
 
-def write_dataset(config: RunConfig, world: World, scenarios: dict[str, list[Scenario]]) -> None:
+def write_dataset(config: RunConfig, world: World) -> int:
     """Write, validate and swap in the folder `config.dataset_dir`; DataInvalid (nothing changed)
-    when the validator finds a violation."""
+    when the validator finds a violation. Returns the evaluation variant's scenario count."""
     dest = config.dataset_dir
     facts = CardFacts.from_config(config, llm_record(AUTHOR), COMPLEXITY_DOC)
     with dataset_lock(dest), staging_folder(dest) as tmp:
@@ -115,9 +116,22 @@ def write_dataset(config: RunConfig, world: World, scenarios: dict[str, list[Sce
         write_parquet(records_table(world.dropped, GenerationFailure), layout.failures)
         for variant in (RAW, config.reduced_variant):  # no UNPLACED to reduce: the same arrangements
             write_parquet(records_table(canonical_order(world.arrangements), Arrangement), layout.arrangements(variant))
-        for variant in layout.variants:
-            write_parquet(chunked_table(scenarios[variant], Scenario), layout.scenarios(variant, "clean"))
-            write_parquet(chunked_table([], Scenario), layout.scenarios(variant, "errors"))
+        counts = {variant: write_parsec_scenarios(layout, variant, world.arrangements, world.environments, config.seed)[0]
+                  for variant in layout.variants}
         write_metadata(layout, facts)
         refuse_violations(tmp, dest)
         publish(tmp, dest)
+    return counts[config.reduced_variant]
+
+
+def write_parsec_scenarios(
+    layout: DatasetLayout, variant: str, arrangements: Sequence[Arrangement], environments: Sequence[Environment],
+    seed: int,
+) -> tuple[int, int]:
+    """PARSEC's scenarios of one variant into `layout`, one goal's removal series in memory at a
+    time: (clean, errors) rows written, errors always 0 (export.write_scenarios' counterpart)."""
+    series = (records_table(goal_series, Scenario)
+              for goal_series in removal_series(arrangements, environments, variant, seed))
+    clean = write_parquet_parts(series, arrow_schema(Scenario), layout.scenarios(variant, "clean"))
+    write_parquet(records_table([], Scenario), layout.scenarios(variant, "errors"))
+    return clean, 0

@@ -18,7 +18,7 @@ objects in PARSEC's unplaced bin), so an abstention is always scored wrong.
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from apor.models import UNPLACED, ActionableObject, Arrangement, Environment, Scenario
 from apor.schema import removed_mode
@@ -35,23 +35,23 @@ def removal_order(seed: int, goal: Arrangement) -> list[str]:
     return order
 
 
-def build_parsec_scenarios(
+def removal_series(
     arrangements: Sequence[Arrangement], environments: Sequence[Environment], variant: str, seed: int
-) -> list[Scenario]:
-    """Every scenario of one variant, in (env_id, goal index, m) order (module docstring)."""
+) -> Iterator[list[Scenario]]:
+    """Every scenario of one variant, one goal's series at a time, in (env_id, goal index, m) order
+    (module docstring). A series of n objects holds the goal n times over: a writer keeps one
+    series, never all of them (runner.write_parsec_scenarios)."""
     envs = {e.env_id: e for e in environments}
     by_env: dict[str, list[Arrangement]] = defaultdict(list)
     for a in canonical_order(arrangements):
         by_env[a.env_id].append(a)
-    out: list[Scenario] = []
     for env_id, group in sorted(by_env.items()):
         if len(group) < 2:
             continue
         env = envs[env_id]
         for goal in group:
             history = [a for a in group if a is not goal]
-            out += _goal_scenarios(goal, history, env, variant, seed)
-    return out
+            yield _goal_scenarios(goal, history, env, variant, seed)
 
 
 def _goal_scenarios(goal: Arrangement, history: list[Arrangement], env: Environment, variant: str, seed: int) -> list[Scenario]:
