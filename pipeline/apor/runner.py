@@ -27,6 +27,7 @@ from apor.locking import dataset_lock
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.models import Arrangement, Environment, GenerationFailure, ObjectsFile, Profile, User, display_model
+from apor.parsec.runner import write_parsec_scenarios
 from apor.progress import progress_bar
 from apor.schema import RAW, SPLITS
 from apor.stages.catalogs import Expansion, catalog_tables, expand_catalog
@@ -42,6 +43,14 @@ from apor.stages.export import (
 )
 from apor.stages.scenarios import canonical_order
 from apor.stages.generate import ArrangementGenerator, EnvironmentTask, GenerationResult, generate_arrangements
+
+#: One variant's scenarios into a layout, from its arrangements, the environments and the seed:
+#: the (clean, errors) rows written.
+ScenarioWriter = Callable[[DatasetLayout, str, Sequence[Arrangement], Sequence[Environment], int], tuple[int, int]]
+#: The scenario stage of each scenario rule (a dataset's config.scenario_rule): APOR's modes, or
+#: PARSEC's removal series on a dataset of `apor import parsec`, so that `apor reduce` and
+#: `apor scenarios` build the scenarios its validator holds it to.
+SCENARIO_WRITERS: dict[str, ScenarioWriter] = {"apor": write_scenarios, "parsec": write_parsec_scenarios}
 
 
 @dataclass(frozen=True)
@@ -191,6 +200,7 @@ def run_reduce(config: RunConfig) -> dict[str, int | str]:
         if current.holds_manifest():  # its scenarios are built again too
             _require(current.environments, "rebuild the dataset with `apor run`")
         facts = _stage_facts(current, config)
+        write_rule_scenarios = _scenario_writer(facts)
         raw = canonical_order(read_arrangements(current, RAW))
         reduced = reduce_all(raw, config.abstention_ratio, config.seed)
         target = DatasetLayout(current.root, config.reduced_variant)
@@ -200,7 +210,7 @@ def run_reduce(config: RunConfig) -> dict[str, int | str]:
             if current.holds_manifest():
                 envs = read_environments(current)
                 for variant, arrangements in ((layout.reduced_variant, reduced), (RAW, raw)):
-                    write_scenarios(layout, variant, arrangements, envs, config.seed)
+                    write_rule_scenarios(layout, variant, arrangements, envs, config.seed)
 
         rebuilt = [current.arrangements(current.reduced_variant), current.root / "scenarios"] \
             if current.holds_manifest() else [target.arrangements(target.reduced_variant)]
@@ -228,11 +238,12 @@ def run_scenarios(config: RunConfig) -> dict[str, int | str]:
         _require(current.arrangements(RAW), "generate the arrangements first (`apor generate` or `apor run`)")
         _require(current.arrangements(current.reduced_variant), "run `apor reduce` first")
         facts = _stage_facts(current, config)
+        write_rule_scenarios = _scenario_writer(facts)
 
         def build(layout: DatasetLayout) -> None:
             envs = read_environments(current)
             for variant in layout.variants:
-                clean, errors = write_scenarios(layout, variant, read_arrangements(current, variant), envs, config.seed)
+                clean, errors = write_rule_scenarios(layout, variant, read_arrangements(current, variant), envs, config.seed)
                 counts[f"{variant}_clean"], counts[f"{variant}_errors"] = clean, errors
 
         rebuilt = [current.root / "scenarios"] if current.holds_manifest() else \
@@ -273,6 +284,11 @@ def _stage_facts(current: DatasetLayout, config: RunConfig) -> CardFacts:
     publication = {name: getattr(config, name) for name in PUBLICATION_SETTINGS}
     recorded = recorded.model_copy(update={"abstention_ratio": config.abstention_ratio, **publication})
     return CardFacts.from_config(recorded, llm_record(manifest.get("llm")), str(manifest.get("complexity_formula")))
+
+
+def _scenario_writer(facts: CardFacts) -> ScenarioWriter:
+    """The scenario stage of the rule the dataset's recorded config names (SCENARIO_WRITERS)."""
+    return SCENARIO_WRITERS[facts.config.get("scenario_rule", "apor")]
 
 
 def _provenance_llm(layout: DatasetLayout) -> dict[str, str]:
