@@ -1,6 +1,6 @@
 """A synthetic folder in PARSEC's raw format (its README's zip of per-user JSON files plus its
 labels/ folder), small enough to reason about by hand: three instances of three container types
-(one per Table II group), five users, duplicates, a `:N` copy suffix, one arrangement PARSEC's
+(one per Table II group), five users, duplicates, a fullId holding `:1`, one arrangement PARSEC's
 filter drops for a single distinct object and one for repeating an earlier one, and a user log
 with one failed attention check.
 
@@ -56,8 +56,10 @@ OBJECTS = [
     ("stick_of_butter", "googleobjs", "stick of butter", "butter", "fridge"),
     ("jug_of_milk", "googleobjs", "jug of milk", "milk", "fridge"),
     ("paperback_novel", "shapenetsem", "a paperback novel", "novel", "shelving_unit"),
+    ("tea:1", "amazon", "box of tea", "tea", "kitchen_cabinet"),  # a fullId with a `:N` tail, looked up as is
 ]
 LEMONADE, EGGS, SQUEEZER, CEREAL, HONEY = (o[0] for o in OBJECTS[1:6])
+TEA = OBJECTS[-1][0]
 RAZOR, TOOTHPASTE, SOAP, SHAMPOO, BUTTER, MILK = OBJECTS[0][0], *(o[0] for o in OBJECTS[6:11])
 
 
@@ -78,7 +80,7 @@ class FixtureUser:
 USERS = [
     FixtureUser("2024_03_06_15_48_05_KitchenCabinet_problemId3_a1.json", "a1b2c3d4e5f60718293a4b5c", "KitchenCabinet_3X1", [
         ([[CEREAL, HONEY], [SQUEEZER], [LEMONADE, LEMONADE]], KEEP),  # a duplicate: lemonade twice
-        ([[HONEY], [CEREAL, SQUEEZER], [f"{LEMONADE}:1"]], KEEP),  # a `:N` copy suffix
+        ([[HONEY], [CEREAL, SQUEEZER], [TEA]], KEEP),  # the fullId `tea:1`
         ([[CEREAL], [HONEY, SQUEEZER, LEMONADE], []], KEEP),  # an empty bin
         ([[HONEY, CEREAL], [], [SQUEEZER, LEMONADE]], KEEP),
     ]),
