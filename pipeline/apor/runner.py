@@ -243,7 +243,8 @@ def run_scenarios(config: RunConfig) -> dict[str, int | str]:
         def build(layout: DatasetLayout) -> None:
             envs = read_environments(current)
             for variant in layout.variants:
-                clean, errors = write_rule_scenarios(layout, variant, read_arrangements(current, variant), envs, config.seed)
+                arrangements = read_arrangements(current, variant)
+                clean, errors = write_rule_scenarios(layout, variant, arrangements, envs, config.seed)
                 counts[f"{variant}_clean"], counts[f"{variant}_errors"] = clean, errors
 
         rebuilt = [current.root / "scenarios"] if current.holds_manifest() else \

@@ -242,7 +242,8 @@ def _long_problem_set(data: dict) -> str:
 
 
 def _too_many_objects(data: dict) -> str:
-    data["dataArray"][0]["finalBins"][2]["objectIdsInBin"] = [LEMONADE] * (MAX_OBJECTS_PER_ARRANGEMENT - 2)  # 3 elsewhere
+    bins = data["dataArray"][0]["finalBins"]  # 3 objects in the first two bins
+    bins[2]["objectIdsInBin"] = [LEMONADE] * (MAX_OBJECTS_PER_ARRANGEMENT - 2)
     return "dataArray[0].finalBins[2].objectIdsInBin"
 
 
@@ -258,7 +259,8 @@ def _long_turk_id(data: dict) -> str:
 
 BAD_USER_FILES = {"unknown bin": _unknown_bin, "unknown object": _unknown_object, "ragged bins": _ragged_bins,
                   "missing key": _missing_container, "missing arrangement key": _missing_time,
-                  "objects in the unplaced bin": _objects_left_unplaced, "turkId with a newline": _turk_id_with_a_newline,
+                  "objects in the unplaced bin": _objects_left_unplaced,
+                  "turkId with a newline": _turk_id_with_a_newline,
                   "superscript problem set": _superscript_problem_set, "5,000-digit problem set": _long_problem_set,
                   "too many objects": _too_many_objects, "too many arrangements": _too_many_arrangements,
                   "long turkId": _long_turk_id}
@@ -312,7 +314,8 @@ def _many_users(root: Path, count: int) -> ParsecFolder:
         path.unlink()
     for n in range(count):
         arrangements = [{"timeElapsed": 30.0, "finalBins": [
-            {"binName": name, "objectIdsInBin": [kinds[j % 4] for j in range(MAX_OBJECTS_PER_ARRANGEMENT) if (j + i) % 3 == b]}
+            {"binName": name,
+             "objectIdsInBin": [kinds[j % 4] for j in range(MAX_OBJECTS_PER_ARRANGEMENT) if (j + i) % 3 == b]}
             for b, name in enumerate(bins)]} for i in range(2)]
         data = {**template, "turkId": f"u{n:05d}", "dataArray": arrangements}
         (folder.users / f"u{n:05d}.json").write_text(json.dumps(data), encoding="utf-8")
@@ -418,11 +421,13 @@ HOSTILE_FILES = {
     "nested JSON user file": _nested_user_file,
     "nested JSON in a bin": _nested_bin,
     "nested JSON surface labels": _nested_surface_labels,
-    "lone surrogate in a surface text": lambda folder: (_edited_surface_labels(folder, "cabinet top shelf \ud800")[0], None, ()),
+    "lone surrogate in a surface text":
+        lambda folder: (_edited_surface_labels(folder, "cabinet top shelf \ud800")[0], None, ()),
     "surface text past the bound": lambda folder: _edited_surface_labels(folder, "shelf " * (MAX_TEXT_CHARS // 6 + 1)),
     "surface text without a letter": lambda folder: _edited_surface_labels(folder, "!!!"),
     "big CSV field in the object labels": lambda folder: (_edited_object_labels(folder, 2, BIG_CSV_FIELD), None, ()),
-    "object text past the bound": lambda folder: (_edited_object_labels(folder, 4, "l" * (MAX_TEXT_CHARS + 1)), "text", ()),
+    "object text past the bound":
+        lambda folder: (_edited_object_labels(folder, 4, "l" * (MAX_TEXT_CHARS + 1)), "text", ()),
     "big CSV field in the user log": _big_csv_field_in_the_log,
     "user file past the size bound": _oversize_user_file,
     "user log that is a folder": lambda folder: (folder.log.parent, None, ("--user-log", str(folder.log.parent))),

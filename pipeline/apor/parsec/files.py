@@ -83,6 +83,6 @@ def bounded_text(path: Path, field: str, value: str, line: int | None = None) ->
     """`value`, or InputError naming the field (and the line) when it is longer than MAX_TEXT_CHARS."""
     if len(value) > MAX_TEXT_CHARS:
         where = f"line {line}: " if line is not None else ""
-        raise InputError(path, field, f"{where}{len(value):,} characters long, more than the {MAX_TEXT_CHARS} an id "
-                                      "or label may have (PARSEC's longest has 59)")
+        raise InputError(path, field, f"{where}{len(value):,} characters long, more than the {MAX_TEXT_CHARS} the "
+                                      "import takes (PARSEC's longest id has 59)")
     return value

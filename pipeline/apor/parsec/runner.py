@@ -5,10 +5,10 @@ one InputError naming the file and the field, and no folder, lock file or datase
 the scenarios: a goal of n objects has n of them, each holding the goal and the user's other
 arrangements, so they are derived while they are written, one goal's series at a time
 (`write_parsec_scenarios`, also the scenario stage of `apor scenarios` and `apor reduce` on a
-PARSEC dataset). The folder is written through the exporter's own stages (stages/export.py): a staging folder
-beside the dataset, the Parquet files, stats.json, the card, croissant.json and the manifest
-(`write_metadata`), the validator (`refuse_violations`) and the atomic swap (`publish`), under
-the dataset's lock. `export_dataset` itself derives APOR's scenario modes from the arrangements,
+PARSEC dataset). The folder is written through the exporter's own stages (stages/export.py): a
+staging folder beside the dataset, the Parquet files, stats.json, the card, croissant.json and
+the manifest (`write_metadata`), the validator (`refuse_violations`) and the atomic swap
+(`publish`), under the dataset's lock. `export_dataset` itself derives APOR's scenario modes from the arrangements,
 so PARSEC's scenarios (scenarios.py) are written here instead.
 
 PARSEC has no abstention: the reduced variant is abstention ratio 0 (`reduced0`), the same
@@ -116,12 +116,12 @@ def write_dataset(config: RunConfig, world: World) -> int:
         write_parquet(records_table(world.dropped, GenerationFailure), layout.failures)
         for variant in (RAW, config.reduced_variant):  # no UNPLACED to reduce: the same arrangements
             write_parquet(records_table(canonical_order(world.arrangements), Arrangement), layout.arrangements(variant))
-        counts = {variant: write_parsec_scenarios(layout, variant, world.arrangements, world.environments, config.seed)[0]
-                  for variant in layout.variants}
+        written = {variant: write_parsec_scenarios(layout, variant, world.arrangements, world.environments, config.seed)
+                   for variant in layout.variants}
         write_metadata(layout, facts)
         refuse_violations(tmp, dest)
         publish(tmp, dest)
-    return counts[config.reduced_variant]
+    return written[config.reduced_variant][0]  # (clean, errors)
 
 
 def write_parsec_scenarios(
