@@ -23,8 +23,8 @@ from apor.checks.dataset import validate_dataset
 from apor.config import LLMSettings, load_config
 from apor.errors import SettingError
 from apor.llm import ChatResult, EndpointDown, ResponseCache, TransportError
-from apor.llm.untrusted import _CONTROLS as CONTROLS
 from apor.llm.untrusted import escape_controls, secret_forms
+from apor.visible import _CONTROLS as CONTROLS
 
 pytestmark = [pytest.mark.usefixtures("no_llm_env"), pytest.mark.timeout(120)]
 
