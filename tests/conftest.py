@@ -78,6 +78,15 @@ def embedded_engine(no_llm_env: None) -> None:
         pytest.skip(str(exc))
 
 
+@pytest.fixture(scope="module", params=["shipped", "readme-profile-added"])
+def checkout(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The project's inputs: the checkout as shipped, and a copy with the profile that
+    profiles/README.md shows added, so each test of the shipped profiles runs on both."""
+    from support.project_copy import ROOT, with_readme_profile
+
+    return ROOT if request.param == "shipped" else with_readme_profile(tmp_path_factory.mktemp("readme_profile"))
+
+
 @pytest.fixture(scope="session")
 def mini_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A mini dataset generated once per session against the test server. Read-only: tests that

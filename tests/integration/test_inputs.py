@@ -14,7 +14,7 @@ from apor.config import load_config
 from apor.errors import InputError
 from apor.inputs import load_catalog, load_profiles
 from apor.models import ROOMS
-from support.project_copy import ROOT, copy_project
+from support.project_copy import ROOT, copy_project, paper_profiles
 
 PAPER_PROFILES = {
     "room", "frequency", "exclusionist", "cluttercore", "taxonomic",
@@ -65,9 +65,9 @@ def test_rooms_have_their_furniture(catalog):
         assert rule.min_pieces >= 3 and rule.max_pieces <= 6
 
 
-def test_profiles_are_the_papers():
-    profiles = load_profiles(ROOT / "profiles")
-    assert {p.id for p in profiles} == PAPER_PROFILES
+def test_profiles_are_the_papers(checkout):
+    assert {p.id for p in load_profiles(checkout / "profiles")} >= PAPER_PROFILES
+    profiles = paper_profiles(checkout / "profiles")
     assert all(len(p.users) == 3 for p in profiles)
     by_id = {p.id: p for p in profiles}
     assert by_id["lowreach"].signatures.high_share.max == 0.0

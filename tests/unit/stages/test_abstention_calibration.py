@@ -14,6 +14,7 @@ from apor.paper import PAPER_GLOBAL, PAPER_PROFILES
 from apor.schema import DEFAULT_ABSTENTION_RATIO, reduced_variant_name
 from apor.stages.abstention import reduce_all
 from apor.stages.scenarios import build_scenarios
+from support.project_copy import paper_profiles
 
 ROOT = Path(__file__).resolve().parents[3]
 ENVIRONMENTS_PER_PROFILE = 40  # 240 arrangements per profile: sampling noise about +-0.01
@@ -41,8 +42,8 @@ def _arrangement(env: Environment, index: int, share: float, rng: random.Random)
     )
 
 
-def test_following_the_stated_shares_reproduces_table_one():
-    profiles = load_profiles(ROOT / "profiles")
+def test_following_the_stated_shares_reproduces_table_one(checkout):
+    profiles = paper_profiles(checkout / "profiles")
     rng = random.Random(SEED)
     envs, raw = [], []
     for p in profiles:

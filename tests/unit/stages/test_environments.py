@@ -15,7 +15,7 @@ from apor.models import canonical_object_id
 from apor.runner import build_world, run_catalogs, run_environments
 from apor.seeding import derive_rng
 from apor.stages.environments import complexity_score, sample_object_pool, tercile_cuts
-from support.project_copy import ROOT, copy_project
+from support.project_copy import PAPER_PROFILE_IDS, ROOT, copy_project
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +24,10 @@ def catalog():
 
 
 @pytest.fixture(scope="module")
-def paper_world():
-    return build_world(load_config(ROOT / "configs/apor.yaml"))
+def paper_world(checkout):
+    """The paper's world: its ten profiles by id, in the checkout as shipped and with a profile added."""
+    config = load_config(checkout / "configs/apor.yaml")
+    return build_world(config.model_copy(update={"profiles": list(PAPER_PROFILE_IDS)}))
 
 
 def test_paper_scale_counts(paper_world):
