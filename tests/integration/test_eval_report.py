@@ -182,8 +182,8 @@ def test_write_eval_returns_what_it_wrote_and_leaves_the_run_as_it_was(dataset, 
     assert result.markdown == layout.report.read_text() and result.files[-1] == layout.manifest
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.markdown = ""  # type: ignore[misc]
-    markdown, files = write_eval(result)  # once more, into the same folder
-    assert markdown == layout.report.read_text() and files == result.files
+    markdown, files, removed = write_eval(result)  # once more, into the same folder
+    assert markdown == layout.report.read_text() and files == result.files and removed == []
     assert set(json.loads(layout.manifest.read_text())["files"]) == {layout.relative(f) for f in files[:-1]}
 
 

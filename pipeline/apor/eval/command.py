@@ -68,6 +68,7 @@ def eval_command(
 ) -> None:
     """Evaluate models on a dataset: per-scenario metrics (Parquet), Tables III-VI, charts, a manifest."""
     from apor.eval.config import load_eval_config
+    from apor.eval.kept import SAME_SETTINGS
     from apor.eval.layout import EvalLayout
     from apor.eval.models import REGISTRY, describe
     from apor.eval.report.tables import table_ii, table_iii
@@ -99,6 +100,12 @@ def eval_command(
     echo(table_iii(runs))
     if outcome.inputs.parsec:
         echo(table_ii(runs))
+    if outcome.kept:
+        echo(f"kept from the earlier run in {outcome.layout.root} (same {SAME_SETTINGS}): "
+             f"{', '.join(REGISTRY[m].label for m in outcome.kept)}")
+    if outcome.removed:
+        echo(f"removed {len(outcome.removed)} file(s) of the earlier run, which had other settings "
+             f"({outcome.replaced}): {', '.join(outcome.removed)}")
     echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {outcome.layout.root})")
 
 

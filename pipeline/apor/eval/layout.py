@@ -80,14 +80,18 @@ class EvalLayout:
                 listed.append(path.relative_to(root).as_posix())
         return listed
 
-    def remove_unlisted(self, earlier: list[str], written: list[Path]) -> None:
+    def remove_unlisted(self, earlier: list[str], written: list[Path]) -> list[str]:
         """Remove the files of `earlier` (listed_files before this run) that this run did not
-        write; only regular files (not a link, not a folder)."""
+        write; only regular files (not a link, not a folder). Returns those removed, for the
+        run to name (eval.kept says when a run may replace an earlier one)."""
         kept = {self.relative(p) for p in written}
+        removed = []
         for rel in earlier:
             path = self.root / rel
             if rel not in kept and path.is_file() and not path.is_symlink():
                 path.unlink()
+                removed.append(rel)
+        return removed
 
     def refuse_foreign(self, cache: Path | None = None) -> None:
         """Raise OutputError, naming the folder, unless it may take an eval's files: a new path, an

@@ -57,14 +57,22 @@ class EvalInputs:
     def needs_llm(self) -> bool:
         return any(REGISTRY[m].needs_llm for m in self.models)
 
+    def with_models(self, models: list[str]) -> EvalInputs:
+        """These inputs with another model list (the run's and the models kept from the eval
+        folder's earlier run, eval.kept), the records carried over when they were read."""
+        other = dataclasses.replace(self, models=models)
+        if "scenarios" in self.__dict__:  # cached_property's slot: the records are not read twice
+            other.__dict__["scenarios"] = self.__dict__["scenarios"]
+        return other
+
 
 @dataclass(frozen=True)
 class ScoredEval:
     """An evaluation run and scored, before anything is written."""
 
-    inputs: EvalInputs
+    inputs: EvalInputs  # its models: this run's and the kept ones, in table order
     config: EvalConfig
-    layout: EvalLayout
+    layout: EvalLayout | None  # None: evaluated in memory, nothing to write (apor.api.evaluate)
     runs: dict[str, dict[int, ModelRun]]  # model -> seed -> answers
     reports: dict[str, dict[int, ScoreReport]]  # model -> seed -> scores
     metrics: pd.DataFrame  # one row per (model, seed, scenario): eval.run.METRIC_COLUMNS
@@ -72,25 +80,28 @@ class ScoredEval:
     sweep: pd.DataFrame | None  # APOLLO's tau sweep (when PEM and CSLM both ran)
     runtime: list[RuntimeRow]  # the models' rows of Table IV
     notes: list[str]  # the models' own report lines
+    kept: tuple[str, ...]  # models whose answers come from the eval folder's earlier run (eval.kept)
+    replaced: str | None  # how the folder's earlier run differed, when this run replaces it (eval.kept)
 
     @property
-    def report_path(self) -> Path:
-        return self.layout.report
+    def report_path(self) -> Path | None:
+        return None if self.layout is None else self.layout.report
 
 
 @dataclass(frozen=True)
 class EvalResult(ScoredEval):
-    """A finished evaluation: the scored run, the report's markdown and every file written (the
-    manifest last)."""
+    """A finished evaluation: the scored run, the report's markdown, every file written (the
+    manifest last) and the earlier run's files removed (relative paths; eval.kept says when)."""
 
     markdown: str
     files: list[Path]
+    removed: list[str]
 
     @classmethod
-    def written(cls, scored: ScoredEval, markdown: str, files: list[Path]) -> EvalResult:
+    def written(cls, scored: ScoredEval, markdown: str, files: list[Path], removed: list[str]) -> EvalResult:
         """`scored` with what eval.report.files.write_eval returned for it."""
         own = {f.name: getattr(scored, f.name) for f in dataclasses.fields(ScoredEval)}
-        return cls(**own, markdown=markdown, files=files)
+        return cls(**own, markdown=markdown, files=files, removed=removed)
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from apor.dataset import DatasetLayout, read_table
 from apor.errors import AporError, InputError
 from apor.eval.apollo import best_tau, sweep
 from apor.eval.config import EvalConfig, dataset_tau
+from apor.eval.kept import MODEL_REPORT_KEY, NOTHING_KEPT, SAME_SETTINGS, Kept, keep_earlier, model_report
 from apor.eval.layout import EvalLayout
 from apor.eval.metrics import HISTORY_COUNTS
 from apor.eval.models import REGISTRY, EvalContext, ModelRun, RuntimeRow, check_models
@@ -156,15 +157,18 @@ async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, 
 
 
 def score_every_run(inputs: EvalInputs, config: EvalConfig, context: EvalContext,
-                    whole: Mapping[RunKey, ModelRun]) -> tuple[dict[str, dict[int, ModelRun]], dict[str, dict[int, ScoreReport]]]:
-    """(model -> seed -> answers, model -> seed -> report), models in table order: the streamed
-    models answer and every run is scored in one pass (eval.stream); the report of a model whose
-    answers ignore the seed is computed once and labelled per seed."""
-    scored = score_runs(inputs.source, streamed_runs(inputs, config.seeds, context), whole, where=str(inputs.dataset.root))
+                    whole: Mapping[RunKey, ModelRun], kept: Kept = NOTHING_KEPT,
+                    ) -> tuple[dict[str, dict[int, ModelRun]], dict[str, dict[int, ScoreReport]]]:
+    """(model -> seed -> answers, model -> seed -> report), models in table order, the kept ones
+    (eval.kept: answers read back) among them: the streamed models answer and every run is scored
+    in one pass (eval.stream); the report of a model whose answers ignore the seed is computed
+    once and labelled per seed."""
+    scored = score_runs(inputs.source, streamed_runs(inputs, config.seeds, context), {**whole, **kept.runs},
+                        where=str(inputs.dataset.root))
     names = profile_names_of(inputs.dataset.root)
     runs: dict[str, dict[int, ModelRun]] = {}
     reports: dict[str, dict[int, ScoreReport]] = {}
-    for name in inputs.models:
+    for name in check_models([*inputs.models, *kept.models], "models"):
         label = REGISTRY[name].label
         for seed in config.seeds:
             key = (name, seed) if REGISTRY[name].seeded else (name, None)
@@ -226,24 +230,50 @@ def run_eval(
     where: str = "models",
 ) -> EvalResult:
     """Evaluate `config.models` on the dataset; write the eval folder (default `<dataset>.eval`
-    beside it; EvalLayout.refuse_foreign says where it may be) and return what it holds. `where` names the models' origin in errors (a flag or the file).
+    beside it; EvalLayout.refuse_foreign says where it may be) and return what it holds: the
+    earlier run's other models too when its settings match (eval.kept). `where` names the models' origin in errors (a flag or the file).
     An unset `config.tau` is the dataset's default (EvalConfig.for_dataset); the result's config has it set."""
     inputs = check_inputs(dataset_dir, config, where)
     config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)  # tau unset: the dataset's
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
     layout.refuse_foreign(config.response_cache())
+    scored = evaluate_checked(inputs, config, layout, keep_earlier(layout, inputs, config), progress, pem_workers)
+    markdown, files, removed = write_eval(scored)
+    return EvalResult.written(scored, markdown, files, removed)
+
+
+def evaluate_in_memory(dataset_dir: Path | str, config: EvalConfig, *, progress: bool = False,
+                       pem_workers: int | None = None) -> ScoredEval:
+    """run_eval without a file written: the scored run (its layout None), for notebooks (apor.evaluate)."""
+    inputs = check_inputs(dataset_dir, config)
+    config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)
+    return evaluate_checked(inputs, config, None, NOTHING_KEPT, progress, pem_workers)
+
+
+def evaluate_checked(inputs: EvalInputs, config: EvalConfig, layout: EvalLayout | None, kept: Kept, progress: bool,
+                     pem_workers: int | None) -> ScoredEval:
+    """Run the models of checked inputs, score them with the `kept` ones, and gather what the
+    report shows: the sweep (when PEM and CSLM are both there), runtime rows, notes, eval.json."""
     context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
-    runs, reports = score_every_run(inputs, config, context, whole)
+    runs, reports = score_every_run(inputs, config, context, whole, kept)
+    inputs = inputs.with_models(list(runs))
     swept = None
     if "pem" in runs and "cslm" in runs:
-        pem_frame = context.model("pem").trained(inputs.scenarios).frame  # every seed's rows, as trained
+        pem_frame = pd.concat([run.predictions for run in runs["pem"].values()], ignore_index=True)  # every seed's rows
         swept = sweep(inputs.scenarios, pem_frame, answers_by_scenario(runs["cslm"][config.seeds[0]].predictions))
-    runtime = [row for m, by_seed in runs.items() for row in context.model(m).runtime(by_seed)]
-    notes = [line for m, by_seed in runs.items() for line in context.model(m).notes(by_seed)]
-    facts = summary(inputs, config, runs, reports, runtime, swept, llm)
-    scored = ScoredEval(inputs, config, layout, runs, reports, metrics_frame(runs, reports), facts, swept, runtime, notes)
-    markdown, files = write_eval(scored)
-    return EvalResult.written(scored, markdown, files)
+    runtime = {m: kept.runtime[m] if m in kept.models else context.model(m).runtime(by_seed) for m, by_seed in runs.items()}
+    notes = {m: kept.notes[m] if m in kept.models else context.model(m).notes(by_seed) for m, by_seed in runs.items()}
+    rows = [row for model_rows in runtime.values() for row in model_rows]
+    facts = summary(inputs, config, runs, reports, rows, swept, llm or kept.llm)
+    facts[MODEL_REPORT_KEY] = model_report(runtime, notes)
+    lines = [line for m in runs for line in notes[m]]
+    if kept.models:
+        lines.append(f"{', '.join(REGISTRY[m].label for m in kept.models)}: kept from the earlier run in this folder "
+                     f"(same {SAME_SETTINGS}); answers rescored, runtime rows and notes as that run measured them.")
+    if kept.llm and llm and kept.llm.get("model") != llm.get("model"):
+        lines.append(f"The kept LLM models were answered by model `{kept.llm.get('model')}`, this run's by `{llm.get('model')}`.")
+    return ScoredEval(inputs, config, layout, runs, reports, metrics_frame(runs, reports), facts, swept, rows, lines,
+                      kept.models, kept.replaced)
 
 
 def summary(
@@ -321,6 +351,8 @@ __all__ = [
     "METRIC_COLUMNS",
     "EvalError",
     "check_inputs",
+    "evaluate_checked",
+    "evaluate_in_memory",
     "metrics_frame",
     "run_eval",
     "run_models",

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
+from apor.eval.kept import SCENARIO_FILES_KEY, scenario_digests
 from apor.eval.layout import EVAL_KIND, EvalLayout
 from apor.eval.models import REGISTRY
 from apor.eval.report.charts import profile_chart, sweep_chart
@@ -30,19 +31,21 @@ def _parquet(frame: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def write_eval(scored: ScoredEval) -> tuple[str, list[Path]]:
-    """Every file of the eval folder; returns the report's markdown and the files written (the
-    manifest last). The files an earlier run listed in its manifest that this run does not write
-    are removed (EvalLayout.remove_unlisted), just before the new manifest is written."""
+def write_eval(scored: ScoredEval) -> tuple[str, list[Path], list[str]]:
+    """Every file of the eval folder; returns the report's markdown, the files written (the
+    manifest last; a kept model's predictions files, eval.kept, stay as they are and are listed)
+    and the files removed: those an earlier run listed in its manifest that this run does not
+    write (EvalLayout.remove_unlisted), just before the new manifest is written."""
     layout, inputs, config = scored.layout, scored.inputs, scored.config
+    assert layout is not None, "an evaluation in memory has no folder to write"
     earlier = layout.listed_files()
     layout.root.mkdir(parents=True, exist_ok=True)
     files = [_parquet(scored.metrics, layout.metrics)]
     for name, by_seed in scored.runs.items():
-        if REGISTRY[name].seeded:
-            files += [_parquet(run.predictions, layout.predictions(name, seed)) for seed, run in by_seed.items()]
-        else:
-            files.append(_parquet(by_seed[config.seeds[0]].predictions, layout.predictions(name, None)))
+        runs = by_seed.items() if REGISTRY[name].seeded else [(None, by_seed[config.seeds[0]])]
+        for seed, run in runs:
+            path = layout.predictions(name, seed)
+            files.append(path if name in scored.kept else _parquet(run.predictions, path))
     if scored.sweep is not None:
         files.append(_parquet(scored.sweep, layout.sweep))
 
@@ -75,9 +78,9 @@ def write_eval(scored: ScoredEval) -> tuple[str, list[Path]]:
     write_text(markdown, layout.report)
     write_json(jsonable(scored.summary), layout.summary)
     files += [*charts, layout.report, layout.summary]
-    layout.remove_unlisted(earlier, files)
+    removed = layout.remove_unlisted(earlier, files)
     files.append(write_manifest(scored, files))
-    return markdown, files
+    return markdown, files, removed
 
 
 def routing_lines(scored: ScoredEval) -> list[str]:
@@ -103,6 +106,7 @@ def write_manifest(scored: ScoredEval, files: list[Path]) -> Path:
         "llm_model": display_model(str(llm["model"])) if llm else None,  # type: ignore[index]
         "dataset": scored.inputs.dataset.root.name,
         "variant": scored.inputs.variant,
+        SCENARIO_FILES_KEY: scenario_digests(scored.inputs),  # what a later run must match to keep these models
         "files": {layout.relative(p): sha256_file(p) for p in files},
     }
     write_json(manifest, layout.manifest)
