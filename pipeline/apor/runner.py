@@ -131,9 +131,8 @@ async def _generate(config: RunConfig, world: World, progress: bool) -> Generati
         generator = ArrangementGenerator(config, world.inputs.catalog, client)
         total = len(tasks) * config.generation.arrangements_per_env
         with progress_bar("arrangements", total, client.stats.as_dict, progress) as advance:
-            return await generate_arrangements(
-                generator, tasks, lambda outcome: advance(isinstance(outcome, GenerationFailure))
-            )
+            return await generate_arrangements(generator, tasks, lambda outcome, timing: advance(
+                isinstance(outcome, GenerationFailure), cached=timing.requests_cached == timing.requests_total))
 
 
 def generate(config: RunConfig, progress: bool = True, world: World | None = None) -> Generated:

@@ -180,8 +180,9 @@ class ArrangementGenerator:
             ),
         )
 
-    async def environment(self, task: EnvironmentTask, on_done: Callable[[Arrangement | GenerationFailure], None]):
-        """The environment's arrangements in order; a failed one is skipped in later histories."""
+    async def environment(self, task: EnvironmentTask, on_done: Callable[[Arrangement | GenerationFailure, Timing], None]):
+        """The environment's arrangements in order; a failed one is skipped in later histories.
+        `on_done(outcome, timing)` after each (the progress bar: timing says whether the cache answered)."""
         history: list[Arrangement] = []
         outcomes = []
         for index in range(self.config.generation.arrangements_per_env):
@@ -189,7 +190,7 @@ class ArrangementGenerator:
             if isinstance(outcome, Arrangement):
                 history.append(outcome)
             outcomes.append((outcome, timing))
-            on_done(outcome)
+            on_done(outcome, timing)
         return outcomes
 
 
@@ -246,7 +247,7 @@ def _by_surface(arrangement: Arrangement) -> list[tuple[str, list[str]]]:
 async def generate_arrangements(
     generator: ArrangementGenerator,
     tasks: Sequence[EnvironmentTask],
-    on_done: Callable[[Arrangement | GenerationFailure], None] = lambda _: None,
+    on_done: Callable[[Arrangement | GenerationFailure, Timing], None] = lambda outcome, timing: None,
 ) -> GenerationResult:
     """All environments, as many at once as the endpoint may serve requests in flight (the
     embedded server one per instance; a remote URL `llm.concurrency`, or `llm.max_concurrency`

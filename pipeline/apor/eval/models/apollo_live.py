@@ -38,11 +38,14 @@ class ApolloLiveModel(Model):
         decisions = pem_decisions(pem.frame, seed)
         n_routed = sum(bool(routed_objects(s, decisions.get(s.scenario_id, {}), tau)) for s in scenarios)
         stats = self.context.client.stats.as_dict
-        with progress_bar(f"APOLLO-live seed {seed}", n_routed, stats, self.context.progress) as advance:
+        with progress_bar(f"APOLLO-live seed {seed}", n_routed, stats, self.context.progress,
+                          problem="unanswered") as advance:
 
             def done(r: ApolloScenario) -> None:
                 if r.routed:  # the bar counts the scenarios that ask the LLM
-                    advance(r.placement is not None and not r.placement.ok)
+                    record = r.placement.record if r.placement is not None else None
+                    advance(r.placement is not None and not r.placement.ok,
+                            cached=record is None or record.cached == record.requests)
 
             run = self.runs[seed] = await run_apollo(self.cslm.cslm, scenarios, decisions, seed=seed, tau=tau,
                                                      on_scenario=done)

@@ -59,11 +59,13 @@ class CodeFormModel(Model):
 
     async def predict(self, scenarios: Sequence[Scenario], seed: int) -> ModelRun:
         if self.run is None:
-            with progress_bar(self.label, len(scenarios), self.context.client.stats.as_dict, self.context.progress) as advance:
+            with progress_bar(self.label, len(scenarios), self.context.client.stats.as_dict, self.context.progress,
+                              problem="unanswered") as advance:
 
                 async def one(s: Scenario) -> ScenarioAnswer:
                     answer = await self.scenario(s)
-                    advance(answer.unanswered > 0)
+                    records = [self.steps.records[k] for k in answer.keys if k in self.steps.records]
+                    advance(answer.unanswered > 0, cached=all(r.cached == r.requests for r in records))
                     return answer
 
                 concurrency = max(self.context.client.settings.concurrency or 1, self.context.client.capacity)

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import ClassVar
 
-from apor.eval.cslm import CSLM, CSLMRun, run_cslm
+from apor.eval.cslm import CSLM, PLACE, CSLMRun, run_cslm
 from apor.eval.models.base import Model, ModelRun, RuntimeRow, per_case, prediction_frame
 from apor.models import Scenario
 from apor.progress import progress_bar
@@ -36,8 +36,11 @@ class CSLMModel(Model):
         if self.run is None:
             plan = self.cslm.plan(scenarios)
             stats = self.context.client.stats.as_dict
-            with progress_bar(self.label, sum(plan.values()), stats, self.context.progress) as advance:
-                self.cslm.on_step = lambda record: advance(not record.ok)
+            with progress_bar(self.label, sum(plan.values()), stats, self.context.progress, problem="unanswered") as advance:
+                # A failed placement leaves objects without an answer; a failed rules or merge step
+                # does not (the summary falls back), so only placements count as unanswered.
+                self.cslm.on_step = lambda record: advance(record.step == PLACE and not record.ok,
+                                                           cached=record.cached == record.requests)
                 self.run = await run_cslm(self.cslm, scenarios)
             self.cslm.on_step = None
         rows = [(sid, iid, surface) for sid, p in self.run.predictions.items()
