@@ -10,16 +10,36 @@ from collections.abc import Callable
 from pathlib import Path
 
 import typer
+import typer.core
 
 from apor.config import RunConfig, load_run_config
-from apor.errors import AporError, DataInvalid
+from apor.errors import AporError, DataInvalid, InputError
 from apor.eval.command import eval_command, score_command
 from apor.inputs import input_schemas
 from apor.llm.errors import EndpointDown, EndpointSettingError
 from apor.llm.untrusted import for_terminal
-from apor.terminal import echo
+from apor.terminal import echo, on_stop, stop_line
 
-app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True)
+
+
+class _WholeHelpGroup(typer.core.TyperGroup):
+    """Lists each command with its help's whole first sentence, wrapped, never cut with `...`."""
+
+    def format_commands(self, ctx: typer.Context, formatter) -> None:  # formatter: click's HelpFormatter
+        rows = [(name, command.get_short_help_str(limit=10_000)) for name in self.list_commands(ctx)
+                if (command := self.get_command(ctx, name)) is not None and not command.hidden]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+#: Every command group's help: plain text, so an option's name is never cut at 80 columns (rich's
+#: table showed `--generation-con…`) and a switch shows no type (rich showed `<bool>`, `-v <int>`);
+#: `-h` as well as `--help`.
+HELP_SETTINGS: dict = {"rich_markup_mode": None, "cls": _WholeHelpGroup,
+                       "context_settings": {"help_option_names": ["-h", "--help"], "max_content_width": 100}}
+
+app = typer.Typer(help="Regenerate the APOR benchmark and score predictions on it.", no_args_is_help=True, **HELP_SETTINGS)
 
 #: Exit codes by error type (README "Exit codes"): the first listed type the error is an
 #: instance of decides. 0 is success; click's own usage errors exit 2 as well.
@@ -81,7 +101,8 @@ def _show_progress(ctx: typer.Context, progress: bool | None) -> bool:
 
 @app.callback()
 def main_options(
-    verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="More log lines: -v info (dialect choice), -vv debug."),
+    verbose: int = typer.Option(0, "--verbose", "-v", count=True, show_default=False,
+                                help="More log lines: -v info (dialect choice), -vv debug (repeat the flag; it takes no value)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Errors only: no log lines, no progress bar."),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
 ) -> None:
@@ -98,7 +119,10 @@ ConfigOption = typer.Option(
 
 
 def _config(path: Path | None) -> RunConfig:
-    return load_run_config(path)
+    config = load_run_config(path)
+    on_stop(f"nothing half-written is left; {config.dataset_dir} is as it was or complete (a dataset is replaced "
+            f"whole), and the LLM answers received are kept in {config.path('cache')}: the same command resumes from them")
+    return config
 
 
 def _report(counts: dict[str, int | str], where: Path) -> None:
@@ -231,6 +255,8 @@ def validate(dataset: Path = typer.Argument(..., help="A dataset folder (dataset
     """Check every invariant of an exported dataset from its files alone; exit 1 listing violations."""
     from apor.checks.dataset import validate_dataset
 
+    if not dataset.is_dir():  # a usage error, as for every other command (exit 2), not a violation
+        raise InputError(dataset, None, "dataset folder not found")
     violations = validate_dataset(dataset)
     for v in violations:
         echo(str(v))
@@ -289,7 +315,7 @@ def view(
     serve(create_app(dataset, predictions, variant), host=host, port=port, echo=echo)
 
 
-reviews_app = typer.Typer(help="Human reviews of the arrangements (made with `apor view`).", no_args_is_help=True)
+reviews_app = typer.Typer(help="Human reviews of the arrangements (made with `apor view`).", no_args_is_help=True, **HELP_SETTINGS)
 app.add_typer(reviews_app, name="reviews")
 
 
@@ -307,7 +333,7 @@ def reviews_export(
     left_out += [f"{describe_skipped(reviews.skipped)} left out"] if reviews.skipped else []
     echo(f"{len(reviews.reviews)} review(s)  ->  {out}" + (f" ({'; '.join(left_out)})" if left_out else ""))
 
-import_app = typer.Typer(help="Import another benchmark's data into a dataset folder of this layout.", no_args_is_help=True)
+import_app = typer.Typer(help="Import another benchmark's data into a dataset folder of this layout.", no_args_is_help=True, **HELP_SETTINGS)
 app.add_typer(import_app, name="import")
 
 
@@ -329,7 +355,7 @@ def import_parsec(
              "dropped by the filter": result.dropped, "scenarios": result.scenarios}, result.path)
 
 
-llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True)
+llm_app = typer.Typer(help="The LLM endpoint: probe it, or run the embedded server.", no_args_is_help=True, **HELP_SETTINGS)
 app.add_typer(llm_app, name="llm")
 
 
@@ -356,7 +382,7 @@ def llm_serve(
     serve_forever(_config(config).llm, port=port)
 
 
-catalog_app = typer.Typer(help="The object catalog.", no_args_is_help=True)
+catalog_app = typer.Typer(help="The object catalog.", no_args_is_help=True, **HELP_SETTINGS)
 app.add_typer(catalog_app, name="catalog")
 
 
@@ -398,8 +424,10 @@ def main() -> None:
     terminated = _interrupt_on_sigterm()
     try:
         app()
-    except (SystemExit, KeyboardInterrupt):
-        if terminated():  # the shell's code for "ended by SIGTERM" (typer already exits 130 on Ctrl-C)
+    except (SystemExit, KeyboardInterrupt) as stop:
+        if terminated() or isinstance(stop, KeyboardInterrupt) or stop.code == 128 + signal.SIGINT:
+            echo(stop_line(), err=True)  # typer turns Ctrl-C into exit 130, silently: say what was kept
+        if terminated():  # the shell's code for "ended by SIGTERM"
             sys.exit(128 + signal.SIGTERM)
         raise
     except AporError as exc:

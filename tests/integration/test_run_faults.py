@@ -101,7 +101,8 @@ def test_a_second_run_of_a_live_config_refuses_and_the_first_completes(project, 
 
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "Ctrl-C"])
 @pytest.mark.parametrize("command, stem", [("run", "clean.parquet"), ("reduce", "reduced40.parquet")])
-def test_a_stop_mid_write_cleans_up_and_exits_with_the_shells_code(project, server, tmp_path, command, stem, stop):
+def test_a_stop_mid_write_cleans_up_says_what_it_kept_and_exits_with_the_shells_code(project, server, tmp_path, command,
+                                                                                      stem, stop):
     config = load_config(project / "configs/mini.yaml")
     if command == "reduce":
         assert _apor(project, server).returncode == 0
@@ -116,6 +117,10 @@ def test_a_stop_mid_write_cleans_up_and_exits_with_the_shells_code(project, serv
     proc.send_signal(stop)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 128 + stop and "Traceback" not in err, err[-3000:]  # 143, 130
+    assert err.splitlines()[-1] == (  # one line says what was kept
+        f"stopped: nothing half-written is left; {config.dataset_dir} is as it was or complete (a dataset is "
+        f"replaced whole), and the LLM answers received are kept in {config.path('cache')}: the same command "
+        "resumes from them")
     assert _leftovers(datasets) == []
     if before is None:
         assert not config.dataset_dir.exists()

@@ -19,7 +19,7 @@ import typer
 from apor.errors import AporError
 from apor.eval.config import DEFAULT_EVAL_CONFIG, MAX_SEEDS, SEED_LIMIT
 from apor.eval.echo import quoted
-from apor.terminal import echo
+from apor.terminal import echo, on_stop
 
 
 class OptionError(AporError):
@@ -95,6 +95,10 @@ def eval_command(
         echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return
     where = "--models" if models is not None else f"{config}: field 'models'"
+    folder = out if out is not None else EvalLayout.beside(dataset).root
+    on_stop(f"{folder} is as it was (apor eval writes it once every model has answered)"
+            + (", and the LLM answers received are kept in the run preset's response cache (its paths.cache): the "
+               "same command resumes from them" if any(REGISTRY[m].needs_llm for m in cfg.models if m in REGISTRY) else ""))
     outcome = run_eval(dataset, cfg, out, progress=progress, where=where)
     runs = {REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}
     echo(table_iii(runs))
