@@ -104,8 +104,10 @@ def test_apor_load_finds_a_non_default_reduced_variant(tmp_path):
     folder = write_dataset(tmp_path, abstention_ratio=0.5).path
     assert (folder / "scenarios/reduced50/clean.parquet").is_file()
     assert len(apor.load(folder, variant="reduced50")) > 0
+    # No variant given: the dataset's own reduced one (its manifest's), not the presets' reduced40.
+    pd.testing.assert_frame_equal(apor.load(folder), apor.load(folder, variant="reduced50"))
     with pytest.raises(ValueError, match="reduced50"):
-        apor.load(folder)  # the default variant name is reduced40; the error names the one present
+        apor.load(folder, variant="reduced40")  # the error names the one present
 
 
 def test_an_empty_split_loads_everywhere(tmp_path, hf_offline):
