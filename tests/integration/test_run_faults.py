@@ -16,6 +16,7 @@ import pytest
 
 from apor.checks.dataset import validate_dataset
 from apor.config import load_config
+from support.dataset_fixtures import write_dataset
 from support.fault_server import FaultConfig, FaultServer
 from support.project_copy import copy_project
 from integration.test_pipeline import with_fast_retries
@@ -212,3 +213,22 @@ def test_a_disk_that_fills_during_the_export_is_one_line_and_leaves_nothing_half
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "No space left on device" in err and ".apor-mini.new-" in err
     assert run.stdout.strip() == "", f"left behind: {run.stdout}"
+
+
+def test_a_stopped_eval_says_its_folder_is_as_it_was(tmp_path):
+    """Ctrl-C while `apor eval` writes its first file: the new folder holds nothing of the run,
+    and the one line says why (the folder is written only once every model has answered)."""
+    dataset = write_dataset(tmp_path).path
+    out, marker = tmp_path / "out", tmp_path / "stopped"
+    proc = subprocess.Popen(
+        [sys.executable, PAUSED, str(marker), "metrics", "eval", "--dataset", str(dataset), "--models", "majority",
+         "--seeds", "42", "--no-progress", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    _wait_for(marker, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
+    assert err.splitlines()[-1] == (f"stopped: apor eval writes {out} only once every model has answered, so a stop "
+                                    "before that leaves it as it was")
+    assert [p.name for p in out.rglob("*")] == []

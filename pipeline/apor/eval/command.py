@@ -96,9 +96,9 @@ def eval_command(
         return
     where = "--models" if models is not None else f"{config}: field 'models'"
     folder = out if out is not None else EvalLayout.beside(dataset).root
-    on_stop(f"{folder} is as it was (apor eval writes it once every model has answered)"
-            + (", and the LLM answers received are kept in the run preset's response cache (its paths.cache): the "
-               "same command resumes from them" if any(REGISTRY[m].needs_llm for m in cfg.models if m in REGISTRY) else ""))
+    cache = cfg.response_cache() if any(REGISTRY[m].needs_llm for m in cfg.models if m in REGISTRY) else None
+    on_stop(f"apor eval writes {folder} only once every model has answered, so a stop before that leaves it as it was"
+            + (f"; the LLM answers received are kept in {cache}: the same command resumes from them" if cache else ""))
     outcome = run_eval(dataset, cfg, out, progress=progress, where=where)
     runs = {REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}
     echo(table_iii(runs))
