@@ -16,6 +16,7 @@ import pytest
 
 from apor.checks.dataset import validate_dataset
 from apor.config import load_config
+from support.dataset_fixtures import write_dataset
 from support.fault_server import FaultConfig, FaultServer
 from support.project_copy import copy_project
 from integration.test_pipeline import with_fast_retries
@@ -101,7 +102,8 @@ def test_a_second_run_of_a_live_config_refuses_and_the_first_completes(project, 
 
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "Ctrl-C"])
 @pytest.mark.parametrize("command, stem", [("run", "clean.parquet"), ("reduce", "reduced40.parquet")])
-def test_a_stop_mid_write_cleans_up_and_exits_with_the_shells_code(project, server, tmp_path, command, stem, stop):
+def test_a_stop_mid_write_cleans_up_says_what_it_kept_and_exits_with_the_shells_code(project, server, tmp_path, command,
+                                                                                      stem, stop):
     config = load_config(project / "configs/mini.yaml")
     if command == "reduce":
         assert _apor(project, server).returncode == 0
@@ -116,6 +118,10 @@ def test_a_stop_mid_write_cleans_up_and_exits_with_the_shells_code(project, serv
     proc.send_signal(stop)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 128 + stop and "Traceback" not in err, err[-3000:]  # 143, 130
+    assert err.splitlines()[-1] == (  # one line says what was kept
+        f"stopped: nothing half-written is left; {config.dataset_dir} is as it was or complete (a dataset is "
+        f"replaced whole), and the LLM answers received are kept in {config.path('cache')}: the same command "
+        "resumes from them")
     assert _leftovers(datasets) == []
     if before is None:
         assert not config.dataset_dir.exists()
@@ -207,3 +213,22 @@ def test_a_disk_that_fills_during_the_export_is_one_line_and_leaves_nothing_half
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "No space left on device" in err and ".apor-mini.new-" in err
     assert run.stdout.strip() == "", f"left behind: {run.stdout}"
+
+
+def test_a_stopped_eval_says_its_folder_is_as_it_was(tmp_path):
+    """Ctrl-C while `apor eval` writes its first file: the new folder holds nothing of the run,
+    and the one line says why (the folder is written only once every model has answered)."""
+    dataset = write_dataset(tmp_path).path
+    out, marker = tmp_path / "out", tmp_path / "stopped"
+    proc = subprocess.Popen(
+        [sys.executable, PAUSED, str(marker), "metrics", "eval", "--dataset", str(dataset), "--models", "majority",
+         "--seeds", "42", "--no-progress", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    _wait_for(marker, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
+    assert err.splitlines()[-1] == (f"stopped: apor eval writes {out} only once every model has answered, so a stop "
+                                    "before that leaves it as it was")
+    assert [p.name for p in out.rglob("*")] == []

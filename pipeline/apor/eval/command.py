@@ -19,7 +19,7 @@ import typer
 from apor.errors import AporError
 from apor.eval.config import DEFAULT_EVAL_CONFIG, MAX_SEEDS, SEED_LIMIT
 from apor.eval.echo import quoted
-from apor.terminal import echo
+from apor.terminal import echo, on_stop
 
 
 class OptionError(AporError):
@@ -68,6 +68,7 @@ def eval_command(
 ) -> None:
     """Evaluate models on a dataset: per-scenario metrics (Parquet), Tables III-VI, charts, a manifest."""
     from apor.eval.config import load_eval_config
+    from apor.eval.kept import SAME_SETTINGS
     from apor.eval.layout import EvalLayout
     from apor.eval.models import REGISTRY, describe
     from apor.eval.report.tables import table_ii, table_iii
@@ -94,11 +95,21 @@ def eval_command(
         echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return
     where = "--models" if models is not None else f"{config}: field 'models'"
+    folder = out if out is not None else EvalLayout.beside(dataset).root
+    cache = cfg.response_cache() if any(REGISTRY[m].needs_llm for m in cfg.models if m in REGISTRY) else None
+    on_stop(f"apor eval writes {folder} only once every model has answered, so a stop before that leaves it as it was"
+            + (f"; the LLM answers received are kept in {cache}: the same command resumes from them" if cache else ""))
     outcome = run_eval(dataset, cfg, out, progress=progress, where=where)
     runs = {REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}
     echo(table_iii(runs))
     if outcome.inputs.parsec:
         echo(table_ii(runs))
+    if outcome.kept:
+        echo(f"kept from the earlier run in {outcome.layout.root} (same {SAME_SETTINGS}): "
+             f"{', '.join(REGISTRY[m].label for m in outcome.kept)}")
+    if outcome.removed:
+        echo(f"removed {len(outcome.removed)} file(s) of the earlier run, which had other settings "
+             f"({outcome.replaced}): {', '.join(outcome.removed)}")
     echo(f"report: {outcome.report_path}  ({len(outcome.files)} files in {outcome.layout.root})")
 
 
