@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: install apor apor-mini test test-unit test-fast bench llm-serve eval clean
+.PHONY: install apor apor-mini test test-unit test-fast mutation bench llm-serve eval clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,15 @@ test-unit: install
 
 test-fast: install
 	$(BIN)/python -m pytest -m "not slow"
+
+# Mutation testing of the modules that compute the figures or decide the load (tools/mutation.py
+# names them by role), over the unit tier; MODULE=limiter runs one. Long: not part of `make test`.
+$(VENV)/.mutation-installed: $(VENV)/.installed
+	$(BIN)/pip install --quiet -e '.[dev,local,report,mutation]'
+	touch $@
+
+mutation: $(VENV)/.mutation-installed
+	$(BIN)/python tools/mutation.py $(MODULE)
 
 bench: install
 	$(BIN)/python bench/bench_generation.py overhead

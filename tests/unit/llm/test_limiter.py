@@ -257,6 +257,51 @@ def test_policies_are_checked():
     assert LimitPolicy.adaptive(maximum=4).initial == 4
 
 
+def test_an_adaptive_limit_never_grows_past_the_maximum_it_was_given():
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=64)))
+    assert clients.windows(3, 0.01) == [("slow start", 64), ("hold", 64), ("hold", 64)]
+
+
+def test_a_request_that_ended_frees_exactly_one_slot():
+    limit = ConcurrencyLimit(LimitPolicy.fixed(3))
+    tickets = [limit.start(0.0) for _ in range(3)]
+    limit.ended(tickets[0], 1.0)
+    assert limit.has_room()
+    limit.start(1.0)
+    assert not limit.has_room()
+
+
+def test_a_window_is_judged_by_its_time_averaged_concurrency_not_its_peak():
+    clients = Clients(ConcurrencyLimit(LimitPolicy.adaptive(maximum=256)), demand=16)
+    limit = clients.limit
+    assert clients.window(0.01) == Decision("slow start", 64)
+    # A burst fills the new limit for a millisecond and is cancelled; 15 requests stay in flight
+    # for the seconds the window lasts. The peak reached 64, the demand used 15 of the room.
+    burst = [limit.start(clients.now) for _ in range(64 - len(clients.out))]
+    for ticket in burst:
+        limit.ended(ticket, clients.now + 0.001)
+    clients.now += 0.001
+    clients.demand = 15
+    assert clients.windows(2, 0.01) == [("hold", 64), ("hold", 64)]  # the growth waits to be judged
+
+
+def test_a_limit_eased_off_to_one_recovers_step_by_step_to_where_it_was():
+    limit = ConcurrencyLimit(LimitPolicy(initial=8, maximum=64))
+    first, second = limit.start(0.0), limit.start(0.0)
+    assert limit.refused(second, 0.0) == Decision("ease off", 1)  # 0.75 x the 2 in flight
+    limit.ended(first, 0.0)
+    clients = Clients(limit)
+    # +1 at least, x 1 / 0.75 once that is more, never past the 8 it eased off from
+    assert clients.windows(7, 0.01) == [("recover", n) for n in (2, 3, 4, 5, 6, 8)] + [("slow start", 32)]
+
+
+def test_at_the_minimum_a_refusal_holds_the_limit_and_the_next_full_window_grows_it():
+    limit = ConcurrencyLimit(LimitPolicy(initial=1, maximum=8))
+    assert limit.refused(limit.start(0.0), 0.0) == Decision("ease off", 1)  # 0.75 x 1, not below 1
+    clients = Clients(limit)
+    assert clients.windows(3, 0.01) == [("recover", 1), ("slow start", 4), ("slow start", 8)]
+
+
 # ------------------------------------------------------------------ a closed loop in virtual time
 
 
