@@ -51,6 +51,7 @@ ROLES: dict[str, str] = {
 KILLED = {"killed", "timeout", "segfault"}
 SURVIVED = {"survived", "suspicious"}
 NO_TEST = {"no tests"}
+SPINNER = "⠋⠙⠹⠸⠼⠴⠦⠧⠇⠏"  # the frames of mutmut's progress line
 
 
 class MutationError(Exception):
@@ -133,9 +134,17 @@ def run(role: str) -> Tally:
         finished = subprocess.run([str(mutmut), "run", "--max-children", "1"], cwd=work, env=env, stdout=out, stderr=subprocess.STDOUT)
     seconds = time.monotonic() - started
     if finished.returncode != 0:
-        tail = log.read_text(encoding="utf-8", errors="replace").strip().splitlines()[-1:] or ["(no output)"]
-        raise MutationError(f"{role}: mutmut stopped (exit {finished.returncode}): {tail[0]} (full log: {log.relative_to(ROOT)})")
+        raise MutationError(f"{role}: mutmut stopped (exit {finished.returncode}): {why_stopped(log)} (full log: {log.relative_to(ROOT)})")
     return tally(role, work, seconds)
+
+
+def why_stopped(log: Path) -> str:
+    """The line of mutmut's output that says why: the sentinel's, or else the last one that is not
+    its progress spinner."""
+    lines = [line.strip() for line in log.read_text(encoding="utf-8", errors="replace").splitlines()]
+    sentinel = [line for line in lines if "mutation_sentinel:" in line]
+    said = [line for line in lines if line and not any(frame in line for frame in SPINNER)]
+    return (sentinel or said or ["(no output)"])[-1]
 
 
 def tally(role: str, work: Path, seconds: float) -> Tally:

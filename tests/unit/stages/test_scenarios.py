@@ -337,3 +337,65 @@ def test_the_cyclic_gc_pause_is_restored():
     with pytest.raises(ValueError):
         build_scenarios(arrangements, [], "raw", SEED)
     assert gc.isenabled()
+
+
+# ------------------------------------------------------------------ the seed's effects
+
+
+def choices(arrangements: list[Arrangement], e: Environment, seed: int, target: str) -> dict[str, object]:
+    """What every random choice of `target` picked: the object missing1 removed, the objects
+    placed{k} kept, and the (object, shown surface) pairs its _err twin corrupted."""
+    clean, errors = build_scenarios(arrangements, [e], "raw", seed)
+    by_mode = {s.mode: s for s in clean + errors if s.target_arrangement_id == target}
+    placed = {p.instance_id for p in by_mode["empty"].goal if p.surface_id != UNPLACED}
+    picked: dict[str, object] = {"missing1": placed - {p.instance_id for p in by_mode["missing1"].partial}}
+    for mode, s in by_mode.items():
+        if mode.endswith("_correct"):
+            picked[mode] = [p.instance_id for p in s.partial]
+        elif "_err" in mode:
+            picked[mode] = [(x.instance_id, x.shown_surface_id) for x in s.injected_errors]
+    return picked
+
+
+def test_one_seed_always_gives_the_same_scenarios_and_another_seed_other_ones():
+    e = env()
+    arrangements = [with_placed(e, 0, 18), with_placed(e, 1, 18)]
+    target = arrangements[0].arrangement_id
+    again = choices(arrangements, e, SEED, target)
+    assert choices(arrangements, e, SEED, target) == again
+    # every choice follows the seed: over a few seeds, each mode picks something else at least once
+    others = [choices(arrangements, e, seed, target) for seed in range(SEED + 1, SEED + 6)]
+    assert sorted(again) == sorted(CLEAN_MODES[1:] + ERROR_MODES)
+    for mode, picked in again.items():
+        assert any(o[mode] != picked for o in others), mode
+
+
+def test_two_targets_with_the_same_objects_get_choices_of_their_own():
+    e = env()
+    arrangements = [with_placed(e, 0, 18), with_placed(e, 1, 18), with_placed(e, 2, 18)]
+    per_target = [choices(arrangements, e, SEED, a.arrangement_id) for a in arrangements]
+    for mode in per_target[0]:
+        assert len({repr(c[mode]) for c in per_target}) > 1, mode
+
+
+def test_the_choices_for_a_seed_are_those_the_benchmark_was_published_with():
+    # A regression pin: the released dataset was built with these choices; a change of the
+    # seeding (the master seed, the arrangement id or the purpose of a draw) changes the benchmark.
+    e = env()
+    arrangements = [with_placed(e, 0, 16), with_placed(e, 1, 16)]
+    picked = choices(arrangements, e, SEED, arrangements[0].arrangement_id)
+    assert picked["missing1"] == {"obj10"}
+    assert picked["placed5_correct"] == ["obj4", "obj6", "obj7", "obj11", "obj15"]
+    assert picked["placed5_err1"] == [("obj6", "desk_b.s2")]
+    assert picked["placed10_err2"] == [("obj4", "shelf_a.s3"), ("obj11", "desk_b.s2")]
+
+
+def test_coverage_counts_environments_by_how_many_arrangements_they_have():
+    envs = [env(f"room-{i}-kitchen") for i in range(1, 6)]
+    arrangements = [with_placed(e, i, 6) for e, n in zip(envs, (0, 1, 2, 3, 2)) for i in range(n)]
+    assert scenario_coverage(arrangements, envs) == {
+        "environments": 5,
+        "environments_with_scenarios": 3,  # two arrangements are enough
+        "environments_with_one_arrangement": 1,
+        "environments_without_arrangements": 1,
+    }
