@@ -26,6 +26,11 @@ tidybot:                  # TidyBot-Random as PARSEC's code runs it (the paper i
 apricot:                  # APRICOT-NI as PARSEC's code runs it (the paper is silent)
   preference: {temperature: 1.0, top_p: 1.0, max_tokens: 2048}
   planning:   {temperature: 1.0, top_p: 1.0, max_tokens: 2048}
+parsec:                   # PARSEC's code (MIT): the code-form baselines (and apollo, via cslm) read its prompt texts
+  source: https://github.com/kartikvrama/parsec.git
+  commit: bf9f3688d81a6a6f440e08bc28392f8601e2a946   # a checkout must be at it; each file read is sha256-checked
+  path: null              # a local checkout; null = the clone in ~/.cache/apor/parsec/<commit> (made once);
+                          # APOR_PARSEC_DIR and --parsec override it
 llm:                      # the eval endpoint; unset = the generation endpoint (APOR_EVAL_LLM_URL / _MODEL win)
   base_urls: null
   model: null

@@ -1,5 +1,5 @@
-"""Fixtures shared by the tests: a real fault-injecting OpenAI-compatible server, and a mini dataset
-generated against it once per session."""
+"""Fixtures shared by the tests: a real fault-injecting OpenAI-compatible server, a mini dataset
+generated against it once per session, and a stand-in PARSEC checkout (support/parsec_checkout.py)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,20 @@ from pathlib import Path
 import pytest
 from support.fault_server import FaultConfig, FaultServer
 from support.hostile_server import HostileServer, Hostility
+
+#: parsec_checkout, parsec_texts, fixture_parsec: a stand-in PARSEC checkout of our own texts.
+pytest_plugins = ["support.parsec_checkout"]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_parsec_download(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """No test clones PARSEC from the network (git may use local folders only) or writes into the
+    user's cache folder (XDG_CACHE_HOME is the session's own); subprocesses inherit both."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("GIT_ALLOW_PROTOCOL", "file")
+        patch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg_cache")))
+        patch.delenv("APOR_PARSEC_DIR", raising=False)
+        yield
 
 
 @pytest.fixture

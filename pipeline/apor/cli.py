@@ -302,7 +302,8 @@ app.add_typer(import_app, name="import")
 @import_app.command("parsec")
 def import_parsec(
     users_dir: Path = typer.Argument(..., help="Folder of PARSEC's per-user JSON files (from the zip its README links)."),
-    labels: Path = typer.Option(..., "--labels", help="PARSEC's labels/ folder (surface and object label files)."),
+    labels: Path | None = typer.Option(None, "--labels", help="PARSEC's labels/ folder (surface and object label files); default: the PARSEC checkout's labels/ (--parsec)."),
+    parsec: Path | None = typer.Option(None, "--parsec", help="A checkout of PARSEC's code at the pinned commit, whose labels/ is the default (default: APOR_PARSEC_DIR, else a clone in the user's cache)."),
     name: str = typer.Option("parsec", "--name", help="Dataset folder name under datasets/."),
     user_log: Path | None = typer.Option(
         None, "--user-log", help="PARSEC's user log: keep only users whose ACQ is PASS (and in eligible_users.txt beside it)."
@@ -311,8 +312,9 @@ def import_parsec(
 ) -> None:
     """PARSEC's crowdsourced arrangements as datasets/<name>/ (PARSEC's filter and scenarios), validated."""
     from apor.parsec.runner import import_parsec as run_import
+    from apor.parsec.source import labels_folder
 
-    result = run_import(users_dir, labels, name=name, user_log=user_log, seed=seed)
+    result = run_import(users_dir, labels or labels_folder(parsec), name=name, user_log=user_log, seed=seed)
     _report({"users": result.users, "left out by the user log": result.users_left_out, "arrangements": result.arrangements,
              "dropped by the filter": result.dropped, "scenarios": result.scenarios}, result.path)
 

@@ -18,6 +18,9 @@ from apor.eval.pem import PEMConfig, build_problems, predict_seeds
 from apor.llm import LLMClient, ResponseCache, endpoint_for
 from apor.models import UNPLACED
 
+#: cslm and apollo send the fixture checkout's texts (tests/support/parsec_checkout.py).
+pytestmark = pytest.mark.usefixtures("fixture_parsec")
+
 ENV = "lowreach-1-kitchen"
 
 

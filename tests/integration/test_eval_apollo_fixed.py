@@ -24,6 +24,9 @@ from apor.eval.score import answers_by_scenario
 from apor.llm import LLMClient
 from apor.llm.prompts import PromptLibrary
 
+#: cslm and apollo send the fixture checkout's texts (tests/support/parsec_checkout.py).
+pytestmark = pytest.mark.usefixtures("fixture_parsec")
+
 SEEDS = [42, 43]
 
 

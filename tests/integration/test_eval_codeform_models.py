@@ -1,6 +1,7 @@
 """The code-form baselines as registered eval models (cslm, tidybot-random, apricot-ni) end to
 end: real HTTP on 127.0.0.1 against the rule-following code-form user of tests/support/codeform_users.py,
-whose answers are a fixed function of what the prompts show, so every prediction is known."""
+whose answers are a fixed function of what the prompts show, so every prediction is known. The
+prompts carry the fixture checkout's texts (tests/support/parsec_checkout.py)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from support import parsec_checkout as fixture
 from support.codeform_users import CodeformUser, codeform_server
 from support.eval_fixtures import demonstration_contents, fast_settings, fixture_dataset, scenarios_of, sent_request
 from integration.test_eval_report import run_preset
@@ -22,11 +24,9 @@ from apor.eval.models.tidybot_random import drawn_demonstration
 from apor.eval.run import run_eval, surface_descriptions
 from apor.eval.score import answers_by_scenario, score_in_full
 from apor.llm import LLMClient, ResponseCache, endpoint_for
-from apor.llm.prompts import PromptLibrary
 from apor.models import UNPLACED
 
 CODEFORM = ["tidybot-random", "apricot-ni", "cslm"]
-PROMPTS = Path(__file__).resolve().parents[2] / "prompts"
 
 
 @pytest.fixture(scope="module")
@@ -40,12 +40,13 @@ def scenarios(dataset):
 
 
 def _predict(dataset, server, cache: Path, scenarios, names=CODEFORM):
-    """The models' answers (seed 42) on `scenarios` and the run's model instances."""
+    """The models' answers (seed 42) on `scenarios` and the run's model instances, the fixture's texts sent."""
     settings = fast_settings(server)
+    texts = fixture.EXPECTED
 
     async def go():
         async with LLMClient(settings, ResponseCache(cache), endpoint_for(settings)) as client:
-            context = EvalContext(EvalConfig(), REGISTRY, client=client, prompts=PromptLibrary(PROMPTS),
+            context = EvalContext(EvalConfig(), REGISTRY, client=client, parsec=texts,
                                   surface_info=surface_descriptions(DatasetLayout.discover(dataset)))
             runs = {n: await context.answers(n, scenarios, 42) for n in names}
             return runs, {n: context.model(n) for n in names}
@@ -167,7 +168,8 @@ def test_parsecs_repair_call_rescues_a_merge_answer_that_is_not_a_literal(datase
 
 def test_a_refused_placement_leaves_its_objects_without_an_answer(dataset, scenarios, tmp_path, no_llm_env):
     scenarios = scenarios[:3]  # fewer refusals in a row than the client's early stop
-    with codeform_server(reject_marker="# Summary: {") as server:  # HTTP 400 to every CSLM placement
+    summary_line = fixture.PLACEMENT_LAYOUT.split("{summary}")[0] + "{"  # CSLM's summary, a literal
+    with codeform_server(reject_marker=summary_line) as server:  # HTTP 400 to every CSLM placement
         runs, models = _predict(dataset, server, tmp_path / "c.sqlite", scenarios, ["cslm"])
     run = runs["cslm"]
     assert run.predictions.empty
@@ -176,7 +178,7 @@ def test_a_refused_placement_leaves_its_objects_without_an_answer(dataset, scena
     assert "counted wrong" in models["cslm"].notes({42: run})[0]
 
 
-def test_apor_eval_runs_them_as_registered_models(dataset, tmp_path, no_llm_env):
+def test_apor_eval_runs_them_as_registered_models(dataset, tmp_path, no_llm_env, fixture_parsec):
     with codeform_server() as server:
         config = EvalConfig(models=[*CODEFORM, "cslm-json"], seeds=[42, 43], limit=2,
                             generation_config=run_preset(tmp_path, server))

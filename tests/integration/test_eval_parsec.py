@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 from support.codeform_users import codeform_server
 from support.eval_fixtures import fixture_dataset
+from support.parsec_checkout import PARSEC_APOR
 from support.parsec_fixtures import write_parsec_folder
 from integration.test_eval_report import run_preset
 
@@ -31,8 +32,9 @@ EVAL_ENV = ("APOR_EVAL_LLM_URL", "APOR_EVAL_LLM_MODEL")
 
 
 def apor(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """`apor args` reading the fixture PARSEC checkout (fixture_parsec) through tests/support/parsec_apor.py."""
     env = {k: v for k, v in os.environ.items() if k not in EVAL_ENV}
-    return subprocess.run([sys.executable, "-m", "apor", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, PARSEC_APOR, *args], capture_output=True, text=True, cwd=cwd,
                           timeout=900, env=env)
 
 
@@ -76,7 +78,7 @@ def expected_cells(metrics: pd.DataFrame, model: str) -> list[str]:
     return [fmt(*mean_std([figures[c] for figures in per_seed])) for c in COLUMNS]
 
 
-def test_a_parsec_eval_prints_table_ii_at_the_papers_tau(parsec_dataset, tmp_path, no_llm_env):
+def test_a_parsec_eval_prints_table_ii_at_the_papers_tau(parsec_dataset, tmp_path, no_llm_env, fixture_parsec):
     with codeform_server() as server:
         config = eval_config(tmp_path, server)
         out = tmp_path / "out"
@@ -118,7 +120,7 @@ def test_a_parsec_eval_prints_table_ii_at_the_papers_tau(parsec_dataset, tmp_pat
         assert json.loads((tmp_path / "tau" / "manifest.json").read_text())["config"]["tau"] == 0.3
 
 
-def test_an_apor_dataset_keeps_tau_005_and_no_table_ii(tmp_path, no_llm_env):
+def test_an_apor_dataset_keeps_tau_005_and_no_table_ii(tmp_path, no_llm_env, fixture_parsec):
     dataset = fixture_dataset(tmp_path / "apor")
     config = tmp_path / "eval.yaml"
     config.write_text("models: [random, majority, pem]\nseeds: [42]\nlimit: 2\n")

@@ -31,6 +31,9 @@ from apor.eval.score import load_scenarios, score_predictions
 from apor.eval.stream import ScenarioSource
 from apor.io import sha256_file
 
+#: cslm and apollo send the fixture checkout's texts (tests/support/parsec_checkout.py).
+pytestmark = pytest.mark.usefixtures("fixture_parsec")
+
 SEEDS = [42, 43]
 LIMIT = 4
 #: The fixture world's first LIMIT targets in profile-interleaved order: the first (by id) of each

@@ -15,6 +15,9 @@ from apor.eval.layout import EvalLayout
 from apor.eval.run import run_eval, run_sweep
 from apor.io import sha256_file
 
+#: cslm and apollo send the fixture checkout's texts (tests/support/parsec_checkout.py).
+pytestmark = pytest.mark.usefixtures("fixture_parsec")
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):

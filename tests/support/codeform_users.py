@@ -5,24 +5,28 @@ behind tests/support/fault_server.py, on 127.0.0.1:
     with codeform_server(CodeformUser(leave_out={"spatula"})) as server: ...
 
 The user reads the last user turn as the client sends it (system turns merged into the user's)
-and remembers where each object went, by its name without a twin's number ("mug 2" is a mug):
+and remembers where each object went, by its name without a twin's number ("mug 2" is a mug). It
+tells the prompts apart by their structure, never by PARSEC's words, so it answers the texts of
+the fixture checkout (parsec_checkout.py) and of a real PARSEC checkout alike:
 
-- a summary prompt (ends `# Summary:`): the scene's `pick_and_place` lines as one rule line,
-  `Put <object> in <receptacle> | ...` (their order);
-- CSLM's merge (`{'rules':[...],'receptacles':[...]}`): per object, the receptacles the rules
-  put it in, the most frequent first (ties: the receptacles' order), as the JSON object
-  `{"summary": {object: [receptacles]}}`; with `merge_as_prose` the same object after a
-  sentence (not a literal), so the model must ask PARSEC's repair call, whose answer is the
-  object alone;
-- a placement completion (ends with the open `pick_and_place("<object>",`): every listed
-  object without a line, the open one first, goes to the first receptacle the summary names for
-  it (a `{object: [receptacles]}` literal, or rule lines), else UNPLACED; the answer continues
-  the open call, then one line per object;
-- APRICOT's preference (`Final state of the environment:` turns): per object, the most frequent
-  location over the states (ties: the states' order), as `{"reasoning", "preference"}` whose
-  preference is a rule line;
-- APRICOT's plan (`Objects:` / `Locations:` / `Preference:`): `# Reasoning:` then one call per object,
-  as the preference says, else UNPLACED.
+- a summary prompt (the turn ends with one line after a block of complete `pick_and_place`
+  calls): those calls as one rule line, `Put <object> in <receptacle> | ...` (their order);
+- CSLM's merge (the turn is `{'rules':[...],'receptacles':[...]}`): per object, the receptacles
+  the rules put it in, the most frequent first (ties: the receptacles' order), as the JSON
+  object `{"summary": {object: [receptacles]}}`; with `merge_as_prose` the same object after a
+  sentence of ours (PROSE: not a literal), so the model must ask PARSEC's repair call, whose turn
+  holds that sentence and whose answer is the object alone;
+- a placement completion (the turn ends with the open `pick_and_place("<object>",`, after the
+  objects' and receptacles' list lines, the summary's line before them): every listed object
+  without a line, the open one first, goes to the first receptacle the summary names for it (a
+  `{object: [receptacles]}` literal, or a rule line), else UNPLACED; the answer continues the open
+  call, then one line per object;
+- APRICOT's preference (the turn ends with a state, `{` then one `"<location>": [...]` line per
+  location then `}`): per object, the most frequent location over the turn's states (ties: the
+  states' order), as `{"reasoning", "preference"}` whose preference is a rule line;
+- APRICOT's plan (the turn ends with one line after a state that follows the objects' and the
+  locations' list lines): `# Reasoning:` then one call per object, as the preference says, else
+  UNPLACED.
 Anything else gets the fault server's own answer. A sloppy user leaves the objects named in
 `leave_out` out of its answers, and sends those in `nowhere` to "the floor" (no receptacle).
 """
@@ -39,11 +43,13 @@ from dataclasses import dataclass, field
 from support.fault_server import FaultConfig, FaultServer, _Handler, _Server
 
 MERGE_START = "{'rules':["
-REPAIR_START = "Return this string in a JSON format"
+PROSE = "Here is the summary you asked for: "
 FLOOR = "the floor"
+RULE_START = "Put "
 _OPEN = re.compile(r'pick_and_place\("(?P<object>[^"]*)",$')
 _CALL = re.compile(r'^pick_and_place\("(?P<object>[^"]*)", "(?P<receptacle>[^"]*)"\)$')
-_STATE = re.compile(r"Final state of the environment: (\{.*?\n\})", re.S)
+_LIST = re.compile(r'(\[(?:"[^"\n]*"(?:, "[^"\n]*")*)?\])$')  # a code-form list closing a line
+_ENTRY = re.compile(r'^"[^"\n]*": \[[^\n]*\],?$')  # one location of a state
 
 
 def base(name: str) -> str:
@@ -52,12 +58,12 @@ def base(name: str) -> str:
 
 
 def rule_line(pairs: Iterable[tuple[str, str]]) -> str:
-    return "Put " + " | ".join(f"{o} in {r}" for o, r in pairs) + "."
+    return RULE_START + " | ".join(f"{o} in {r}" for o, r in pairs) + "."
 
 
 def rule_pairs(line: str, receptacles: Sequence[str]) -> list[tuple[str, str]]:
     """The (object, receptacle) clauses of a rule line, read against the known receptacles."""
-    body = line.strip().removeprefix("Put ").removesuffix(".")
+    body = line.strip().removeprefix(RULE_START).removesuffix(".")
     pairs = []
     for clause in body.split(" | "):
         for r in sorted(receptacles, key=len, reverse=True):
@@ -76,9 +82,34 @@ def ranked(pairs: Iterable[tuple[str, str]], order: Sequence[str]) -> dict[str, 
     return {o: sorted(c, key=lambda r: (-c[r], position.get(r, len(order)))) for o, c in counts.items()}
 
 
-def _last_list(text: str, prefix: str) -> list[str]:
-    line = [x for x in text.split("\n") if x.startswith(prefix)][-1]
-    return json.loads(line[len(prefix):])
+def listed(line: str) -> list[str] | None:
+    """The code-form list that ends `line`, or None."""
+    m = _LIST.search(line)
+    return json.loads(m.group(1)) if m else None
+
+
+def states(lines: Sequence[str]) -> list[tuple[int, int, dict[str, list[str]]]]:
+    """(first line, last line, state) of every state in `lines`: a line ending with `{`, one
+    location entry per line, a line `}`."""
+    found, k = [], 0
+    while k < len(lines):
+        if lines[k].endswith("{"):
+            end = k + 1
+            while end < len(lines) and _ENTRY.match(lines[end]):
+                end += 1
+            if end > k + 1 and end < len(lines) and lines[end] == "}":
+                found.append((k, end, json.loads("{" + "".join(lines[k + 1 : end]) + "}")))
+                k = end
+        k += 1
+    return found
+
+
+def rule_or_literal(line: str) -> str:
+    """The summary a line carries: from its `{` (a literal) or from RULE_START (a rule line)."""
+    for start in ("{", RULE_START):
+        if start in line:
+            return line[line.index(start) :]
+    return ""
 
 
 @dataclass
@@ -90,19 +121,21 @@ class CodeformUser:
     def __call__(self, messages: list) -> str | None:
         """The answer to a code-form conversation, or None for any other request."""
         text = str(messages[-1].get("content", ""))
-        if str(messages[0].get("content", "")).startswith(REPAIR_START):
-            return text[text.index("{") : text.rindex("}") + 1]
-        if text.rstrip().endswith("# Summary:"):
-            scene = text[text.rindex("\nobjects = ") :]
-            return rule_line((m["object"], m["receptacle"]) for m in map(_CALL.match, scene.split("\n")) if m)
+        lines = text.rstrip("\n").split("\n")
+        if PROSE in text:
+            return text[text.index("{", text.index(PROSE)) : text.rindex("}") + 1]
         if text.startswith(MERGE_START):
             return self._merge(text)
-        if _OPEN.search(text):
-            return self._complete(text)
-        if "Final state of the environment: " in text:
-            return self._preference(text)
-        if "\nPreference: " in text and "\nObjects: " in text:
-            return self._plan(text)
+        if _OPEN.search(lines[-1]):
+            return self._complete(lines)
+        calls = _trailing_calls(lines[:-1])
+        if calls:
+            return rule_line((m["object"], m["receptacle"]) for m in calls)
+        found = states(lines)
+        if found and found[-1][1] == len(lines) - 1:
+            return self._preference([state for _, _, state in found])
+        if found and found[-1][1] == len(lines) - 2 and found[-1][0] >= 2:
+            return self._plan(lines, found[-1])
         return None
 
     def _merge(self, text: str) -> str:
@@ -110,7 +143,7 @@ class CodeformUser:
         receptacles = re.findall(r"'([^']*)'", receptacles_part)
         pairs = [p for rule in rules_part[len(MERGE_START) :].split(",") for p in rule_pairs(rule, receptacles)]
         answer = json.dumps({"summary": ranked(pairs, receptacles)})
-        return f"Here is the summary you asked for: {answer}" if self.merge_as_prose else answer
+        return f"{PROSE}{answer}" if self.merge_as_prose else answer
 
     def _where(self, name: str, summary: dict[str, list[str]], receptacles: Sequence[str]) -> str:
         if base(name) in self.nowhere:
@@ -122,34 +155,45 @@ class CodeformUser:
         return [f'pick_and_place("{n}", "{self._where(n, summary, receptacles)}")' for n in names
                 if base(n) not in self.leave_out]
 
-    def _complete(self, text: str) -> str:
-        receptacles = _last_list(text, "receptacles = ")
-        objects = _last_list(text, "objects = ")
-        summary_line = [x for x in text.split("\n") if x.startswith("# Summary: ")][-1][len("# Summary: ") :]
+    def _complete(self, lines: list[str]) -> str:
+        k = len(lines) - 1 - len(_trailing_calls(lines[:-1]))  # the scene's calls, above the open call
+        if k > 0 and not lines[k - 1]:
+            k -= 1  # nothing placed: PARSEC's empty line
+        objects, receptacles = listed(lines[k - 2]) or [], listed(lines[k - 1]) or []
+        summary_line = rule_or_literal(lines[k - 3])
         try:
-            summary = {base(k): list(v) for k, v in ast.literal_eval(summary_line).items()}
-        except (ValueError, SyntaxError):
+            summary = {base(o): list(v) for o, v in ast.literal_eval(summary_line).items()}
+        except (ValueError, SyntaxError, AttributeError):
             summary = ranked(rule_pairs(summary_line, receptacles), receptacles)
-        scene = text[text.rindex("\nobjects = ") :].split("\n")
-        placed = {m["object"] for m in map(_CALL.match, scene) if m}
-        first = _OPEN.search(text)["object"]
+        placed = {m["object"] for m in _trailing_calls(lines[:-1])}
+        first = _OPEN.search(lines[-1])["object"]
         rest = [o for o in objects if o not in placed and o != first]
         head = "" if base(first) in self.leave_out else f'"{self._where(first, summary, receptacles)}")'
         return "\n".join([head, *self._calls(rest, summary, receptacles)])
 
-    def _preference(self, text: str) -> str:
-        states = [json.loads(s) for s in _STATE.findall(text)]
-        order = list(states[0]) if states else []
-        pairs = [(o, location) for s in states for location, objects in s.items() for o in objects]
+    def _preference(self, found: list[dict[str, list[str]]]) -> str:
+        order = list(found[0]) if found else []
+        pairs = [(o, location) for s in found for location, objects in s.items() for o in objects]
         preference = rule_line((o, rs[0]) for o, rs in ranked(pairs, order).items())
         return json.dumps({"reasoning": "Each object goes where this user put it most often.", "preference": preference})
 
-    def _plan(self, text: str) -> str:
-        objects = _last_list(text, "Objects: ")
-        locations = _last_list(text, "Locations: ")
-        preference = [x for x in text.split("\n") if x.startswith("Preference: ")][-1][len("Preference: ") :].removesuffix('"')
+    def _plan(self, lines: list[str], state: tuple[int, int, dict]) -> str:
+        start = state[0]
+        objects, locations = listed(lines[start - 2]) or [], listed(lines[start - 1]) or []
+        preference = rule_or_literal(lines[-1]).removesuffix('"')
         summary = ranked(rule_pairs(preference, locations), locations)
         return "\n".join(["# Reasoning: I follow the preference.", *self._calls(objects, summary, locations)])
+
+
+def _trailing_calls(lines: Sequence[str]) -> list[re.Match]:
+    """The complete `pick_and_place` calls that end `lines`, in order."""
+    calls = []
+    for line in reversed(lines):
+        m = _CALL.match(line)
+        if m is None:
+            break
+        calls.append(m)
+    return calls[::-1]
 
 
 class _CodeformHandler(_Handler):

@@ -1,12 +1,15 @@
 """The `apor eval` and `apor score` commands (registered in cli.py).
 
     apor eval --dataset D [--config configs/eval.yaml] [--models pem,cslm,apollo] [--seeds 42-46]
-              [--limit N] [--tau T] [--variant V] [--generation-config PATH] [--out DIR] [--no-progress]
+              [--limit N] [--tau T] [--variant V] [--generation-config PATH] [--parsec PATH] [--out DIR]
+              [--no-progress]
     apor eval --dataset D --sweep [--out DIR]      # the tau sweep from DIR's predictions, no LLM call
     apor eval --list-models                        # the registry
 
 The eval config (EvalConfig, configs/eval.yaml) says everything; a flag overrides its field.
 On a PARSEC dataset (`apor import parsec`) it prints Table II too, and tau unset is 0.15 (the paper's).
+The code-form baselines (and APOLLO, through CSLM) read PARSEC's prompt texts from a PARSEC checkout:
+`--parsec`, else APOR_PARSEC_DIR, else the config's `parsec` (apor.parsec.source.locate).
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ def eval_command(
     tau: float | None = typer.Option(None, "--tau", min=0.0, help="APOLLO routes objects whose PEM margin is below tau (default: the config's, else the dataset's: 0.05 on APOR, 0.15 on PARSEC)."),
     variant: str | None = typer.Option(None, "--variant", help="Scenario variant (default: the dataset's reduced one)."),
     generation_config: Path | None = typer.Option(None, "--generation-config", help="The run preset (a file or a bundled preset's name): cache, prompts, endpoint."),
+    parsec: Path | None = typer.Option(None, "--parsec", help="A checkout of PARSEC's code (kartikvrama/parsec at the pinned commit), where the code-form baselines' prompt texts are read (default: APOR_PARSEC_DIR, the config's parsec.path, else a clone in the user's cache)."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Output folder: new, empty or an earlier eval's (default: <dataset>.eval beside the dataset)."),
     sweep: bool = typer.Option(False, "--sweep", help="Only the offline tau sweep from --out's PEM and CSLM predictions (no LLM call)."),
     list_models: bool = typer.Option(False, "--list-models", help="Print the models apor eval knows and stop."),
@@ -94,7 +98,7 @@ def eval_command(
         echo(f"best tau {result.best_tau:.2f}  ->  {layout.sweep_report}")
         return
     where = "--models" if models is not None else f"{config}: field 'models'"
-    outcome = run_eval(dataset, cfg, out, progress=progress, where=where)
+    outcome = run_eval(dataset, cfg, out, progress=progress, where=where, parsec_dir=parsec)
     runs = {REGISTRY[m].label: list(by_seed.values()) for m, by_seed in outcome.reports.items()}
     echo(table_iii(runs))
     if outcome.inputs.parsec:

@@ -12,14 +12,18 @@
                                             sizes and re-prompts
     tidybot, apricot                        TidyBot-Random's and APRICOT-NI's sampling per step
                                             (the paper is silent: PARSEC's code's values)
+    parsec                                  where PARSEC's code is (apor.parsec.source: its git
+                                            `source`, the pinned `commit`, a local `path`): the
+                                            code-form baselines read their prompt texts from it
     llm                                     the eval endpoint when it is not the generation one
     generation_config                       the run preset: its response cache, prompts folder and,
                                             unless overridden, its LLM endpoint
 
 The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else this file's `llm`, else the
 generation endpoint (the run preset's `llm` with APOR_LLM_URL / APOR_LLM_MODEL). The canonical
-hash leaves out where files live and how the endpoint is reached, so it is the same on every
-machine; it goes into the eval folder's manifest with the model names.
+hash leaves out where files live (PARSEC's checkout and its source included) and how the
+endpoint is reached, so it is the same on every machine; it goes into the eval folder's manifest
+with the model names.
 
 Every number has an upper bound (its field's description says it), so a typo is one line naming
 the file and the field instead of a numpy allocation of terabytes or a run of years.
@@ -40,6 +44,7 @@ from apor.bundled import EVAL_CONFIG_NAME, bundled_dir, bundled_preset, preset_n
 from apor.config import LLMSettings, RunConfig, config_root, load_config, split_urls
 from apor.errors import InputError, format_validation_error
 from apor.io import canonical_hash, canonical_json
+from apor.parsec.source import ParsecSettings
 from apor.yamlfile import read_yaml
 
 DEFAULT_EVAL_CONFIG = Path("configs/eval.yaml")
@@ -132,6 +137,7 @@ class EvalConfig(_Settings):
     cslm: CSLMSettings = CSLMSettings()
     tidybot: TidyBotSettings = TidyBotSettings()
     apricot: APRICOTSettings = APRICOTSettings()
+    parsec: ParsecSettings = ParsecSettings()
     llm: EvalLLM = EvalLLM()
     generation_config: Path = Field(Path("configs/apor.yaml"), description="The run preset (cache, prompts, endpoint): a file or a bundled preset's name.")
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_eval_config.")
@@ -197,7 +203,8 @@ class EvalConfig(_Settings):
         return canonical_hash(self._canonical_data())
 
     def _canonical_data(self) -> dict:
-        return self.model_dump(mode="json", exclude={"root", "generation_config", "llm"})
+        return self.model_dump(mode="json", exclude={"root": True, "generation_config": True, "llm": True,
+                                                  "parsec": {"source", "path"}})
 
 
 def dataset_tau(scenario_rule: str, where: Path | str) -> float:

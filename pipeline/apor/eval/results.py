@@ -57,6 +57,11 @@ class EvalInputs:
     def needs_llm(self) -> bool:
         return any(REGISTRY[m].needs_llm for m in self.models)
 
+    @property
+    def needs_parsec(self) -> bool:
+        """A model sends PARSEC's prompt texts, so the run needs a PARSEC checkout."""
+        return any(REGISTRY[m].needs_parsec for m in self.models)
+
 
 @dataclass(frozen=True)
 class ScoredEval:

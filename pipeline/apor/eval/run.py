@@ -138,11 +138,14 @@ async def run_models(inputs: EvalInputs, seeds: Sequence[int], context: EvalCont
     return runs
 
 
-async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, pem_workers: int | None):
+async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, pem_workers: int | None,
+                        parsec_dir: Path | None):
     context = EvalContext(
-        config, REGISTRY, progress=progress, pem_workers=pem_workers,
+        config, REGISTRY, progress=progress, pem_workers=pem_workers, parsec_dir=parsec_dir,
         surface_info=surface_descriptions(inputs.dataset), object_info=object_descriptions(inputs.dataset),
     )
+    if inputs.needs_parsec:
+        context.parsec_texts()  # a missing or wrong PARSEC checkout stops the run before anything is written
     if not inputs.needs_llm:
         return context, await run_models(inputs, config.seeds, context), None
     run_config = config.run_config()
@@ -224,15 +227,17 @@ def run_eval(
     progress: bool = True,
     pem_workers: int | None = None,
     where: str = "models",
+    parsec_dir: Path | None = None,
 ) -> EvalResult:
     """Evaluate `config.models` on the dataset; write the eval folder (default `<dataset>.eval`
     beside it; EvalLayout.refuse_foreign says where it may be) and return what it holds. `where` names the models' origin in errors (a flag or the file).
+    `parsec_dir` (`--parsec`): the PARSEC checkout the code-form baselines read their texts from.
     An unset `config.tau` is the dataset's default (EvalConfig.for_dataset); the result's config has it set."""
     inputs = check_inputs(dataset_dir, config, where)
     config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)  # tau unset: the dataset's
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
     layout.refuse_foreign()
-    context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
+    context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers, parsec_dir))
     runs, reports = score_every_run(inputs, config, context, whole)
     swept = None
     if "pem" in runs and "cslm" in runs:

@@ -1,13 +1,14 @@
-"""PARSEC's code-form prompts and parsers (apor/eval/codeform/): the exact layouts PARSEC builds,
-with UNPLACED offered, readable labels that map back to ids, and the line parser's rules on
-small examples. Pure functions: no server."""
+"""PARSEC's code-form prompts and parsers (apor/eval/codeform/): the assembly of PARSEC's texts,
+character for character against the fixture checkout (tests/support/parsec_checkout.py: PARSEC's
+names, our texts), with UNPLACED offered, readable labels that map back to ids, and the line
+parser's rules on small examples. Pure functions: no server."""
 
 from __future__ import annotations
 
 import doctest
-from pathlib import Path
 
 import pytest
+from support import parsec_checkout as fixture
 from support.scenario_fixtures import make_scenario
 
 from apor.eval.codeform import parse, prompts, scene
@@ -25,10 +26,8 @@ from apor.eval.codeform.prompts import (
 )
 from apor.eval.codeform.scene import Labels, object_label, shuffled, surface_label
 from apor.llm.messages import normalize_messages
-from apor.llm.prompts import PromptLibrary
 from apor.models import UNPLACED
 
-PROMPTS = PromptLibrary(Path(__file__).resolve().parents[3] / "prompts")
 SURFACES = ["counter_a.top", "shelf_b.shelf_1"]
 INFO = {"counter_a.top": "top, mid, open"}
 TOP, SHELF = "counter top (top; mid; open)", "shelf shelf 1"
@@ -68,22 +67,21 @@ def test_labels_are_readable_unique_and_map_back_to_ids():
     assert two.surface_of("rack top") is None and two.surface_of("rack top (high)") == "rack_b.top"
 
 
-def test_the_rules_prompt_is_tidybots_template_then_the_demonstration_with_unplaced_shown():
+def test_the_rules_prompt_is_tidybots_template_then_the_demonstration_with_unplaced_shown(parsec_texts):
     demo = Demonstration.of(_scenario().history[0], SURFACES + [UNPLACED], INFO, seed=0)
-    (message,) = rules_messages(PROMPTS, demo)
-    text = message["content"]
-    assert text.startswith('objects = ["dried figs", "protein bar", "cornmeal"')
-    assert "# Summary: Put workout clothes in the backpack, other clothes in the closet, books and homeworks on the desk, " \
-           "and electronics on the nightstand.\n\nobjects = " in text
-    assert text.endswith(
-        '\nobjects = ["spatula", "coffee mug", "teddy bear"]\n'
-        f'receptacles = ["{TOP}", "{SHELF}", "UNPLACED"]\n'
+    (message,) = rules_messages(parsec_texts, demo)
+    assert message == {"role": "user", "content": (
+        'things = ["red cup", "blue plate"]\nspots = ["upper rack", "lower rack"]\n'
+        'pick_and_place("red cup", "upper rack")\npick_and_place("blue plate", "lower rack")\n'
+        "Gist: Cups go up, plates go down.\n"
+        "\n"
+        'things = ["spatula", "coffee mug", "teddy bear"]\n'
+        f'spots = ["{TOP}", "{SHELF}", "UNPLACED"]\n'
         f'pick_and_place("spatula", "{TOP}")\n'
         f'pick_and_place("coffee mug", "{SHELF}")\n'
         'pick_and_place("teddy bear", "UNPLACED")\n'
-        "# Summary:"
-    )
-    assert message["role"] == "user"
+        "Gist:"
+    )}
 
 
 def test_objects_are_shuffled_within_a_surface_by_content_and_seed():
@@ -93,67 +91,84 @@ def test_objects_are_shuffled_within_a_surface_by_content_and_seed():
     assert len({tuple(shuffled(ids, seed, "summary", "s")) for seed in range(6)}) > 1
 
 
-def test_the_merge_turns_are_parsecs_with_the_raw_rules_and_quoted_receptacles():
-    messages = merge_messages(PROMPTS, ["Put mugs on the shelf.", "Leave bears out."], [TOP, SHELF, UNPLACED])
-    assert [m["role"] for m in messages] == ["system", "user", "assistant", "user"]
-    assert messages[0]["content"].startswith("Construct a general instruction for how to arrange objects in a user's\n")
-    assert messages[2]["content"].startswith('{"summary":\n{\n"dry ingredients":["top rack","middle rack"],')
-    assert messages[3]["content"] == ("{'rules':[Put mugs on the shelf.,Leave bears out.],"
-                                      f"'receptacles':['{TOP}','{SHELF}','UNPLACED']}}")
-    repair = merge_repair_messages(PROMPTS, "not a literal")
-    assert repair == [{"role": "system", "content": "Return this string in a JSON format and remove duplicate fields."},
+def test_the_merge_turns_are_parsecs_with_the_raw_rules_and_quoted_receptacles(parsec_texts):
+    messages = merge_messages(parsec_texts, ["Put mugs on the shelf.", "Leave bears out."], [TOP, SHELF, UNPLACED])
+    assert messages == [
+        {"role": "system", "content": "Fold the rules into one short guide per kind of object, as JSON."},
+        {"role": "user", "content": '{"rules": ["Cups up.", "Plates down."], "receptacles": ["upper rack", "lower rack"]}'},
+        {"role": "assistant", "content": '{"summary": {"cups": ["upper rack"], "plates": ["lower rack"]}}'},
+        {"role": "user", "content": f"{{'rules':[Put mugs on the shelf.,Leave bears out.],'receptacles':['{TOP}','{SHELF}','UNPLACED']}}"},
+    ]
+    repair = merge_repair_messages(parsec_texts, "not a literal")
+    assert repair == [{"role": "system", "content": "Give that back as one JSON object."},
                       {"role": "user", "content": "not a literal"}]
     # As sent (Gemma-safe), the system text opens the first user turn.
     assert [m["role"] for m in normalize_messages(messages)] == ["user", "assistant", "user"]
 
 
-def test_the_cslm_placement_shows_the_partial_scene_then_opens_the_first_object():
-    completion = placement_messages(PROMPTS, _scenario(), "{'mugs': ['shelf shelf 1']}", INFO, seed=0)
-    example, answer, text = (m["content"] for m in completion.messages)
-    assert example.endswith('pick_and_place("socks", laundry basket")\npick_and_place("toy car",')  # PARSEC's typo kept
-    assert answer.startswith('"storage box")\n')
-    assert text == (
-        "# Summary: {'mugs': ['shelf shelf 1']}\n"
-        'objects = ["coffee mug", "spatula", "teddy bear"]\n'
-        f'receptacles = ["{TOP}", "{SHELF}", "UNPLACED"]\n'
-        f'pick_and_place("coffee mug", "{SHELF}")\n'
-        'pick_and_place("spatula",'
-    )
+def test_the_cslm_placement_shows_the_partial_scene_then_opens_the_first_object(parsec_texts):
+    completion = placement_messages(parsec_texts, _scenario(), "{'mugs': ['shelf shelf 1']}", INFO, seed=0)
+    assert completion.messages == [
+        {"role": "user", "content": 'Gist: {"books": ["desk"]}\nthings = ["atlas", "gel pen"]\nspots = ["desk", "pen cup"]\n'
+                                    'pick_and_place("atlas",'},
+        {"role": "assistant", "content": '"desk")\npick_and_place("gel pen", "pen cup")'},  # its closing newline not sent
+        {"role": "user", "content": (
+            "Gist: {'mugs': ['shelf shelf 1']}\n"
+            'things = ["coffee mug", "spatula", "teddy bear"]\n'
+            f'spots = ["{TOP}", "{SHELF}", "UNPLACED"]\n'
+            f'pick_and_place("coffee mug", "{SHELF}")\n'
+            'pick_and_place("spatula",'
+        )},
+    ]
     assert completion.targets == ["spatula", "teddy_bear"] and completion.first_label == "spatula"
-    # Nothing placed: PARSEC's empty line between the receptacles and the open call.
-    empty = placement_messages(PROMPTS, _scenario(list(GOAL), "empty"), "s", INFO, seed=0)
-    assert f'receptacles = ["{TOP}", "{SHELF}", "UNPLACED"]\n\npick_and_place("coffee mug",' in empty.messages[-1]["content"]
+    # Nothing placed: PARSEC's layout leaves an empty line between the receptacles and the open call.
+    empty = placement_messages(parsec_texts, _scenario(list(GOAL), "empty"), "s", INFO, seed=0)
+    assert empty.messages[-1]["content"] == (
+        'Gist: s\nthings = ["coffee mug", "spatula", "teddy bear"]\n'
+        f'spots = ["{TOP}", "{SHELF}", "UNPLACED"]\n\npick_and_place("coffee mug",'
+    )
 
 
-def test_tidybot_placement_shows_only_the_objects_to_place():
-    completion = tidybot_placement_messages(PROMPTS, _scenario(), "Put mugs up.", INFO, seed=0)
-    (message,) = completion.messages
-    text = message["content"]
-    assert text.startswith("# Summary: Put clothes in the laundry basket and toys in the storage box.\n")
-    scenario_part = text.split("\n\n", 1)[1]
+def test_tidybot_placement_shows_only_the_objects_to_place(parsec_texts):
+    completion = tidybot_placement_messages(parsec_texts, _scenario(), "Put mugs up.", INFO, seed=0)
     names = [object_label(i) for i in completion.targets]
     assert sorted(completion.targets) == ["spatula", "teddy_bear"]
-    assert scenario_part == (f'# Summary: Put mugs up.\nobjects = ["{names[0]}", "{names[1]}"]\n'
-                             f'receptacles = ["{TOP}", "{SHELF}", "UNPLACED"]\npick_and_place("{names[0]}",')
-    assert "coffee mug" not in scenario_part  # what is placed is not shown
+    assert completion.messages == [{"role": "user", "content": (  # what is placed (the mug) is not shown
+        'Gist: Books on the desk, pens in the cup.\nthings = ["atlas", "gel pen"]\nspots = ["desk", "pen cup"]\n'
+        'pick_and_place("atlas", "desk")\npick_and_place("gel pen", "pen cup")\n'
+        "\n"
+        f'Gist: Put mugs up.\nthings = ["{names[0]}", "{names[1]}"]\n'
+        f'spots = ["{TOP}", "{SHELF}", "UNPLACED"]\npick_and_place("{names[0]}",'
+    )}]
 
 
-def test_apricot_turns_list_the_locations_and_one_final_state_per_demonstration():
-    messages = preference_messages(PROMPTS, _scenario(), INFO)
-    assert [m["role"] for m in messages] == ["system", "user", "user"]
-    assert f"The environment has the following locations: \n  -'{TOP}'\n  -'{SHELF}'\n  -'UNPLACED'\n" in messages[0]["content"]
-    assert "You are given 2 demonstrations" in messages[0]["content"]  # PARSEC's wording, whatever the number
-    assert messages[2]["content"] == ("Final state of the environment: {\n"
-                                      f'"{TOP}": ["spatula"],\n"{SHELF}": ["coffee mug","spatula 2"],\n"UNPLACED": []\n}}\n')
-    plan = planning_messages(PROMPTS, _scenario(), "Mugs up.", INFO)
-    assert plan.messages[0]["content"].startswith("--------- System Message --------\nYou are an assistant that comes up with a plan")
-    assert plan.messages[1]["content"] == (
-        'Objects: ["spatula", "teddy bear"]\n'
-        f'Locations: ["{TOP}", "{SHELF}", "UNPLACED"]\n'
-        f'Initial State: {{\n"{TOP}": [],\n"{SHELF}": ["coffee mug"],\n"UNPLACED": []\n}}\n'
-        'Preference: Mugs up."'
-    )
+def test_apricot_turns_list_the_locations_and_one_final_state_per_demonstration(parsec_texts):
+    messages = preference_messages(parsec_texts, _scenario(), INFO)
+    locations = f"\n  -'{TOP}'\n  -'{SHELF}'\n  -'UNPLACED'"
+    assert messages == [
+        {"role": "system", "content": (  # the locations in both placeholders; the closing newline not sent
+            "Read how someone tidied up and say what they like.\n"
+            f"The spots are: {locations}\nUse only these spots: {locations}\n"
+            'Answer as {"reasoning": "...", "preference": "..."}.'
+        )},
+        {"role": "user", "content": f'After tidying: {{\n"{TOP}": ["spatula"],\n"{SHELF}": ["coffee mug"],\n"UNPLACED": ["teddy bear"]\n}}\n'},
+        {"role": "user", "content": f'After tidying: {{\n"{TOP}": ["spatula"],\n"{SHELF}": ["coffee mug","spatula 2"],\n"UNPLACED": []\n}}\n'},
+    ]
+    plan = planning_messages(parsec_texts, _scenario(), "Mugs up.", INFO)
+    assert plan.messages == [
+        {"role": "system", "content": "Plan where each item goes, as the wish says.\nAnswer with one pick_and_place line per item."},
+        {"role": "user", "content": (
+            'Items: ["spatula", "teddy bear"]\n'
+            f'Spots: ["{TOP}", "{SHELF}", "UNPLACED"]\n'
+            f'Now: {{\n"{TOP}": [],\n"{SHELF}": ["coffee mug"],\n"UNPLACED": []\n}}\n'
+            'Wish: Mugs up."'
+        )},
+    ]
     assert scene_labels(_scenario(), INFO).receptacles == [TOP, SHELF, UNPLACED]
+
+
+def test_the_fixture_texts_are_read_as_written(parsec_texts):
+    assert parsec_texts == fixture.EXPECTED
 
 
 def test_the_completion_parser_follows_parsec():

@@ -1,7 +1,9 @@
-"""PARSEC's code-form LLM baselines, reimplemented from its description (kartikvrama/parsec; the
-prompt texts in prompts/parsec_*.j2 are PARSEC's verbatim):
+"""PARSEC's code-form LLM baselines, reimplemented from its description (kartikvrama/parsec, MIT);
+their prompt texts are PARSEC's own, read at run time from a verified PARSEC checkout
+(apor.parsec.source), never copied into APOR:
 
     scene.py    readable labels for ids, code-form lists, `pick_and_place` lines, states
+    texts.py    PARSEC's texts: where PARSEC keeps each one, read with `ast` from the checkout
     prompts.py  the messages of CSLM (rules -> merge -> placement completion), TidyBot-Random
                 (one demonstration's summary -> placement completion) and APRICOT-NI
                 (preference -> plan)

@@ -75,10 +75,10 @@ def completion_pairs(answer: str, first_object: str) -> list[tuple[str, str]]:
     """(object, receptacle) pairs of a code completion whose prompt ended with the open call
     `pick_and_place("<first_object>",`: the first line is that call's receptacle.
 
-    >>> completion_pairs('"storage box")\\npick_and_place("shirt", "laundry basket")\\nnot a call', "toy car")
-    [('toy car', 'storage box'), ('shirt', 'laundry basket')]
-    >>> completion_pairs('pick_and_place("toy car", "storage box")', "toy car")  # the call repeated
-    [('toy car', 'storage box')]
+    >>> completion_pairs('"top shelf")\\npick_and_place("tea towel", "drawer")\\nnot a call', "mug")
+    [('mug', 'top shelf'), ('tea towel', 'drawer')]
+    >>> completion_pairs('pick_and_place("mug", "top shelf")', "mug")  # the call repeated
+    [('mug', 'top shelf')]
     """
     lines = answer.strip().split("\n")
     head = lines[0].split(",", 1)[1] if "," in lines[0] else lines[0]  # PARSEC: a repeated call's receptacle

@@ -1,10 +1,17 @@
-"""The messages of PARSEC's three code-form baselines, from a scenario and the prompts/parsec_*.j2
-templates (PARSEC's few-shot texts verbatim). Every builder is a pure function of its inputs:
-the same scenario gives the same messages, hence the same cache key.
+"""The messages of PARSEC's three code-form baselines, assembled from a scenario and PARSEC's own
+texts (texts.ParsecTexts, read from a verified PARSEC checkout at run time). Which text goes
+into which turn, what fills its placeholders, and what PARSEC builds with f-strings or `+` (the
+code-form lists, the `pick_and_place` lines, the states, the merge's input) are APOR's code;
+every sentence is PARSEC's. Every builder is a pure function of its inputs: the same scenario
+gives the same messages, hence the same cache key.
 
     CSLM            rules_messages (one per demonstration) -> merge_messages -> placement_messages
     TidyBot-Random  rules_messages (the one chosen demonstration) -> tidybot_placement_messages
     APRICOT-NI      preference_messages (every demonstration) -> planning_messages
+
+Every turn is sent without surrounding white space, as APOR always sent them (PARSEC ends three
+of its texts with a newline: CSLM's placement example answer and APRICOT's two system turns),
+except a demonstration's state turn, which keeps PARSEC's closing newline.
 
 What APOR adds to PARSEC's layouts: `UNPLACED` is the last receptacle everywhere (the action
 space of the paper's APOR runs), so a demonstration's objects left unplaced appear as
@@ -13,13 +20,10 @@ in a state (APRICOT), and a placement may answer it. Objects are grouped by surf
 and, where PARSEC shuffles them (within each surface of a summary or a CSLM scene, TidyBot's
 objects to place), shuffled by `scene.shuffled` from the content and `seed`.
 
-A tiny example (one shelf, a mug left out):
+A tiny example, a demonstration's lines (one shelf, a mug left out):
 
-    objects = ["spatula", "mug"]
-    receptacles = ["shelf top", "UNPLACED"]
     pick_and_place("spatula", "shelf top")
     pick_and_place("mug", "UNPLACED")
-    # Summary:
 """
 
 from __future__ import annotations
@@ -27,15 +31,15 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from apor.eval.codeform.scene import Labels, by_surface, call, open_call, quoted_list, shuffled, state
-from apor.llm.prompts import PromptLibrary
+from apor.eval.codeform.scene import Labels, by_surface, call, quoted_list, shuffled, state
+from apor.eval.codeform.texts import ParsecTexts
 from apor.models import UNPLACED, Placement, Scenario
 
 Messages = list[dict[str, str]]
 
 
 def _turn(role: str, content: str) -> dict[str, str]:
-    return {"role": role, "content": content}
+    return {"role": role, "content": content.strip()}
 
 
 def _groups(placements: Sequence[Placement], surfaces: Sequence[str]) -> list[tuple[str, list[str]]]:
@@ -66,30 +70,41 @@ class Demonstration:
         return cls(labels, objects, lines)
 
 
-def rules_messages(prompts: PromptLibrary, demo: Demonstration) -> Messages:
-    """TidyBot's summarisation prompt for one demonstration (one user turn ending `# Summary:`);
-    its answer's first line is the rule (CSLM) or the summary (TidyBot-Random)."""
-    text = prompts.render("parsec_tidybot_summary.j2", objects=quoted_list(demo.objects),
-                          receptacles=quoted_list(demo.labels.receptacles), placements="\n".join(demo.lines))
+def rules_messages(texts: ParsecTexts, demo: Demonstration) -> Messages:
+    """TidyBot's summarisation prompt for one demonstration (one user turn: the few-shot
+    summaries, then the demonstration, ending where the model writes its summary); its answer's
+    first line is the rule (CSLM) or the summary (TidyBot-Random)."""
+    text = texts.summary_layout.format(template=texts.summary_examples, objects_str=quoted_list(demo.objects),
+                                       receptacles_str=quoted_list(demo.labels.receptacles),
+                                       placements_str="\n".join(demo.lines))
     return [_turn("user", text)]
 
 
-def merge_messages(prompts: PromptLibrary, rules: Sequence[str], receptacles: Sequence[str]) -> Messages:
-    """CSLM's merge: system, the few-shot pair, then `{'rules':[...],'receptacles':[...]}`.
+def merge_input(rules: Sequence[str], receptacles: Sequence[str]) -> str:
+    """The merge's user turn as PARSEC concatenates it: the rules raw (not quoted), the
+    receptacles single-quoted.
 
-    The answer is read by parse.merged_summary."""
+    >>> merge_input(["Mugs up.", "Pans down."], ["shelf", "UNPLACED"])
+    "{'rules':[Mugs up.,Pans down.],'receptacles':['shelf','UNPLACED']}"
+    """
+    return "{'rules':[" + ",".join(rules) + "],'receptacles':[" + ",".join(f"'{r}'" for r in receptacles) + "]}"
+
+
+def merge_messages(texts: ParsecTexts, rules: Sequence[str], receptacles: Sequence[str]) -> Messages:
+    """CSLM's merge: system, the few-shot pair, then `merge_input`. The answer is read by
+    parse.merged_summary."""
     return [
-        _turn("system", prompts.render("parsec_cslm_merge_system.j2")),
-        _turn("user", prompts.render("parsec_cslm_merge_example.j2")),
-        _turn("assistant", prompts.render("parsec_cslm_merge_example_answer.j2")),
-        _turn("user", prompts.render("parsec_cslm_merge_input.j2", rules=list(rules), receptacles=list(receptacles))),
+        _turn("system", texts.merge_instruction),
+        _turn("user", texts.merge_example),
+        _turn("assistant", texts.merge_example_answer),
+        _turn("user", merge_input(rules, receptacles)),
     ]
 
 
-def merge_repair_messages(prompts: PromptLibrary, answer: str) -> Messages:
-    """PARSEC's second chance for a merge answer that is not a literal: "return this string in a
-    JSON format", the answer as the user turn."""
-    return [_turn("system", prompts.render("parsec_cslm_merge_repair.j2")), _turn("user", answer)]
+def merge_repair_messages(texts: ParsecTexts, answer: str) -> Messages:
+    """PARSEC's second chance for a merge answer that is not a literal: its repair instruction
+    (asking for the answer as JSON) as the system turn, the answer as the user turn."""
+    return [_turn("system", texts.repair_instruction), _turn("user", answer)]
 
 
 @dataclass(frozen=True)
@@ -118,7 +133,7 @@ def _surfaces(scenario: Scenario) -> list[str]:
     return [*real, *dict.fromkeys(extra), UNPLACED]
 
 
-def placement_messages(prompts: PromptLibrary, scenario: Scenario, summary: str, surface_info: Mapping[str, str],
+def placement_messages(texts: ParsecTexts, scenario: Scenario, summary: str, surface_info: Mapping[str, str],
                        seed: int) -> Completion:
     """CSLM's placement completion: the few-shot pair, then the summary, every object of the scene
     (placed ones first), the receptacles, the partial scene (shuffled within each surface) and
@@ -131,26 +146,26 @@ def placement_messages(prompts: PromptLibrary, scenario: Scenario, summary: str,
             lines.append(call(labels.objects[i], labels.surfaces[surface]))
     targets = [a.instance_id for a in scenario.actionable]
     names = [labels.objects[i] for i in targets]
-    text = prompts.render("parsec_cslm_placement.j2", summary=summary, objects=quoted_list(placed + names),
-                          receptacles=quoted_list(labels.receptacles), placements="\n".join(lines),
-                          open_call=open_call(names[0]))
+    text = texts.placement_layout.format(summary=summary, objects_str=quoted_list(placed + names),
+                                         receptacles_str=quoted_list(labels.receptacles),
+                                         placements_str="\n".join(lines), first_object=names[0])
     messages = [
-        _turn("user", prompts.render("parsec_cslm_placement_example.j2")),
-        _turn("assistant", prompts.render("parsec_cslm_placement_example_answer.j2")),
+        _turn("user", texts.placement_example),
+        _turn("assistant", texts.placement_example_answer),
         _turn("user", text),
     ]
     return Completion(messages, labels, targets)
 
 
-def tidybot_placement_messages(prompts: PromptLibrary, scenario: Scenario, summary: str,
+def tidybot_placement_messages(texts: ParsecTexts, scenario: Scenario, summary: str,
                                surface_info: Mapping[str, str], seed: int) -> Completion:
     """TidyBot's placement completion: its template, then the summary line, only the actionable
     objects (shuffled; what is already placed is not shown), the receptacles and the open call."""
     labels = scene_labels(scenario, surface_info)
     targets = shuffled([a.instance_id for a in scenario.actionable], seed, "tidybot")
     names = [labels.objects[i] for i in targets]
-    text = prompts.render("parsec_tidybot_placement.j2", summary=summary, objects=quoted_list(names),
-                          receptacles=quoted_list(labels.receptacles), open_call=open_call(names[0]))
+    text = texts.tidybot_layout.format(template=texts.tidybot_example, summary=summary, objects_str=quoted_list(names),
+                                       receptacles_str=quoted_list(labels.receptacles), first_object=names[0])
     return Completion([_turn("user", text)], labels, targets)
 
 
@@ -158,38 +173,49 @@ def _state_of(placements: Sequence[Placement], surfaces: Sequence[str], labels: 
     return state(_groups(placements, surfaces), labels)
 
 
-def preference_messages(prompts: PromptLibrary, scenario: Scenario, surface_info: Mapping[str, str]) -> Messages:
-    """APRICOT-NI's preference call: the system prompt with the locations, then one user turn
-    `Final state of the environment: <state>` per demonstration (states list every location,
-    UNPLACED last). Its answer is read by parse.preference_of."""
+def itemized(locations: Sequence[str]) -> str:
+    """The locations as PARSEC lists them in APRICOT's preference instruction.
+
+    >>> itemized(["shelf", "UNPLACED"])
+    "\\n  -'shelf'\\n  -'UNPLACED'"
+    """
+    return "\n" + "\n".join(f"  -'{x}'" for x in locations)
+
+
+def preference_messages(texts: ParsecTexts, scenario: Scenario, surface_info: Mapping[str, str]) -> Messages:
+    """APRICOT-NI's preference call: the system prompt with the locations in its placeholder, then
+    one user turn per demonstration with its final state (states list every location, UNPLACED
+    last). Its answer is read by parse.preference_of."""
     surfaces = _surfaces(scenario)
     locations = Labels.of(surfaces, [], surface_info).receptacles
-    messages = [_turn("system", prompts.render("parsec_apricot_preference.j2",
-                                               locations="\n" + "\n".join(f"  -'{x}'" for x in locations)))]
+    instruction = texts.preference_instruction.replace(texts.locations_placeholder, itemized(locations))
+    messages = [_turn("system", instruction)]
     for demo in scenario.history:
         labels = Labels.of(surfaces, [p.instance_id for p in demo], surface_info)
-        # PARSEC ends each turn with a newline (the renderer strips it).
-        messages.append(_turn("user", prompts.render("parsec_apricot_demonstration.j2",
-                                                     state=_state_of(demo, surfaces, labels)) + "\n"))
+        state_turn = texts.state_layout.format(state_prompt_str=_state_of(demo, surfaces, labels))
+        messages.append({"role": "user", "content": state_turn})  # as PARSEC writes it, closing newline kept
     return messages
 
 
-def planning_messages(prompts: PromptLibrary, scenario: Scenario, preference: str,
+def planning_messages(texts: ParsecTexts, scenario: Scenario, preference: str,
                       surface_info: Mapping[str, str]) -> Completion:
     """APRICOT-NI's planning call: the system prompt with its in-context examples, then the
     actionable objects, the locations, the partial scene as the initial state and the preference."""
     labels = scene_labels(scenario, surface_info)
     targets = [a.instance_id for a in scenario.actionable]
-    text = prompts.render("parsec_apricot_planning_input.j2", objects=quoted_list(labels.objects[i] for i in targets),
-                          locations=quoted_list(labels.receptacles),
-                          state=_state_of(scenario.partial, _surfaces(scenario), labels), preference=preference)
-    return Completion([_turn("system", prompts.render("parsec_apricot_planning.j2")), _turn("user", text)], labels, targets)
+    text = texts.planning_layout.format(objects_str=quoted_list(labels.objects[i] for i in targets),
+                                        locations_str=quoted_list(labels.receptacles),
+                                        initial_state_str=_state_of(scenario.partial, _surfaces(scenario), labels),
+                                        preference_str=preference)
+    return Completion([_turn("system", texts.planning_instruction), _turn("user", text)], labels, targets)
 
 
 __all__ = [
     "Completion",
     "Demonstration",
     "Messages",
+    "itemized",
+    "merge_input",
     "merge_messages",
     "merge_repair_messages",
     "placement_messages",

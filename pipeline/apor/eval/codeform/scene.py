@@ -120,8 +120,8 @@ class Labels:
 def quoted_list(items: Iterable[str]) -> str:
     """A Python list of double-quoted strings, as PARSEC writes them.
 
-    >>> quoted_list(["socks", "toy car"])
-    '["socks", "toy car"]'
+    >>> quoted_list(["mug", "tea towel"])
+    '["mug", "tea towel"]'
     """
     return "[" + ", ".join(f'"{x}"' for x in items) + "]"
 
@@ -129,19 +129,10 @@ def quoted_list(items: Iterable[str]) -> str:
 def call(obj: str, receptacle: str) -> str:
     """One placement line.
 
-    >>> call("socks", "laundry basket")
-    'pick_and_place("socks", "laundry basket")'
+    >>> call("mug", "top shelf")
+    'pick_and_place("mug", "top shelf")'
     """
     return f'pick_and_place("{obj}", "{receptacle}")'
-
-
-def open_call(obj: str) -> str:
-    """The call the model completes (no space after the comma, as PARSEC leaves it).
-
-    >>> open_call("toy car")
-    'pick_and_place("toy car",'
-    """
-    return f'pick_and_place("{obj}",'
 
 
 def shuffled(items: Sequence[str], seed: int, *why: object) -> list[str]:
@@ -187,7 +178,6 @@ __all__ = [
     "by_surface",
     "call",
     "object_label",
-    "open_call",
     "quoted_list",
     "shuffled",
     "state",

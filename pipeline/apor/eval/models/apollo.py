@@ -28,6 +28,7 @@ class ApolloModel(Model):
     name: ClassVar[str] = "apollo"
     label: ClassVar[str] = "APOLLO"
     needs_llm: ClassVar[bool] = True  # through CSLM's run, which it needs
+    needs_parsec: ClassVar[bool] = True  # CSLM's prompts are PARSEC's texts
     description: ClassVar[str] = ("PEM where its margin p1 - p2 >= tau, else CSLM's fixed full-scene answer "
                                   "(as the paper ran it; no LLM request of its own)")
 

@@ -52,7 +52,7 @@ class APRICOTNIModel(CodeFormModel):
 
     async def scenario(self, scenario: Scenario) -> ScenarioAnswer:
         a, info = self.context.config.apricot, self.context.surface_info
-        answer = await self.steps.ask(PREFERENCE, preference_messages(self.prompts, scenario, info), a.preference)
+        answer = await self.steps.ask(PREFERENCE, preference_messages(self.texts, scenario, info), a.preference)
         keys = (answer.record.key,)
         n = len(scenario.actionable)
         try:
@@ -62,7 +62,7 @@ class APRICOTNIModel(CodeFormModel):
             return ScenarioAnswer(scenario.scenario_id, {}, keys, n)
         if not n:
             return ScenarioAnswer(scenario.scenario_id, {}, keys, 0)
-        completion = planning_messages(self.prompts, scenario, preference, info)
+        completion = planning_messages(self.texts, scenario, preference, info)
         return await self.placed(scenario, PLAN, completion, a.planning, keys, plan_pairs)
 
 

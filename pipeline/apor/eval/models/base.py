@@ -22,17 +22,20 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import ClassVar, Protocol
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 
+from apor.eval.codeform.texts import ParsecTexts, load_texts
 from apor.eval.config import EvalConfig
 from apor.eval.score import PREDICTION_COLUMNS
 from apor.llm.client import LLMClient
 from apor.llm.prompts import PromptLibrary
 from apor.models import Scenario
+from apor.parsec.source import locate
 
 #: Model name -> its class (the run's registry; apor.eval.models.REGISTRY by default).
 Registry = dict[str, type["EvalModel"]]
@@ -71,18 +74,28 @@ class ModelRun:
 @dataclass
 class EvalContext:
     """What every model of a run may use: the config, the LLM client (None when no model of
-    the run needs it), the prompts, the catalog's descriptions, and the other models."""
+    the run needs it), the prompts, PARSEC's prompt texts (`parsec_texts`), the catalog's
+    descriptions, and the other models."""
 
     config: EvalConfig
     registry: Registry
     client: LLMClient | None = None
     prompts: PromptLibrary | None = None
+    parsec: ParsecTexts | None = None  # None: read on first use, from the checkout parsec_dir or the config names
+    parsec_dir: Path | None = None  # `--parsec PATH`
     surface_info: Mapping[str, str] = field(default_factory=dict)
     object_info: Mapping[str, str] = field(default_factory=dict)
     progress: bool = False
     pem_workers: int | None = None  # PEM's worker processes (None: PEMConfig's default)
     _models: dict[str, EvalModel] = field(default_factory=dict)
     _answers: dict[tuple[str, int | None], ModelRun] = field(default_factory=dict)
+
+    def parsec_texts(self) -> ParsecTexts:
+        """PARSEC's prompt texts, from the checkout apor.parsec.source.locate finds (`parsec_dir`,
+        APOR_PARSEC_DIR, the config's `parsec`, the cache or a clone), read once."""
+        if self.parsec is None:
+            self.parsec = load_texts(locate(self.config.parsec, self.parsec_dir, root=self.config.root))
+        return self.parsec
 
     def model(self, name: str) -> EvalModel:
         """The run's one instance of the model `name`."""
@@ -105,6 +118,7 @@ class EvalModel(Protocol):
     name: ClassVar[str]  # what --models and the files call it
     label: ClassVar[str]  # what the tables call it
     needs_llm: ClassVar[bool]
+    needs_parsec: ClassVar[bool]  # sends PARSEC's prompt texts (EvalContext.parsec_texts)
     seeded: ClassVar[bool]  # False: one answer serves every seed (one predictions file)
     description: ClassVar[str]  # one line for `apor eval --list-models`
 
@@ -123,6 +137,7 @@ class Model:
     """Defaults for an EvalModel: the runtime row is the mean seconds per scenario, no notes."""
 
     needs_llm: ClassVar[bool] = False
+    needs_parsec: ClassVar[bool] = False
     seeded: ClassVar[bool] = True
     label: ClassVar[str]
     name: ClassVar[str]

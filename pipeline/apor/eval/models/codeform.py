@@ -1,5 +1,6 @@
 """What the three code-form baselines (cslm, tidybot-random, apricot-ni; eval/codeform/) share as
-registry models: they answer once for every seed (their sampling is the LLM's, their random
+registry models: they send PARSEC's own prompt texts (read from a PARSEC checkout: EvalContext.parsec_texts),
+answer once for every seed (their sampling is the LLM's, their random
 choices are seeded by the config), run `scenario()` on every scenario a few at a time, and report
 the full and the amortised LLM time per case and their failures."""
 
@@ -12,9 +13,7 @@ from apor.eval.codeform.parse import assign
 from apor.eval.codeform.prompts import Completion
 from apor.eval.codeform.steps import CodeFormRun, ScenarioAnswer, TextSteps, run_scenarios
 from apor.eval.config import Sampling
-from apor.eval.cslm import PROMPTS_DIR
 from apor.eval.models.base import Model, ModelRun, RuntimeRow, per_case, prediction_frame
-from apor.llm.prompts import PromptLibrary
 from apor.models import Scenario
 from apor.progress import progress_bar
 
@@ -23,6 +22,7 @@ class CodeFormModel(Model):
     """Subclasses set the class fields, `steps_seed()`, `sampling()` and `scenario()`."""
 
     needs_llm: ClassVar[bool] = True
+    needs_parsec: ClassVar[bool] = True
     seeded: ClassVar[bool] = False
     runtime_key: ClassVar[str]  # the runtime rows' keys: <key>_s (full) and <key>_amortised_s
 
@@ -30,7 +30,7 @@ class CodeFormModel(Model):
         super().__init__(context)
         client = context.client
         self.steps = TextSteps(client, client.settings, self.steps_seed())
-        self.prompts = context.prompts or PromptLibrary(PROMPTS_DIR)
+        self.texts = context.parsec_texts()
         self.run: CodeFormRun | None = None
 
     def steps_seed(self) -> int:

@@ -2,8 +2,8 @@
 
 Per scenario: one TidyBot-template rule per demonstration (its answer's first line; temperature 0),
 one merge of the rules into a `{category: [receptacles]}` summary (temperature 1; read as a
-Python literal, else JSON; an unreadable answer gets PARSEC's one repair call "return this
-string in a JSON format"; if that fails too, the summary is the rules themselves), then one
+Python literal, else JSON; an unreadable answer gets PARSEC's one repair call, which asks for it
+as JSON; if that fails too, the summary is the rules themselves), then one
 placement code completion over the partial scene (temperature 1), parsed line by line.
 Demonstrations and merges are shared by every scenario that needs them (memoised by content).
 
@@ -60,7 +60,7 @@ class ContextSortLMModel(CodeFormModel):
         return {"summary_fallbacks": len(self.summary_fallbacks)}
 
     async def _rule(self, demo: Demonstration) -> tuple[str, str]:
-        answer = await self.steps.ask(RULES, rules_messages(self.prompts, demo), self.context.config.cslm.rules)
+        answer = await self.steps.ask(RULES, rules_messages(self.texts, demo), self.context.config.cslm.rules)
         return first_line(answer.text or ""), answer.record.key
 
     async def _merge(self, key: str, rules: list[str], receptacles: list[str]) -> tuple[str, tuple[str, ...]]:
@@ -69,13 +69,13 @@ class ContextSortLMModel(CodeFormModel):
             self.summary_fallbacks.add(key)
             return "", ()
         sampling = self.context.config.cslm.summary
-        answer = await self.steps.ask(MERGE, merge_messages(self.prompts, rules, receptacles), sampling)
+        answer = await self.steps.ask(MERGE, merge_messages(self.texts, rules, receptacles), sampling)
         keys: tuple[str, ...] = (answer.record.key,)
         if answer.text is not None:
             try:
                 return merged_summary(answer.text), keys
             except ValueError:
-                repair = await self.steps.ask(REPAIR, merge_repair_messages(self.prompts, answer.text), sampling,
+                repair = await self.steps.ask(REPAIR, merge_repair_messages(self.texts, answer.text), sampling,
                                               REPAIR_SCHEMA)
                 keys += (repair.record.key,)
                 try:
@@ -96,7 +96,7 @@ class ContextSortLMModel(CodeFormModel):
         keys = (*(k for _, k in ruled), *merge_keys)
         if not scenario.actionable:
             return ScenarioAnswer(scenario.scenario_id, {}, keys, 0)
-        completion = placement_messages(self.prompts, scenario, summary, info, c.seed)
+        completion = placement_messages(self.texts, scenario, summary, info, c.seed)
         return await self.placed(scenario, PLACE, completion, c.placement, keys,
                                  lambda text: completion_pairs(text, completion.first_label))
 

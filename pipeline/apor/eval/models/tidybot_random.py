@@ -68,11 +68,11 @@ class TidyBotRandomModel(CodeFormModel):
         if index is not None:
             self.drawn[scenario.target_arrangement_id] = scenario.history_ids[index]
             demo = Demonstration.of(scenario.history[index], scenario.surfaces, info, t.seed)
-            answer = await self.steps.ask(SUMMARY, rules_messages(self.prompts, demo), t.summary)
+            answer = await self.steps.ask(SUMMARY, rules_messages(self.texts, demo), t.summary)
             summary, keys = first_line(answer.text or ""), (answer.record.key,)
         if not scenario.actionable:
             return ScenarioAnswer(scenario.scenario_id, {}, keys, 0)
-        completion = tidybot_placement_messages(self.prompts, scenario, summary, info, t.seed)
+        completion = tidybot_placement_messages(self.texts, scenario, summary, info, t.seed)
         return await self.placed(scenario, PLACE, completion, t.placement, keys,
                                  lambda text: completion_pairs(text, completion.first_label))
 
