@@ -16,7 +16,6 @@ import pandas as pd
 import pytest
 from support.codeform_users import codeform_server
 from support.eval_fixtures import fixture_dataset
-from support.parsec_checkout import PARSEC_APOR
 from support.parsec_fixtures import write_parsec_folder
 from integration.test_eval_report import run_preset
 
@@ -31,11 +30,11 @@ COLUMNS = [*GROUPS.values(), "Average"]
 EVAL_ENV = ("APOR_EVAL_LLM_URL", "APOR_EVAL_LLM_MODEL")
 
 
-def apor(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    """`apor args` reading the fixture PARSEC checkout (fixture_parsec) through tests/support/parsec_apor.py."""
+def apor(*args: str, cwd: Path, checkout=None) -> subprocess.CompletedProcess:
+    """`apor args`; with `checkout` (fixture_parsec), trusting the fixture PARSEC checkout's digests."""
     env = {k: v for k, v in os.environ.items() if k not in EVAL_ENV}
-    return subprocess.run([sys.executable, PARSEC_APOR, *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=900, env=env)
+    command = checkout.apor_command() if checkout else [sys.executable, "-m", "apor"]
+    return subprocess.run([*command, *args], capture_output=True, text=True, cwd=cwd, timeout=900, env=env)
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +82,7 @@ def test_a_parsec_eval_prints_table_ii_at_the_papers_tau(parsec_dataset, tmp_pat
         config = eval_config(tmp_path, server)
         out = tmp_path / "out"
         run = apor("eval", "--dataset", str(parsec_dataset), "--config", str(config), "--models", ",".join(MODELS),
-                   "--seeds", "42-43", "--out", str(out), "--no-progress", cwd=tmp_path)
+                   "--seeds", "42-43", "--out", str(out), "--no-progress", cwd=tmp_path, checkout=fixture_parsec)
         assert run.returncode == 0, run.stderr
         assert server.stats.answered > 0, "CSLM asked the code-form user"
 
@@ -114,13 +113,14 @@ def test_a_parsec_eval_prints_table_ii_at_the_papers_tau(parsec_dataset, tmp_pat
         assert "| APOLLO |" in run.stdout and "U-1D" in run.stdout, "the command prints Table II"
 
         again = apor("eval", "--dataset", str(parsec_dataset), "--config", str(config), "--models", "pem,cslm,apollo",
-                     "--seeds", "42", "--tau", "0.3", "--out", str(tmp_path / "tau"), "--no-progress", cwd=tmp_path)
+                     "--seeds", "42", "--tau", "0.3", "--out", str(tmp_path / "tau"), "--no-progress", cwd=tmp_path,
+                     checkout=fixture_parsec)
         assert again.returncode == 0, again.stderr
         assert json.loads((tmp_path / "tau" / "eval.json").read_text())["tau"] == 0.3
         assert json.loads((tmp_path / "tau" / "manifest.json").read_text())["config"]["tau"] == 0.3
 
 
-def test_an_apor_dataset_keeps_tau_005_and_no_table_ii(tmp_path, no_llm_env, fixture_parsec):
+def test_an_apor_dataset_keeps_tau_005_and_no_table_ii(tmp_path, no_llm_env):
     dataset = fixture_dataset(tmp_path / "apor")
     config = tmp_path / "eval.yaml"
     config.write_text("models: [random, majority, pem]\nseeds: [42]\nlimit: 2\n")

@@ -12,8 +12,8 @@ parsec_fixtures' synthetic PARSEC folder, so one checkout serves `apor eval` and
 
 The shared fixtures (tests/conftest.py): `parsec_checkout` (one per session), `parsec_texts`
 (its texts, loaded through the real loader), and `fixture_parsec`, which points APOR_PARSEC_DIR
-at the copy and pins its digests, so `run_eval` in the test process and `apor` run through
-tests/support/parsec_apor.py both read it.
+at the copy and pins its digests, so `run_eval` in the test process and `apor` run as
+`checkout.apor_command()` (tests/support/parsec_apor.py, pinning the same digests) read it.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ import apor.parsec.source as source
 from apor.eval.codeform.texts import ParsecTexts, load_texts
 from apor.parsec.source import Checkout
 
-#: `python PARSEC_APOR args...` is `apor args...` trusting the fixture checkout in APOR_PARSEC_DIR.
+#: `python PARSEC_APOR FOLDER args...` is `apor args...` with the digests of FOLDER's files pinned.
 PARSEC_APOR = str(Path(__file__).resolve().parent / "parsec_apor.py")
 
 # Our texts, by the ParsecTexts field they stand in for (what the assembly tests compare against).
@@ -148,6 +149,10 @@ class FixtureCheckout:
 
     def checkout(self) -> Checkout:
         return Checkout(self.tree, self.commit, self.pins)
+
+    def apor_command(self) -> list[str]:
+        """The command line of `apor` trusting this checkout's digests (tests/support/parsec_apor.py)."""
+        return [sys.executable, PARSEC_APOR, str(self.tree)]
 
 
 def write_files(root: Path) -> None:

@@ -29,6 +29,17 @@ def test_checks_never_import_stages():
     assert {p: m for p, m in offenders.items() if m} == {}
 
 
+def test_the_parsec_package_never_imports_eval():
+    """apor.parsec (the importer and the PARSEC checkout resolver, parsec/source.py) serves both
+    `apor import parsec` and `apor eval`, so it sits below eval/: eval imports it, never the reverse."""
+    offenders = {
+        p.relative_to(PACKAGE).as_posix(): sorted(m for m in imported_modules(p) if m.startswith("apor.eval"))
+        for p in (PACKAGE / "parsec").glob("*.py")
+    }
+    assert {p: m for p, m in offenders.items() if m} == {}
+    assert "apor.parsec.source" in imported_modules(PACKAGE / "eval" / "config.py")
+
+
 def test_the_vocabulary_imports_nothing_of_apor():
     assert not any(m.startswith("apor") for m in imported_modules(PACKAGE / "schema.py"))
 
