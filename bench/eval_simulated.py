@@ -15,7 +15,9 @@ and nothing in the checkout is written):
    the fault server's random schema-valid answers: their figures measure the pipeline on noise,
    not a model against a user (the printed report says so);
 3. `apor eval` with configs/eval.yaml's settings, all nine models, seeds 42-46, into a temporary
-   folder (or --out).
+   folder (or --out); the code-form models read PARSEC's prompt texts from --parsec PATH (a
+   checkout of kartikvrama/parsec at the pinned commit), else as `apor eval` finds them
+   (APOR_PARSEC_DIR, the clone in the user's cache, else a one-time clone).
 
 Time: dominated by the LLM models' requests (about 50,000, all to the one local server) and PEM's
 five trainings. On a 2-core machine shared with other jobs (load average 3-8): generating the
@@ -23,7 +25,7 @@ dataset about 15 s, the eval of all 900 targets (3,672 clean and 1,872 corrupted
 reduced variant) 17 minutes, --limit 90 about 2.6 minutes, --limit 9 about 20 s. --limit N
 evaluates only the first N target arrangements (profile-interleaved).
 
-    .venv/bin/python bench/eval_simulated.py [--limit N] [--dataset DIR] [--out DIR]
+    .venv/bin/python bench/eval_simulated.py [--limit N] [--dataset DIR] [--out DIR] [--parsec PATH]
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=None, help="only the first N target arrangements")
     parser.add_argument("--dataset", type=Path, default=None, help="an existing dataset (validated, not written)")
     parser.add_argument("--out", type=Path, default=None, help="the eval folder (default: a temporary one)")
+    parser.add_argument("--parsec", type=Path, default=None, help="a checkout of PARSEC's code (default: apor eval's)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="apor-eval-simulated-") as tmp:
         project = copy_project(Path(tmp) / "project")
@@ -115,6 +118,7 @@ def main() -> None:
         out = (args.out or Path(tmp) / "apor.eval").resolve()
         config = eval_config(project)
         flags = ["--limit", str(args.limit)] if args.limit else []
+        flags += ["--parsec", str(args.parsec.resolve())] if args.parsec else []
         print(f"load average before the eval: {load_average()} ({os.cpu_count()} cores)")
         with codeform_server() as server:
             env = {**os.environ, "APOR_EVAL_LLM_URL": server.url, "APOR_EVAL_LLM_MODEL": server.model}

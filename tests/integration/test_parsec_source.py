@@ -56,6 +56,14 @@ def test_a_clone_from_the_source_is_made_once_in_the_cache_and_reused(parsec_che
     assert load_texts(locate(settings, pins=parsec_checkout.pins)) == fixture.EXPECTED
 
 
+def test_something_else_in_the_cache_folder_is_refused_not_used(parsec_checkout, cache):
+    in_the_way = cache_folder(parsec_checkout.commit)
+    shutil.copytree(parsec_checkout.tree, in_the_way)  # the right files, but not a clone
+    assert _refusal(_settings(parsec_checkout, str(parsec_checkout.repo)), pins=parsec_checkout.pins) == (
+        f"{in_the_way}: not a clone of PARSEC (delete it to clone again); "
+        f"clone kartikvrama/parsec at {parsec_checkout.commit} and pass --parsec PATH")
+
+
 def test_without_xdg_cache_home_the_cache_is_under_home(monkeypatch, tmp_path):
     monkeypatch.delenv("XDG_CACHE_HOME")
     monkeypatch.setenv("HOME", str(tmp_path))

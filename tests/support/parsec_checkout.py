@@ -94,6 +94,7 @@ def _files() -> dict[str, str]:
         "run_contextsortlm.py": (
             "def clean_dict_response():\n"
             '    seven_before = ["one", "two", "three", "four", "five", "six", "seven"]\n'
+            '    not_counted = f"an f-string\'s pieces {seven_before} are assembly"\n'
             f"    return {REPAIR_INSTRUCTION!r}\n"
         ),
         "apricot_noquery_core/prompt_template_apricot_noquery.py": (

@@ -133,6 +133,8 @@ def locate(settings: ParsecSettings, explicit: Path | None = None, *, root: Path
     cached = cache_folder(settings.commit)
     if not cached.exists():
         clone(settings.source, settings.commit, cached)
+    elif not (cached / ".git").exists():  # every clone made here has it: something else is in the way
+        raise ParsecSourceError(f"{cached}: not a clone of PARSEC (delete it to clone again)", settings.commit)
     return _checked(cached, settings.commit, pins)
 
 
