@@ -39,6 +39,7 @@ Messages = list[dict[str, str]]
 
 
 def _turn(role: str, content: str) -> dict[str, str]:
+    """A turn without surrounding white space: the requests (and their cache keys) APOR always sent."""
     return {"role": role, "content": content.strip()}
 
 
