@@ -65,6 +65,11 @@ class EvalInputs:
             other.__dict__["scenarios"] = self.__dict__["scenarios"]
         return other
 
+    @property
+    def needs_parsec(self) -> bool:
+        """A model sends PARSEC's prompt texts, so the run needs a PARSEC checkout."""
+        return any(REGISTRY[m].needs_parsec for m in self.models)
+
 
 @dataclass(frozen=True)
 class ScoredEval:

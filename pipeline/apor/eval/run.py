@@ -139,11 +139,14 @@ async def run_models(inputs: EvalInputs, seeds: Sequence[int], context: EvalCont
     return runs
 
 
-async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, pem_workers: int | None):
+async def _with_context(inputs: EvalInputs, config: EvalConfig, progress: bool, pem_workers: int | None,
+                        parsec_dir: Path | None):
     context = EvalContext(
-        config, REGISTRY, progress=progress, pem_workers=pem_workers,
+        config, REGISTRY, progress=progress, pem_workers=pem_workers, parsec_dir=parsec_dir,
         surface_info=surface_descriptions(inputs.dataset), object_info=object_descriptions(inputs.dataset),
     )
+    if inputs.needs_parsec:
+        context.parsec_texts()  # a missing or wrong PARSEC checkout stops the run before anything is written
     if not inputs.needs_llm:
         return context, await run_models(inputs, config.seeds, context), None
     run_config = config.run_config()
@@ -228,33 +231,36 @@ def run_eval(
     progress: bool = True,
     pem_workers: int | None = None,
     where: str = "models",
+    parsec_dir: Path | None = None,
 ) -> EvalResult:
     """Evaluate `config.models` on the dataset; write the eval folder (default `<dataset>.eval`
     beside it; EvalLayout.refuse_foreign says where it may be) and return what it holds: the
     earlier run's other models too when its settings match (eval.kept). `where` names the models' origin in errors (a flag or the file).
+    `parsec_dir` (`--parsec`): the PARSEC checkout the code-form baselines read their texts from.
     An unset `config.tau` is the dataset's default (EvalConfig.for_dataset); the result's config has it set."""
     inputs = check_inputs(dataset_dir, config, where)
     config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)  # tau unset: the dataset's
     layout = EvalLayout(out_dir) if out_dir is not None else EvalLayout.beside(inputs.dataset.root)
     layout.refuse_foreign(config.response_cache())
-    scored = evaluate_checked(inputs, config, layout, keep_earlier(layout, inputs, config), progress, pem_workers)
+    scored = evaluate_checked(inputs, config, layout, keep_earlier(layout, inputs, config), progress, pem_workers,
+                              parsec_dir)
     markdown, files, removed = write_eval(scored)
     return EvalResult.written(scored, markdown, files, removed)
 
 
 def evaluate_in_memory(dataset_dir: Path | str, config: EvalConfig, *, progress: bool = False,
-                       pem_workers: int | None = None) -> ScoredEval:
+                       pem_workers: int | None = None, parsec_dir: Path | None = None) -> ScoredEval:
     """run_eval without a file written: the scored run (its layout None), for notebooks (apor.evaluate)."""
     inputs = check_inputs(dataset_dir, config)
     config = config.for_dataset(inputs.scenario_rule, inputs.dataset.manifest)
-    return evaluate_checked(inputs, config, None, NOTHING_KEPT, progress, pem_workers)
+    return evaluate_checked(inputs, config, None, NOTHING_KEPT, progress, pem_workers, parsec_dir)
 
 
 def evaluate_checked(inputs: EvalInputs, config: EvalConfig, layout: EvalLayout | None, kept: Kept, progress: bool,
-                     pem_workers: int | None) -> ScoredEval:
+                     pem_workers: int | None, parsec_dir: Path | None) -> ScoredEval:
     """Run the models of checked inputs, score them with the `kept` ones, and gather what the
     report shows: the sweep (when PEM and CSLM are both there), runtime rows, notes, eval.json."""
-    context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers))
+    context, whole, llm = asyncio.run(_with_context(inputs, config, progress, pem_workers, parsec_dir))
     runs, reports = score_every_run(inputs, config, context, whole, kept)
     inputs = inputs.with_models(list(runs))
     swept = None
