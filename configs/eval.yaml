@@ -28,6 +28,11 @@ apricot:                  # APRICOT-NI as PARSEC's code runs it (the paper is si
   planning:   {temperature: 1.0, top_p: 1.0, max_tokens: 2048}
 samples: per-scenario     # PARSEC's: every scenario its own sample of each temperature-1 step; `shared`: one
                           # sample per distinct prompt (fewer requests; a target's scenarios then share one draw)
+parsec:                   # PARSEC's code (MIT): the code-form baselines (and apollo, via cslm) read its prompt texts
+  source: https://github.com/kartikvrama/parsec.git
+  commit: bf9f3688d81a6a6f440e08bc28392f8601e2a946   # a checkout must be at it; each file read is sha256-checked
+  path: null              # a local checkout; null = the clone in ~/.cache/apor/parsec/<commit> (made once);
+                          # APOR_PARSEC_DIR and --parsec override it
 llm:                      # the eval endpoint; unset = the generation endpoint (APOR_EVAL_LLM_URL / _MODEL win)
   base_urls: null
   model: null

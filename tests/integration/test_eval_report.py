@@ -33,6 +33,9 @@ from apor.eval.score import load_scenarios, score_predictions
 from apor.eval.stream import ScenarioSource
 from apor.io import sha256_file
 
+#: cslm and apollo send the fixture checkout's texts (tests/support/parsec_checkout.py).
+pytestmark = pytest.mark.usefixtures("fixture_parsec")
+
 SEEDS = [42, 43]
 LIMIT = 4
 #: The fixture world's first LIMIT targets in profile-interleaved order: the first (by id) of each
@@ -184,8 +187,8 @@ def test_write_eval_returns_what_it_wrote_and_leaves_the_run_as_it_was(dataset, 
     assert result.markdown == layout.report.read_text() and result.files[-1] == layout.manifest
     with pytest.raises(dataclasses.FrozenInstanceError):
         result.markdown = ""  # type: ignore[misc]
-    markdown, files = write_eval(result)  # once more, into the same folder
-    assert markdown == layout.report.read_text() and files == result.files
+    markdown, files, removed = write_eval(result)  # once more, into the same folder
+    assert markdown == layout.report.read_text() and files == result.files and removed == []
     assert set(json.loads(layout.manifest.read_text())["files"]) == {layout.relative(f) for f in files[:-1]}
 
 

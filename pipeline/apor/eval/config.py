@@ -15,6 +15,9 @@
     samples                                 `per-scenario` (PARSEC's: every scenario its own sample
                                             of each sampled step) or `shared` (one sample per
                                             distinct prompt, for cost: eval/codeform/steps.py)
+    parsec                                  where PARSEC's code is (apor.parsec.source: its git
+                                            `source`, the pinned `commit`, a local `path`): the
+                                            code-form baselines read their prompt texts from it
     llm                                     the eval endpoint when it is not the generation one,
                                             and how system turns are sent (`system_role`: keep)
     generation_config                       the run preset: its response cache, prompts folder and,
@@ -22,8 +25,9 @@
 
 The eval endpoint: APOR_EVAL_LLM_URL / APOR_EVAL_LLM_MODEL, else this file's `llm`, else the
 generation endpoint (the run preset's `llm` with APOR_LLM_URL / APOR_LLM_MODEL). The canonical
-hash leaves out where files live and how the endpoint is reached, so it is the same on every
-machine; it goes into the eval folder's manifest with the model names.
+hash leaves out where files live (PARSEC's checkout and its source included) and how the
+endpoint is reached, so it is the same on every machine; it goes into the eval folder's manifest
+with the model names.
 
 Every number has an upper bound (its field's description says it), so a typo is one line naming
 the file and the field instead of a numpy allocation of terabytes or a run of years.
@@ -45,6 +49,7 @@ from apor.config import LLMSettings, RunConfig, config_root, load_config, split_
 from apor.errors import AporError, InputError, format_validation_error
 from apor.io import canonical_hash, canonical_json
 from apor.llm.embedded import EMBEDDED_MODELS
+from apor.parsec.source import ParsecSettings
 from apor.yamlfile import read_yaml
 
 DEFAULT_EVAL_CONFIG = Path("configs/eval.yaml")
@@ -145,6 +150,7 @@ class EvalConfig(_Settings):
     samples: Literal["per-scenario", "shared"] = Field(
         "per-scenario", description="per-scenario: every scenario its own sample of each sampled LLM step "
         "(PARSEC's); shared: one sample serves every scenario with the same prompt (fewer requests, correlated answers).")
+    parsec: ParsecSettings = ParsecSettings()
     llm: EvalLLM = EvalLLM()
     generation_config: Path = Field(Path("configs/apor.yaml"), description="The run preset (cache, prompts, endpoint): a file or a bundled preset's name.")
     root: Path = Field(Path("."), exclude=True, description="Project root; set by load_eval_config.")
@@ -222,7 +228,8 @@ class EvalConfig(_Settings):
         return canonical_hash(self._canonical_data())
 
     def _canonical_data(self) -> dict:
-        return self.model_dump(mode="json", exclude={"root", "generation_config", "llm"})
+        return self.model_dump(mode="json", exclude={"root": True, "generation_config": True, "llm": True,
+                                                  "parsec": {"source", "path"}})
 
 
 def system_turns(settings: LLMSettings) -> str:

@@ -25,6 +25,7 @@ from apor.eval.codeform.prompts import planning_messages, preference_messages
 from apor.eval.codeform.steps import ScenarioAnswer
 from apor.eval.config import Sampling
 from apor.eval.models.codeform import CodeFormModel
+from apor.llm.errors import AnswerError
 from apor.models import Scenario
 
 PREFERENCE, PLAN = "parsec_apricot_preference", "parsec_apricot_plan"
@@ -53,18 +54,18 @@ class APRICOTNIModel(CodeFormModel):
 
     async def scenario(self, scenario: Scenario) -> ScenarioAnswer:
         a, info = self.context.config.apricot, self.context.surface_info
-        answer = await self.steps.ask(PREFERENCE, preference_messages(self.prompts, scenario, info), a.preference,
+        answer = await self.steps.ask(PREFERENCE, preference_messages(self.texts, scenario, info), a.preference,
                                       scenario.scenario_id)
         keys = (answer.record.key,)
         n = len(scenario.actionable)
         try:
-            preference = preference_of(answer.text or "")
-        except ValueError:
+            preference = preference_of(answer.text or "", a.preference.max_tokens)
+        except AnswerError:
             self.unreadable.add(answer.record.key)
             return ScenarioAnswer(scenario.scenario_id, {}, keys, n)
         if not n:
             return ScenarioAnswer(scenario.scenario_id, {}, keys, 0)
-        completion = planning_messages(self.prompts, scenario, preference, info)
+        completion = planning_messages(self.texts, scenario, preference, info)
         return await self.placed(scenario, PLAN, completion, a.planning, keys, plan_pairs)
 
 

@@ -2,8 +2,8 @@
 
 Per scenario: one TidyBot-template rule per demonstration (its answer's first line; temperature 0),
 one merge of the rules into a `{category: [receptacles]}` summary (temperature 1; read as a
-Python literal, else JSON; an unreadable answer gets PARSEC's one repair call "return this
-string in a JSON format"; if that fails too, the summary is the rules themselves), then one
+Python literal, else JSON; an unreadable answer gets PARSEC's one repair call, which asks for it
+as JSON; if that fails too, the summary is the rules themselves), then one
 placement code completion over the partial scene (temperature 1), parsed line by line.
 A demonstration's rule (temperature 0) is shared by every scenario that needs it (memoised by
 content); the merge, its repair and the placement are sampled once per scenario, as PARSEC
@@ -34,6 +34,7 @@ from apor.eval.codeform.prompts import (
 from apor.eval.codeform.steps import ScenarioAnswer, content_key
 from apor.eval.config import Sampling
 from apor.eval.models.codeform import CodeFormModel
+from apor.llm.errors import AnswerError
 from apor.models import Scenario
 
 RULES, MERGE, REPAIR, PLACE = "parsec_cslm_rules", "parsec_cslm_merge", "parsec_cslm_repair", "parsec_cslm_place"
@@ -63,7 +64,7 @@ class ContextSortLMModel(CodeFormModel):
         return {"summary_fallbacks": len(self.summary_fallbacks)}
 
     async def _rule(self, demo: Demonstration, scenario_id: str) -> tuple[str, str]:
-        answer = await self.steps.ask(RULES, rules_messages(self.prompts, demo), self.context.config.cslm.rules,
+        answer = await self.steps.ask(RULES, rules_messages(self.texts, demo), self.context.config.cslm.rules,
                                       scenario_id)
         return first_line(answer.text or ""), answer.record.key
 
@@ -74,18 +75,18 @@ class ContextSortLMModel(CodeFormModel):
             self.summary_fallbacks.add(key)
             return "", ()
         sampling = self.context.config.cslm.summary
-        answer = await self.steps.ask(MERGE, merge_messages(self.prompts, rules, receptacles), sampling, scenario_id)
+        answer = await self.steps.ask(MERGE, merge_messages(self.texts, rules, receptacles), sampling, scenario_id)
         keys: tuple[str, ...] = (answer.record.key,)
         if answer.text is not None:
             try:
-                return merged_summary(answer.text), keys
-            except ValueError:
-                repair = await self.steps.ask(REPAIR, merge_repair_messages(self.prompts, answer.text), sampling,
+                return merged_summary(answer.text, sampling.max_tokens), keys
+            except AnswerError:
+                repair = await self.steps.ask(REPAIR, merge_repair_messages(self.texts, answer.text), sampling,
                                               scenario_id, REPAIR_SCHEMA)
                 keys += (repair.record.key,)
                 try:
-                    return merged_summary(repair.text or ""), keys
-                except ValueError:
+                    return merged_summary(repair.text or "", sampling.max_tokens), keys
+                except AnswerError:
                     pass
         self.summary_fallbacks.add(key)
         return " ".join(rules), keys
@@ -102,7 +103,7 @@ class ContextSortLMModel(CodeFormModel):
         keys = (*(k for _, k in ruled), *merge_keys)
         if not scenario.actionable:
             return ScenarioAnswer(scenario.scenario_id, {}, keys, 0)
-        completion = placement_messages(self.prompts, scenario, summary, info, c.seed)
+        completion = placement_messages(self.texts, scenario, summary, info, c.seed)
         return await self.placed(scenario, PLACE, completion, c.placement, keys,
                                  lambda text: completion_pairs(text, completion.first_label))
 
