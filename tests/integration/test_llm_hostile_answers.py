@@ -143,15 +143,16 @@ def dataset(tmp_path_factory) -> Path:
     return fixture_dataset(tmp_path_factory.mktemp("hostile_answers"))
 
 
-def apor_eval(dataset: Path, tmp_path: Path, server) -> tuple[subprocess.CompletedProcess, int]:
+def apor_eval(dataset: Path, tmp_path: Path, server, checkout) -> tuple[subprocess.CompletedProcess, int]:
     """`apor eval` of the code-form models on 2 targets against `server` (its cache under tmp_path,
-    kept between calls) and the peak resident memory of that process, in bytes."""
+    kept between calls), reading PARSEC's texts from the stand-in `checkout`, and the peak
+    resident memory of that process, in bytes."""
     config = tmp_path / "configs" / "eval.yaml"
     config.parent.mkdir(exist_ok=True)
     config.write_text(f"models: [random]\nseeds: [42]\nlimit: 2\ngeneration_config: {run_preset(tmp_path, server)}\n")
     env = {k: v for k, v in os.environ.items() if not k.startswith("APOR_")}
-    args = [sys.executable, "-m", "apor", "eval", "--dataset", str(dataset), "--config", str(config), "--models", CODEFORM,
-            "--out", str(tmp_path / "out"), "--no-progress"]
+    args = [*checkout.apor_command(), "eval", "--dataset", str(dataset), "--config", str(config), "--models", CODEFORM,
+            "--out", str(tmp_path / "out"), "--no-progress", "--parsec", str(checkout.tree)]
     with open(tmp_path / "stdout.txt", "w+") as out, open(tmp_path / "stderr.txt", "w+") as err:
         child = subprocess.Popen(args, stdout=out, stderr=err, env=env, cwd=tmp_path)
         _, status, usage = os.wait4(child.pid, 0)  # this child's own peak, not the test process's other children
@@ -163,11 +164,11 @@ def apor_eval(dataset: Path, tmp_path: Path, server) -> tuple[subprocess.Complet
 
 @pytest.mark.parametrize("answer", ["nested", "surrogate", "literal"])
 def test_an_eval_counts_hostile_answers_wrong_and_a_rerun_against_a_good_server_succeeds(
-    dataset, hostile_server, tmp_path, answer
+    dataset, hostile_server, tmp_path, answer, parsec_checkout
 ):
     # The model the good server below serves: a request's cache key names its model.
     hostile = hostile_server("bad_answer", FaultConfig(models=("codeform-user",)), answer=answer)
-    proc, peak = apor_eval(dataset, tmp_path, hostile)
+    proc, peak = apor_eval(dataset, tmp_path, hostile, parsec_checkout)
     no_traceback(proc)
     assert peak < 1_000_000_000  # about 0.3 GB; reading the 3.9 MB literal alone took 1.9 GB
     if answer == "surrogate":  # no answer is stored: every request fails, and the eval stops
@@ -176,11 +177,12 @@ def test_an_eval_counts_hostile_answers_wrong_and_a_rerun_against_a_good_server_
     else:  # every answer is unreadable (too long for its 2,048 tokens): every object counts wrong
         assert proc.returncode == 0, proc.stderr[-2000:]
         summary = (tmp_path / "out" / "eval.json").read_text()
-        assert '"unreadable_preferences": 2' in summary and '"summary_fallbacks": 2' in summary
+        # one merge and one preference per scenario (temperature 1: PARSEC samples each), 4 here
+        assert '"unreadable_preferences": 4' in summary and '"summary_fallbacks": 4' in summary
         assert "| CSLM | 0.00 | 0.00 | 0.00 \\| 0.00 \\| 0.00 |" in proc.stdout
 
     with codeform_server() as good:
-        again, _ = apor_eval(dataset, tmp_path, good)
+        again, _ = apor_eval(dataset, tmp_path, good, parsec_checkout)
         answered = good.stats.answered
     no_traceback(again)
     assert again.returncode == 0, again.stderr[-2000:]
