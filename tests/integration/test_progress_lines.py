@@ -33,13 +33,15 @@ def test_generation_prints_whole_lines_counting_failed_arrangements(tmp_path, fa
     assert "\r" not in run.stderr and "\x1b" not in run.stderr
 
 
-def test_eval_prints_whole_lines_counting_unanswered_scenarios(tmp_path, fault_server, no_llm_env):
+def test_eval_prints_whole_lines_counting_unanswered_scenarios(tmp_path, fault_server, no_llm_env, parsec_checkout):
     server = fault_server(missing_object=1.0)  # every placement answer leaves an object out
     dataset = fixture_dataset(tmp_path / "data")
     config = tmp_path / "eval.yaml"
     config.write_text(f"models: [tidybot-random]\nseeds: [42]\nlimit: 1\ngeneration_config: {run_preset(tmp_path, server)}\n")
-    run = subprocess.run([sys.executable, "-m", "apor", "eval", "--dataset", str(dataset), "--config", str(config),
-                          "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=600)
+    # TidyBot-Random sends PARSEC's texts: here the stand-in checkout's (tests/support/parsec_checkout.py)
+    run = subprocess.run([*parsec_checkout.apor_command(), "eval", "--dataset", str(dataset), "--config", str(config),
+                          "--out", str(tmp_path / "out"), "--parsec", str(parsec_checkout.tree)],
+                         capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     lines = _progress_lines(run.stderr, "TidyBot-Random")
     assert lines and all(" · unanswered " in line and " failed " not in line for line in lines), lines
